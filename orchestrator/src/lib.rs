@@ -1,0 +1,1 @@
+//! faultgrid orchestrator (see issue 3): sweep expansion, SQLite store, HTTP API.
