@@ -1,1 +1,29 @@
-//! env
+//! LIBERO tasks in native MuJoCo, stepped exactly as robosuite 1.4.0 steps them, with joint faults.
+//!
+//! # Layout
+//! - [`pack`]: the exported scene pack (scene XML, init states, task metadata, LIBERO's reference
+//!   rollouts and predicate probes) and its manifest hashes.
+//! - [`sim`]: a thin, allocation-free layer over the MuJoCo C API.
+//! - [`controller`]: robosuite's OSC_POSE controller and the Panda gripper, quirks included.
+//! - [`predicates`]: LIBERO's goal checks (On, In, Open, Close, TurnOn, TurnOff).
+//! - [`faults`]: lock, range and friction faults applied to the model, with schedules.
+//! - [`env`]: [`LiberoEnv`], which ties them together: reset to an init state, step 7-D actions,
+//!   observe, check success.
+//!
+//! No Python runs here: everything LIBERO decides at run time (fixture poses, controller state at
+//! reset, predicate thresholds) was recorded by the exporter.
+#![warn(missing_docs)]
+
+pub mod controller;
+pub mod env;
+pub mod error;
+pub mod faults;
+pub mod npy;
+pub mod pack;
+pub mod predicates;
+pub mod sim;
+
+pub use env::{LiberoEnv, Observation, StepResult};
+pub use error::{EnvError, Result};
+pub use pack::{ScenePack, TaskData};
+pub use sim::mujoco_version;

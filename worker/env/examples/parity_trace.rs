@@ -1,0 +1,22 @@
+//! Print the per-step qpos deviation from LIBERO's recorded rollouts (debugging aid).
+//! Usage: cargo run -p faultgrid-env --example parity_trace -- libero_goal/0
+use faultgrid_env::{LiberoEnv, ScenePack};
+use faultgrid_schemas::{FaultSpec, TaskId};
+
+fn main() {
+    let task: TaskId = std::env::args().nth(1).expect("task").parse().unwrap();
+    let pack = ScenePack::open_default(None).unwrap();
+    let reference = pack.load_reference(task).unwrap();
+    let mut env = LiberoEnv::new(pack.load_task(task).unwrap()).unwrap();
+    for r in &reference.rollouts {
+        env.reset(r.init, FaultSpec::NONE).unwrap();
+        let mut line = String::new();
+        for (t, a) in r.actions.iter().enumerate() {
+            env.step(a).unwrap();
+            let (i, err) = env.qpos().iter().zip(&r.qpos[t]).map(|(x, y)| (x - y).abs()).enumerate()
+                .fold((0, 0.0), |b, (i, e)| if e > b.1 { (i, e) } else { b });
+            line += &format!("{t}:{err:.0e}@{i} ");
+        }
+        println!("init {}: {line}", r.init);
+    }
+}

@@ -1,0 +1,85 @@
+//! The env crate's one error type.
+
+use std::path::PathBuf;
+
+/// Everything that can go wrong loading or running a LIBERO task.
+#[derive(Debug, thiserror::Error)]
+pub enum EnvError {
+    /// No pack at the path, or the pack lacks a manifest.
+    #[error(
+        "no scene pack at {path}: run `make setup` (exports the test tasks) or `make setup-all` (all 40), \
+         or point --pack / FAULTGRID_PACK at an exported pack"
+    )]
+    PackMissing {
+        /// Where we looked.
+        path: PathBuf,
+    },
+    /// The pack exists but was not exported for this task.
+    #[error(
+        "task {task} is not in the scene pack at {pack}: export it with \
+         `tools/setup.sh all` (all 40 tasks) or `.venv/bin/python worker/env/exporter/export_libero.py --out {pack} --tasks {task}`"
+    )]
+    TaskNotInPack {
+        /// The task asked for.
+        task: String,
+        /// The pack.
+        pack: PathBuf,
+    },
+    /// A pack file could not be read.
+    #[error("reading {path}: {source}")]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// The cause.
+        source: std::io::Error,
+    },
+    /// A pack file is malformed.
+    #[error("malformed pack file {path}: {why}")]
+    Malformed {
+        /// The file.
+        path: PathBuf,
+        /// What is wrong.
+        why: String,
+    },
+    /// MuJoCo rejected the scene.
+    #[error("MuJoCo could not load {path}: {why}")]
+    ModelLoad {
+        /// The scene file.
+        path: PathBuf,
+        /// MuJoCo's message.
+        why: String,
+    },
+    /// A name the task metadata refers to is not in the model.
+    #[error("the scene has no {kind} named `{name}` (pack and exporter out of step? re-export the pack)")]
+    UnknownName {
+        /// body, site, joint, geom or actuator.
+        kind: &'static str,
+        /// The name.
+        name: String,
+    },
+    /// The init state index is past the task's init states.
+    #[error("init state {index} is out of range: {task} has init states 0..{}", count - 1)]
+    InitOutOfRange {
+        /// The task.
+        task: String,
+        /// The index asked for.
+        index: usize,
+        /// How many there are.
+        count: usize,
+    },
+    /// An action is not a finite 7-vector.
+    #[error("bad action {0:?}: expected 7 finite numbers [dx, dy, dz, droll, dpitch, dyaw, gripper]")]
+    BadAction(Vec<f64>),
+    /// A fault names a joint the robot does not have.
+    #[error("fault on joint j{0}: the Panda has arm joints j0..j6")]
+    BadFaultJoint(u8),
+    /// A MuJoCo step produced non-finite state.
+    #[error("simulation diverged at control step {step}: MuJoCo state is not finite")]
+    Diverged {
+        /// The control step.
+        step: u32,
+    },
+}
+
+/// Result alias for the env crate.
+pub type Result<T, E = EnvError> = std::result::Result<T, E>;
