@@ -1,1 +1,34 @@
-fn main() {}
+//! `faultgrid`: the one user-facing binary. Parses the command line, sets up logging and hands
+//! off to the library crates; no logic lives here beyond argument plumbing.
+
+mod env_cmd;
+
+use clap::{Parser, Subcommand};
+
+/// Measure how robot policies break when the robot's body breaks.
+///
+/// faultgrid runs LIBERO tasks natively in MuJoCo with joint faults injected (locked joints,
+/// narrowed ranges, friction) and measures success. Set-up: `make setup` once (the README).
+#[derive(Parser)]
+#[command(name = "faultgrid", version, about, long_about = None)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Run, replay and inspect single LIBERO episodes in the native env.
+    #[command(subcommand)]
+    Env(env_cmd::EnvCommand),
+}
+
+fn main() -> anyhow::Result<()> {
+    tracing_subscriber::fmt()
+        .with_env_filter(tracing_subscriber::EnvFilter::from_default_env())
+        .with_writer(std::io::stderr)
+        .init();
+    match Cli::parse().command {
+        Command::Env(cmd) => env_cmd::run(cmd),
+    }
+}

@@ -100,11 +100,19 @@ pub struct FaultSpec {
 
 impl FaultSpec {
     /// The healthy robot.
-    pub const NONE: FaultSpec = FaultSpec { kind: FaultKind::None, joint: None, schedule: None };
+    pub const NONE: FaultSpec = FaultSpec {
+        kind: FaultKind::None,
+        joint: None,
+        schedule: None,
+    };
 
     /// A fault on `joint` active for the whole episode.
     pub fn new(kind: FaultKind, joint: u8) -> Self {
-        FaultSpec { kind, joint: Some(joint), schedule: None }
+        FaultSpec {
+            kind,
+            joint: Some(joint),
+            schedule: None,
+        }
     }
 
     /// Whether the fault changes the robot at control step `step`.
@@ -127,7 +135,9 @@ impl FaultSpec {
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum FaultSpecError {
     /// The kind is not one of none, lock, range, friction.
-    #[error("unknown fault kind `{0}`: expected none, lock:jK, range:jK:RATIO or friction:jK:SCALE")]
+    #[error(
+        "unknown fault kind `{0}`: expected none, lock:jK, range:jK:RATIO or friction:jK:SCALE"
+    )]
     UnknownKind(String),
     /// Missing or extra `:`-separated fields.
     #[error("fault `{input}`: {why}")]
@@ -176,7 +186,11 @@ fn parse_number(
         why: "not a number",
     })?;
     if !v.is_finite() || !valid(v) {
-        return Err(FaultSpecError::Value { field, value: s.to_owned(), why });
+        return Err(FaultSpecError::Value {
+            field,
+            value: s.to_owned(),
+            why,
+        });
     }
     Ok(v)
 }
@@ -185,7 +199,11 @@ fn parse_schedule(s: &str) -> Result<Schedule, FaultSpecError> {
     let bad = || FaultSpecError::Schedule(format!("@{s}"));
     let (a, b) = s.split_once("..").ok_or_else(bad)?;
     let start: u32 = a.parse().map_err(|_| bad())?;
-    let end = if b.is_empty() { None } else { Some(b.parse::<u32>().map_err(|_| bad())?) };
+    let end = if b.is_empty() {
+        None
+    } else {
+        Some(b.parse::<u32>().map_err(|_| bad())?)
+    };
     if end.is_some_and(|end| end <= start) {
         return Err(bad());
     }
@@ -196,7 +214,10 @@ impl FromStr for FaultSpec {
     type Err = FaultSpecError;
 
     fn from_str(input: &str) -> Result<Self, Self::Err> {
-        let shape = |why: &str| FaultSpecError::Shape { input: input.to_owned(), why: why.to_owned() };
+        let shape = |why: &str| FaultSpecError::Shape {
+            input: input.to_owned(),
+            why: why.to_owned(),
+        };
         let (body, schedule) = match input.split_once('@') {
             Some((body, sched)) => (body, Some(parse_schedule(sched)?)),
             None => (input, None),
@@ -220,7 +241,12 @@ impl FromStr for FaultSpec {
             },
             "range" => match rest.as_slice() {
                 [j, r] => {
-                    let ratio = parse_number("range ratio", r, |v| v > 0.0 && v <= 1.0, "must be in (0, 1]")?;
+                    let ratio = parse_number(
+                        "range ratio",
+                        r,
+                        |v| v > 0.0 && v <= 1.0,
+                        "must be in (0, 1]",
+                    )?;
                     FaultSpec::new(FaultKind::Range { ratio }, parse_joint(j)?)
                 }
                 _ => return Err(shape("expected range:jK:RATIO")),
@@ -247,22 +273,34 @@ impl FromStr for FaultSpec {
                         let non_neg = |v: f64| v >= 0.0;
                         match key {
                             "damping_scale" => {
-                                *damping_scale = parse_number("damping_scale", value, non_neg, "must be >= 0")?
+                                *damping_scale =
+                                    parse_number("damping_scale", value, non_neg, "must be >= 0")?
                             }
                             "damping_offset" => {
-                                *damping_offset = parse_number("damping_offset", value, non_neg, "must be >= 0")?
+                                *damping_offset =
+                                    parse_number("damping_offset", value, non_neg, "must be >= 0")?
                             }
                             "frictionloss_offset" => {
-                                *frictionloss_offset =
-                                    parse_number("frictionloss_offset", value, non_neg, "must be >= 0")?
+                                *frictionloss_offset = parse_number(
+                                    "frictionloss_offset",
+                                    value,
+                                    non_neg,
+                                    "must be >= 0",
+                                )?
                             }
                             "forcerange_scale" => {
-                                *forcerange_scale =
-                                    parse_number("forcerange_scale", value, |v| v > 0.0, "must be > 0")?
+                                *forcerange_scale = parse_number(
+                                    "forcerange_scale",
+                                    value,
+                                    |v| v > 0.0,
+                                    "must be > 0",
+                                )?
                             }
-                            _ => return Err(shape(&format!(
-                                "unknown friction option `{key}`: expected damping_scale, damping_offset, frictionloss_offset or forcerange_scale"
-                            ))),
+                            _ => {
+                                return Err(shape(&format!(
+                                    "unknown friction option `{key}`: expected damping_scale, damping_offset, frictionloss_offset or forcerange_scale"
+                                )));
+                            }
                         }
                     }
                     FaultSpec::new(kind, joint)

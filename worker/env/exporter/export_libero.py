@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 
 # Bump when the pack layout or any recorded quantity changes; the pack directory is keyed by it.
-EXPORTER_VERSION = "1"
+EXPORTER_VERSION = "2"
 
 SUITES = ["libero_spatial", "libero_object", "libero_goal", "libero_10"]
 
@@ -76,10 +76,23 @@ def make_env(bddl):
     )
 
 
+# Fixture poses of the task being exported (body name -> (pos, quat)), fixed at the first
+# `env.seed(0); env.reset()`. LIBERO re-samples fixtures at every reset and the samples drift from
+# reset to reset even after re-seeding, so every recorded episode puts these poses back.
+FIXTURE_POSES = {}
+
+
 def fresh_episode(env, init_state):
-    """What LIBERO's evaluators do before every episode."""
+    """What LIBERO's evaluators do before every episode, on the pack's fixture poses."""
+    import mujoco
+
     env.seed(0)
     env.reset()
+    m = env.env.sim.model._model
+    for name, (pos, quat) in FIXTURE_POSES.items():
+        bid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, name)
+        m.body_pos[bid] = pos
+        m.body_quat[bid] = quat
     env.set_init_state(init_state)
 
 
@@ -400,6 +413,10 @@ def export_task(suite_name, index, pack_root, asset_index, benchmark_dict, get_l
     sim = e.sim
     model = sim.model._model
     ctrl = e.robots[0].controller
+    FIXTURE_POSES.clear()
+    for f in e.fixtures_dict.values():
+        bid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, f.root_body)
+        FIXTURE_POSES[f.root_body] = (model.body_pos[bid].copy(), model.body_quat[bid].copy())
     # The controller state cached at reset: the first substep of every episode uses it (quirk 1).
     cached = {
         "ee_pos": fl(ctrl.ee_pos),

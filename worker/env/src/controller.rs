@@ -93,8 +93,12 @@ impl OscPose {
     /// The controller as the exporter recorded it.
     pub fn new(meta: &ControllerMeta) -> OscPose {
         let v6 = |a: &[f64; 6]| Vector6::from_column_slice(a);
-        let (in_min, in_max, out_min, out_max) =
-            (v6(&meta.input_min), v6(&meta.input_max), v6(&meta.output_min), v6(&meta.output_max));
+        let (in_min, in_max, out_min, out_max) = (
+            v6(&meta.input_min),
+            v6(&meta.input_max),
+            v6(&meta.output_min),
+            v6(&meta.output_max),
+        );
         let r = &meta.reset_state;
         let mut osc = OscPose {
             kp: v6(&meta.kp),
@@ -102,7 +106,9 @@ impl OscPose {
             input_min: in_min,
             input_max: in_max,
             // robosuite: |out_max - out_min| / |in_max - in_min|, and the two midpoints.
-            action_scale: (out_max - out_min).abs().component_div(&(in_max - in_min).abs()),
+            action_scale: (out_max - out_min)
+                .abs()
+                .component_div(&(in_max - in_min).abs()),
             action_input_transform: (in_max + in_min) / 2.0,
             action_output_transform: (out_max + out_min) / 2.0,
             nullspace_kp: meta.nullspace_kp,
@@ -132,10 +138,13 @@ impl OscPose {
 
     /// robosuite's `set_goal` for a new 6-D arm action, from the state `s`.
     pub fn set_goal(&mut self, arm_action: &[f64; 6], s: &ArmState) {
-        let a = Vector6::from_column_slice(arm_action).zip_zip_map(&self.input_min, &self.input_max, |a, lo, hi| {
-            a.clamp(lo, hi)
-        });
-        let delta = (a - self.action_input_transform).component_mul(&self.action_scale) + self.action_output_transform;
+        let a = Vector6::from_column_slice(arm_action).zip_zip_map(
+            &self.input_min,
+            &self.input_max,
+            |a, lo, hi| a.clamp(lo, hi),
+        );
+        let delta = (a - self.action_input_transform).component_mul(&self.action_scale)
+            + self.action_output_transform;
         // math.isclose(x, 0.0) with default tolerances is exact equality with zero.
         if delta.fixed_rows::<3>(3).iter().any(|&x| x != 0.0) {
             let rot = quat2mat_f32(axisangle2quat([delta[3], delta[4], delta[5]]));
@@ -164,14 +173,20 @@ impl OscPose {
         let nullspace = Matrix7::identity() - jbar * j_full;
 
         let mut wrench = Vector6::zeros();
-        wrench.fixed_rows_mut::<3>(0).copy_from(&(lambda_pos * force));
-        wrench.fixed_rows_mut::<3>(3).copy_from(&(lambda_ori * torque));
+        wrench
+            .fixed_rows_mut::<3>(0)
+            .copy_from(&(lambda_pos * force));
+        wrench
+            .fixed_rows_mut::<3>(3)
+            .copy_from(&(lambda_ori * torque));
         let mut tau = j_full.transpose() * wrench + qfrc_bias;
 
         let kv = self.nullspace_kp.sqrt() * 2.0;
         let pose_torques = s.mass * ((self.initial_joint - s.q) * self.nullspace_kp - s.qd * kv);
         tau += nullspace.transpose() * pose_torques;
-        tau.zip_zip_map(&self.torque_low, &self.torque_high, |t, lo, hi| t.clamp(lo, hi))
+        tau.zip_zip_map(&self.torque_low, &self.torque_high, |t, lo, hi| {
+            t.clamp(lo, hi)
+        })
     }
 }
 
@@ -181,7 +196,8 @@ macro_rules! pinv_fn {
         fn $name(m: &SMatrix<f64, $n, $n>) -> SMatrix<f64, $n, $n> {
             let svd = m.svd(true, true);
             let cutoff = 1e-15 * svd.singular_values.max();
-            svd.pseudo_inverse(cutoff).expect("BUG: pinv cutoff is non-negative")
+            svd.pseudo_inverse(cutoff)
+                .expect("BUG: pinv cutoff is non-negative")
         }
     };
 }
@@ -206,7 +222,12 @@ pub fn axisangle2quat(v: [f64; 3]) -> [f64; 4] {
         return [0.0, 0.0, 0.0, 1.0];
     }
     let s = (angle / 2.0).sin();
-    [v[0] / angle * s, v[1] / angle * s, v[2] / angle * s, (angle / 2.0).cos()]
+    [
+        v[0] / angle * s,
+        v[1] / angle * s,
+        v[2] / angle * s,
+        (angle / 2.0).cos(),
+    ]
 }
 
 /// robosuite's numba-compiled `quat2mat` for an (x, y, z, w) quaternion, bit for bit: the
@@ -224,9 +245,21 @@ pub fn quat2mat_f32(q: [f64; 4]) -> Matrix3<f64> {
     let o = |i: usize, j: usize| q[i] * q[j];
     let diag = |a: f32, b: f32| 1.0 - a as f64 - b as f64;
     let r = [
-        [diag(o(2, 2), o(3, 3)), (o(1, 2) - o(3, 0)) as f64, (o(1, 3) + o(2, 0)) as f64],
-        [(o(1, 2) + o(3, 0)) as f64, diag(o(1, 1), o(3, 3)), (o(2, 3) - o(1, 0)) as f64],
-        [(o(1, 3) - o(2, 0)) as f64, (o(2, 3) + o(1, 0)) as f64, diag(o(1, 1), o(2, 2))],
+        [
+            diag(o(2, 2), o(3, 3)),
+            (o(1, 2) - o(3, 0)) as f64,
+            (o(1, 3) + o(2, 0)) as f64,
+        ],
+        [
+            (o(1, 2) + o(3, 0)) as f64,
+            diag(o(1, 1), o(3, 3)),
+            (o(2, 3) - o(1, 0)) as f64,
+        ],
+        [
+            (o(1, 3) - o(2, 0)) as f64,
+            (o(2, 3) + o(1, 0)) as f64,
+            diag(o(1, 1), o(2, 2)),
+        ],
     ];
     Matrix3::from_fn(|i, j| r[i][j])
 }
@@ -256,9 +289,20 @@ pub struct Gripper {
 impl Gripper {
     /// A gripper whose finger actuators have these control ranges.
     pub fn new(speed: f64, ctrlrange: [[f64; 2]; 2]) -> Gripper {
-        let bias = [0.5 * (ctrlrange[0][1] + ctrlrange[0][0]), 0.5 * (ctrlrange[1][1] + ctrlrange[1][0])];
-        let weight = [0.5 * (ctrlrange[0][1] - ctrlrange[0][0]), 0.5 * (ctrlrange[1][1] - ctrlrange[1][0])];
-        Gripper { state: [0.0; 2], speed, bias, weight }
+        let bias = [
+            0.5 * (ctrlrange[0][1] + ctrlrange[0][0]),
+            0.5 * (ctrlrange[1][1] + ctrlrange[1][0]),
+        ];
+        let weight = [
+            0.5 * (ctrlrange[0][1] - ctrlrange[0][0]),
+            0.5 * (ctrlrange[1][1] - ctrlrange[1][0]),
+        ];
+        Gripper {
+            state: [0.0; 2],
+            speed,
+            bias,
+            weight,
+        }
     }
 
     /// Open-loop state back to 0, as at reset.
@@ -278,7 +322,10 @@ impl Gripper {
         for (i, dir) in [-1.0, 1.0].into_iter().enumerate() {
             self.state[i] = (self.state[i] + dir * self.speed * sign).clamp(-1.0, 1.0);
         }
-        [self.bias[0] + self.weight[0] * self.state[0], self.bias[1] + self.weight[1] * self.state[1]]
+        [
+            self.bias[0] + self.weight[0] * self.state[0],
+            self.bias[1] + self.weight[1] * self.state[1],
+        ]
     }
 }
 
@@ -305,7 +352,10 @@ mod tests {
     fn orientation_error_is_the_rotation_vector_for_small_angles() {
         let r = quat2mat_f32(axisangle2quat([0.0, 0.0, 0.01]));
         let e = orientation_error(&r, &Matrix3::identity());
-        assert!((e[2] - 0.01).abs() < 1e-6 && e[0].abs() < 1e-7 && e[1].abs() < 1e-7, "{e:?}");
+        assert!(
+            (e[2] - 0.01).abs() < 1e-6 && e[0].abs() < 1e-7 && e[1].abs() < 1e-7,
+            "{e:?}"
+        );
     }
 
     #[test]

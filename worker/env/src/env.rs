@@ -111,7 +111,13 @@ impl LiberoEnv {
         if sim.m().nq as usize != meta.nq || sim.m().nv as usize != meta.nv {
             return Err(EnvError::Malformed {
                 path: task.scene.clone(),
-                why: format!("model has nq={} nv={}, task.json says {} {}", sim.m().nq, sim.m().nv, meta.nq, meta.nv),
+                why: format!(
+                    "model has nq={} nv={}, task.json says {} {}",
+                    sim.m().nq,
+                    sim.m().nv,
+                    meta.nq,
+                    meta.nv
+                ),
             });
         }
         let r = &meta.robot;
@@ -126,7 +132,10 @@ impl LiberoEnv {
             hand_body: sim.id(mjtObj::mjOBJ_BODY, &r.hand_body)?,
         };
         if r.arm_joints.len() != 7 || r.gripper_joints.len() != 2 {
-            return Err(EnvError::Malformed { path: task.scene.clone(), why: "expected a 7-joint arm and 2 fingers".into() });
+            return Err(EnvError::Malformed {
+                path: task.scene.clone(),
+                why: "expected a 7-joint arm and 2 fingers".into(),
+            });
         }
         for i in 0..7 {
             let j = joint(&sim, &r.arm_joints[i])?;
@@ -142,7 +151,11 @@ impl LiberoEnv {
             let c = ma::actuator_ctrlrange(sim.m_mut());
             grip_range[i] = [c[2 * ids.grip_act[i]], c[2 * ids.grip_act[i] + 1]];
         }
-        let predicates = meta.goal.iter().map(|a| Predicate::resolve(&sim, a)).collect::<Result<Vec<_>>>()?;
+        let predicates = meta
+            .goal
+            .iter()
+            .map(|a| Predicate::resolve(&sim, a))
+            .collect::<Result<Vec<_>>>()?;
         let bodies = meta
             .objects
             .iter()
@@ -198,11 +211,15 @@ impl LiberoEnv {
     /// fault (active from step 0 unless its schedule says otherwise).
     pub fn reset(&mut self, init: usize, fault: FaultSpec) -> Result<Observation> {
         let count = self.task.init_states.len();
-        let state = self.task.init_states.get(init).ok_or_else(|| EnvError::InitOutOfRange {
-            task: self.task.id.to_string(),
-            index: init,
-            count,
-        })?;
+        let state = self
+            .task
+            .init_states
+            .get(init)
+            .ok_or_else(|| EnvError::InitOutOfRange {
+                task: self.task.id.to_string(),
+                index: init,
+                count,
+            })?;
         if let Some(mut old) = self.fault.take() {
             old.restore(&mut self.sim);
         }
@@ -211,7 +228,9 @@ impl LiberoEnv {
         // The layout [time, qpos, qvel] was checked at load.
         let time = state[0];
         self.sim.qpos_mut().copy_from_slice(&state[1..1 + nq]);
-        self.sim.qvel_mut().copy_from_slice(&state[1 + nq..1 + nq + nv]);
+        self.sim
+            .qvel_mut()
+            .copy_from_slice(&state[1 + nq..1 + nq + nv]);
         self.sim.set_time(time);
         self.sim.forward();
         self.osc.reset();
@@ -230,7 +249,11 @@ impl LiberoEnv {
         if qpos.len() != nq || qvel.len() != nv {
             return Err(EnvError::Malformed {
                 path: self.task.scene.clone(),
-                why: format!("state of {}+{} values, model has nq={nq} nv={nv}", qpos.len(), qvel.len()),
+                why: format!(
+                    "state of {}+{} values, model has nq={nq} nv={nv}",
+                    qpos.len(),
+                    qvel.len()
+                ),
             });
         }
         self.sim.qpos_mut().copy_from_slice(qpos);
@@ -241,7 +264,8 @@ impl LiberoEnv {
 
     fn read_arm_state(&mut self) -> ArmState {
         let ids = &self.ids;
-        self.sim.jac_site(ids.eef_site, &mut self.jacp, &mut self.jacr);
+        self.sim
+            .jac_site(ids.eef_site, &mut self.jacp, &mut self.jacr);
         self.sim.full_m(&mut self.mass_full);
         let nv = self.task.meta.nv;
         let (qpos, qvel) = (self.sim.qpos(), self.sim.qvel());
@@ -261,14 +285,18 @@ impl LiberoEnv {
             qd: SVector::from_fn(|i, _| qvel[ids.arm_dof[i]]),
             jp: nalgebra::SMatrix::from_fn(|r, c| self.jacp[r * nv + ids.arm_dof[c]]),
             jr: nalgebra::SMatrix::from_fn(|r, c| self.jacr[r * nv + ids.arm_dof[c]]),
-            mass: nalgebra::SMatrix::from_fn(|r, c| self.mass_full[ids.arm_dof[r] * nv + ids.arm_dof[c]]),
+            mass: nalgebra::SMatrix::from_fn(|r, c| {
+                self.mass_full[ids.arm_dof[r] * nv + ids.arm_dof[c]]
+            }),
         }
     }
 
     /// One control step of a 7-D action `[dx, dy, dz, droll, dpitch, dyaw, gripper]` in [−1, 1]
     /// (clipped as robosuite clips), exactly as LIBERO's `env.step`.
     pub fn step(&mut self, action: &[f64]) -> Result<StepResult> {
-        let Ok(a) = <[f64; 7]>::try_from(action) else { return Err(EnvError::BadAction(action.to_vec())) };
+        let Ok(a) = <[f64; 7]>::try_from(action) else {
+            return Err(EnvError::BadAction(action.to_vec()));
+        };
         if a.iter().any(|x| !x.is_finite()) {
             return Err(EnvError::BadAction(action.to_vec()));
         }
@@ -278,7 +306,11 @@ impl LiberoEnv {
         let arm: [f64; 6] = a[..6].try_into().expect("BUG: 7-vector has 6 arm entries");
         for sub in 0..self.task.meta.controller.control_substeps {
             self.sim.step1();
-            let state = if self.use_reset_state { self.osc.reset_state().clone() } else { self.read_arm_state() };
+            let state = if self.use_reset_state {
+                self.osc.reset_state().clone()
+            } else {
+                self.read_arm_state()
+            };
             if sub == 0 {
                 self.osc.set_goal(&arm, &state);
             }
@@ -296,10 +328,19 @@ impl LiberoEnv {
             self.sim.step2();
         }
         self.steps += 1;
-        if self.sim.qpos().iter().chain(self.sim.qvel()).any(|x| !x.is_finite()) {
+        if self
+            .sim
+            .qpos()
+            .iter()
+            .chain(self.sim.qvel())
+            .any(|x| !x.is_finite())
+        {
             return Err(EnvError::Diverged { step: self.steps });
         }
-        Ok(StepResult { success: self.success(), steps: self.steps })
+        Ok(StepResult {
+            success: self.success(),
+            steps: self.steps,
+        })
     }
 
     /// Control steps since reset.
@@ -335,7 +376,9 @@ impl LiberoEnv {
     /// Grip-site position.
     pub fn eef_pos(&self) -> [f64; 3] {
         let s = self.ids.eef_site;
-        self.sim.site_xpos()[3 * s..3 * s + 3].try_into().expect("BUG: 3 coordinates")
+        self.sim.site_xpos()[3 * s..3 * s + 3]
+            .try_into()
+            .expect("BUG: 3 coordinates")
     }
 
     /// The observation after the last step (or reset).
@@ -346,15 +389,22 @@ impl LiberoEnv {
         let eef_quat = [xq[1], xq[2], xq[3], xq[0]];
         let pose = |b: usize| {
             (
-                sim.xpos()[3 * b..3 * b + 3].try_into().expect("BUG: 3 coordinates"),
-                sim.xquat()[4 * b..4 * b + 4].try_into().expect("BUG: 4 coordinates"),
+                sim.xpos()[3 * b..3 * b + 3]
+                    .try_into()
+                    .expect("BUG: 3 coordinates"),
+                sim.xquat()[4 * b..4 * b + 4]
+                    .try_into()
+                    .expect("BUG: 4 coordinates"),
             )
         };
         Observation {
             eef_pos: self.eef_pos(),
             eef_quat,
             eef_axis_angle: quat2axisangle(eef_quat),
-            gripper_qpos: [sim.qpos()[self.ids.grip_qpos[0]], sim.qpos()[self.ids.grip_qpos[1]]],
+            gripper_qpos: [
+                sim.qpos()[self.ids.grip_qpos[0]],
+                sim.qpos()[self.ids.grip_qpos[1]],
+            ],
             joint_pos: self.arm_q(),
             joint_vel: std::array::from_fn(|i| sim.qvel()[self.ids.arm_dof[i]]),
             bodies: self
@@ -362,7 +412,11 @@ impl LiberoEnv {
                 .iter()
                 .map(|(name, b)| {
                     let (pos, quat) = pose(*b);
-                    BodyPose { name: name.clone(), pos, quat }
+                    BodyPose {
+                        name: name.clone(),
+                        pos,
+                        quat,
+                    }
                 })
                 .collect(),
         }

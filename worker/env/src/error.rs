@@ -50,7 +50,9 @@ pub enum EnvError {
         why: String,
     },
     /// A name the task metadata refers to is not in the model.
-    #[error("the scene has no {kind} named `{name}` (pack and exporter out of step? re-export the pack)")]
+    #[error(
+        "the scene has no {kind} named `{name}` (pack and exporter out of step? re-export the pack)"
+    )]
     UnknownName {
         /// body, site, joint, geom or actuator.
         kind: &'static str,
@@ -68,7 +70,9 @@ pub enum EnvError {
         count: usize,
     },
     /// An action is not a finite 7-vector.
-    #[error("bad action {0:?}: expected 7 finite numbers [dx, dy, dz, droll, dpitch, dyaw, gripper]")]
+    #[error(
+        "bad action {0:?}: expected 7 finite numbers [dx, dy, dz, droll, dpitch, dyaw, gripper]"
+    )]
     BadAction(Vec<f64>),
     /// A fault names a joint the robot does not have.
     #[error("fault on joint j{0}: the Panda has arm joints j0..j6")]

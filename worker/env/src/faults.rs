@@ -49,8 +49,12 @@ impl JointParams {
     fn read(m: &mut mjModel, j: JointIds) -> JointParams {
         let r = ma::jnt_range(m);
         let range = [r[2 * j.jnt], r[2 * j.jnt + 1]];
-        let solref = ma::jnt_solref(m)[2 * j.jnt..2 * j.jnt + 2].try_into().expect("BUG: 2 solref entries");
-        let solimp = ma::jnt_solimp(m)[5 * j.jnt..5 * j.jnt + 5].try_into().expect("BUG: 5 solimp entries");
+        let solref = ma::jnt_solref(m)[2 * j.jnt..2 * j.jnt + 2]
+            .try_into()
+            .expect("BUG: 2 solref entries");
+        let solimp = ma::jnt_solimp(m)[5 * j.jnt..5 * j.jnt + 5]
+            .try_into()
+            .expect("BUG: 5 solimp entries");
         let f = ma::actuator_forcerange(m);
         let forcerange = [f[2 * j.actuator], f[2 * j.actuator + 1]];
         JointParams {
@@ -72,7 +76,8 @@ impl JointParams {
         ma::jnt_solimp(m)[5 * j.jnt..5 * j.jnt + 5].copy_from_slice(&self.solimp);
         ma::dof_frictionloss(m)[j.dof] = self.frictionloss;
         ma::dof_damping(m)[j.dof] = self.damping;
-        ma::actuator_forcerange(m)[2 * j.actuator..2 * j.actuator + 2].copy_from_slice(&self.forcerange);
+        ma::actuator_forcerange(m)[2 * j.actuator..2 * j.actuator + 2]
+            .copy_from_slice(&self.forcerange);
         ma::actuator_forcelimited(m)[j.actuator] = self.forcelimited;
     }
 }
@@ -94,8 +99,14 @@ impl FaultInjector {
             (FaultKind::None, _) => None,
             (_, None) => return Err(EnvError::BadFaultJoint(u8::MAX)),
             (_, Some(j)) => {
-                let jname = robot.arm_joints.get(j as usize).ok_or(EnvError::BadFaultJoint(j))?;
-                let aname = robot.arm_actuators.get(j as usize).ok_or(EnvError::BadFaultJoint(j))?;
+                let jname = robot
+                    .arm_joints
+                    .get(j as usize)
+                    .ok_or(EnvError::BadFaultJoint(j))?;
+                let aname = robot
+                    .arm_actuators
+                    .get(j as usize)
+                    .ok_or(EnvError::BadFaultJoint(j))?;
                 let jnt = sim.id(mjtObj::mjOBJ_JOINT, jname)?;
                 let actuator = sim.id(mjtObj::mjOBJ_ACTUATOR, aname)?;
                 let m = sim.m();
@@ -108,7 +119,13 @@ impl FaultInjector {
             }
         };
         let original = ids.map(|j| JointParams::read(sim.m_mut(), j));
-        Ok(FaultInjector { spec, ids, original, active: false, onset_q: None })
+        Ok(FaultInjector {
+            spec,
+            ids,
+            original,
+            active: false,
+            onset_q: None,
+        })
     }
 
     /// The fault.
@@ -137,7 +154,9 @@ impl FaultInjector {
     }
 
     fn activate(&mut self, sim: &mut Sim) {
-        let (Some(ids), Some(orig)) = (self.ids, self.original) else { return };
+        let (Some(ids), Some(orig)) = (self.ids, self.original) else {
+            return;
+        };
         let q = sim.qpos()[ids.qpos];
         let timestep = sim.m().opt.timestep;
         let stiff = |p: &mut JointParams| {
@@ -159,7 +178,13 @@ impl FaultInjector {
                 p.range = [(q - half).clamp(lo, hi), (q + half).clamp(lo, hi)];
                 stiff(&mut p);
             }
-            FaultKind::Friction { scale, damping_scale, damping_offset, frictionloss_offset, forcerange_scale } => {
+            FaultKind::Friction {
+                scale,
+                damping_scale,
+                damping_offset,
+                frictionloss_offset,
+                forcerange_scale,
+            } => {
                 p.frictionloss = orig.frictionloss * scale + frictionloss_offset;
                 p.damping = orig.damping * damping_scale + damping_offset;
                 if forcerange_scale != 1.0 {

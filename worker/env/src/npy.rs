@@ -15,8 +15,14 @@ pub struct NpyF64 {
 
 /// Read a little-endian float64 C-order `.npy` file (format 1.0 or 2.0).
 pub fn read_f64(path: &Path) -> Result<NpyF64> {
-    let bytes = std::fs::read(path).map_err(|source| EnvError::Io { path: path.into(), source })?;
-    parse_f64(&bytes).map_err(|why| EnvError::Malformed { path: path.into(), why })
+    let bytes = std::fs::read(path).map_err(|source| EnvError::Io {
+        path: path.into(),
+        source,
+    })?;
+    parse_f64(&bytes).map_err(|why| EnvError::Malformed {
+        path: path.into(),
+        why,
+    })
 }
 
 fn parse_f64(bytes: &[u8]) -> std::result::Result<NpyF64, String> {
@@ -25,15 +31,22 @@ fn parse_f64(bytes: &[u8]) -> std::result::Result<NpyF64, String> {
     }
     let (header_len, start) = match bytes[6] {
         1 => (u16::from_le_bytes([bytes[8], bytes[9]]) as usize, 10),
-        2 | 3 if bytes.len() >= 12 => {
-            (u32::from_le_bytes([bytes[8], bytes[9], bytes[10], bytes[11]]) as usize, 12)
-        }
+        2 | 3 if bytes.len() >= 12 => (
+            u32::from_le_bytes([bytes[8], bytes[9], bytes[10], bytes[11]]) as usize,
+            12,
+        ),
         v => return Err(format!("unsupported .npy version {v}")),
     };
-    let header = std::str::from_utf8(bytes.get(start..start + header_len).ok_or("truncated header")?)
-        .map_err(|_| "header is not text")?;
+    let header = std::str::from_utf8(
+        bytes
+            .get(start..start + header_len)
+            .ok_or("truncated header")?,
+    )
+    .map_err(|_| "header is not text")?;
     if !header.contains("'descr': '<f8'") {
-        return Err(format!("expected little-endian float64 ('<f8'), header {header}"));
+        return Err(format!(
+            "expected little-endian float64 ('<f8'), header {header}"
+        ));
     }
     if header.contains("'fortran_order': True") {
         return Err("Fortran-order arrays are not supported".into());
@@ -48,12 +61,19 @@ fn parse_f64(bytes: &[u8]) -> std::result::Result<NpyF64, String> {
         .split(',')
         .map(str::trim)
         .filter(|s| !s.is_empty())
-        .map(|s| s.parse::<usize>().map_err(|_| format!("bad shape {shape_txt}")))
+        .map(|s| {
+            s.parse::<usize>()
+                .map_err(|_| format!("bad shape {shape_txt}"))
+        })
         .collect::<std::result::Result<_, _>>()?;
     let n: usize = shape.iter().product();
     let body = &bytes[start + header_len..];
     if body.len() != n * 8 {
-        return Err(format!("expected {} bytes of data, found {}", n * 8, body.len()));
+        return Err(format!(
+            "expected {} bytes of data, found {}",
+            n * 8,
+            body.len()
+        ));
     }
     let data = body
         .chunks_exact(8)
@@ -84,7 +104,10 @@ mod tests {
     #[test]
     fn reads_2d_arrays_exactly() {
         let vals = [0.1, -2.5e-300, f64::MAX, 3.0, 4.0, 5.0];
-        let b = npy("{'descr': '<f8', 'fortran_order': False, 'shape': (2, 3), }", &vals);
+        let b = npy(
+            "{'descr': '<f8', 'fortran_order': False, 'shape': (2, 3), }",
+            &vals,
+        );
         let a = parse_f64(&b).unwrap();
         assert_eq!(a.shape, vec![2, 3]);
         assert_eq!(a.data, vals);
@@ -92,9 +115,15 @@ mod tests {
 
     #[test]
     fn rejects_other_dtypes_and_truncation() {
-        let b = npy("{'descr': '<f4', 'fortran_order': False, 'shape': (2,), }", &[1.0]);
+        let b = npy(
+            "{'descr': '<f4', 'fortran_order': False, 'shape': (2,), }",
+            &[1.0],
+        );
         assert!(parse_f64(&b).unwrap_err().contains("float64"));
-        let b = npy("{'descr': '<f8', 'fortran_order': False, 'shape': (3,), }", &[1.0]);
+        let b = npy(
+            "{'descr': '<f8', 'fortran_order': False, 'shape': (3,), }",
+            &[1.0],
+        );
         assert!(parse_f64(&b).unwrap_err().contains("expected 24 bytes"));
         assert!(parse_f64(b"hello").is_err());
     }

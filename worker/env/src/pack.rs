@@ -10,7 +10,7 @@ use crate::error::{EnvError, Result};
 use crate::npy;
 
 /// The exporter version this crate reads; the pack directory is keyed by it.
-pub const EXPORTER_VERSION: &str = "1";
+pub const EXPORTER_VERSION: &str = "2";
 
 /// An exported scene pack on disk.
 #[derive(Debug, Clone)]
@@ -69,10 +69,14 @@ impl ScenePack {
     pub fn open(root: &Path) -> Result<Self> {
         let path = root.join("manifest.json");
         if !path.is_file() {
-            return Err(EnvError::PackMissing { path: root.to_owned() });
+            return Err(EnvError::PackMissing {
+                path: root.to_owned(),
+            });
         }
         let manifest: Manifest = read_json(&path)?;
-        if manifest.format != "faultgrid-scene-pack" || manifest.exporter_version != EXPORTER_VERSION {
+        if manifest.format != "faultgrid-scene-pack"
+            || manifest.exporter_version != EXPORTER_VERSION
+        {
             return Err(EnvError::Malformed {
                 path,
                 why: format!(
@@ -81,7 +85,10 @@ impl ScenePack {
                 ),
             });
         }
-        Ok(ScenePack { root: root.to_owned(), manifest })
+        Ok(ScenePack {
+            root: root.to_owned(),
+            manifest,
+        })
     }
 
     /// The pack directory.
@@ -96,12 +103,20 @@ impl ScenePack {
 
     /// The MuJoCo version the pack was exported against.
     pub fn mujoco_version(&self) -> &str {
-        self.manifest.versions.get("mujoco").map_or("unknown", String::as_str)
+        self.manifest
+            .versions
+            .get("mujoco")
+            .map_or("unknown", String::as_str)
     }
 
     /// Exported tasks, in suite and index order.
     pub fn tasks(&self) -> Vec<TaskId> {
-        let mut v: Vec<TaskId> = self.manifest.tasks.keys().filter_map(|k| k.parse().ok()).collect();
+        let mut v: Vec<TaskId> = self
+            .manifest
+            .tasks
+            .keys()
+            .filter_map(|k| k.parse().ok())
+            .collect();
         v.sort();
         v
     }
@@ -116,12 +131,19 @@ impl ScenePack {
     }
 
     fn not_in_pack(&self, task: TaskId) -> EnvError {
-        EnvError::TaskNotInPack { task: task.to_string(), pack: self.root.clone() }
+        EnvError::TaskNotInPack {
+            task: task.to_string(),
+            pack: self.root.clone(),
+        }
     }
 
     /// The task's directory.
     pub fn task_dir(&self, task: TaskId) -> Result<PathBuf> {
-        let dir = self.root.join("tasks").join(task.suite.as_str()).join(task.index.to_string());
+        let dir = self
+            .root
+            .join("tasks")
+            .join(task.suite.as_str())
+            .join(task.index.to_string());
         if !self.manifest.tasks.contains_key(&task.to_string()) || !dir.join("DONE").is_file() {
             return Err(self.not_in_pack(task));
         }
@@ -133,14 +155,24 @@ impl ScenePack {
         let dir = self.task_dir(task)?;
         let meta: TaskMeta = read_json(&dir.join("task.json"))?;
         let init = npy::read_f64(&dir.join("init_states.npy"))?;
-        let bad = |why: String| EnvError::Malformed { path: dir.join("init_states.npy"), why };
+        let bad = |why: String| EnvError::Malformed {
+            path: dir.join("init_states.npy"),
+            why,
+        };
         let [rows, cols] = init.shape[..] else {
             return Err(bad(format!("expected a 2-D array, shape {:?}", init.shape)));
         };
         if cols != 1 + meta.nq + meta.nv {
-            return Err(bad(format!("rows of {cols}, expected 1 + nq + nv = {}", 1 + meta.nq + meta.nv)));
+            return Err(bad(format!(
+                "rows of {cols}, expected 1 + nq + nv = {}",
+                1 + meta.nq + meta.nv
+            )));
         }
-        let init_states = init.data.chunks_exact(cols).map(<[f64]>::to_vec).collect::<Vec<_>>();
+        let init_states = init
+            .data
+            .chunks_exact(cols)
+            .map(<[f64]>::to_vec)
+            .collect::<Vec<_>>();
         debug_assert_eq!(init_states.len(), rows);
         Ok(TaskData {
             id: task,
@@ -158,8 +190,14 @@ impl ScenePack {
 }
 
 fn read_json<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T> {
-    let text = std::fs::read_to_string(path).map_err(|source| EnvError::Io { path: path.into(), source })?;
-    serde_json::from_str(&text).map_err(|e| EnvError::Malformed { path: path.into(), why: e.to_string() })
+    let text = std::fs::read_to_string(path).map_err(|source| EnvError::Io {
+        path: path.into(),
+        source,
+    })?;
+    serde_json::from_str(&text).map_err(|e| EnvError::Malformed {
+        path: path.into(),
+        why: e.to_string(),
+    })
 }
 
 /// Everything needed to build an env for one task.

@@ -72,7 +72,9 @@ pub enum Op {
 }
 
 fn geoms(sim: &Sim, o: &[String]) -> Result<HashSet<i32>> {
-    o.iter().map(|g| sim.id(mjtObj::mjOBJ_GEOM, g).map(|id| id as i32)).collect()
+    o.iter()
+        .map(|g| sim.id(mjtObj::mjOBJ_GEOM, g).map(|id| id as i32))
+        .collect()
 }
 
 fn body(sim: &Sim, o: &AtomObject) -> Result<usize> {
@@ -89,7 +91,13 @@ impl Predicate {
                 a_geoms: geoms(sim, &a.geoms)?,
                 b_geoms: geoms(sim, &b.geoms)?,
             },
-            GoalAtom::OnRegion { a, site, size, parent, .. } => Predicate::OnRegion {
+            GoalAtom::OnRegion {
+                a,
+                site,
+                size,
+                parent,
+                ..
+            } => Predicate::OnRegion {
                 a: body(sim, a)?,
                 site: sim.id(mjtObj::mjOBJ_SITE, site)?,
                 size: Vector3::from_column_slice(size),
@@ -108,7 +116,10 @@ impl Predicate {
                 let qpos = x
                     .joints
                     .iter()
-                    .map(|j| sim.id(mjtObj::mjOBJ_JOINT, j).map(|id| qposadr[id] as usize))
+                    .map(|j| {
+                        sim.id(mjtObj::mjOBJ_JOINT, j)
+                            .map(|id| qposadr[id] as usize)
+                    })
                     .collect::<Result<Vec<_>>>()?;
                 let ThresholdRule { op, value } = &x.rule;
                 let op = match op.as_str() {
@@ -116,7 +127,12 @@ impl Predicate {
                     "gt" => Op::Gt,
                     _ => Op::Ge,
                 };
-                Predicate::Articulation { qpos, any: x.quantifier == "any", op, value: *value }
+                Predicate::Articulation {
+                    qpos,
+                    any: x.quantifier == "any",
+                    op,
+                    value: *value,
+                }
             }
         })
     }
@@ -127,19 +143,32 @@ impl Predicate {
         let site_pos = |s: usize| Vector3::from_column_slice(&sim.site_xpos()[3 * s..3 * s + 3]);
         let site_mat = |s: usize| Matrix3::from_row_slice(&sim.site_xmat()[9 * s..9 * s + 9]);
         match self {
-            Predicate::OnObject { a, b, a_geoms, b_geoms } => {
+            Predicate::OnObject {
+                a,
+                b,
+                a_geoms,
+                b_geoms,
+            } => {
                 let (pa, pb) = (xpos(*a), xpos(*b));
                 pb.z <= pa.z
                     && in_contact(sim, b_geoms, a_geoms)
                     && ((pb.x - pa.x).powi(2) + (pb.y - pa.y).powi(2)).sqrt() < 0.03
             }
-            Predicate::OnRegion { a, site, size, contact } => {
+            Predicate::OnRegion {
+                a,
+                site,
+                size,
+                contact,
+            } => {
                 let d = site_mat(*site) * (xpos(*a) - site_pos(*site));
                 let under = size.z - 0.005 < d.z
                     && d.z < size.z + 0.10
                     && d.x.abs() < size.x
                     && d.y.abs() < size.y;
-                under && contact.as_ref().is_none_or(|(ga, gp)| in_contact(sim, gp, ga))
+                under
+                    && contact
+                        .as_ref()
+                        .is_none_or(|(ga, gp)| in_contact(sim, gp, ga))
             }
             Predicate::InRegion { a, site, size } => {
                 let total = (site_mat(*site) * size).abs();
@@ -149,7 +178,12 @@ impl Predicate {
                 let p = xpos(*a);
                 (0..3).all(|i| p[i] > lb[i] && p[i] < ub[i])
             }
-            Predicate::Articulation { qpos, any, op, value } => {
+            Predicate::Articulation {
+                qpos,
+                any,
+                op,
+                value,
+            } => {
                 let pass = |adr: &usize| {
                     let q = sim.qpos()[*adr];
                     match op {
@@ -158,7 +192,11 @@ impl Predicate {
                         Op::Ge => q >= *value,
                     }
                 };
-                if *any { qpos.iter().any(pass) } else { qpos.iter().all(pass) }
+                if *any {
+                    qpos.iter().any(pass)
+                } else {
+                    qpos.iter().all(pass)
+                }
             }
         }
     }

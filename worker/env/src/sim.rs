@@ -20,7 +20,9 @@ pub struct Sim {
 /// The MuJoCo library version linked at run time, e.g. `3.17.0`.
 pub fn mujoco_version() -> String {
     // SAFETY: mj_versionString returns a static NUL-terminated string.
-    unsafe { std::ffi::CStr::from_ptr(c::mj_versionString()) }.to_string_lossy().into_owned()
+    unsafe { std::ffi::CStr::from_ptr(c::mj_versionString()) }
+        .to_string_lossy()
+        .into_owned()
 }
 
 macro_rules! arrays {
@@ -43,14 +45,18 @@ macro_rules! arrays {
 impl Sim {
     /// Compile a scene.
     pub fn load(scene: &Path) -> Result<Sim> {
-        let model = MjModel::from_xml(scene)
-            .map_err(|e| EnvError::ModelLoad { path: scene.to_owned(), why: format!("{e:?}") })?;
+        let model = MjModel::from_xml(scene).map_err(|e| EnvError::ModelLoad {
+            path: scene.to_owned(),
+            why: format!("{e:?}"),
+        })?;
         Ok(Sim::from_model(model))
     }
 
     /// Data for an already compiled model (workers copy a cached model instead of recompiling).
     pub fn from_model(model: MjModel) -> Sim {
-        Sim { data: MjData::new(Box::new(model)) }
+        Sim {
+            data: MjData::new(Box::new(model)),
+        }
     }
 
     /// A deep copy of the model as it is now (faults included).
@@ -131,7 +137,10 @@ impl Sim {
             mjtObj::mjOBJ_ACTUATOR => "actuator",
             _ => "object",
         };
-        let unknown = || EnvError::UnknownName { kind: label, name: name.to_owned() };
+        let unknown = || EnvError::UnknownName {
+            kind: label,
+            name: name.to_owned(),
+        };
         let cname = CString::new(name).map_err(|_| unknown())?;
         // SAFETY: valid model pointer and NUL-terminated name.
         let id = unsafe { c::mj_name2id(self.m(), kind as i32, cname.as_ptr()) };
@@ -176,15 +185,29 @@ impl Sim {
     /// Site Jacobians into `jacp` and `jacr`, each row-major 3×nv.
     pub fn jac_site(&self, site: usize, jacp: &mut [f64], jacr: &mut [f64]) {
         let nv = self.m().nv as usize;
-        assert!(jacp.len() == 3 * nv && jacr.len() == 3 * nv, "BUG: Jacobian buffers must be 3×nv");
+        assert!(
+            jacp.len() == 3 * nv && jacr.len() == 3 * nv,
+            "BUG: Jacobian buffers must be 3×nv"
+        );
         // SAFETY: buffers are 3×nv as MuJoCo requires; site id came from mj_name2id.
-        unsafe { c::mj_jacSite(self.m(), self.d(), jacp.as_mut_ptr(), jacr.as_mut_ptr(), site as i32) }
+        unsafe {
+            c::mj_jacSite(
+                self.m(),
+                self.d(),
+                jacp.as_mut_ptr(),
+                jacr.as_mut_ptr(),
+                site as i32,
+            )
+        }
     }
 
     /// The dense nv×nv inertia matrix into `dst`.
     pub fn full_m(&self, dst: &mut [f64]) {
         let nv = self.m().nv as usize;
-        assert!(dst.len() == nv * nv, "BUG: mass matrix buffer must be nv×nv");
+        assert!(
+            dst.len() == nv * nv,
+            "BUG: mass matrix buffer must be nv×nv"
+        );
         // SAFETY: dst is nv×nv; qM is current after step1/forward.
         unsafe { c::mj_fullM(self.m(), self.d(), dst.as_mut_ptr()) }
     }

@@ -21,20 +21,48 @@ fn rollouts_match_libero_qpos_within_1e6() {
             env.reset(r.init, FaultSpec::NONE).unwrap();
             for (t, a) in r.actions.iter().enumerate() {
                 let out = env.step(a).unwrap();
-                let err = env.qpos().iter().zip(&r.qpos[t]).map(|(x, y)| (x - y).abs()).fold(0.0, f64::max);
+                let err = env
+                    .qpos()
+                    .iter()
+                    .zip(&r.qpos[t])
+                    .map(|(x, y)| (x - y).abs())
+                    .fold(0.0, f64::max);
                 if err > worst.0 {
                     worst = (err, format!("{task} init {} step {t}", r.init));
                 }
-                assert!(err <= 1e-6, "{task} init {} step {t}: qpos differs from LIBERO by {err:e}", r.init);
+                assert!(
+                    err <= 1e-6,
+                    "{task} init {} step {t}: qpos differs from LIBERO by {err:e}",
+                    r.init
+                );
                 let eef = env.eef_pos();
-                let eef_err = eef.iter().zip(&r.eef_pos[t]).map(|(x, y)| (x - y).abs()).fold(0.0, f64::max);
-                assert!(eef_err <= 1e-6, "{task} step {t}: eef differs by {eef_err:e}");
-                assert_eq!(out.success, r.success[t], "{task} init {} step {t}: success", r.init);
-                assert_eq!(env.atoms(), r.atoms[t], "{task} init {} step {t}: goal atoms", r.init);
+                let eef_err = eef
+                    .iter()
+                    .zip(&r.eef_pos[t])
+                    .map(|(x, y)| (x - y).abs())
+                    .fold(0.0, f64::max);
+                assert!(
+                    eef_err <= 1e-6,
+                    "{task} step {t}: eef differs by {eef_err:e}"
+                );
+                assert_eq!(
+                    out.success, r.success[t],
+                    "{task} init {} step {t}: success",
+                    r.init
+                );
+                assert_eq!(
+                    env.atoms(),
+                    r.atoms[t],
+                    "{task} init {} step {t}: goal atoms",
+                    r.init
+                );
             }
         }
     }
-    eprintln!("worst qpos deviation from LIBERO: {:e} at {}", worst.0, worst.1);
+    eprintln!(
+        "worst qpos deviation from LIBERO: {:e} at {}",
+        worst.0, worst.1
+    );
 }
 
 #[test]
@@ -46,13 +74,24 @@ fn predicates_match_libero_on_every_probe() {
         let mut env = LiberoEnv::new(pack.load_task(task).unwrap()).unwrap();
         for (k, p) in reference.probes.iter().enumerate() {
             env.set_state(&p.qpos, &p.qvel).unwrap();
-            assert_eq!(env.atoms(), p.atoms, "{task} probe {k}: goal atoms differ from LIBERO's");
-            assert_eq!(env.success(), p.success, "{task} probe {k}: success differs");
+            assert_eq!(
+                env.atoms(),
+                p.atoms,
+                "{task} probe {k}: goal atoms differ from LIBERO's"
+            );
+            assert_eq!(
+                env.success(),
+                p.success,
+                "{task} probe {k}: success differs"
+            );
             probes += 1;
             true_atoms += p.atoms.iter().filter(|&&b| b).count();
         }
     }
     // The probes must exercise both verdicts, or agreement would mean little.
-    assert!(true_atoms > 0 && true_atoms < probes, "{true_atoms} true atoms over {probes} probes");
+    assert!(
+        true_atoms > 0 && true_atoms < probes,
+        "{true_atoms} true atoms over {probes} probes"
+    );
     eprintln!("{probes} probes, {true_atoms} true atom values, all equal to LIBERO's");
 }

@@ -1,0 +1,192 @@
+//! Joint faults on the real LIBERO scene: each does what its definition says, and nothing else.
+
+use faultgrid_env::{EnvError, LiberoEnv, ScenePack};
+use faultgrid_schemas::{FaultSpec, TaskId};
+
+const TASK: &str = "libero_spatial/0";
+
+fn env() -> LiberoEnv {
+    let pack = ScenePack::open_default(None).unwrap_or_else(|e| panic!("{e}"));
+    LiberoEnv::new(pack.load_task(TASK.parse().unwrap()).unwrap()).unwrap()
+}
+
+/// Large sweeping actions that drive every joint: x/y/z and rotation flip every few steps.
+fn actions(n: usize) -> Vec<[f64; 7]> {
+    (0..n)
+        .map(|t| {
+            let s = if (t / 6) % 2 == 0 { 1.0 } else { -1.0 };
+            let r = if (t / 4) % 2 == 0 { 0.8 } else { -0.8 };
+            [
+                s,
+                -s,
+                if t % 10 < 5 { 1.0 } else { -1.0 },
+                r,
+                -r,
+                r,
+                if t % 14 < 7 { -1.0 } else { 1.0 },
+            ]
+        })
+        .collect()
+}
+
+fn run(env: &mut LiberoEnv, fault: &str, steps: usize) -> Vec<[f64; 7]> {
+    env.reset(0, fault.parse().unwrap()).unwrap();
+    actions(steps)
+        .iter()
+        .map(|a| {
+            env.step(a).unwrap();
+            env.arm_q()
+        })
+        .collect()
+}
+
+fn excursion(traj: &[[f64; 7]], start: [f64; 7], j: usize) -> f64 {
+    traj.iter()
+        .map(|q| (q[j] - start[j]).abs())
+        .fold(0.0, f64::max)
+}
+
+#[test]
+fn lock_holds_every_joint_against_full_actions() {
+    let mut env = env();
+    let start = {
+        env.reset(0, FaultSpec::NONE).unwrap();
+        env.arm_q()
+    };
+    let healthy = run(&mut env, "none", 40);
+    for j in 0..7 {
+        let locked = run(&mut env, &format!("lock:j{j}"), 40);
+        let drift = excursion(&locked, start, j);
+        assert!(drift < 0.005, "lock:j{j} drifted {drift} rad");
+        // The same actions move the healthy joint far more, so the lock is doing the holding.
+        assert!(
+            excursion(&healthy, start, j) > 10.0 * drift.max(1e-4),
+            "j{j} barely moves when healthy"
+        );
+    }
+}
+
+#[test]
+fn range_binds_to_the_narrowed_band() {
+    let mut env = env();
+    env.reset(0, FaultSpec::NONE).unwrap();
+    let start = env.arm_q();
+    let healthy = run(&mut env, "none", 40);
+    for (j, ratio) in [(0usize, 0.05), (1, 0.03), (3, 0.05)] {
+        let traj = run(&mut env, &format!("range:j{j}:{ratio}"), 40);
+        let (lo, hi) = [
+            (-2.8973, 2.8973),
+            (-1.7628, 1.7628),
+            (-2.8973, 2.8973),
+            (-3.0718, -0.0698),
+        ][j.min(3)];
+        let half = (hi - lo) * ratio / 2.0;
+        let worst = excursion(&traj, start, j);
+        // Limits are soft constraints: allow a small overshoot, far below the healthy excursion.
+        assert!(
+            worst < half + 0.01,
+            "range:j{j}:{ratio}: excursion {worst}, band ±{half}"
+        );
+        assert!(
+            excursion(&healthy, start, j) > half + 0.05,
+            "healthy j{j} stays in the band anyway"
+        );
+    }
+}
+
+#[test]
+fn friction_slows_the_joint() {
+    let mut env = env();
+    env.reset(0, FaultSpec::NONE).unwrap();
+    let start = env.arm_q();
+    let healthy = run(&mut env, "none", 30);
+    for j in [0usize, 2, 4, 6] {
+        let h = excursion(&healthy, start, j);
+        let f300 = excursion(&run(&mut env, &format!("friction:j{j}:300"), 30), start, j);
+        let f1000 = excursion(&run(&mut env, &format!("friction:j{j}:1000"), 30), start, j);
+        eprintln!("j{j}: healthy {h:.4}, friction 300 {f300:.4}, 1000 {f1000:.4} rad");
+        // Dry friction of 30 N·m (×300) slows the joint; 100 N·m (×1000) no less (j6 is already
+        // stuck at ×300: its motor gives 12 N·m).
+        assert!(
+            f300 < 0.9 * h,
+            "friction:j{j}:300 moved {f300} vs healthy {h}"
+        );
+        assert!(
+            f1000 <= f300,
+            "friction:j{j}:1000 moved {f1000}, ×300 moved {f300}"
+        );
+    }
+}
+
+#[test]
+fn none_and_inactive_faults_change_nothing_and_faults_are_undone() {
+    let mut env = env();
+    let baseline = run(&mut env, "none", 25);
+    // A fault whose schedule never starts within the episode is bit-identical to none.
+    assert_eq!(run(&mut env, "lock:j1@1000..", 25), baseline);
+    // After a faulted episode, the next healthy episode is bit-identical to a fresh env's.
+    let faulted = run(
+        &mut env,
+        "friction:j1:300:damping_scale=3:forcerange_scale=0.5",
+        25,
+    );
+    assert_ne!(faulted, baseline);
+    run(&mut env, "range:j2:0.03", 10);
+    assert_eq!(run(&mut env, "none", 25), baseline);
+}
+
+#[test]
+fn schedules_lock_then_release() {
+    let mut env = env();
+    env.reset(0, FaultSpec::NONE).unwrap();
+    let start = env.arm_q();
+    let traj = run(&mut env, "lock:j0@0..15", 40);
+    assert!(excursion(&traj[..15], start, 0) < 0.005);
+    assert!(
+        excursion(&traj[15..], start, 0) > 0.02,
+        "j0 did not move after release"
+    );
+}
+
+#[test]
+fn same_inputs_give_bit_identical_trajectories() {
+    let mut a = env();
+    let mut b = env();
+    for fault in ["none", "lock:j3", "friction:j5:200"] {
+        let ta = run(&mut a, fault, 30);
+        let qa = a.qpos().to_vec();
+        let tb = run(&mut b, fault, 30);
+        assert_eq!(ta, tb, "{fault}");
+        assert_eq!(qa, b.qpos(), "{fault}");
+    }
+}
+
+#[test]
+fn bad_inputs_give_clear_errors() {
+    let mut env = env();
+    let e = env.reset(50, FaultSpec::NONE).unwrap_err();
+    assert!(
+        matches!(
+            e,
+            EnvError::InitOutOfRange {
+                index: 50,
+                count: 50,
+                ..
+            }
+        ),
+        "{e}"
+    );
+    assert!(e.to_string().contains("0..49"), "{e}");
+    env.reset(0, FaultSpec::NONE).unwrap();
+    assert!(matches!(env.step(&[0.0; 6]), Err(EnvError::BadAction(_))));
+    assert!(matches!(
+        env.step(&[0.0, 0.0, f64::NAN, 0.0, 0.0, 0.0, 0.0]),
+        Err(EnvError::BadAction(_))
+    ));
+    let pack = ScenePack::open_default(None).unwrap();
+    let missing: TaskId = "libero_90/89".parse().unwrap();
+    let e = pack.load_task(missing).unwrap_err();
+    assert!(e.to_string().contains("not in the scene pack"), "{e}");
+    let e = ScenePack::open(std::path::Path::new("/nonexistent/pack")).unwrap_err();
+    assert!(e.to_string().contains("make setup"), "{e}");
+}
