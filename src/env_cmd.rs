@@ -180,7 +180,8 @@ fn compare(args: CompareArgs) -> anyhow::Result<()> {
         let reference = pack.load_reference(task)?;
         let r = &reference.rollouts[0];
         let mut env = LiberoEnv::new(pack.load_task(task)?)?;
-        let mut run = |fault: FaultSpec| -> anyhow::Result<(Vec<[f64; 3]>, Vec<[f64; 7]>)> {
+        type Trace = (Vec<[f64; 3]>, Vec<[f64; 7]>);
+        let mut run = |fault: FaultSpec| -> anyhow::Result<Trace> {
             env.reset(r.init, fault)?;
             let (mut eef, mut q) = (Vec::new(), Vec::new());
             for a in &r.actions {
