@@ -1,6 +1,6 @@
 //! Control-step cost of the native env, in one run on the same tasks and the same actions:
 //! - the Rust env's `step` (OSC_POSE + gripper + 25 MuJoCo substeps),
-//! - 25 × bare `mj_step` from the same states (the physics floor),
+//! - 25 × bare `mj_step` from the same states with the same (last) controls (the physics floor),
 //! - LIBERO's own Python `env.step` (the venv from `make setup`).
 //!
 //! Prints medians and both ratios. Run: `cargo bench -p faultgrid-env --bench step`.
@@ -49,10 +49,12 @@ fn main() {
             env.reset(r.init, FaultSpec::NONE).unwrap();
             let mut times = Vec::new();
             for a in &r.actions {
-                states.push((env.qpos().to_vec(), env.qvel().to_vec()));
+                let (q, v) = (env.qpos().to_vec(), env.qvel().to_vec());
                 let t0 = Instant::now();
                 env.step(a).unwrap();
                 times.push(t0.elapsed().as_secs_f64() * 1e3);
+                // The controls the env applied during this step, for the bare-physics baseline.
+                states.push((q, v, env.sim().ctrl().to_vec()));
             }
             rust.push(median(times));
         }
@@ -62,9 +64,10 @@ fn main() {
         let mut bare = Vec::new();
         for chunk in states.chunks(r.actions.len()) {
             let mut times = Vec::new();
-            for (q, v) in chunk {
+            for (q, v, u) in chunk {
                 sim.qpos_mut().copy_from_slice(q);
                 sim.qvel_mut().copy_from_slice(v);
+                sim.ctrl_mut().copy_from_slice(u);
                 let t0 = Instant::now();
                 for _ in 0..25 {
                     sim.step();

@@ -192,8 +192,24 @@ impl OscPose {
 
 macro_rules! pinv_fn {
     ($name:ident, $n:literal) => {
-        /// numpy's `pinv` (singular values below 1e-15 × the largest are dropped).
+        /// numpy's `pinv` (singular values below 1e-15 × the largest are dropped). The matrices
+        /// here are symmetric positive definite away from singular arm poses, where the inverse
+        /// is the pseudo-inverse: take it by Cholesky (cheap), and fall back to the SVD when the
+        /// factorisation fails or the matrix is badly conditioned.
         fn $name(m: &SMatrix<f64, $n, $n>) -> SMatrix<f64, $n, $n> {
+            if let Some(ch) = m.cholesky() {
+                let l = ch.l_dirty();
+                let (lo, hi) = l
+                    .diagonal()
+                    .iter()
+                    .fold((f64::INFINITY, 0.0f64), |(lo, hi), &d| {
+                        (lo.min(d), hi.max(d))
+                    });
+                // cond(m) ≈ (hi / lo)²; stay well inside double precision.
+                if lo > 0.0 && hi / lo < 1e5 {
+                    return ch.inverse();
+                }
+            }
             let svd = m.svd(true, true);
             let cutoff = 1e-15 * svd.singular_values.max();
             svd.pseudo_inverse(cutoff)

@@ -91,7 +91,8 @@ pub struct LiberoEnv {
     steps: u32,
     jacp: Vec<f64>,
     jacr: Vec<f64>,
-    mass_full: Vec<f64>,
+    /// `(row, col, address in d.M)` of the arm's 7×7 inertia block.
+    mass_index: Vec<(usize, usize, usize)>,
 }
 
 impl LiberoEnv {
@@ -163,6 +164,16 @@ impl LiberoEnv {
             .map(|(name, e)| Ok((name.clone(), sim.id(mjtObj::mjOBJ_BODY, &e.body)?)))
             .collect::<Result<Vec<_>>>()?;
         let nv = meta.nv;
+        let mass_index = sim.mass_block_index(&ids.arm_dof);
+        if mass_index.len() != 28 {
+            return Err(EnvError::Malformed {
+                path: task.scene.clone(),
+                why: format!(
+                    "the arm's inertia block has {} stored entries, expected 28",
+                    mass_index.len()
+                ),
+            });
+        }
         Ok(LiberoEnv {
             osc: OscPose::new(&meta.controller),
             gripper: Gripper::new(r.gripper_speed, grip_range),
@@ -174,7 +185,7 @@ impl LiberoEnv {
             steps: 0,
             jacp: vec![0.0; 3 * nv],
             jacr: vec![0.0; 3 * nv],
-            mass_full: vec![0.0; nv * nv],
+            mass_index,
             sim,
             task,
         })
@@ -266,7 +277,6 @@ impl LiberoEnv {
         let ids = &self.ids;
         self.sim
             .jac_site(ids.eef_site, &mut self.jacp, &mut self.jacr);
-        self.sim.full_m(&mut self.mass_full);
         let nv = self.task.meta.nv;
         let (qpos, qvel) = (self.sim.qpos(), self.sim.qvel());
         let sp = self.sim.site_xpos();
@@ -285,10 +295,35 @@ impl LiberoEnv {
             qd: SVector::from_fn(|i, _| qvel[ids.arm_dof[i]]),
             jp: nalgebra::SMatrix::from_fn(|r, c| self.jacp[r * nv + ids.arm_dof[c]]),
             jr: nalgebra::SMatrix::from_fn(|r, c| self.jacr[r * nv + ids.arm_dof[c]]),
-            mass: nalgebra::SMatrix::from_fn(|r, c| {
-                self.mass_full[ids.arm_dof[r] * nv + ids.arm_dof[c]]
-            }),
+            mass: self.arm_mass(),
         }
+    }
+
+    /// The arm block of the joint-space inertia, gathered from MuJoCo's sparse `M`.
+    fn arm_mass(&self) -> nalgebra::SMatrix<f64, 7, 7> {
+        let vals = self.sim.mass_sparse();
+        let mut mass = nalgebra::SMatrix::<f64, 7, 7>::zeros();
+        for &(r, c, adr) in &self.mass_index {
+            mass[(r, c)] = vals[adr];
+            mass[(c, r)] = vals[adr];
+        }
+        mass
+    }
+
+    /// The arm block of `mj_fullM`, the slow way (tests check [`LiberoEnv::arm_mass`] against it).
+    pub fn arm_mass_dense(&self) -> [[f64; 7]; 7] {
+        let nv = self.task.meta.nv;
+        let mut full = vec![0.0; nv * nv];
+        self.sim.full_m(&mut full);
+        std::array::from_fn(|r| {
+            std::array::from_fn(|c| full[self.ids.arm_dof[r] * nv + self.ids.arm_dof[c]])
+        })
+    }
+
+    /// [`LiberoEnv::arm_mass`] as arrays.
+    pub fn arm_mass_sparse(&self) -> [[f64; 7]; 7] {
+        let m = self.arm_mass();
+        std::array::from_fn(|r| std::array::from_fn(|c| m[(r, c)]))
     }
 
     /// One control step of a 7-D action `[dx, dy, dz, droll, dpitch, dyaw, gripper]` in [−1, 1]

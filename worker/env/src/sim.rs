@@ -201,6 +201,39 @@ impl Sim {
         }
     }
 
+    /// Where the entries of the inertia matrix restricted to `dofs` live in the sparse `d.M`:
+    /// `(row, col, address)` for every stored entry with both dofs in the set, lower triangle.
+    /// Lets the controller gather its 7×7 block without building the dense nv×nv matrix.
+    pub fn mass_block_index(&self, dofs: &[usize]) -> Vec<(usize, usize, usize)> {
+        let m = self.m();
+        let nv = m.nv as usize;
+        // SAFETY: the CSR description arrays have nv rows and nM entries.
+        let (rownnz, rowadr, colind) = unsafe {
+            (
+                std::slice::from_raw_parts(m.M_rownnz, nv),
+                std::slice::from_raw_parts(m.M_rowadr, nv),
+                std::slice::from_raw_parts(m.M_colind, m.nM as usize),
+            )
+        };
+        let mut out = Vec::new();
+        for (r, &row) in dofs.iter().enumerate() {
+            let start = rowadr[row] as usize;
+            for adr in start..start + rownnz[row] as usize {
+                if let Some(c) = dofs.iter().position(|&d| d == colind[adr] as usize) {
+                    out.push((r, c, adr));
+                }
+            }
+        }
+        out
+    }
+
+    /// The sparse inertia values `d.M` (layout from [`Sim::mass_block_index`]).
+    pub fn mass_sparse(&self) -> &[f64] {
+        let (m, d) = (self.m(), self.d());
+        // SAFETY: d.M holds nM values.
+        unsafe { std::slice::from_raw_parts(d.M, m.nM as usize) }
+    }
+
     /// The dense nv×nv inertia matrix into `dst`.
     pub fn full_m(&self, dst: &mut [f64]) {
         let nv = self.m().nv as usize;

@@ -190,3 +190,13 @@ fn bad_inputs_give_clear_errors() {
     let e = ScenePack::open(std::path::Path::new("/nonexistent/pack")).unwrap_err();
     assert!(e.to_string().contains("make setup"), "{e}");
 }
+
+#[test]
+fn sparse_arm_inertia_equals_mj_full_m() {
+    let mut env = env();
+    env.reset(3, FaultSpec::NONE).unwrap();
+    for a in actions(12) {
+        env.step(&a).unwrap();
+        assert_eq!(env.arm_mass_sparse(), env.arm_mass_dense());
+    }
+}
