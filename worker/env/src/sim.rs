@@ -218,9 +218,10 @@ impl Sim {
         let mut out = Vec::new();
         for (r, &row) in dofs.iter().enumerate() {
             let start = rowadr[row] as usize;
-            for adr in start..start + rownnz[row] as usize {
-                if let Some(c) = dofs.iter().position(|&d| d == colind[adr] as usize) {
-                    out.push((r, c, adr));
+            let cols = &colind[start..start + rownnz[row] as usize];
+            for (k, &col) in cols.iter().enumerate() {
+                if let Some(c) = dofs.iter().position(|&d| d == col as usize) {
+                    out.push((r, c, start + k));
                 }
             }
         }
