@@ -5,13 +5,24 @@
 //! - [`fault`]: [`FaultSpec`], the joint fault injected into the robot body (`lock:j2`,
 //!   `range:j0:0.05`, `friction:j1:300@0..40`), parsed from and printed as a string.
 //! - [`task`]: [`TaskId`], a LIBERO task as `<suite>/<benchmark task index>`, and [`Suite`].
+//! - [`sweep`]: [`SweepSpec`], the grid a sweep runs (TOML file or JSON body), and its rules.
+//! - [`messages`]: worker ⇄ orchestrator messages ([`CellDescription`], claims, grants, episode
+//!   reports, acks, heartbeats), the same over HTTP now and Zenoh later.
+//! - [`api`]: bodies of the orchestrator's HTTP API.
+//! - [`json_schema`]: JSON Schema of all of the above, checked in under `schemas/json/`.
 //!
 //! Conventions: serde `snake_case`; new fields are `#[serde(default)]`; string forms round-trip
 //! (`s.parse::<T>()?.to_string() == s` for canonical `s`).
 #![warn(missing_docs)]
 
+pub mod api;
 pub mod fault;
+pub mod json_schema;
+pub mod messages;
+pub mod sweep;
 pub mod task;
 
 pub use fault::{FaultKind, FaultSpec, FaultSpecError, Schedule};
+pub use messages::{CellDescription, CellId, EpisodeOutcome, EpisodeReport};
+pub use sweep::{SpecError, SpecIssue, SweepSpec};
 pub use task::{Suite, TaskId, TaskIdError};

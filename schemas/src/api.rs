@@ -1,0 +1,329 @@
+//! HTTP API bodies of the orchestrator (`/api/...`), shared by the server and the CLI client.
+
+use std::collections::BTreeMap;
+use std::fmt;
+use std::str::FromStr;
+
+use schemars::JsonSchema;
+use serde::{Deserialize, Serialize};
+
+use crate::messages::{CellId, EpisodeOutcome, Provenance};
+use crate::sweep::SpecIssue;
+
+/// `201` answer to `POST /api/sweeps`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct LaunchResponse {
+    /// The new sweep's id.
+    pub id: i64,
+    /// Its name.
+    pub name: String,
+    /// Cells in the sweep's grid (skipped cells not included).
+    pub cells: u64,
+    /// Cells never seen before: their episodes will run.
+    pub new_cells: u64,
+    /// Cells shared with earlier sweeps: their recorded episodes are reused.
+    pub reused_cells: u64,
+    /// Cells left out because a calibrator does not apply to a fault kind.
+    pub skipped_cells: u64,
+    /// Why, grouped.
+    pub skipped: Vec<SkippedCells>,
+    /// Jobs created for this launch (shards of new episodes).
+    pub jobs: u64,
+    /// Episodes in the sweep: `cells × episodes`.
+    pub episodes: u64,
+    /// Of those, already recorded by earlier sweeps.
+    pub episodes_reused: u64,
+}
+
+/// Cells skipped for one (calibrator, fault kind).
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
+pub struct SkippedCells {
+    /// The calibrator.
+    pub calibrator: String,
+    /// The fault kind it does not apply to.
+    pub fault: String,
+    /// How many cells.
+    pub cells: u64,
+    /// Why.
+    pub reason: String,
+}
+
+/// A sweep's lifecycle state.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum SweepState {
+    /// Its jobs are handed to workers.
+    Running,
+    /// No new jobs are handed out; leased ones may still report. `resume` continues.
+    Paused,
+    /// Stopped for good; recorded episodes stay.
+    Cancelled,
+    /// Every episode is recorded, or every remaining job failed its attempts (see `jobs_failed`;
+    /// `resume` retries those).
+    Finished,
+}
+
+impl SweepState {
+    /// The state's name.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            SweepState::Running => "running",
+            SweepState::Paused => "paused",
+            SweepState::Cancelled => "cancelled",
+            SweepState::Finished => "finished",
+        }
+    }
+}
+
+/// Counts of a sweep's episodes and jobs.
+#[derive(Debug, Clone, Default, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
+pub struct Progress {
+    /// `cells × episodes`.
+    pub episodes_total: u64,
+    /// Episodes with a recorded outcome (success or task failure).
+    pub recorded: u64,
+    /// Recorded successes.
+    pub successes: u64,
+    /// Recorded task failures.
+    pub task_failures: u64,
+    /// Infrastructure errors logged (each retried; not outcomes).
+    pub infra_errors: u64,
+    /// Jobs of the sweep.
+    pub jobs_total: u64,
+    /// Waiting for a worker.
+    pub jobs_queued: u64,
+    /// Leased to a worker.
+    pub jobs_leased: u64,
+    /// Every episode recorded.
+    pub jobs_done: u64,
+    /// Gave up after repeated infrastructure errors or lapsed leases; `resume` retries them.
+    pub jobs_failed: u64,
+}
+
+/// `GET /api/sweeps/{id}` and the answer to pause/resume/cancel.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct SweepStatus {
+    /// Id.
+    pub id: i64,
+    /// Name.
+    pub name: String,
+    /// State.
+    pub state: SweepState,
+    /// Cells in the grid.
+    pub cells: u64,
+    /// Episodes per cell.
+    pub episodes_per_cell: u32,
+    /// Scene pack hash the cells were addressed with.
+    pub scene_pack: String,
+    /// Launch time, Unix ms.
+    pub created_at_ms: i64,
+    /// Last state change, Unix ms.
+    pub updated_at_ms: i64,
+    /// Counts.
+    pub progress: Progress,
+}
+
+/// `GET /api/sweeps`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct SweepList {
+    /// Newest first.
+    pub sweeps: Vec<SweepStatus>,
+}
+
+/// A results axis for `group_by`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize, JsonSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum Axis {
+    /// LIBERO suite.
+    Suite,
+    /// Task (`<suite>/<index>`).
+    Task,
+    /// Fault kind: none, lock, range, friction.
+    Fault,
+    /// Fault level (range ratio or friction scale; null for none and lock).
+    Level,
+    /// Faulted joint (null for the fault-free cell).
+    Joint,
+    /// Backbone.
+    Backbone,
+    /// Calibrator.
+    Calibrator,
+}
+
+impl Axis {
+    /// Every axis, in table order.
+    pub const ALL: [Axis; 7] =
+        [Axis::Suite, Axis::Task, Axis::Fault, Axis::Level, Axis::Joint, Axis::Backbone, Axis::Calibrator];
+
+    /// The axis's name in `group_by` and in result rows.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Axis::Suite => "suite",
+            Axis::Task => "task",
+            Axis::Fault => "fault",
+            Axis::Level => "level",
+            Axis::Joint => "joint",
+            Axis::Backbone => "backbone",
+            Axis::Calibrator => "calibrator",
+        }
+    }
+
+    /// Parses a comma-separated `group_by` list (empty string: no grouping). Duplicates are an error.
+    pub fn parse_list(s: &str) -> Result<Vec<Axis>, AxisError> {
+        let mut axes = Vec::new();
+        for part in s.split(',').map(str::trim).filter(|p| !p.is_empty()) {
+            let axis: Axis = part.parse()?;
+            if axes.contains(&axis) {
+                return Err(AxisError(format!("`{part}` is listed twice")));
+            }
+            axes.push(axis);
+        }
+        Ok(axes)
+    }
+}
+
+impl fmt::Display for Axis {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+/// A `group_by` value that is not a list of axes.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("bad group_by: {0}; axes are suite, task, fault, level, joint, backbone, calibrator")]
+pub struct AxisError(pub String);
+
+impl FromStr for Axis {
+    type Err = AxisError;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        Axis::ALL
+            .into_iter()
+            .find(|a| a.as_str() == s)
+            .ok_or_else(|| AxisError(format!("unknown axis `{s}`")))
+    }
+}
+
+/// `GET /api/sweeps/{id}/results`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct ResultsTable {
+    /// The sweep.
+    pub sweep_id: i64,
+    /// The axes rows are grouped by, in the order asked.
+    pub group_by: Vec<Axis>,
+    /// One row per group, ordered by the group's values.
+    pub rows: Vec<ResultRow>,
+}
+
+/// Success statistics of one group of cells.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct ResultRow {
+    /// The group's value on each `group_by` axis (`null` for a fault-free cell's joint and level).
+    pub group: BTreeMap<String, serde_json::Value>,
+    /// Recorded episodes (successes + task failures; infrastructure errors excluded).
+    pub n: u64,
+    /// Successes.
+    pub successes: u64,
+    /// `successes / n`; null when `n = 0`.
+    pub rate: Option<f64>,
+    /// Lower end of the Wilson 95% interval; null when `n = 0`.
+    pub ci95_low: Option<f64>,
+    /// Upper end of the Wilson 95% interval; null when `n = 0`.
+    pub ci95_high: Option<f64>,
+    /// Infrastructure errors logged in the group (retried, never counted in `n`).
+    pub infra_errors: u64,
+}
+
+/// One recorded episode (or, with `outcome=infra_error`, one logged infrastructure error).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct EpisodeRecord {
+    /// Pagination cursor of this record.
+    pub id: i64,
+    /// The cell.
+    pub cell_id: CellId,
+    /// Task.
+    pub task: String,
+    /// Fault string.
+    pub fault: String,
+    /// Backbone.
+    pub backbone: String,
+    /// Calibrator.
+    pub calibrator: String,
+    /// Episode index.
+    pub episode: u32,
+    /// Outcome.
+    pub outcome: EpisodeOutcome,
+    /// Control steps.
+    pub steps: u32,
+    /// Wall seconds on the worker.
+    pub wall_time_s: f64,
+    /// Worker.
+    pub worker: String,
+    /// Lease it was reported under.
+    pub lease_id: i64,
+    /// Provenance as reported.
+    pub provenance: Provenance,
+    /// Metrics as reported.
+    pub metrics: serde_json::Map<String, serde_json::Value>,
+    /// When it was stored, Unix ms.
+    pub recorded_at_ms: i64,
+}
+
+/// `GET /api/sweeps/{id}/episodes`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct EpisodePage {
+    /// Records in id order.
+    pub episodes: Vec<EpisodeRecord>,
+    /// Pass as `after` for the next page; null on the last page.
+    pub next_after: Option<i64>,
+}
+
+/// One worker as the orchestrator has seen it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct WorkerStatus {
+    /// Its name.
+    pub worker: String,
+    /// First claim or announce, Unix ms.
+    pub first_seen_ms: i64,
+    /// Last claim, report or heartbeat, Unix ms.
+    pub last_seen_ms: i64,
+    /// Leases it holds now.
+    pub active_leases: u64,
+    /// Episodes it recorded.
+    pub episodes_recorded: u64,
+    /// Infrastructure errors it reported.
+    pub infra_errors: u64,
+}
+
+/// `GET /api/workers`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct WorkerList {
+    /// Most recently seen first.
+    pub workers: Vec<WorkerStatus>,
+}
+
+/// `GET /healthz`.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
+pub struct Health {
+    /// `ok` when the store answers.
+    pub status: String,
+}
+
+/// Every error answer: `{"error": {"code": ..., "message": ..., "issues": [...]}}`.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
+pub struct ApiError {
+    /// The error.
+    pub error: ApiErrorBody,
+}
+
+/// The body of an [`ApiError`].
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
+pub struct ApiErrorBody {
+    /// Stable machine-readable code: `bad_request`, `invalid_spec`, `unauthorized`, `not_found`,
+    /// `method_not_allowed`, `conflict`, `payload_too_large`, `unsupported_media_type`, `internal`.
+    pub code: String,
+    /// What went wrong and what to do next.
+    pub message: String,
+    /// For `invalid_spec`: each broken rule.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub issues: Vec<SpecIssue>,
+}

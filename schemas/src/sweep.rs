@@ -1,0 +1,639 @@
+//! Sweep specs: which grid of (suite, task, fault, joint, level, backbone, calibrator) cells to run,
+//! as a TOML file or a JSON API body, and the rules a spec must satisfy.
+//!
+//! ```toml
+//! name = "table1-pi05"
+//! suites = ["libero_spatial", "libero_object", "libero_goal", "libero_10"]
+//! tasks = "all"            # or a list of task indices
+//! episodes = 50            # episode i uses init state i
+//! joints = [0, 1, 2, 3, 4, 5, 6]
+//! faults = [{ kind = "none" }, { kind = "range", ratio = [0.05, 0.03] }, { kind = "lock" },
+//!           { kind = "friction", scale = [150, 200, 300] }]
+//! backbones = ["scripted"]
+//! calibrators = ["none", "cik"]
+//! seed = 0
+//! ```
+//!
+//! Parsing ([`SweepSpec::from_toml_str`], [`SweepSpec::from_json_str`]) reports the JSON path of a
+//! shape error (`faults[1].ratio: ...`); [`SweepSpec::validate`] then checks every rule and reports
+//! each broken one as a [`SpecIssue`] naming the field and the reason.
+
+use std::collections::{BTreeMap, BTreeSet};
+use std::fmt;
+
+use schemars::JsonSchema;
+use serde::{Deserialize, Serialize};
+
+use crate::fault::{ARM_JOINTS, FaultKind};
+use crate::task::Suite;
+
+/// LIBERO ships this many init states per task; episode `i` uses init state `i`.
+pub const MAX_EPISODES: u32 = 50;
+
+/// Episodes per job when a spec does not say (`shard_size`).
+pub const DEFAULT_SHARD_SIZE: u32 = 10;
+
+/// Upper bound on `shard_size`: the store keeps a job's recorded episodes as a 64-bit mask.
+pub const MAX_SHARD_SIZE: u32 = 64;
+
+/// The calibrators a sweep may name, with what each needs.
+pub const CALIBRATORS: [&str; 3] = ["none", "cik", "jparc"];
+
+/// The value `backbone_config` and `calibrator_checkpoint` entries take when a spec does not
+/// give one: the backbone's built-in configuration, or the calibrator's only checkpoint.
+pub const DEFAULT_IDENTITY: &str = "default";
+
+/// A sweep: the grid of cells to run and how.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct SweepSpec {
+    /// A short name for listings: letters, digits, `-`, `_` and `.`.
+    pub name: String,
+    /// The LIBERO suites to run.
+    #[serde(with = "suite_list")]
+    #[schemars(with = "Vec<Suite>")]
+    pub suites: Vec<Suite>,
+    /// `"all"` (every task of each suite) or a list of 0-based task indices.
+    #[serde(default)]
+    pub tasks: TaskSelection,
+    /// Episodes per cell, 1..=50; episode `i` starts from the task's init state `i`.
+    pub episodes: u32,
+    /// The 0-based arm joints (0..=6) each joint fault is applied to.
+    #[serde(default)]
+    pub joints: Vec<u8>,
+    /// The fault axes; `{ kind = "none" }` adds the fault-free cell.
+    pub faults: Vec<FaultAxis>,
+    /// Policy backbones, e.g. `scripted`, `openvla-oft`, `pi05`.
+    pub backbones: Vec<String>,
+    /// Action calibrators: `none`, `cik`, `jparc`. Defaults to `["none"]`.
+    #[serde(default = "default_calibrators")]
+    pub calibrators: Vec<String>,
+    /// Base seed; episode `i` is seeded with `seed + i` (see [`crate::messages::SEED_RULE`]).
+    #[serde(default)]
+    pub seed: u64,
+    /// Episodes per job (1..=64, default 10): the unit a worker claims.
+    #[serde(default)]
+    pub shard_size: Option<u32>,
+    /// Identity of each backbone's configuration (a config hash or version), part of every cell's
+    /// content address. A backbone not listed uses `"default"`.
+    #[serde(default)]
+    pub backbone_config: BTreeMap<String, String>,
+    /// Checkpoint hash of each calibrator, part of every cell's content address. A calibrator not
+    /// listed uses `"default"`.
+    #[serde(default)]
+    pub calibrator_checkpoint: BTreeMap<String, String>,
+}
+
+/// Suites as LIBERO spells them (`libero_10`), via [`Suite::as_str`] and its `FromStr`.
+///
+/// `Suite`'s derived serde form is `snake_case` of the variant names, which spells `Libero10` as
+/// `libero10`; the spec must accept the names users type, so it goes through the string form.
+mod suite_list {
+    use super::*;
+
+    pub fn serialize<S: serde::Serializer>(suites: &[Suite], s: S) -> Result<S::Ok, S::Error> {
+        s.collect_seq(suites.iter().map(|suite| suite.as_str()))
+    }
+
+    pub fn deserialize<'de, D: serde::Deserializer<'de>>(d: D) -> Result<Vec<Suite>, D::Error> {
+        struct V;
+        impl<'de> serde::de::Visitor<'de> for V {
+            type Value = Vec<Suite>;
+            fn expecting(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+                f.write_str("a list of LIBERO suite names")
+            }
+            fn visit_seq<A: serde::de::SeqAccess<'de>>(self, mut seq: A) -> Result<Vec<Suite>, A::Error> {
+                let mut list = Vec::new();
+                while let Some(name) = seq.next_element::<String>()? {
+                    let suite = name
+                        .parse::<Suite>()
+                        .map_err(|e| serde::de::Error::custom(format_args!("item {}: {e}", list.len())))?;
+                    list.push(suite);
+                }
+                Ok(list)
+            }
+        }
+        d.deserialize_seq(V)
+    }
+}
+
+fn default_calibrators() -> Vec<String> {
+    vec!["none".to_owned()]
+}
+
+/// Which tasks of each suite to run.
+#[derive(Debug, Clone, PartialEq, Eq, Default)]
+pub enum TaskSelection {
+    /// Every task of each suite.
+    #[default]
+    All,
+    /// These 0-based task indices, in every suite.
+    List(Vec<u32>),
+}
+
+impl TaskSelection {
+    /// The task indices selected in `suite`.
+    pub fn indices(&self, suite: Suite) -> Vec<u32> {
+        match self {
+            TaskSelection::All => (0..suite.num_tasks()).collect(),
+            TaskSelection::List(list) => list.clone(),
+        }
+    }
+}
+
+impl Serialize for TaskSelection {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        match self {
+            TaskSelection::All => s.serialize_str("all"),
+            TaskSelection::List(list) => list.serialize(s),
+        }
+    }
+}
+
+impl<'de> Deserialize<'de> for TaskSelection {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        struct V;
+        impl<'de> serde::de::Visitor<'de> for V {
+            type Value = TaskSelection;
+            fn expecting(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+                f.write_str("\"all\" or a list of task indices")
+            }
+            fn visit_str<E: serde::de::Error>(self, v: &str) -> Result<TaskSelection, E> {
+                if v == "all" {
+                    Ok(TaskSelection::All)
+                } else {
+                    Err(E::invalid_value(serde::de::Unexpected::Str(v), &self))
+                }
+            }
+            fn visit_seq<A: serde::de::SeqAccess<'de>>(self, mut seq: A) -> Result<TaskSelection, A::Error> {
+                let mut list = Vec::new();
+                while let Some(i) = seq.next_element::<u32>()? {
+                    list.push(i);
+                }
+                Ok(TaskSelection::List(list))
+            }
+        }
+        d.deserialize_any(V)
+    }
+}
+
+impl JsonSchema for TaskSelection {
+    fn schema_name() -> std::borrow::Cow<'static, str> {
+        "TaskSelection".into()
+    }
+    fn json_schema(_: &mut schemars::SchemaGenerator) -> schemars::Schema {
+        schemars::json_schema!({
+            "description": "`\"all\"` or a list of 0-based task indices.",
+            "oneOf": [
+                { "const": "all" },
+                { "type": "array", "items": { "type": "integer", "minimum": 0 } }
+            ]
+        })
+    }
+}
+
+/// One fault axis of a sweep: a kind and its levels, applied to every joint in `joints`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
+pub enum FaultAxis {
+    /// The fault-free cell, once per (suite, task, backbone, calibrator).
+    // `{}` rather than a unit variant: serde ignores `deny_unknown_fields` on unit variants of an
+    // internally tagged enum, and `{ kind = "lock", ratio = 0.5 }` must be an error.
+    None {},
+    /// The joint holds its onset position.
+    Lock {},
+    /// The joint's range shrinks to `ratio` of its span.
+    Range {
+        /// One ratio or a list, each in (0, 1].
+        ratio: Levels,
+    },
+    /// The joint's dry friction is multiplied by `scale`.
+    Friction {
+        /// One scale or a list, each finite and >= 0.
+        scale: Levels,
+    },
+}
+
+impl FaultAxis {
+    /// The kind's name as in [`FaultKind::name`].
+    pub fn name(&self) -> &'static str {
+        match self {
+            FaultAxis::None {} => "none",
+            FaultAxis::Lock {} => "lock",
+            FaultAxis::Range { .. } => "range",
+            FaultAxis::Friction { .. } => "friction",
+        }
+    }
+
+    /// The fault kinds this axis expands to, one per level.
+    pub fn kinds(&self) -> Vec<FaultKind> {
+        match self {
+            FaultAxis::None {} => vec![FaultKind::None],
+            FaultAxis::Lock {} => vec![FaultKind::Lock],
+            FaultAxis::Range { ratio } => ratio.0.iter().map(|&ratio| FaultKind::Range { ratio }).collect(),
+            FaultAxis::Friction { scale } => scale.0.iter().map(|&s| FaultKind::friction(s)).collect(),
+        }
+    }
+}
+
+/// One number or a list of numbers; written back as a list.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Levels(pub Vec<f64>);
+
+impl<'de> Deserialize<'de> for Levels {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        struct V;
+        impl<'de> serde::de::Visitor<'de> for V {
+            type Value = Levels;
+            fn expecting(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+                f.write_str("a number or a list of numbers")
+            }
+            fn visit_f64<E: serde::de::Error>(self, v: f64) -> Result<Levels, E> {
+                Ok(Levels(vec![v]))
+            }
+            fn visit_i64<E: serde::de::Error>(self, v: i64) -> Result<Levels, E> {
+                Ok(Levels(vec![v as f64]))
+            }
+            fn visit_u64<E: serde::de::Error>(self, v: u64) -> Result<Levels, E> {
+                Ok(Levels(vec![v as f64]))
+            }
+            fn visit_seq<A: serde::de::SeqAccess<'de>>(self, mut seq: A) -> Result<Levels, A::Error> {
+                let mut list = Vec::new();
+                while let Some(v) = seq.next_element::<f64>()? {
+                    list.push(v);
+                }
+                Ok(Levels(list))
+            }
+        }
+        d.deserialize_any(V)
+    }
+}
+
+impl JsonSchema for Levels {
+    fn schema_name() -> std::borrow::Cow<'static, str> {
+        "Levels".into()
+    }
+    fn json_schema(_: &mut schemars::SchemaGenerator) -> schemars::Schema {
+        schemars::json_schema!({
+            "description": "One number or a list of numbers.",
+            "oneOf": [
+                { "type": "number" },
+                { "type": "array", "items": { "type": "number" } }
+            ]
+        })
+    }
+}
+
+/// Why a calibrator does not apply to a fault kind, or `None` when it does.
+///
+/// CIK corrects toward the target pose under an *identified joint constraint* (a locked joint or
+/// a shrunk range); friction is not a constraint it can impose, so those cells are skipped, as
+/// the paper omits CIK from its friction panel.
+pub fn calibrator_skip_reason(calibrator: &str, kind: &FaultKind) -> Option<&'static str> {
+    match (calibrator, kind) {
+        ("cik", FaultKind::Friction { .. }) => Some(
+            "cik needs an identified joint constraint (lock or range); friction is not one, so cik does not apply",
+        ),
+        _ => None,
+    }
+}
+
+/// One broken rule: the field (a JSON path such as `faults[1].ratio`) and why.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
+pub struct SpecIssue {
+    /// Where, as a JSON path from the top of the spec.
+    pub field: String,
+    /// What is wrong and what is allowed.
+    pub reason: String,
+}
+
+impl fmt::Display for SpecIssue {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "{}: {}", self.field, self.reason)
+    }
+}
+
+/// Why a spec was rejected.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum SpecError {
+    /// The text is not TOML/JSON of the spec's shape (syntax, unknown field, wrong type).
+    #[error("sweep spec is not valid {format}: {issue}")]
+    Parse {
+        /// `TOML` or `JSON`.
+        format: &'static str,
+        /// Where and why.
+        issue: SpecIssue,
+    },
+    /// The spec parsed but breaks one or more rules.
+    #[error("sweep spec is invalid: {}", .0.iter().map(ToString::to_string).collect::<Vec<_>>().join("; "))]
+    Invalid(Vec<SpecIssue>),
+}
+
+impl SpecError {
+    /// Every issue, whether from parsing or from validation.
+    pub fn issues(&self) -> Vec<SpecIssue> {
+        match self {
+            SpecError::Parse { issue, .. } => vec![issue.clone()],
+            SpecError::Invalid(issues) => issues.clone(),
+        }
+    }
+}
+
+fn path_or_root(path: &serde_path_to_error::Path) -> String {
+    let p = path.to_string();
+    if p == "." { "(spec)".to_owned() } else { p }
+}
+
+impl SweepSpec {
+    /// Parses and validates a TOML spec file.
+    pub fn from_toml_str(text: &str) -> Result<SweepSpec, SpecError> {
+        let parse_err = |field: String, e: &dyn fmt::Display| SpecError::Parse {
+            format: "TOML",
+            issue: SpecIssue { field, reason: e.to_string().trim().replace('\n', " ") },
+        };
+        let de = toml::Deserializer::parse(text).map_err(|e| parse_err("(spec)".into(), &e))?;
+        let spec: SweepSpec = serde_path_to_error::deserialize(de)
+            .map_err(|e| parse_err(path_or_root(e.path()), &strip_toml_location(e.inner())))?;
+        spec.validate()?;
+        Ok(spec)
+    }
+
+    /// Parses and validates a JSON spec (the `POST /api/sweeps` body).
+    pub fn from_json_str(text: &str) -> Result<SweepSpec, SpecError> {
+        Self::from_json_slice(text.as_bytes())
+    }
+
+    /// Parses and validates a JSON spec from bytes.
+    pub fn from_json_slice(bytes: &[u8]) -> Result<SweepSpec, SpecError> {
+        let de = &mut serde_json::Deserializer::from_slice(bytes);
+        let spec: SweepSpec = serde_path_to_error::deserialize(de).map_err(|e| SpecError::Parse {
+            format: "JSON",
+            issue: SpecIssue { field: path_or_root(e.path()), reason: e.inner().to_string() },
+        })?;
+        spec.validate()?;
+        Ok(spec)
+    }
+
+    /// Episodes per job.
+    pub fn shard_size(&self) -> u32 {
+        self.shard_size.unwrap_or(DEFAULT_SHARD_SIZE)
+    }
+
+    /// The configuration identity of `backbone` that goes into its cells' content address.
+    pub fn backbone_config_of(&self, backbone: &str) -> &str {
+        self.backbone_config.get(backbone).map_or(DEFAULT_IDENTITY, String::as_str)
+    }
+
+    /// The checkpoint identity of `calibrator` that goes into its cells' content address.
+    pub fn calibrator_checkpoint_of(&self, calibrator: &str) -> &str {
+        self.calibrator_checkpoint.get(calibrator).map_or(DEFAULT_IDENTITY, String::as_str)
+    }
+
+    /// Checks every rule; all broken rules are reported at once.
+    pub fn validate(&self) -> Result<(), SpecError> {
+        let mut issues = Vec::new();
+        let mut bad = |field: String, reason: String| issues.push(SpecIssue { field, reason });
+
+        // name
+        if self.name.is_empty() {
+            bad("name".into(), "must not be empty".into());
+        } else if self.name.chars().count() > 100 {
+            bad("name".into(), "must be at most 100 characters".into());
+        } else if !is_identifier(&self.name) {
+            bad(
+                "name".into(),
+                format!("`{}` may contain only letters, digits, '-', '_' and '.'", self.name),
+            );
+        }
+
+        // suites
+        if self.suites.is_empty() {
+            bad("suites".into(), "must list at least one suite".into());
+        }
+        let mut seen = BTreeSet::new();
+        for (i, s) in self.suites.iter().enumerate() {
+            if !seen.insert(*s) {
+                bad(format!("suites[{i}]"), format!("lists `{s}` twice"));
+            }
+        }
+
+        // tasks
+        if let TaskSelection::List(list) = &self.tasks {
+            if list.is_empty() {
+                bad("tasks".into(), "must list at least one task index, or be \"all\"".into());
+            }
+            let mut seen = BTreeSet::new();
+            for (i, &t) in list.iter().enumerate() {
+                if !seen.insert(t) {
+                    bad(format!("tasks[{i}]"), format!("lists task {t} twice"));
+                }
+                for s in &self.suites {
+                    if t >= s.num_tasks() {
+                        bad(
+                            format!("tasks[{i}]"),
+                            format!("task {t} is out of range for {s}, which has tasks 0..{}", s.num_tasks() - 1),
+                        );
+                    }
+                }
+            }
+        }
+
+        // episodes
+        if self.episodes == 0 {
+            bad("episodes".into(), "must be at least 1".into());
+        } else if self.episodes > MAX_EPISODES {
+            bad(
+                "episodes".into(),
+                format!(
+                    "{} is too many: at most {MAX_EPISODES}, since LIBERO ships {MAX_EPISODES} init states per task and episode i uses init state i",
+                    self.episodes
+                ),
+            );
+        }
+
+        // faults
+        if self.faults.is_empty() {
+            bad("faults".into(), "must list at least one fault axis, e.g. { kind = \"none\" }".into());
+        }
+        let mut kinds_seen = BTreeMap::new();
+        for (i, axis) in self.faults.iter().enumerate() {
+            if let Some(first) = kinds_seen.insert(axis.name(), i) {
+                bad(
+                    format!("faults[{i}]"),
+                    format!("kind `{}` is already listed at faults[{first}]; put all its levels in one entry", axis.name()),
+                );
+            }
+            let (field, levels, valid, rule): (&str, &Levels, fn(f64) -> bool, &str) = match axis {
+                FaultAxis::None {} | FaultAxis::Lock {} => continue,
+                FaultAxis::Range { ratio } => ("ratio", ratio, |v| v > 0.0 && v <= 1.0, "a range ratio must be in (0, 1]"),
+                FaultAxis::Friction { scale } => {
+                    ("scale", scale, |v| v.is_finite() && v >= 0.0, "a friction scale must be finite and >= 0")
+                }
+            };
+            if levels.0.is_empty() {
+                bad(format!("faults[{i}].{field}"), "must list at least one value".into());
+            }
+            let mut seen: Vec<f64> = Vec::new();
+            for (k, &v) in levels.0.iter().enumerate() {
+                if !valid(v) {
+                    bad(format!("faults[{i}].{field}[{k}]"), format!("{v} is out of range: {rule}"));
+                } else if seen.contains(&v) {
+                    bad(format!("faults[{i}].{field}[{k}]"), format!("lists {v} twice"));
+                }
+                seen.push(v);
+            }
+        }
+
+        // joints
+        let needs_joints = self.faults.iter().any(|a| !matches!(a, FaultAxis::None {}));
+        if needs_joints && self.joints.is_empty() {
+            bad(
+                "joints".into(),
+                "must list at least one joint (0..6) when a fault other than `none` is listed".into(),
+            );
+        }
+        let mut seen = BTreeSet::new();
+        for (i, &j) in self.joints.iter().enumerate() {
+            if j >= ARM_JOINTS {
+                bad(
+                    format!("joints[{i}]"),
+                    format!("joint {j} is out of range: the Panda's arm joints are 0..{}", ARM_JOINTS - 1),
+                );
+            } else if !seen.insert(j) {
+                bad(format!("joints[{i}]"), format!("lists joint {j} twice"));
+            }
+        }
+
+        // backbones
+        if self.backbones.is_empty() {
+            bad("backbones".into(), "must list at least one backbone, e.g. \"scripted\"".into());
+        }
+        let mut seen = BTreeSet::new();
+        for (i, b) in self.backbones.iter().enumerate() {
+            if !is_identifier(b) || b.len() > 64 {
+                bad(
+                    format!("backbones[{i}]"),
+                    format!("`{b}` is not a backbone name: 1 to 64 letters, digits, '-', '_' or '.'"),
+                );
+            } else if !seen.insert(b) {
+                bad(format!("backbones[{i}]"), format!("lists `{b}` twice"));
+            }
+        }
+
+        // calibrators
+        if self.calibrators.is_empty() {
+            bad("calibrators".into(), "must list at least one calibrator, e.g. \"none\"".into());
+        }
+        let mut seen = BTreeSet::new();
+        for (i, c) in self.calibrators.iter().enumerate() {
+            if !CALIBRATORS.contains(&c.as_str()) {
+                bad(
+                    format!("calibrators[{i}]"),
+                    format!("unknown calibrator `{c}`: expected one of {}", CALIBRATORS.join(", ")),
+                );
+            } else if !seen.insert(c) {
+                bad(format!("calibrators[{i}]"), format!("lists `{c}` twice"));
+            }
+        }
+
+        // shard_size
+        if let Some(n) = self.shard_size {
+            if n == 0 {
+                bad("shard_size".into(), "must be at least 1".into());
+            } else if n > MAX_SHARD_SIZE {
+                bad("shard_size".into(), format!("{n} is too large: at most {MAX_SHARD_SIZE} episodes per job"));
+            }
+        }
+
+        // identities
+        for (field, map, names) in [
+            ("backbone_config", &self.backbone_config, &self.backbones),
+            ("calibrator_checkpoint", &self.calibrator_checkpoint, &self.calibrators),
+        ] {
+            for (key, value) in map {
+                if !names.contains(key) {
+                    bad(format!("{field}.{key}"), format!("`{key}` is not listed in {}", field_list(field)));
+                }
+                if value.is_empty() || value.len() > 200 {
+                    bad(format!("{field}.{key}"), "must be 1 to 200 characters".into());
+                }
+            }
+        }
+
+        // a grid of skipped cells only is a mistake, not a sweep
+        let kinds: Vec<FaultKind> = self.faults.iter().flat_map(FaultAxis::kinds).collect();
+        if !kinds.is_empty()
+            && !self.calibrators.is_empty()
+            && self
+                .calibrators
+                .iter()
+                .all(|c| kinds.iter().all(|k| calibrator_skip_reason(c, k).is_some()))
+        {
+            bad(
+                "calibrators".into(),
+                "every cell would be skipped: no listed calibrator applies to any listed fault".into(),
+            );
+        }
+
+        if issues.is_empty() { Ok(()) } else { Err(SpecError::Invalid(issues)) }
+    }
+}
+
+fn field_list(field: &str) -> &'static str {
+    if field == "backbone_config" { "backbones" } else { "calibrators" }
+}
+
+fn is_identifier(s: &str) -> bool {
+    !s.is_empty() && s.chars().all(|c| c.is_ascii_alphanumeric() || matches!(c, '-' | '_' | '.'))
+}
+
+/// toml's errors carry their own "TOML parse error at line..." preamble and a snippet; keep the
+/// last line (the message) since the field path is reported separately.
+fn strip_toml_location(e: &toml::de::Error) -> String {
+    let msg = e.message().to_owned();
+    match e.span() {
+        Some(span) => format!("{msg} (bytes {}..{})", span.start, span.end),
+        None => msg,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const EXAMPLE: &str = r#"
+name = "table1-pi05"
+suites = ["libero_spatial", "libero_object", "libero_goal", "libero_10"]
+tasks = "all"
+episodes = 50
+joints = [0, 1, 2, 3, 4, 5, 6]
+faults = [{ kind = "none" }, { kind = "range", ratio = [0.05, 0.03] }, { kind = "lock" },
+          { kind = "friction", scale = [150, 200, 300] }]
+backbones = ["scripted"]
+calibrators = ["none", "cik"]
+seed = 0
+"#;
+
+    #[test]
+    fn the_issue_example_parses() {
+        let spec = SweepSpec::from_toml_str(EXAMPLE).unwrap();
+        assert_eq!(spec.suites.len(), 4);
+        assert_eq!(spec.tasks, TaskSelection::All);
+        assert_eq!(spec.faults[1], FaultAxis::Range { ratio: Levels(vec![0.05, 0.03]) });
+        assert_eq!(spec.faults[3], FaultAxis::Friction { scale: Levels(vec![150.0, 200.0, 300.0]) });
+        assert_eq!(spec.shard_size(), DEFAULT_SHARD_SIZE);
+        let json = serde_json::to_string(&spec).unwrap();
+        assert_eq!(SweepSpec::from_json_str(&json).unwrap(), spec);
+    }
+
+    #[test]
+    fn single_levels_and_task_lists_parse() {
+        let spec = SweepSpec::from_toml_str(
+            "name='a'\nsuites=['libero_goal']\ntasks=[0,3]\nepisodes=2\njoints=[1]\nfaults=[{kind='range',ratio=0.5}]\nbackbones=['scripted']",
+        )
+        .unwrap();
+        assert_eq!(spec.tasks, TaskSelection::List(vec![0, 3]));
+        assert_eq!(spec.faults[0], FaultAxis::Range { ratio: Levels(vec![0.5]) });
+        assert_eq!(spec.calibrators, vec!["none"]);
+    }
+}
