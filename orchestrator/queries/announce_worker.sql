@@ -1,0 +1,2 @@
+INSERT INTO workers (id, first_seen, last_seen, info) VALUES (?1, ?2, ?2, ?3)
+ON CONFLICT (id) DO UPDATE SET last_seen = MAX(last_seen, excluded.last_seen), info = excluded.info

@@ -1,0 +1,1 @@
+SELECT id, description FROM cells WHERE pk = ?1

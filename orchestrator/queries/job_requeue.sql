@@ -1,0 +1,1 @@
+UPDATE jobs SET state = 'queued' WHERE id = ?1 AND state = 'leased'

@@ -1,0 +1,1 @@
+SELECT id FROM sweeps ORDER BY id DESC

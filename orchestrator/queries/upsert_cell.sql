@@ -1,0 +1,5 @@
+-- The no-op update makes RETURNING give the existing row's pk when the cell is already known.
+INSERT INTO cells (id, suite, task, fault, fault_kind, joint, level, backbone, calibrator, description)
+VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10)
+ON CONFLICT (id) DO UPDATE SET id = excluded.id
+RETURNING pk

@@ -1,0 +1,61 @@
+//! The crate's one error type. The HTTP edge maps it to a status code and a JSON body
+//! (`api::error`); the CLI prints it.
+
+use faultgrid_schemas::api::ApiErrorBody;
+use faultgrid_schemas::sweep::SpecError;
+
+/// Everything that can go wrong in the orchestrator, its API and its CLI.
+#[derive(Debug, thiserror::Error)]
+pub enum Error {
+    /// SQLite said no. Usually a full disk or a database another program holds locked.
+    #[error("store error: {0}")]
+    Db(#[from] sqlx::Error),
+    /// The store's schema could not be brought up to date.
+    #[error("cannot migrate the store (is it from a newer faultgrid?): {0}")]
+    Migrate(#[from] sqlx::migrate::MigrateError),
+    /// A sweep spec was rejected.
+    #[error(transparent)]
+    Spec(#[from] SpecError),
+    /// No such sweep.
+    #[error("no sweep {0}: list sweeps with GET /api/sweeps (or `faultgrid sweep list`)")]
+    SweepNotFound(i64),
+    /// The request conflicts with the sweep's state.
+    #[error("{0}")]
+    Conflict(String),
+    /// A request was malformed (bad query parameter, bad body).
+    #[error("{0}")]
+    BadRequest(String),
+    /// A mutating request lacked the bearer token.
+    #[error("this endpoint needs `Authorization: Bearer <token>` (the token `serve --token` was started with)")]
+    Unauthorized,
+    /// A row in the store does not decode: the store was edited by hand or is corrupt.
+    #[error("store holds a malformed row: {0}")]
+    Corrupt(String),
+    /// A file could not be read or written.
+    #[error("{path}: {source}")]
+    Io {
+        /// Which file.
+        path: String,
+        /// Why.
+        source: std::io::Error,
+    },
+    /// The CLI could not reach the API.
+    #[error("cannot reach the orchestrator at {url}: {source} (is `faultgrid serve` running? set --api)")]
+    Unreachable {
+        /// The URL tried.
+        url: String,
+        /// Why.
+        source: reqwest::Error,
+    },
+    /// The API answered with an error.
+    #[error("orchestrator answered {status}: {}", .body.message)]
+    Api {
+        /// HTTP status.
+        status: u16,
+        /// Its error body.
+        body: ApiErrorBody,
+    },
+}
+
+/// `Result` with [`Error`].
+pub type Result<T, E = Error> = std::result::Result<T, E>;

@@ -1,0 +1,146 @@
+//! Grid expansion: a [`SweepSpec`] becomes content-addressed cells, and a cell's episodes become
+//! jobs (shards). Pure functions; the store persists what they return.
+
+use std::collections::BTreeMap;
+
+use faultgrid_schemas::api::SkippedCells;
+use faultgrid_schemas::messages::{CellDescription, CellId, SEED_RULE};
+use faultgrid_schemas::sweep::{FaultAxis, SweepSpec, calibrator_skip_reason};
+use faultgrid_schemas::{FaultKind, FaultSpec, Suite, TaskId};
+
+/// One cell of a sweep's grid, with the columns results are grouped by.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PlannedCell {
+    /// Content address.
+    pub id: CellId,
+    /// What workers run.
+    pub description: CellDescription,
+    /// Suite (grouping column).
+    pub suite: Suite,
+    /// Fault kind name (grouping column).
+    pub fault_kind: &'static str,
+    /// Faulted joint; `None` for the fault-free cell.
+    pub joint: Option<u8>,
+    /// Fault level; `None` for none and lock.
+    pub level: Option<f64>,
+}
+
+/// The expanded grid.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Grid {
+    /// Cells to run, in (suite, task, backbone, calibrator, fault, joint, level) order.
+    pub cells: Vec<PlannedCell>,
+    /// Cells left out, grouped by (calibrator, fault kind).
+    pub skipped: Vec<SkippedCells>,
+}
+
+impl Grid {
+    /// Number of cells skipped.
+    pub fn skipped_cells(&self) -> u64 {
+        self.skipped.iter().map(|s| s.cells).sum()
+    }
+}
+
+/// Expands `spec` into cells addressed under `scene_pack`.
+///
+/// The fault-free cell exists once per (suite, task, backbone, calibrator), not once per joint;
+/// a (calibrator, fault kind) pair that [`calibrator_skip_reason`] rules out is skipped and counted.
+/// `spec` is assumed valid ([`SweepSpec::validate`]).
+pub fn expand(spec: &SweepSpec, scene_pack: &str) -> Grid {
+    let mut cells = Vec::new();
+    let mut skipped: BTreeMap<(String, &'static str), (u64, &'static str)> = BTreeMap::new();
+    for &suite in &spec.suites {
+        for index in spec.tasks.indices(suite) {
+            let task = TaskId { suite, index };
+            for backbone in &spec.backbones {
+                for calibrator in &spec.calibrators {
+                    for axis in &spec.faults {
+                        for kind in axis.kinds() {
+                            let joints: Vec<Option<u8>> = match axis {
+                                FaultAxis::None {} => vec![None],
+                                _ => spec.joints.iter().map(|&j| Some(j)).collect(),
+                            };
+                            for joint in joints {
+                                if let Some(reason) = calibrator_skip_reason(calibrator, &kind) {
+                                    let entry = skipped.entry((calibrator.clone(), kind.name())).or_insert((0, reason));
+                                    entry.0 += 1;
+                                    continue;
+                                }
+                                cells.push(plan(spec, scene_pack, task, backbone, calibrator, kind, joint));
+                            }
+                        }
+                    }
+                }
+            }
+        }
+    }
+    let skipped = skipped
+        .into_iter()
+        .map(|((calibrator, fault), (cells, reason))| SkippedCells {
+            calibrator,
+            fault: fault.to_owned(),
+            cells,
+            reason: reason.to_owned(),
+        })
+        .collect();
+    Grid { cells, skipped }
+}
+
+fn plan(
+    spec: &SweepSpec,
+    scene_pack: &str,
+    task: TaskId,
+    backbone: &str,
+    calibrator: &str,
+    kind: FaultKind,
+    joint: Option<u8>,
+) -> PlannedCell {
+    let fault = match joint {
+        Some(j) => FaultSpec::new(kind, j),
+        None => FaultSpec::NONE,
+    };
+    let description = CellDescription {
+        task,
+        fault,
+        backbone: backbone.to_owned(),
+        backbone_config: spec.backbone_config_of(backbone).to_owned(),
+        calibrator: calibrator.to_owned(),
+        calibrator_checkpoint: spec.calibrator_checkpoint_of(calibrator).to_owned(),
+        seed: spec.seed,
+        seed_rule: SEED_RULE.to_owned(),
+        scene_pack: scene_pack.to_owned(),
+    };
+    PlannedCell {
+        id: description.id(),
+        suite: task.suite,
+        fault_kind: kind.name(),
+        joint,
+        level: fault.level(),
+        description,
+    }
+}
+
+/// The shards `[first, first + count)` covering episodes `[from, to)`, `size` at a time.
+pub fn shards(from: u32, to: u32, size: u32) -> impl Iterator<Item = (u32, u32)> {
+    let size = size.max(1);
+    (from..to).step_by(size as usize).map(move |first| (first, size.min(to - first)))
+}
+
+/// The mask of a job's first `count` episodes.
+pub fn full_mask(count: u32) -> u64 {
+    if count >= 64 { u64::MAX } else { (1u64 << count) - 1 }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn shards_cover_exactly() {
+        assert_eq!(shards(0, 25, 10).collect::<Vec<_>>(), vec![(0, 10), (10, 10), (20, 5)]);
+        assert_eq!(shards(20, 50, 30).collect::<Vec<_>>(), vec![(20, 30)]);
+        assert_eq!(shards(50, 50, 10).count(), 0);
+        assert_eq!(full_mask(3), 0b111);
+        assert_eq!(full_mask(64), u64::MAX);
+    }
+}

@@ -1,0 +1,522 @@
+//! The transport-independent scheduler: launching sweeps and the worker protocol
+//! (`claim`, `report`, `heartbeat`, `release`, `expire_leases`). HTTP (`api::worker`) and, later,
+//! Zenoh are thin adapters over these methods.
+//!
+//! Every method is one write transaction on the store's single writer connection, so an ack
+//! returned to a worker means the result is committed.
+
+use std::collections::HashMap;
+use std::sync::Arc;
+
+use faultgrid_schemas::api::{LaunchResponse, SweepState, SweepStatus};
+use faultgrid_schemas::messages::{
+    AckStatus, CellDescription, CellId, ClaimGrant, ClaimRequest, EpisodeOutcome, EpisodeReport, Heartbeat,
+    HeartbeatAck, JobGrant, LeaseRelease, ReleaseAck, ReportAck, WorkerAnnounce,
+};
+use faultgrid_schemas::sweep::SweepSpec;
+use sqlx::{Sqlite, Transaction};
+
+use crate::clock::Clock;
+use crate::error::{Error, Result};
+use crate::grid::{self, full_mask};
+use crate::store::Store;
+
+macro_rules! sql {
+    ($name:literal) => {
+        include_str!(concat!("../queries/", $name, ".sql"))
+    };
+}
+pub(crate) use sql;
+
+/// How the scheduler hands out and takes back work.
+#[derive(Debug, Clone)]
+pub struct SchedulerConfig {
+    /// Scene pack hash put into every new cell's content address.
+    pub scene_pack: String,
+    /// How long a lease lasts without a heartbeat.
+    pub lease_ttl_ms: u64,
+    /// A job whose leases end or lapse with work left this many times is marked failed.
+    pub max_attempts: u32,
+    /// Upper bound on `max_jobs` of one claim.
+    pub max_jobs_per_claim: u32,
+}
+
+impl Default for SchedulerConfig {
+    fn default() -> Self {
+        SchedulerConfig {
+            scene_pack: "unknown-pack".to_owned(),
+            lease_ttl_ms: 60_000,
+            max_attempts: 5,
+            max_jobs_per_claim: 256,
+        }
+    }
+}
+
+/// The scheduler: the store, a clock and the rules. Cheap to clone.
+#[derive(Clone)]
+pub struct Scheduler {
+    pub(crate) store: Store,
+    pub(crate) clock: Arc<dyn Clock>,
+    pub(crate) config: Arc<SchedulerConfig>,
+}
+
+/// What a lease's report is checked against, loaded once per lease per batch.
+struct LeaseCtx {
+    job_id: i64,
+    worker: String,
+    granted: u64,
+    cell_pk: i64,
+    first_episode: u32,
+    cell_id: CellId,
+    /// Episodes of this batch that count as reported for the lease.
+    reported: u64,
+}
+
+/// A job's changes from one batch.
+#[derive(Default)]
+struct JobDelta {
+    done: u64,
+    successes: i64,
+    infra: i64,
+}
+
+/// The action of `POST /api/sweeps/{id}/{action}`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum SweepAction {
+    /// Stop handing out the sweep's jobs.
+    Pause,
+    /// Hand them out again, and retry failed jobs.
+    Resume,
+    /// Stop for good.
+    Cancel,
+}
+
+impl Scheduler {
+    /// A scheduler over `store`.
+    pub fn new(store: Store, clock: Arc<dyn Clock>, config: SchedulerConfig) -> Self {
+        Scheduler { store, clock, config: Arc::new(config) }
+    }
+
+    /// The store.
+    pub fn store(&self) -> &Store {
+        &self.store
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &SchedulerConfig {
+        &self.config
+    }
+
+    /// Now, by the scheduler's clock.
+    pub fn now_ms(&self) -> i64 {
+        self.clock.now_ms()
+    }
+
+    /// Validates `spec`, expands its grid, and persists the sweep, its cells and the jobs for
+    /// episodes no earlier sweep already planned. Cells shared with earlier sweeps keep their jobs
+    /// and recorded episodes.
+    pub async fn launch(&self, spec: &SweepSpec) -> Result<LaunchResponse> {
+        spec.validate()?;
+        let grid = grid::expand(spec, &self.config.scene_pack);
+        let now = self.now_ms();
+        let episodes = spec.episodes;
+        let shard = spec.shard_size();
+        let spec_json = serde_json::to_string(spec).expect("BUG: a SweepSpec serialises");
+        let skipped_json = serde_json::to_string(&grid.skipped).expect("BUG: SkippedCells serialise");
+
+        let mut tx = self.store.writer.begin().await?;
+        let (id,): (i64,) = sqlx::query_as(sql!("insert_sweep"))
+            .bind(&spec.name)
+            .bind(&spec_json)
+            .bind(&self.config.scene_pack)
+            .bind(episodes)
+            .bind(&skipped_json)
+            .bind(now)
+            .fetch_one(&mut *tx)
+            .await?;
+        let (mut new_cells, mut jobs) = (0u64, 0u64);
+        for cell in &grid.cells {
+            let description = serde_json::to_string(&cell.description).expect("BUG: a cell serialises");
+            let (pk,): (i64,) = sqlx::query_as(sql!("upsert_cell"))
+                .bind(&cell.id.0)
+                .bind(cell.suite.as_str())
+                .bind(cell.description.task.to_string())
+                .bind(cell.description.fault.to_string())
+                .bind(cell.fault_kind)
+                .bind(cell.joint)
+                .bind(cell.level)
+                .bind(&cell.description.backbone)
+                .bind(&cell.description.calibrator)
+                .bind(&description)
+                .fetch_one(&mut *tx)
+                .await?;
+            let (covered,): (i64,) = sqlx::query_as(sql!("cell_coverage")).bind(pk).fetch_one(&mut *tx).await?;
+            if covered == 0 {
+                new_cells += 1;
+            }
+            let covered = u32::try_from(covered).map_err(|_| Error::Corrupt(format!("cell {pk} coverage")))?;
+            for (first, count) in grid::shards(covered, episodes, shard) {
+                sqlx::query(sql!("insert_job")).bind(pk).bind(first).bind(count).execute(&mut *tx).await?;
+                jobs += 1;
+            }
+            sqlx::query(sql!("insert_sweep_cell")).bind(id).bind(pk).execute(&mut *tx).await?;
+        }
+        tx.commit().await?;
+
+        let status = self.sweep_status(id).await?;
+        let cells = grid.cells.len() as u64;
+        Ok(LaunchResponse {
+            id,
+            name: spec.name.clone(),
+            cells,
+            new_cells,
+            reused_cells: cells - new_cells,
+            skipped_cells: grid.skipped_cells(),
+            skipped: grid.skipped,
+            jobs,
+            episodes: cells * u64::from(episodes),
+            episodes_reused: status.progress.recorded,
+        })
+    }
+
+    /// Pauses, resumes or cancels sweep `id`. Resuming also gives failed jobs a fresh set of
+    /// attempts. A cancelled sweep cannot be paused or resumed.
+    pub async fn set_sweep_state(&self, id: i64, action: SweepAction) -> Result<SweepStatus> {
+        let current = self.sweep_status(id).await?;
+        if current.state == SweepState::Cancelled {
+            return Err(Error::Conflict(format!(
+                "sweep {id} is cancelled; launch its spec again to continue (recorded episodes are reused)"
+            )));
+        }
+        let target = match action {
+            SweepAction::Pause => "paused",
+            SweepAction::Resume => "running",
+            SweepAction::Cancel => "cancelled",
+        };
+        let mut tx = self.store.writer.begin().await?;
+        sqlx::query(sql!("set_sweep_state")).bind(id).bind(target).bind(self.now_ms()).execute(&mut *tx).await?;
+        if action == SweepAction::Resume {
+            sqlx::query(sql!("retry_failed_jobs")).bind(id).execute(&mut *tx).await?;
+        }
+        tx.commit().await?;
+        self.sweep_status(id).await
+    }
+
+    /// Records that a worker exists and what it can do.
+    pub async fn announce(&self, announce: &WorkerAnnounce) -> Result<()> {
+        let info = serde_json::to_string(announce).expect("BUG: WorkerAnnounce serialises");
+        sqlx::query(sql!("announce_worker"))
+            .bind(&announce.worker)
+            .bind(self.now_ms())
+            .bind(info)
+            .execute(&self.store.writer)
+            .await?;
+        Ok(())
+    }
+
+    /// Leases up to `request.max_jobs` runnable jobs to `request.worker`, earliest episodes first.
+    pub async fn claim(&self, request: &ClaimRequest) -> Result<ClaimGrant> {
+        if request.worker.is_empty() {
+            return Err(Error::BadRequest("claim: `worker` must not be empty".into()));
+        }
+        let max_jobs = request.max_jobs.clamp(1, self.config.max_jobs_per_claim);
+        let backbones = serde_json::to_string(&request.backbones).expect("BUG: strings serialise");
+        let now = self.now_ms();
+        let ttl = self.config.lease_ttl_ms;
+        let expires = now.saturating_add(i64::try_from(ttl).unwrap_or(i64::MAX));
+
+        let mut tx = self.store.writer.begin().await?;
+        sqlx::query(sql!("upsert_worker")).bind(&request.worker).bind(now).execute(&mut *tx).await?;
+        let mut claimed: Vec<(i64, i64, u32, u32, i64)> =
+            sqlx::query_as(sql!("claim_jobs")).bind(max_jobs).bind(&backbones).fetch_all(&mut *tx).await?;
+        // RETURNING order is unspecified; the queue order is (first_episode, id).
+        claimed.sort_by_key(|&(id, _, first, _, _)| (first, id));
+        let mut cells: HashMap<i64, (CellId, CellDescription)> = HashMap::new();
+        let mut jobs = Vec::with_capacity(claimed.len());
+        for (job_id, cell_pk, first, count, done) in claimed {
+            let granted = full_mask(count) & !(done as u64);
+            let (lease_id,): (i64,) = sqlx::query_as(sql!("insert_lease"))
+                .bind(job_id)
+                .bind(&request.worker)
+                .bind(granted as i64)
+                .bind(now)
+                .bind(expires)
+                .fetch_one(&mut *tx)
+                .await?;
+            if !cells.contains_key(&cell_pk) {
+                let (id, description): (String, String) =
+                    sqlx::query_as(sql!("cell_by_pk")).bind(cell_pk).fetch_one(&mut *tx).await?;
+                let description: CellDescription = serde_json::from_str(&description)
+                    .map_err(|e| Error::Corrupt(format!("cell {id} description: {e}")))?;
+                cells.insert(cell_pk, (CellId(id), description));
+            }
+            let (cell_id, cell) = cells[&cell_pk].clone();
+            jobs.push(JobGrant {
+                job_id,
+                lease_id,
+                lease_expires_at_ms: expires,
+                lease_ttl_ms: ttl,
+                cell_id,
+                cell,
+                episodes: (0..count).filter(|k| granted & (1 << k) != 0).map(|k| first + k).collect(),
+            });
+        }
+        tx.commit().await?;
+        Ok(ClaimGrant { jobs })
+    }
+
+    /// Records one episode report; see [`Scheduler::report_batch`].
+    pub async fn report(&self, report: &EpisodeReport) -> Result<ReportAck> {
+        let mut acks = self.report_batch(std::slice::from_ref(report)).await?;
+        Ok(acks.pop().expect("BUG: one ack per report"))
+    }
+
+    /// Records a batch of episode reports in one transaction and returns one ack per report.
+    ///
+    /// - A success or task failure is stored once per (cell, episode); a second report of the same
+    ///   episode, from any lease, is a `duplicate`. A late report from a lapsed lease is accepted
+    ///   while the episode is not yet recorded.
+    /// - An infrastructure error is logged (once per lease and episode), never counted as an
+    ///   outcome; when the lease has reported everything it was granted, its job goes back to the
+    ///   queue with the unrecorded episodes (or to `failed` after `max_attempts`).
+    /// - A report that does not match its lease is `rejected` and changes nothing.
+    pub async fn report_batch(&self, reports: &[EpisodeReport]) -> Result<Vec<ReportAck>> {
+        let now = self.now_ms();
+        let mut tx = self.store.writer.begin().await?;
+        let mut leases: HashMap<i64, Option<LeaseCtx>> = HashMap::new();
+        let mut jobs: HashMap<i64, JobDelta> = HashMap::new();
+        let mut workers: HashMap<&str, (i64, i64)> = HashMap::new();
+        let mut acks = Vec::with_capacity(reports.len());
+
+        for r in reports {
+            if !leases.contains_key(&r.lease_id) {
+                let ctx = load_lease(&mut tx, r.lease_id).await?;
+                leases.insert(r.lease_id, ctx);
+            }
+            let ack = |status| ReportAck { lease_id: r.lease_id, episode: r.episode, status };
+            let Some(ctx) = leases.get_mut(&r.lease_id).expect("BUG: inserted above") else {
+                acks.push(ack(rejected(format!("unknown lease {}: claim a job first", r.lease_id))));
+                continue;
+            };
+            if let Some(reason) = check_report(ctx, r) {
+                acks.push(ack(rejected(reason)));
+                continue;
+            }
+            let bit = 1u64 << (r.episode - ctx.first_episode);
+            let metrics = serde_json::to_string(&r.metrics).expect("BUG: a JSON map serialises");
+            let p = &r.provenance;
+            let status = match &r.outcome {
+                EpisodeOutcome::Success | EpisodeOutcome::TaskFailure => {
+                    let inserted = sqlx::query(sql!("insert_episode"))
+                        .bind(ctx.cell_pk)
+                        .bind(r.episode)
+                        .bind(r.outcome.name())
+                        .bind(r.steps)
+                        .bind(r.wall_time_s)
+                        .bind(ctx.job_id)
+                        .bind(r.lease_id)
+                        .bind(&r.worker)
+                        .bind(&p.scene_pack)
+                        .bind(&p.mujoco_version)
+                        .bind(&p.backbone)
+                        .bind(&p.calibrator)
+                        .bind(&p.calibrator_checkpoint)
+                        .bind(&metrics)
+                        .bind(now)
+                        .execute(&mut *tx)
+                        .await?
+                        .rows_affected()
+                        == 1;
+                    if inserted {
+                        let job = jobs.entry(ctx.job_id).or_default();
+                        job.done |= bit;
+                        job.successes += i64::from(r.outcome == EpisodeOutcome::Success);
+                        workers.entry(&r.worker).or_default().0 += 1;
+                        AckStatus::Recorded
+                    } else {
+                        AckStatus::Duplicate
+                    }
+                }
+                EpisodeOutcome::InfraError { reason } => {
+                    let (recorded,): (bool,) = sqlx::query_as(sql!("episode_recorded"))
+                        .bind(ctx.cell_pk)
+                        .bind(r.episode)
+                        .fetch_one(&mut *tx)
+                        .await?;
+                    let logged = !recorded
+                        && sqlx::query(sql!("insert_infra_error"))
+                            .bind(ctx.cell_pk)
+                            .bind(r.episode)
+                            .bind(reason)
+                            .bind(r.steps)
+                            .bind(r.wall_time_s)
+                            .bind(ctx.job_id)
+                            .bind(r.lease_id)
+                            .bind(&r.worker)
+                            .bind(&p.scene_pack)
+                            .bind(&p.mujoco_version)
+                            .bind(&p.backbone)
+                            .bind(&p.calibrator)
+                            .bind(&p.calibrator_checkpoint)
+                            .bind(&metrics)
+                            .bind(now)
+                            .execute(&mut *tx)
+                            .await?
+                            .rows_affected()
+                            == 1;
+                    if logged {
+                        jobs.entry(ctx.job_id).or_default().infra += 1;
+                        workers.entry(&r.worker).or_default().1 += 1;
+                        AckStatus::Requeued
+                    } else {
+                        AckStatus::Duplicate
+                    }
+                }
+            };
+            ctx.reported |= bit;
+            acks.push(ack(status));
+        }
+
+        // Job counters, and jobs that are now complete.
+        for (job_id, delta) in &jobs {
+            let (done, count): (i64, u32) = sqlx::query_as(sql!("job_add_results"))
+                .bind(job_id)
+                .bind(delta.done as i64)
+                .bind(delta.done.count_ones())
+                .bind(delta.successes)
+                .bind(delta.infra)
+                .fetch_one(&mut *tx)
+                .await?;
+            if done as u64 == full_mask(count) {
+                sqlx::query(sql!("job_done")).bind(job_id).execute(&mut *tx).await?;
+                sqlx::query(sql!("job_leases_done")).bind(job_id).execute(&mut *tx).await?;
+            }
+        }
+        // Leases that have reported everything they were granted end; if their job still has
+        // unrecorded episodes (infrastructure errors), it goes back to the queue.
+        for (lease_id, ctx) in &leases {
+            let Some(ctx) = ctx else { continue };
+            if ctx.reported == 0 {
+                continue;
+            }
+            let (reported, granted, state, job_id): (i64, i64, String, i64) = sqlx::query_as(sql!("lease_add_reported"))
+                .bind(lease_id)
+                .bind(ctx.reported as i64)
+                .fetch_one(&mut *tx)
+                .await?;
+            if state == "active" && reported & granted == granted {
+                sqlx::query(sql!("lease_end")).bind(lease_id).bind("done").execute(&mut *tx).await?;
+                sqlx::query(sql!("job_requeue_failed_attempt"))
+                    .bind(job_id)
+                    .bind(self.config.max_attempts)
+                    .execute(&mut *tx)
+                    .await?;
+            }
+        }
+        for (worker, (recorded, infra)) in workers {
+            sqlx::query(sql!("worker_add_results"))
+                .bind(worker)
+                .bind(now)
+                .bind(recorded)
+                .bind(infra)
+                .execute(&mut *tx)
+                .await?;
+        }
+        tx.commit().await?;
+        Ok(acks)
+    }
+
+    /// Extends the worker's active leases named in `heartbeat` by the lease TTL from now.
+    pub async fn heartbeat(&self, heartbeat: &Heartbeat) -> Result<HeartbeatAck> {
+        let now = self.now_ms();
+        let ttl = self.config.lease_ttl_ms;
+        let expires = now.saturating_add(i64::try_from(ttl).unwrap_or(i64::MAX));
+        let mut tx = self.store.writer.begin().await?;
+        sqlx::query(sql!("upsert_worker")).bind(&heartbeat.worker).bind(now).execute(&mut *tx).await?;
+        let (mut renewed, mut lost) = (Vec::new(), Vec::new());
+        for &lease in &heartbeat.leases {
+            let row: Option<(i64,)> = sqlx::query_as(sql!("renew_lease"))
+                .bind(lease)
+                .bind(&heartbeat.worker)
+                .bind(expires)
+                .fetch_optional(&mut *tx)
+                .await?;
+            if row.is_some() { renewed.push(lease) } else { lost.push(lease) }
+        }
+        tx.commit().await?;
+        Ok(HeartbeatAck { renewed, lost, lease_ttl_ms: ttl })
+    }
+
+    /// Ends the worker's named (or all) active leases and re-queues their jobs at once, without
+    /// counting a failed attempt: a draining worker hands work back.
+    pub async fn release(&self, release: &LeaseRelease) -> Result<ReleaseAck> {
+        let list = serde_json::to_string(&release.leases).expect("BUG: ids serialise");
+        let mut tx = self.store.writer.begin().await?;
+        let rows: Vec<(i64, i64)> =
+            sqlx::query_as(sql!("release_leases")).bind(&release.worker).bind(&list).fetch_all(&mut *tx).await?;
+        for (_, job_id) in &rows {
+            sqlx::query(sql!("job_requeue")).bind(job_id).execute(&mut *tx).await?;
+        }
+        tx.commit().await?;
+        let mut released: Vec<i64> = rows.into_iter().map(|(id, _)| id).collect();
+        released.sort_unstable();
+        Ok(ReleaseAck { released })
+    }
+
+    /// Expires every active lease whose time is up at `now_ms` and re-queues its job (a failed
+    /// attempt). Returns how many leases expired. Results from an expired lease are still accepted
+    /// while their episode is unrecorded.
+    pub async fn expire_leases(&self, now_ms: i64) -> Result<u64> {
+        let mut tx = self.store.writer.begin().await?;
+        let rows: Vec<(i64, i64)> = sqlx::query_as(sql!("expire_leases")).bind(now_ms).fetch_all(&mut *tx).await?;
+        for (_, job_id) in &rows {
+            sqlx::query(sql!("job_requeue_failed_attempt"))
+                .bind(job_id)
+                .bind(self.config.max_attempts)
+                .execute(&mut *tx)
+                .await?;
+        }
+        tx.commit().await?;
+        Ok(rows.len() as u64)
+    }
+}
+
+fn rejected(reason: String) -> AckStatus {
+    AckStatus::Rejected { reason }
+}
+
+async fn load_lease(tx: &mut Transaction<'_, Sqlite>, lease_id: i64) -> Result<Option<LeaseCtx>> {
+    let row: Option<(i64, String, i64, String, i64, u32, u32, String)> =
+        sqlx::query_as(sql!("lease_context")).bind(lease_id).fetch_optional(&mut **tx).await?;
+    Ok(row.map(|(job_id, worker, granted, _state, cell_pk, first_episode, _count, cell_id)| LeaseCtx {
+        job_id,
+        worker,
+        granted: granted as u64,
+        cell_pk,
+        first_episode,
+        cell_id: CellId(cell_id),
+        reported: 0,
+    }))
+}
+
+/// Why a report does not match its lease, if it does not.
+fn check_report(ctx: &LeaseCtx, r: &EpisodeReport) -> Option<String> {
+    if r.cell_id != ctx.cell_id {
+        return Some(format!("cell {} is not lease {}'s cell {}", r.cell_id, r.lease_id, ctx.cell_id));
+    }
+    if r.worker != ctx.worker {
+        return Some(format!("lease {} belongs to worker `{}`, not `{}`", r.lease_id, ctx.worker, r.worker));
+    }
+    let granted = r
+        .episode
+        .checked_sub(ctx.first_episode)
+        .filter(|&k| k < 64 && ctx.granted & (1 << k) != 0)
+        .is_some();
+    if !granted {
+        return Some(format!("episode {} was not granted by lease {}", r.episode, r.lease_id));
+    }
+    if !r.wall_time_s.is_finite() || r.wall_time_s < 0.0 {
+        return Some(format!("wall_time_s {} must be a finite number >= 0", r.wall_time_s));
+    }
+    None
+}

@@ -1,0 +1,285 @@
+//! Read side: sweep status and progress, grouped results, episode pages, workers, metrics.
+//! Every query here runs on the reader pool and never blocks the writer.
+
+use std::collections::BTreeMap;
+
+use faultgrid_schemas::api::{
+    Axis, EpisodePage, EpisodeRecord, Progress, ResultRow, ResultsTable, SweepList, SweepState, SweepStatus,
+    WorkerList, WorkerStatus,
+};
+use faultgrid_schemas::messages::{CellId, EpisodeOutcome, Provenance};
+use serde_json::Value;
+
+use crate::error::{Error, Result};
+use crate::scheduler::{Scheduler, sql};
+use crate::stats::wilson95;
+
+/// Filters and page of `GET /api/sweeps/{id}/episodes`; `None` means any.
+#[derive(Debug, Clone, Default)]
+pub struct EpisodeFilter {
+    /// `success`, `task_failure` or `infra_error` (the latter lists logged errors).
+    pub outcome: Option<String>,
+    /// Suite name.
+    pub suite: Option<String>,
+    /// Task id `<suite>/<index>`.
+    pub task: Option<String>,
+    /// Fault kind.
+    pub fault: Option<String>,
+    /// Joint.
+    pub joint: Option<u8>,
+    /// Backbone.
+    pub backbone: Option<String>,
+    /// Calibrator.
+    pub calibrator: Option<String>,
+    /// Cell id.
+    pub cell: Option<String>,
+    /// Worker.
+    pub worker: Option<String>,
+    /// Records with id greater than this.
+    pub after: i64,
+    /// Page size.
+    pub limit: u32,
+}
+
+/// Whole-store counts for `/metrics`.
+#[derive(Debug, Clone, Default)]
+pub struct StoreCounts {
+    /// Sweeps running / paused / cancelled.
+    pub sweeps: [i64; 3],
+    /// Jobs queued / leased / done / failed.
+    pub jobs: [i64; 4],
+    /// Active leases.
+    pub leases_active: i64,
+    /// Known workers.
+    pub workers: i64,
+    /// Recorded episodes.
+    pub episodes: i64,
+    /// Of which successes.
+    pub successes: i64,
+    /// Logged infrastructure errors.
+    pub infra_errors: i64,
+    /// Cells.
+    pub cells: i64,
+}
+
+
+fn column(axis: Axis) -> &'static str {
+    match axis {
+        Axis::Suite => "c.suite",
+        Axis::Task => "c.task",
+        Axis::Fault => "c.fault_kind",
+        Axis::Level => "c.level",
+        Axis::Joint => "c.joint",
+        Axis::Backbone => "c.backbone",
+        Axis::Calibrator => "c.calibrator",
+    }
+}
+
+fn parse_state(state: &str) -> Result<SweepState> {
+    match state {
+        "running" => Ok(SweepState::Running),
+        "paused" => Ok(SweepState::Paused),
+        "cancelled" => Ok(SweepState::Cancelled),
+        other => Err(Error::Corrupt(format!("sweep state `{other}`"))),
+    }
+}
+
+impl Scheduler {
+    /// State and progress of sweep `id`.
+    pub async fn sweep_status(&self, id: i64) -> Result<SweepStatus> {
+        let row: Option<(i64, String, String, u32, String, i64, i64, i64)> =
+            sqlx::query_as(sql!("sweep_row")).bind(id).fetch_optional(&self.store.reader).await?;
+        let Some((id, name, state, episodes, scene_pack, created, updated, cells)) = row else {
+            return Err(Error::SweepNotFound(id));
+        };
+        let (jobs, queued, leased, done, failed, recorded, successes, infra): (i64, i64, i64, i64, i64, i64, i64, i64) =
+            sqlx::query_as(concat!(sql!("sweep_parts"), sql!("sweep_progress_tail")))
+                .bind(id)
+                .fetch_one(&self.store.reader)
+                .await?;
+        let mut state = parse_state(&state)?;
+        if state == SweepState::Running && queued + leased == 0 {
+            state = SweepState::Finished;
+        }
+        let u = |v: i64| v.max(0) as u64;
+        Ok(SweepStatus {
+            id,
+            name,
+            state,
+            cells: u(cells),
+            episodes_per_cell: episodes,
+            scene_pack,
+            created_at_ms: created,
+            updated_at_ms: updated,
+            progress: Progress {
+                episodes_total: u(cells) * u64::from(episodes),
+                recorded: u(recorded),
+                successes: u(successes),
+                task_failures: u(recorded - successes),
+                infra_errors: u(infra),
+                jobs_total: u(jobs),
+                jobs_queued: u(queued),
+                jobs_leased: u(leased),
+                jobs_done: u(done),
+                jobs_failed: u(failed),
+            },
+        })
+    }
+
+    /// Every sweep, newest first.
+    pub async fn list_sweeps(&self) -> Result<SweepList> {
+        let ids: Vec<(i64,)> = sqlx::query_as(sql!("sweep_ids")).fetch_all(&self.store.reader).await?;
+        let mut sweeps = Vec::with_capacity(ids.len());
+        for (id,) in ids {
+            sweeps.push(self.sweep_status(id).await?);
+        }
+        Ok(SweepList { sweeps })
+    }
+
+    /// Sweep `id`'s results grouped by `group_by` (any subset of the axes, in the order given).
+    pub async fn results(&self, id: i64, group_by: &[Axis]) -> Result<ResultsTable> {
+        // 404 before an empty table.
+        self.sweep_row_exists(id).await?;
+        let cols: Vec<&str> = group_by.iter().map(|&a| column(a)).collect();
+        let list = cols.join(", ");
+        let (select, group) = if cols.is_empty() {
+            (String::new(), String::new())
+        } else {
+            (format!("{list},"), format!("GROUP BY {list} ORDER BY {list}"))
+        };
+        let text = concat!(sql!("sweep_parts"), sql!("results_tail")).replace("{cols}", &select).replace("{group}", &group);
+        let rows = sqlx::query(&text).bind(id).fetch_all(&self.store.reader).await?;
+        let mut out = Vec::with_capacity(rows.len());
+        for row in rows {
+            use sqlx::Row;
+            let mut key = BTreeMap::new();
+            for (i, &axis) in group_by.iter().enumerate() {
+                let value = match axis {
+                    Axis::Level => row.try_get::<Option<f64>, _>(i)?.map_or(Value::Null, Value::from),
+                    Axis::Joint => row.try_get::<Option<i64>, _>(i)?.map_or(Value::Null, Value::from),
+                    _ => Value::from(row.try_get::<String, _>(i)?),
+                };
+                key.insert(axis.as_str().to_owned(), value);
+            }
+            let k = group_by.len();
+            let n = row.try_get::<i64, _>(k)?.max(0) as u64;
+            let successes = row.try_get::<i64, _>(k + 1)?.max(0) as u64;
+            let infra_errors = row.try_get::<i64, _>(k + 2)?.max(0) as u64;
+            let ci = wilson95(successes, n);
+            out.push(ResultRow {
+                group: key,
+                n,
+                successes,
+                rate: (n > 0).then(|| successes as f64 / n as f64),
+                ci95_low: ci.map(|c| c.0),
+                ci95_high: ci.map(|c| c.1),
+                infra_errors,
+            });
+        }
+        Ok(ResultsTable { sweep_id: id, group_by: group_by.to_vec(), rows: out })
+    }
+
+    async fn sweep_row_exists(&self, id: i64) -> Result<()> {
+        let row: Option<(i64,)> = sqlx::query_as("SELECT id FROM sweeps WHERE id = ?1")
+            .bind(id)
+            .fetch_optional(&self.store.reader)
+            .await?;
+        row.map(|_| ()).ok_or(Error::SweepNotFound(id))
+    }
+
+    /// A page of sweep `id`'s episodes (or, with `outcome = infra_error`, its logged errors).
+    pub async fn episodes(&self, id: i64, f: &EpisodeFilter) -> Result<EpisodePage> {
+        self.sweep_row_exists(id).await?;
+        let text = if f.outcome.as_deref() == Some("infra_error") { sql!("infra_errors_page") } else { sql!("episodes_page") };
+        let rows = sqlx::query(text)
+            .bind(id)
+            .bind(&f.outcome)
+            .bind(&f.suite)
+            .bind(&f.task)
+            .bind(&f.fault)
+            .bind(f.joint)
+            .bind(&f.backbone)
+            .bind(&f.calibrator)
+            .bind(&f.cell)
+            .bind(&f.worker)
+            .bind(f.after)
+            .bind(f.limit)
+            .fetch_all(&self.store.reader)
+            .await?;
+        let full = rows.len() as u32 == f.limit;
+        let mut episodes = Vec::with_capacity(rows.len());
+        for row in rows {
+            use sqlx::Row;
+            let id: i64 = row.try_get(0)?;
+            let outcome: String = row.try_get(7)?;
+            let outcome = match outcome.as_str() {
+                "success" => EpisodeOutcome::Success,
+                "task_failure" => EpisodeOutcome::TaskFailure,
+                "infra_error" => EpisodeOutcome::InfraError { reason: row.try_get::<Option<String>, _>(8)?.unwrap_or_default() },
+                other => return Err(Error::Corrupt(format!("episode outcome `{other}`"))),
+            };
+            let metrics: String = row.try_get(18)?;
+            let metrics = serde_json::from_str(&metrics).map_err(|e| Error::Corrupt(format!("episode {id} metrics: {e}")))?;
+            episodes.push(EpisodeRecord {
+                id,
+                cell_id: CellId(row.try_get(1)?),
+                task: row.try_get(2)?,
+                fault: row.try_get(3)?,
+                backbone: row.try_get(4)?,
+                calibrator: row.try_get(5)?,
+                episode: row.try_get(6)?,
+                outcome,
+                steps: row.try_get(9)?,
+                wall_time_s: row.try_get(10)?,
+                worker: row.try_get(11)?,
+                lease_id: row.try_get(12)?,
+                provenance: Provenance {
+                    scene_pack: row.try_get(13)?,
+                    mujoco_version: row.try_get(14)?,
+                    backbone: row.try_get(15)?,
+                    calibrator: row.try_get(16)?,
+                    calibrator_checkpoint: row.try_get(17)?,
+                },
+                metrics,
+                recorded_at_ms: row.try_get(19)?,
+            });
+        }
+        let next_after = if full { episodes.last().map(|e| e.id) } else { None };
+        Ok(EpisodePage { episodes, next_after })
+    }
+
+    /// Every worker seen, most recent first.
+    pub async fn workers(&self) -> Result<WorkerList> {
+        let rows: Vec<(String, i64, i64, i64, i64, i64)> =
+            sqlx::query_as(sql!("workers")).fetch_all(&self.store.reader).await?;
+        let workers = rows
+            .into_iter()
+            .map(|(worker, first, last, active, recorded, infra)| WorkerStatus {
+                worker,
+                first_seen_ms: first,
+                last_seen_ms: last,
+                active_leases: active.max(0) as u64,
+                episodes_recorded: recorded.max(0) as u64,
+                infra_errors: infra.max(0) as u64,
+            })
+            .collect();
+        Ok(WorkerList { workers })
+    }
+
+    /// Whole-store counts.
+    pub async fn counts(&self) -> Result<StoreCounts> {
+        use sqlx::Row;
+        let row = sqlx::query(sql!("metrics")).fetch_one(&self.store.reader).await?;
+        let g = |i: usize| row.try_get::<i64, _>(i);
+        Ok(StoreCounts {
+            sweeps: [g(0)?, g(1)?, g(2)?],
+            jobs: [g(3)?, g(4)?, g(5)?, g(6)?],
+            leases_active: g(7)?,
+            workers: g(8)?,
+            episodes: g(9)?,
+            successes: g(10)?,
+            infra_errors: g(11)?,
+            cells: g(12)?,
+        })
+    }
+}
