@@ -1,0 +1,347 @@
+//! The scheduler against a real SQLite file: grid counts, sharding order, exactly-once ingestion
+//! under duplicate and late reports, infrastructure errors, lease expiry, pause/resume/cancel and
+//! reuse across overlapping sweeps.
+
+#[path = "common_support.rs"]
+mod support;
+
+use std::collections::HashSet;
+
+use faultgrid_orchestrator::{Error, SweepAction, grid};
+use faultgrid_schemas::api::{Axis, SweepState};
+use faultgrid_schemas::messages::{AckStatus, EpisodeOutcome, Heartbeat, LeaseRelease};
+use support::*;
+
+const PAPER: &str = r#"
+name = "paper"
+suites = ["libero_spatial", "libero_object", "libero_goal", "libero_10"]
+tasks = "all"
+episodes = 50
+joints = [0, 1, 2, 3, 4, 5, 6]
+faults = [{ kind = "none" }, { kind = "range", ratio = [0.05, 0.03] }, { kind = "lock" },
+          { kind = "friction", scale = [150, 200, 300] }]
+backbones = ["openvla-oft", "pi05"]
+calibrators = ["none", "cik", "jparc"]
+"#;
+
+#[test]
+fn paper_grid_counts() {
+    let g = grid::expand(&spec(PAPER), "pack");
+    // Per (suite, task, backbone): none/jparc get 1 + 7 × 6 cells, cik gets 1 + 7 × 3.
+    assert_eq!(g.cells.len(), 40 * 2 * (43 + 43 + 22));
+    assert_eq!(g.skipped_cells(), 40 * 2 * 21);
+    assert_eq!(g.skipped.len(), 1);
+    assert_eq!(g.skipped[0].calibrator, "cik");
+    assert_eq!(g.skipped[0].fault, "friction");
+    let fault_free = g.cells.iter().filter(|c| c.fault_kind == "none").count();
+    assert_eq!(fault_free, 40 * 2 * 3, "one fault-free cell per (suite, task, backbone, calibrator)");
+    assert!(g.cells.iter().filter(|c| c.fault_kind == "none").all(|c| c.joint.is_none()));
+    let ids: HashSet<_> = g.cells.iter().map(|c| &c.id).collect();
+    assert_eq!(ids.len(), g.cells.len(), "cell ids are distinct");
+}
+
+#[test]
+fn issue_example_grid_counts() {
+    let g = grid::expand(&spec(include_str!("../../schemas/tests/fixtures/table1.toml")), "pack");
+    assert_eq!(g.cells.len(), 40 * (43 + 22));
+    assert_eq!(g.skipped_cells(), 40 * 21);
+    assert!(g.skipped[0].reason.contains("cik needs an identified joint constraint"));
+}
+
+#[test]
+fn cell_ids_depend_on_the_scene_pack() {
+    let a = grid::expand(&spec(SMALL), "pack-a");
+    let b = grid::expand(&spec(SMALL), "pack-b");
+    assert_ne!(a.cells[0].id, b.cells[0].id);
+    assert_eq!(a, grid::expand(&spec(SMALL), "pack-a"));
+}
+
+#[tokio::test]
+async fn launch_persists_cells_and_shards() {
+    let dir = tempfile::tempdir().unwrap();
+    let (s, _) = scheduler(&dir).await;
+    let r = s.launch(&spec(SMALL)).await.unwrap();
+    assert_eq!((r.cells, r.new_cells, r.reused_cells, r.skipped_cells), (4, 4, 0, 0));
+    assert_eq!(r.jobs, 8);
+    assert_eq!(r.episodes, 16);
+    let st = s.sweep_status(r.id).await.unwrap();
+    assert_eq!(st.state, SweepState::Running);
+    assert_eq!(st.progress.jobs_queued, 8);
+    assert_eq!(st.progress.episodes_total, 16);
+}
+
+#[tokio::test]
+async fn every_cell_gets_early_episodes_before_any_gets_late_ones() {
+    let dir = tempfile::tempdir().unwrap();
+    let (s, _) = scheduler(&dir).await;
+    s.launch(&spec(SMALL)).await.unwrap();
+    let first = s.claim(&claim("w", 4)).await.unwrap();
+    assert_eq!(first.jobs.len(), 4);
+    assert!(first.jobs.iter().all(|j| j.episodes == vec![0, 1]), "{:?}", first.jobs);
+    let cells: HashSet<_> = first.jobs.iter().map(|j| j.cell_id.clone()).collect();
+    assert_eq!(cells.len(), 4, "one early shard of each cell");
+    let second = s.claim(&claim("w", 8)).await.unwrap();
+    assert_eq!(second.jobs.len(), 4);
+    assert!(second.jobs.iter().all(|j| j.episodes == vec![2, 3]));
+    assert!(s.claim(&claim("w", 8)).await.unwrap().jobs.is_empty());
+}
+
+#[tokio::test]
+async fn duplicate_and_late_reports_are_recorded_once() {
+    let dir = tempfile::tempdir().unwrap();
+    let (s, clock) = scheduler(&dir).await;
+    let sweep = s.launch(&spec(SMALL)).await.unwrap().id;
+    let g = s.claim(&claim("a", 1)).await.unwrap().jobs.remove(0);
+
+    let r0 = report(&g, "a", 0, EpisodeOutcome::Success);
+    assert_eq!(s.report(&r0).await.unwrap().status, AckStatus::Recorded);
+    // Retransmission (lost ack): nothing changes.
+    assert_eq!(s.report(&r0).await.unwrap().status, AckStatus::Duplicate);
+    let mut r0_other = r0.clone();
+    r0_other.outcome = EpisodeOutcome::TaskFailure;
+    assert_eq!(s.report(&r0_other).await.unwrap().status, AckStatus::Duplicate, "first result wins");
+
+    // The lease lapses; the job goes to another worker, which is granted only episode 1.
+    clock.advance(TTL_MS as i64 + 1);
+    assert_eq!(s.expire_leases(s.now_ms()).await.unwrap(), 1);
+    let g2 = s.claim(&claim("b", 1)).await.unwrap().jobs.remove(0);
+    assert_eq!(g2.job_id, g.job_id);
+    assert_eq!(g2.episodes, vec![1]);
+
+    // A late result from the lapsed lease for the unrecorded episode is accepted...
+    let late = report(&g, "a", 1, EpisodeOutcome::TaskFailure);
+    assert_eq!(s.report(&late).await.unwrap().status, AckStatus::Recorded);
+    // ...and the new lease's result for it is then a duplicate.
+    let again = report(&g2, "b", 1, EpisodeOutcome::Success);
+    assert_eq!(s.report(&again).await.unwrap().status, AckStatus::Duplicate);
+
+    let st = s.sweep_status(sweep).await.unwrap();
+    assert_eq!(st.progress.recorded, 2);
+    assert_eq!(st.progress.successes, 1);
+    assert_eq!(st.progress.jobs_done, 1);
+    assert_eq!(st.progress.jobs_leased, 0, "the job completed, ending the new lease too");
+    let page = s
+        .episodes(sweep, &faultgrid_orchestrator::views::EpisodeFilter { limit: 100, ..Default::default() })
+        .await
+        .unwrap();
+    assert_eq!(page.episodes.len(), 2);
+    assert_eq!(page.episodes[1].worker, "a");
+    assert_eq!(page.episodes[1].outcome, EpisodeOutcome::TaskFailure);
+
+    // A late result for an episode that is already recorded is ignored.
+    assert_eq!(s.report(&late).await.unwrap().status, AckStatus::Duplicate);
+    assert_eq!(s.sweep_status(sweep).await.unwrap().progress.recorded, 2);
+}
+
+#[tokio::test]
+async fn reports_that_do_not_match_their_lease_are_rejected() {
+    let dir = tempfile::tempdir().unwrap();
+    let (s, _) = scheduler(&dir).await;
+    let sweep = s.launch(&spec(SMALL)).await.unwrap().id;
+    let jobs = s.claim(&claim("a", 2)).await.unwrap().jobs;
+    let (g, other) = (&jobs[0], &jobs[1]);
+    let cases = [
+        ({ let mut r = report(g, "a", 0, EpisodeOutcome::Success); r.lease_id = 999; r }, "unknown lease 999"),
+        ({ let mut r = report(g, "a", 0, EpisodeOutcome::Success); r.cell_id = other.cell_id.clone(); r }, "is not lease"),
+        (report(g, "intruder", 0, EpisodeOutcome::Success), "belongs to worker `a`"),
+        (report(g, "a", 2, EpisodeOutcome::Success), "episode 2 was not granted"),
+        ({ let mut r = report(g, "a", 0, EpisodeOutcome::Success); r.wall_time_s = f64::NAN; r }, "wall_time_s"),
+    ];
+    for (r, needle) in cases {
+        match s.report(&r).await.unwrap().status {
+            AckStatus::Rejected { reason } => assert!(reason.contains(needle), "{reason} lacks {needle}"),
+            other => panic!("{needle}: {other:?}"),
+        }
+    }
+    assert_eq!(s.sweep_status(sweep).await.unwrap().progress.recorded, 0);
+}
+
+#[tokio::test]
+async fn infra_errors_are_retried_never_counted_and_fail_after_max_attempts() {
+    let dir = tempfile::tempdir().unwrap();
+    let (s, _) = scheduler(&dir).await; // max_attempts = 3
+    let sweep = s.launch(&spec(SMALL)).await.unwrap().id;
+    let g = s.claim(&claim("a", 1)).await.unwrap().jobs.remove(0);
+    let crash = EpisodeOutcome::InfraError { reason: "segfault in policy server".into() };
+    let acks = s
+        .report_batch(&[report(&g, "a", 0, EpisodeOutcome::Success), report(&g, "a", 1, crash.clone())])
+        .await
+        .unwrap();
+    assert_eq!(acks[0].status, AckStatus::Recorded);
+    assert_eq!(acks[1].status, AckStatus::Requeued);
+    // Retransmitted error: logged once.
+    assert_eq!(s.report(&report(&g, "a", 1, crash.clone())).await.unwrap().status, AckStatus::Duplicate);
+
+    let st = s.sweep_status(sweep).await.unwrap();
+    assert_eq!((st.progress.recorded, st.progress.task_failures, st.progress.infra_errors), (1, 0, 1));
+    let table = s.results(sweep, &[]).await.unwrap();
+    assert_eq!((table.rows[0].n, table.rows[0].successes, table.rows[0].infra_errors), (1, 1, 1));
+
+    // The job is queued again with only the failed episode; it is first in line (episode 0..2).
+    let mut g = s.claim(&claim("b", 1)).await.unwrap().jobs.remove(0);
+    assert_eq!(g.episodes, vec![1]);
+    // Two more failed attempts use up max_attempts = 3.
+    for attempt in 2..=3 {
+        s.report(&report(&g, "b", 1, crash.clone())).await.unwrap();
+        let next = s.claim(&claim("b", 1)).await.unwrap().jobs;
+        if attempt < 3 {
+            g = next.into_iter().next().unwrap();
+            assert_eq!(g.episodes, vec![1]);
+        } else {
+            assert!(next.iter().all(|j| j.job_id != g.job_id), "a failed job is not handed out");
+        }
+    }
+    let st = s.sweep_status(sweep).await.unwrap();
+    assert_eq!(st.progress.jobs_failed, 1);
+    assert_eq!(st.progress.infra_errors, 3);
+
+    // The last claim above leased another job to `b`; hand it back.
+    s.release(&LeaseRelease { worker: "b".into(), leases: vec![] }).await.unwrap();
+    // Resume retries failed jobs.
+    s.set_sweep_state(sweep, SweepAction::Resume).await.unwrap();
+    assert_eq!(s.sweep_status(sweep).await.unwrap().progress.jobs_failed, 0);
+    run_to_completion(&s, "c").await;
+    let st = s.sweep_status(sweep).await.unwrap();
+    assert_eq!(st.state, SweepState::Finished);
+    assert_eq!(st.progress.recorded, 16);
+}
+
+#[tokio::test]
+async fn leases_expire_unless_renewed() {
+    let dir = tempfile::tempdir().unwrap();
+    let (s, clock) = scheduler(&dir).await;
+    s.launch(&spec(SMALL)).await.unwrap();
+    let jobs = s.claim(&claim("a", 2)).await.unwrap().jobs;
+    let (kept, dropped) = (jobs[0].lease_id, jobs[1].lease_id);
+
+    clock.advance(TTL_MS as i64 - 1);
+    assert_eq!(s.expire_leases(s.now_ms()).await.unwrap(), 0, "not yet");
+    let ack = s.heartbeat(&Heartbeat { worker: "a".into(), leases: vec![kept] }).await.unwrap();
+    assert_eq!(ack.renewed, vec![kept]);
+    clock.advance(2);
+    assert_eq!(s.expire_leases(s.now_ms()).await.unwrap(), 1, "only the unrenewed lease lapses");
+
+    let ack = s.heartbeat(&Heartbeat { worker: "a".into(), leases: vec![kept, dropped, 12345] }).await.unwrap();
+    assert_eq!(ack.renewed, vec![kept]);
+    assert_eq!(ack.lost, vec![dropped, 12345]);
+    // Someone else's heartbeat does not renew a lease.
+    let ack = s.heartbeat(&Heartbeat { worker: "b".into(), leases: vec![kept] }).await.unwrap();
+    assert_eq!(ack.lost, vec![kept]);
+
+    // The lapsed job is claimable again, ahead of later shards.
+    let next = s.claim(&claim("b", 1)).await.unwrap().jobs.remove(0);
+    assert_eq!(next.job_id, jobs[1].job_id);
+}
+
+#[tokio::test]
+async fn release_hands_work_back_without_a_failed_attempt() {
+    let dir = tempfile::tempdir().unwrap();
+    let (s, _) = scheduler(&dir).await;
+    s.launch(&spec(SMALL)).await.unwrap();
+    let jobs = s.claim(&claim("a", 2)).await.unwrap().jobs;
+    let ack = s.release(&LeaseRelease { worker: "a".into(), leases: vec![] }).await.unwrap();
+    assert_eq!(ack.released, vec![jobs[0].lease_id, jobs[1].lease_id]);
+    let again = s.claim(&claim("b", 2)).await.unwrap().jobs;
+    let ids: HashSet<_> = again.iter().map(|j| j.job_id).collect();
+    assert_eq!(ids, jobs.iter().map(|j| j.job_id).collect());
+}
+
+#[tokio::test]
+async fn pause_resume_cancel() {
+    let dir = tempfile::tempdir().unwrap();
+    let (s, _) = scheduler(&dir).await;
+    let id = s.launch(&spec(SMALL)).await.unwrap().id;
+    assert_eq!(s.set_sweep_state(id, SweepAction::Pause).await.unwrap().state, SweepState::Paused);
+    assert!(s.claim(&claim("a", 8)).await.unwrap().jobs.is_empty());
+    assert_eq!(s.set_sweep_state(id, SweepAction::Resume).await.unwrap().state, SweepState::Running);
+    assert_eq!(s.claim(&claim("a", 1)).await.unwrap().jobs.len(), 1);
+    assert_eq!(s.set_sweep_state(id, SweepAction::Cancel).await.unwrap().state, SweepState::Cancelled);
+    assert!(s.claim(&claim("a", 8)).await.unwrap().jobs.is_empty());
+    let e = s.set_sweep_state(id, SweepAction::Resume).await.unwrap_err();
+    assert!(matches!(e, Error::Conflict(_)), "{e}");
+    assert!(matches!(s.sweep_status(999).await.unwrap_err(), Error::SweepNotFound(999)));
+}
+
+#[tokio::test]
+async fn overlapping_sweeps_reuse_finished_episodes() {
+    let dir = tempfile::tempdir().unwrap();
+    let (s, _) = scheduler(&dir).await;
+    let a = s.launch(&spec(SMALL)).await.unwrap();
+    assert_eq!(run_to_completion(&s, "w").await, 16);
+
+    // Extending with a new backbone runs only the new cells.
+    let extended = SMALL.replace(r#"backbones = ["scripted"]"#, r#"backbones = ["scripted", "pi05"]"#);
+    let b = s.launch(&spec(&extended)).await.unwrap();
+    assert_eq!((b.cells, b.new_cells, b.reused_cells), (8, 4, 4));
+    assert_eq!(b.jobs, 8, "jobs only for the new cells");
+    assert_eq!(b.episodes_reused, 16);
+    let grant = s.claim(&claim("w", 100)).await.unwrap();
+    assert!(grant.jobs.iter().all(|j| j.cell.backbone == "pi05"));
+    s.release(&LeaseRelease { worker: "w".into(), leases: vec![] }).await.unwrap();
+    assert_eq!(run_to_completion(&s, "w").await, 16);
+    let st = s.sweep_status(b.id).await.unwrap();
+    assert_eq!((st.state, st.progress.recorded), (SweepState::Finished, 32));
+    assert_eq!(s.sweep_status(a.id).await.unwrap().progress.recorded, 16, "a's counts are its own cells");
+
+    // Relaunching the same spec runs nothing.
+    let c = s.launch(&spec(SMALL)).await.unwrap();
+    assert_eq!((c.new_cells, c.jobs, c.episodes_reused), (0, 0, 16));
+    assert_eq!(s.sweep_status(c.id).await.unwrap().state, SweepState::Finished);
+}
+
+#[tokio::test]
+async fn sweeps_with_fewer_episodes_count_only_their_own() {
+    let dir = tempfile::tempdir().unwrap();
+    let (s, _) = scheduler(&dir).await;
+    // The long sweep's shard [0, 4) straddles the short sweep's 3 episodes.
+    let long = s.launch(&spec(&SMALL.replace("shard_size = 2", "shard_size = 4"))).await.unwrap();
+    let short = s.launch(&spec(&SMALL.replace("episodes = 4", "episodes = 3"))).await.unwrap();
+    assert_eq!(short.jobs, 0);
+    run_to_completion(&s, "w").await;
+    let t = s.results(short.id, &[Axis::Fault]).await.unwrap();
+    let n: u64 = t.rows.iter().map(|r| r.n).sum();
+    assert_eq!(n, 4 * 3);
+    // Episodes 0 and 2 succeed.
+    assert_eq!(t.rows.iter().map(|r| r.successes).sum::<u64>(), 4 * 2);
+    assert_eq!(s.sweep_status(short.id).await.unwrap().progress.recorded, 12);
+    assert_eq!(s.sweep_status(long.id).await.unwrap().progress.recorded, 16);
+}
+
+#[tokio::test]
+async fn results_group_by_any_subset_of_axes() {
+    let dir = tempfile::tempdir().unwrap();
+    let (s, _) = scheduler(&dir).await;
+    let id = s.launch(&spec(SMALL)).await.unwrap().id;
+    run_to_completion(&s, "w").await;
+    let t = s.results(id, &[Axis::Fault, Axis::Joint]).await.unwrap();
+    assert_eq!(t.rows.len(), 2);
+    assert_eq!(t.rows[0].group["fault"], "lock");
+    assert_eq!(t.rows[0].group["joint"], 1);
+    assert_eq!(t.rows[1].group["fault"], "none");
+    assert!(t.rows[1].group["joint"].is_null());
+    for row in &t.rows {
+        assert_eq!((row.n, row.successes), (8, 4));
+        assert_eq!(row.rate, Some(0.5));
+        let (lo, hi) = (row.ci95_low.unwrap(), row.ci95_high.unwrap());
+        assert!(lo < 0.5 && hi > 0.5 && lo > 0.0 && hi < 1.0);
+    }
+    let all: Vec<Axis> = Axis::ALL.to_vec();
+    assert_eq!(s.results(id, &all).await.unwrap().rows.len(), 4, "one row per cell");
+    let total = s.results(id, &[]).await.unwrap();
+    assert_eq!(total.rows.len(), 1);
+    assert_eq!(total.rows[0].n, 16);
+}
+
+#[tokio::test]
+async fn claims_filter_by_backbone() {
+    let dir = tempfile::tempdir().unwrap();
+    let (s, _) = scheduler(&dir).await;
+    s.launch(&spec(&SMALL.replace(r#"backbones = ["scripted"]"#, r#"backbones = ["scripted", "pi05"]"#)))
+        .await
+        .unwrap();
+    let mut req = claim("w", 100);
+    req.backbones = vec!["pi05".into()];
+    let jobs = s.claim(&req).await.unwrap().jobs;
+    assert_eq!(jobs.len(), 8);
+    assert!(jobs.iter().all(|j| j.cell.backbone == "pi05"));
+}
