@@ -1,0 +1,217 @@
+//! `/api/sweeps...`: launch, list, status, pause/resume/cancel, results (JSON and CSV), episodes.
+
+use axum::extract::rejection::{PathRejection, QueryRejection};
+use axum::extract::{FromRequest, Path, Query, Request, State};
+use axum::http::{StatusCode, header};
+use axum::response::{IntoResponse, Response};
+use axum::routing::{get, post};
+use axum::{Json, Router};
+use faultgrid_schemas::api::{Axis, EpisodePage, LaunchResponse, ResultsTable, SweepList, SweepStatus};
+use faultgrid_schemas::sweep::SweepSpec;
+use serde::Deserialize;
+
+use super::ApiContext;
+use super::error::{HttpError, read_body};
+use crate::error::Error;
+use crate::scheduler::SweepAction;
+use crate::views::EpisodeFilter;
+
+/// Largest episode page.
+pub const MAX_PAGE: u32 = 1000;
+
+pub(super) fn router() -> Router<ApiContext> {
+    Router::new()
+        .route("/api/sweeps", post(launch).get(list))
+        .route("/api/sweeps/{id}", get(status))
+        .route("/api/sweeps/{id}/pause", post(pause))
+        .route("/api/sweeps/{id}/resume", post(resume))
+        .route("/api/sweeps/{id}/cancel", post(cancel))
+        .route("/api/sweeps/{id}/results", get(results))
+        .route("/api/sweeps/{id}/results.csv", get(results_csv))
+        .route("/api/sweeps/{id}/episodes", get(episodes))
+}
+
+/// A sweep spec body: JSON (`application/json`, the default) or TOML (`application/toml`).
+struct SpecBody(SweepSpec);
+
+impl<S: Send + Sync> FromRequest<S> for SpecBody {
+    type Rejection = Response;
+
+    async fn from_request(req: Request, state: &S) -> Result<Self, Response> {
+        let ct = req
+            .headers()
+            .get(header::CONTENT_TYPE)
+            .map(|v| v.to_str().unwrap_or("?").to_owned())
+            .unwrap_or_else(|| "application/json".into());
+        let toml = ct.starts_with("application/toml") || ct.starts_with("text/toml");
+        if !toml && !ct.starts_with("application/json") {
+            return Err(HttpError::new(
+                StatusCode::UNSUPPORTED_MEDIA_TYPE,
+                "unsupported_media_type",
+                format!("content type `{ct}` is not supported: send application/json or application/toml"),
+            )
+            .into_response());
+        }
+        let bytes = read_body(req, state).await.map_err(IntoResponse::into_response)?;
+        let spec = if toml {
+            let text = std::str::from_utf8(&bytes)
+                .map_err(|_| Error::BadRequest("TOML body is not UTF-8".into()).into_response())?;
+            SweepSpec::from_toml_str(text)
+        } else {
+            SweepSpec::from_json_slice(&bytes)
+        };
+        spec.map(SpecBody).map_err(|e| Error::Spec(e).into_response())
+    }
+}
+
+fn sweep_id(path: Result<Path<i64>, PathRejection>) -> Result<i64, Error> {
+    path.map(|Path(id)| id)
+        .map_err(|e| Error::BadRequest(format!("bad sweep id: {} (ids are integers)", e.body_text())))
+}
+
+async fn launch(State(ctx): State<ApiContext>, SpecBody(spec): SpecBody) -> Result<(StatusCode, Json<LaunchResponse>), Error> {
+    let launched = ctx.scheduler.launch(&spec).await?;
+    tracing::info!(id = launched.id, name = %launched.name, cells = launched.cells, jobs = launched.jobs, "sweep launched");
+    Ok((StatusCode::CREATED, Json(launched)))
+}
+
+async fn list(State(ctx): State<ApiContext>) -> Result<Json<SweepList>, Error> {
+    Ok(Json(ctx.scheduler.list_sweeps().await?))
+}
+
+async fn status(State(ctx): State<ApiContext>, id: Result<Path<i64>, PathRejection>) -> Result<Json<SweepStatus>, Error> {
+    Ok(Json(ctx.scheduler.sweep_status(sweep_id(id)?).await?))
+}
+
+async fn pause(State(ctx): State<ApiContext>, id: Result<Path<i64>, PathRejection>) -> Result<Json<SweepStatus>, Error> {
+    Ok(Json(ctx.scheduler.set_sweep_state(sweep_id(id)?, SweepAction::Pause).await?))
+}
+
+async fn resume(State(ctx): State<ApiContext>, id: Result<Path<i64>, PathRejection>) -> Result<Json<SweepStatus>, Error> {
+    Ok(Json(ctx.scheduler.set_sweep_state(sweep_id(id)?, SweepAction::Resume).await?))
+}
+
+async fn cancel(State(ctx): State<ApiContext>, id: Result<Path<i64>, PathRejection>) -> Result<Json<SweepStatus>, Error> {
+    Ok(Json(ctx.scheduler.set_sweep_state(sweep_id(id)?, SweepAction::Cancel).await?))
+}
+
+/// `?group_by=suite,fault`.
+#[derive(Debug, Deserialize)]
+struct ResultsQuery {
+    #[serde(default)]
+    group_by: String,
+}
+
+async fn grouped(
+    ctx: &ApiContext,
+    id: Result<Path<i64>, PathRejection>,
+    query: Result<Query<ResultsQuery>, QueryRejection>,
+) -> Result<ResultsTable, Error> {
+    let id = sweep_id(id)?;
+    let Query(q) = query.map_err(|e| Error::BadRequest(e.body_text()))?;
+    let axes = Axis::parse_list(&q.group_by).map_err(|e| Error::BadRequest(e.to_string()))?;
+    ctx.scheduler.results(id, &axes).await
+}
+
+async fn results(
+    State(ctx): State<ApiContext>,
+    id: Result<Path<i64>, PathRejection>,
+    query: Result<Query<ResultsQuery>, QueryRejection>,
+) -> Result<Json<ResultsTable>, Error> {
+    Ok(Json(grouped(&ctx, id, query).await?))
+}
+
+async fn results_csv(
+    State(ctx): State<ApiContext>,
+    id: Result<Path<i64>, PathRejection>,
+    query: Result<Query<ResultsQuery>, QueryRejection>,
+) -> Result<Response, Error> {
+    let table = grouped(&ctx, id, query).await?;
+    Ok(([(header::CONTENT_TYPE, "text/csv; charset=utf-8")], results_to_csv(&table)).into_response())
+}
+
+/// The results table as CSV: the group axes, then n, successes, rate, ci95_low, ci95_high,
+/// infra_errors. Empty cells for nulls.
+pub fn results_to_csv(table: &ResultsTable) -> String {
+    let mut out = String::new();
+    let mut header: Vec<&str> = table.group_by.iter().map(|a| a.as_str()).collect();
+    header.extend(["n", "successes", "rate", "ci95_low", "ci95_high", "infra_errors"]);
+    out.push_str(&header.join(","));
+    out.push('\n');
+    let num = |v: Option<f64>| v.map(|v| format!("{v:.6}")).unwrap_or_default();
+    for row in &table.rows {
+        let mut fields: Vec<String> = table
+            .group_by
+            .iter()
+            .map(|a| match &row.group[a.as_str()] {
+                serde_json::Value::Null => String::new(),
+                serde_json::Value::String(s) => csv_field(s),
+                other => other.to_string(),
+            })
+            .collect();
+        fields.extend([
+            row.n.to_string(),
+            row.successes.to_string(),
+            num(row.rate),
+            num(row.ci95_low),
+            num(row.ci95_high),
+            row.infra_errors.to_string(),
+        ]);
+        out.push_str(&fields.join(","));
+        out.push('\n');
+    }
+    out
+}
+
+fn csv_field(s: &str) -> String {
+    if s.contains([',', '"', '\n']) { format!("\"{}\"", s.replace('"', "\"\"")) } else { s.to_owned() }
+}
+
+/// `GET /api/sweeps/{id}/episodes` filters.
+#[derive(Debug, Deserialize)]
+struct EpisodesQuery {
+    outcome: Option<String>,
+    suite: Option<String>,
+    task: Option<String>,
+    fault: Option<String>,
+    joint: Option<u8>,
+    backbone: Option<String>,
+    calibrator: Option<String>,
+    cell: Option<String>,
+    worker: Option<String>,
+    #[serde(default)]
+    after: i64,
+    limit: Option<u32>,
+}
+
+async fn episodes(
+    State(ctx): State<ApiContext>,
+    id: Result<Path<i64>, PathRejection>,
+    query: Result<Query<EpisodesQuery>, QueryRejection>,
+) -> Result<Json<EpisodePage>, Error> {
+    let id = sweep_id(id)?;
+    let Query(q) = query.map_err(|e| Error::BadRequest(e.body_text()))?;
+    if let Some(o) = &q.outcome
+        && !["success", "task_failure", "infra_error"].contains(&o.as_str())
+    {
+        return Err(Error::BadRequest(format!("bad outcome `{o}`: expected success, task_failure or infra_error")));
+    }
+    let limit = q.limit.unwrap_or(100);
+    if limit == 0 || limit > MAX_PAGE {
+        return Err(Error::BadRequest(format!("limit must be 1..={MAX_PAGE}")));
+    }
+    let filter = EpisodeFilter {
+        outcome: q.outcome,
+        suite: q.suite,
+        task: q.task,
+        fault: q.fault,
+        joint: q.joint,
+        backbone: q.backbone,
+        calibrator: q.calibrator,
+        cell: q.cell,
+        worker: q.worker,
+        after: q.after,
+        limit,
+    };
+    Ok(Json(ctx.scheduler.episodes(id, &filter).await?))
+}
