@@ -54,6 +54,12 @@ impl Store {
         Ok(Store { writer, reader })
     }
 
+    /// The writer pool, for benchmarks and tools that add their own tables. The scheduler's
+    /// invariants hold only for writes made through [`crate::Scheduler`].
+    pub fn writer_pool(&self) -> &SqlitePool {
+        &self.writer
+    }
+
     /// Whether the store answers a trivial query.
     pub async fn ping(&self) -> Result<()> {
         sqlx::query("SELECT 1").execute(&self.reader).await?;
