@@ -16,7 +16,9 @@ CREATE TABLE sweeps (
     updated_at  INTEGER NOT NULL
 );
 
--- A content-addressed cell, shared by every sweep that contains it.
+-- A content-addressed cell, shared by every sweep that contains it. Its jobs cover episodes
+-- [0, planned); the counters cover all of them (kept in the report transaction), so a sweep whose
+-- episode count is the cell's `planned` reads one row per cell for its results.
 CREATE TABLE cells (
     pk          INTEGER PRIMARY KEY,
     id          TEXT    NOT NULL UNIQUE,  -- sha256 of CellDescription::canonical
@@ -28,7 +30,11 @@ CREATE TABLE cells (
     level       REAL,                     -- ratio or scale; NULL for none and lock
     backbone    TEXT    NOT NULL,
     calibrator  TEXT    NOT NULL,
-    description TEXT    NOT NULL          -- CellDescription JSON handed to workers
+    description TEXT    NOT NULL,         -- CellDescription JSON handed to workers
+    planned      INTEGER NOT NULL DEFAULT 0,
+    recorded     INTEGER NOT NULL DEFAULT 0,
+    successes    INTEGER NOT NULL DEFAULT 0,
+    infra_errors INTEGER NOT NULL DEFAULT 0
 );
 
 CREATE TABLE sweep_cells (

@@ -5,7 +5,7 @@
 //! Every method is one write transaction on the store's single writer connection, so an ack
 //! returned to a worker means the result is committed.
 
-use std::collections::HashMap;
+use std::collections::{HashMap, HashSet};
 use std::sync::Arc;
 
 use faultgrid_schemas::api::{LaunchResponse, SweepState, SweepStatus};
@@ -75,6 +75,7 @@ struct LeaseCtx {
 /// A job's changes from one batch.
 #[derive(Default)]
 struct JobDelta {
+    cell_pk: i64,
     done: u64,
     successes: i64,
     infra: i64,
@@ -158,6 +159,9 @@ impl Scheduler {
             for (first, count) in grid::shards(covered, episodes, shard) {
                 sqlx::query(sql!("insert_job")).bind(pk).bind(first).bind(count).execute(&mut *tx).await?;
                 jobs += 1;
+            }
+            if covered < episodes {
+                sqlx::query(sql!("cell_planned")).bind(pk).bind(episodes).execute(&mut *tx).await?;
             }
             sqlx::query(sql!("insert_sweep_cell")).bind(id).bind(pk).execute(&mut *tx).await?;
         }
@@ -286,96 +290,129 @@ impl Scheduler {
         let mut leases: HashMap<i64, Option<LeaseCtx>> = HashMap::new();
         let mut jobs: HashMap<i64, JobDelta> = HashMap::new();
         let mut workers: HashMap<&str, (i64, i64)> = HashMap::new();
-        let mut acks = Vec::with_capacity(reports.len());
 
-        for r in reports {
+        // 1. Check every report against its lease.
+        let mut acks: Vec<Option<AckStatus>> = vec![None; reports.len()];
+        let (mut outcomes, mut errors) = (Vec::new(), Vec::new());
+        for (i, r) in reports.iter().enumerate() {
             if !leases.contains_key(&r.lease_id) {
                 let ctx = load_lease(&mut tx, r.lease_id).await?;
                 leases.insert(r.lease_id, ctx);
             }
-            let ack = |status| ReportAck { lease_id: r.lease_id, episode: r.episode, status };
-            let Some(ctx) = leases.get_mut(&r.lease_id).expect("BUG: inserted above") else {
-                acks.push(ack(rejected(format!("unknown lease {}: claim a job first", r.lease_id))));
+            let Some(ctx) = leases.get(&r.lease_id).expect("BUG: inserted above") else {
+                acks[i] = Some(rejected(format!("unknown lease {}: claim a job first", r.lease_id)));
                 continue;
             };
             if let Some(reason) = check_report(ctx, r) {
-                acks.push(ack(rejected(reason)));
+                acks[i] = Some(rejected(reason));
                 continue;
             }
-            let bit = 1u64 << (r.episode - ctx.first_episode);
-            let metrics = serde_json::to_string(&r.metrics).expect("BUG: a JSON map serialises");
-            let p = &r.provenance;
-            let status = match &r.outcome {
-                EpisodeOutcome::Success | EpisodeOutcome::TaskFailure => {
-                    let inserted = sqlx::query(sql!("insert_episode"))
-                        .bind(ctx.cell_pk)
-                        .bind(r.episode)
-                        .bind(r.outcome.name())
-                        .bind(r.steps)
-                        .bind(r.wall_time_s)
-                        .bind(ctx.job_id)
-                        .bind(r.lease_id)
-                        .bind(&r.worker)
-                        .bind(&p.scene_pack)
-                        .bind(&p.mujoco_version)
-                        .bind(&p.backbone)
-                        .bind(&p.calibrator)
-                        .bind(&p.calibrator_checkpoint)
-                        .bind(&metrics)
-                        .bind(now)
-                        .execute(&mut *tx)
-                        .await?
-                        .rows_affected()
-                        == 1;
-                    if inserted {
-                        let job = jobs.entry(ctx.job_id).or_default();
-                        job.done |= bit;
-                        job.successes += i64::from(r.outcome == EpisodeOutcome::Success);
-                        workers.entry(&r.worker).or_default().0 += 1;
-                        AckStatus::Recorded
-                    } else {
-                        AckStatus::Duplicate
-                    }
-                }
-                EpisodeOutcome::InfraError { reason } => {
-                    let (recorded,): (bool,) = sqlx::query_as(sql!("episode_recorded"))
-                        .bind(ctx.cell_pk)
-                        .bind(r.episode)
-                        .fetch_one(&mut *tx)
-                        .await?;
-                    let logged = !recorded
-                        && sqlx::query(sql!("insert_infra_error"))
-                            .bind(ctx.cell_pk)
-                            .bind(r.episode)
-                            .bind(reason)
-                            .bind(r.steps)
-                            .bind(r.wall_time_s)
-                            .bind(ctx.job_id)
-                            .bind(r.lease_id)
-                            .bind(&r.worker)
-                            .bind(&p.scene_pack)
-                            .bind(&p.mujoco_version)
-                            .bind(&p.backbone)
-                            .bind(&p.calibrator)
-                            .bind(&p.calibrator_checkpoint)
-                            .bind(&metrics)
-                            .bind(now)
-                            .execute(&mut *tx)
-                            .await?
-                            .rows_affected()
-                            == 1;
-                    if logged {
-                        jobs.entry(ctx.job_id).or_default().infra += 1;
-                        workers.entry(&r.worker).or_default().1 += 1;
-                        AckStatus::Requeued
-                    } else {
-                        AckStatus::Duplicate
-                    }
-                }
-            };
-            ctx.reported |= bit;
-            acks.push(ack(status));
+            match r.outcome {
+                EpisodeOutcome::Success | EpisodeOutcome::TaskFailure => outcomes.push(i),
+                EpisodeOutcome::InfraError { .. } => errors.push(i),
+            }
         }
+
+        // 2. Outcomes, many rows per statement; RETURNING names the rows that were new.
+        let metrics: Vec<String> = reports
+            .iter()
+            .map(|r| serde_json::to_string(&r.metrics).expect("BUG: a JSON map serialises"))
+            .collect();
+        let mut inserted: HashSet<(i64, u32)> = HashSet::new();
+        for chunk in outcomes.chunks(ROWS_PER_INSERT) {
+            let text = insert_episodes_sql(chunk.len());
+            let mut q = sqlx::query_as::<_, (i64, u32)>(&text);
+            for &i in chunk {
+                let r = &reports[i];
+                let ctx = leases[&r.lease_id].as_ref().expect("BUG: checked above");
+                let p = &r.provenance;
+                q = q
+                    .bind(ctx.cell_pk)
+                    .bind(r.episode)
+                    .bind(r.outcome.name())
+                    .bind(r.steps)
+                    .bind(r.wall_time_s)
+                    .bind(ctx.job_id)
+                    .bind(r.lease_id)
+                    .bind(&r.worker)
+                    .bind(&p.scene_pack)
+                    .bind(&p.mujoco_version)
+                    .bind(&p.backbone)
+                    .bind(&p.calibrator)
+                    .bind(&p.calibrator_checkpoint)
+                    .bind(&metrics[i])
+                    .bind(now);
+            }
+            inserted.extend(q.fetch_all(&mut *tx).await?);
+        }
+        for &i in &outcomes {
+            let r = &reports[i];
+            let ctx = leases.get_mut(&r.lease_id).and_then(Option::as_mut).expect("BUG: checked above");
+            let bit = 1u64 << (r.episode - ctx.first_episode);
+            // The first report of an episode in the batch is the one that was inserted.
+            acks[i] = Some(if inserted.remove(&(ctx.cell_pk, r.episode)) {
+                let job = jobs.entry(ctx.job_id).or_default();
+                job.cell_pk = ctx.cell_pk;
+                job.done |= bit;
+                job.successes += i64::from(r.outcome == EpisodeOutcome::Success);
+                workers.entry(&r.worker).or_default().0 += 1;
+                AckStatus::Recorded
+            } else {
+                AckStatus::Duplicate
+            });
+            ctx.reported |= bit;
+        }
+
+        // 3. Infrastructure errors (rare): logged unless the episode is recorded by now.
+        for &i in &errors {
+            let r = &reports[i];
+            let ctx = leases.get_mut(&r.lease_id).and_then(Option::as_mut).expect("BUG: checked above");
+            let EpisodeOutcome::InfraError { reason } = &r.outcome else { unreachable!("BUG: sorted above") };
+            let bit = 1u64 << (r.episode - ctx.first_episode);
+            let p = &r.provenance;
+            let (recorded,): (bool,) =
+                sqlx::query_as(sql!("episode_recorded")).bind(ctx.cell_pk).bind(r.episode).fetch_one(&mut *tx).await?;
+            let logged = !recorded
+                && sqlx::query(sql!("insert_infra_error"))
+                    .bind(ctx.cell_pk)
+                    .bind(r.episode)
+                    .bind(reason)
+                    .bind(r.steps)
+                    .bind(r.wall_time_s)
+                    .bind(ctx.job_id)
+                    .bind(r.lease_id)
+                    .bind(&r.worker)
+                    .bind(&p.scene_pack)
+                    .bind(&p.mujoco_version)
+                    .bind(&p.backbone)
+                    .bind(&p.calibrator)
+                    .bind(&p.calibrator_checkpoint)
+                    .bind(&metrics[i])
+                    .bind(now)
+                    .execute(&mut *tx)
+                    .await?
+                    .rows_affected()
+                    == 1;
+            acks[i] = Some(if logged {
+                let job = jobs.entry(ctx.job_id).or_default();
+                job.cell_pk = ctx.cell_pk;
+                job.infra += 1;
+                workers.entry(&r.worker).or_default().1 += 1;
+                AckStatus::Requeued
+            } else {
+                AckStatus::Duplicate
+            });
+            ctx.reported |= bit;
+        }
+        let acks: Vec<ReportAck> = reports
+            .iter()
+            .zip(acks)
+            .map(|(r, status)| ReportAck {
+                lease_id: r.lease_id,
+                episode: r.episode,
+                status: status.expect("BUG: every report got a status"),
+            })
+            .collect();
 
         // Job counters, and jobs that are now complete.
         for (job_id, delta) in &jobs {
@@ -386,6 +423,13 @@ impl Scheduler {
                 .bind(delta.successes)
                 .bind(delta.infra)
                 .fetch_one(&mut *tx)
+                .await?;
+            sqlx::query(sql!("cell_add_results"))
+                .bind(delta.cell_pk)
+                .bind(delta.done.count_ones())
+                .bind(delta.successes)
+                .bind(delta.infra)
+                .execute(&mut *tx)
                 .await?;
             if done as u64 == full_mask(count) {
                 sqlx::query(sql!("job_done")).bind(job_id).execute(&mut *tx).await?;
@@ -479,6 +523,24 @@ impl Scheduler {
         tx.commit().await?;
         Ok(rows.len() as u64)
     }
+}
+
+/// Rows per multi-row episode INSERT (15 parameters each; SQLite allows 32766).
+const ROWS_PER_INSERT: usize = 500;
+
+/// `insert_episodes_head.sql` with `rows` parameter groups and a RETURNING clause.
+fn insert_episodes_sql(rows: usize) -> String {
+    const GROUP: &str = "(?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)";
+    let mut text = String::with_capacity(sql!("insert_episodes_head").len() + rows * (GROUP.len() + 2) + 32);
+    text.push_str(sql!("insert_episodes_head"));
+    for k in 0..rows {
+        if k > 0 {
+            text.push_str(",\n");
+        }
+        text.push_str(GROUP);
+    }
+    text.push_str("\nRETURNING cell_pk, episode");
+    text
 }
 
 fn rejected(reason: String) -> AckStatus {

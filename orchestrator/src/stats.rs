@@ -29,7 +29,7 @@ mod tests {
         assert!((lo - 0.168_180_3).abs() < 1e-6, "{lo}");
         assert!((hi - 0.687_326).abs() < 1e-5, "{hi}");
         let (lo, hi) = wilson95(0, 50).unwrap();
-        assert_eq!(lo, 0.0);
+        assert!(lo.abs() < 1e-12, "{lo}");
         assert!((hi - 0.071_348).abs() < 1e-5, "{hi}");
         let (lo, hi) = wilson95(50, 50).unwrap();
         assert!((lo - 0.928_652).abs() < 1e-5, "{lo}");

@@ -134,6 +134,29 @@ async fn duplicate_and_late_reports_are_recorded_once() {
 }
 
 #[tokio::test]
+async fn within_one_batch_the_first_report_of_an_episode_wins() {
+    let dir = tempfile::tempdir().unwrap();
+    let (s, _) = scheduler(&dir).await;
+    let sweep = s.launch(&spec(SMALL)).await.unwrap().id;
+    let g = s.claim(&claim("a", 1)).await.unwrap().jobs.remove(0);
+    let crash = EpisodeOutcome::InfraError { reason: "x".into() };
+    let acks = s
+        .report_batch(&[
+            report(&g, "a", 0, EpisodeOutcome::TaskFailure),
+            report(&g, "a", 0, EpisodeOutcome::Success),
+            report(&g, "a", 0, crash.clone()),
+            report(&g, "a", 1, EpisodeOutcome::Success),
+        ])
+        .await
+        .unwrap();
+    let statuses: Vec<_> = acks.into_iter().map(|a| a.status).collect();
+    assert_eq!(statuses, vec![AckStatus::Recorded, AckStatus::Duplicate, AckStatus::Duplicate, AckStatus::Recorded]);
+    let st = s.sweep_status(sweep).await.unwrap();
+    assert_eq!((st.progress.recorded, st.progress.successes, st.progress.infra_errors), (2, 1, 0));
+    assert_eq!(st.progress.jobs_done, 1);
+}
+
+#[tokio::test]
 async fn reports_that_do_not_match_their_lease_are_rejected() {
     let dir = tempfile::tempdir().unwrap();
     let (s, _) = scheduler(&dir).await;

@@ -1,0 +1,1 @@
+UPDATE cells SET planned = MAX(planned, ?2) WHERE pk = ?1

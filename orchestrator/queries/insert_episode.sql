@@ -1,5 +1,0 @@
--- UNIQUE (cell_pk, episode) makes this a no-op for an episode already recorded.
-INSERT OR IGNORE INTO episodes
-    (cell_pk, episode, outcome, steps, wall_time_s, job_id, lease_id, worker_id, scene_pack,
-     mujoco_version, backbone, calibrator, calibrator_checkpoint, metrics, recorded_at)
-VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, ?12, ?13, ?14, ?15)
