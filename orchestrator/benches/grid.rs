@@ -47,8 +47,13 @@ fn verdict(ok: bool) -> &'static str {
 #[tokio::main(flavor = "multi_thread", worker_threads = 2)]
 async fn main() {
     let dir = tempfile::tempdir().expect("a temp dir");
-    let store = Store::open(&dir.path().join("bench.db")).await.expect("open the store");
-    let config = SchedulerConfig { lease_ttl_ms: 3_600_000, ..SchedulerConfig::default() };
+    let store = Store::open(&dir.path().join("bench.db"))
+        .await
+        .expect("open the store");
+    let config = SchedulerConfig {
+        lease_ttl_ms: 3_600_000,
+        ..SchedulerConfig::default()
+    };
     let s = Scheduler::new(store, Arc::new(SystemClock), config);
     let spec = SweepSpec::from_toml_str(PAPER).expect("the paper spec is valid");
 
@@ -60,7 +65,11 @@ async fn main() {
         "grid: {} cells ({} skipped), {} jobs, {} episodes",
         launched.cells, launched.skipped_cells, launched.jobs, launched.episodes
     );
-    println!("expand + persist: {:.3} s  (goal < 5 s: {})", secs(launch), verdict(secs(launch) < 5.0));
+    println!(
+        "expand + persist: {:.3} s  (goal < 5 s: {})",
+        secs(launch),
+        verdict(secs(launch) < 5.0)
+    );
 
     // 2. Ingestion through claim + report_batch.
     let provenance = Provenance {
@@ -71,26 +80,38 @@ async fn main() {
         calibrator_checkpoint: "default".into(),
     };
     let metrics: serde_json::Map<String, serde_json::Value> =
-        serde_json::from_str(r#"{"final_ee_error_m": 0.0123, "replans": 18}"#).expect("BUG: literal JSON");
+        serde_json::from_str(r#"{"final_ee_error_m": 0.0123, "replans": 18}"#)
+            .expect("BUG: literal JSON");
     let (mut n, mut batches) = (0u64, 0u64);
     let mut report_time = Duration::ZERO;
     let t = Instant::now();
     loop {
-        let claim = ClaimRequest { worker: "bench".into(), max_jobs: JOBS_PER_CLAIM, backbones: vec![] };
+        let claim = ClaimRequest {
+            worker: "bench".into(),
+            max_jobs: JOBS_PER_CLAIM,
+            backbones: vec![],
+        };
         let grant = s.claim(&claim).await.expect("claim");
         if grant.jobs.is_empty() {
             break;
         }
         let mut reports = Vec::with_capacity(grant.jobs.len() * 10);
         for g in &grant.jobs {
-            let provenance =
-                Provenance { backbone: g.cell.backbone.clone(), calibrator: g.cell.calibrator.clone(), ..provenance.clone() };
+            let provenance = Provenance {
+                backbone: g.cell.backbone.clone(),
+                calibrator: g.cell.calibrator.clone(),
+                ..provenance.clone()
+            };
             for &e in &g.episodes {
                 reports.push(EpisodeReport {
                     lease_id: g.lease_id,
                     cell_id: g.cell_id.clone(),
                     episode: e,
-                    outcome: if (e + g.job_id as u32) % 3 == 0 { EpisodeOutcome::TaskFailure } else { EpisodeOutcome::Success },
+                    outcome: if (e + g.job_id as u32).is_multiple_of(3) {
+                        EpisodeOutcome::TaskFailure
+                    } else {
+                        EpisodeOutcome::Success
+                    },
                     steps: 200,
                     wall_time_s: 3.5,
                     worker: "bench".into(),
@@ -113,17 +134,36 @@ async fn main() {
         rate,
         verdict(rate >= 20_000.0)
     );
-    println!("  of which report_batch alone: {:.2} s, {:.0} results/s", secs(report_time), n as f64 / secs(report_time));
+    println!(
+        "  of which report_batch alone: {:.2} s, {:.0} results/s",
+        secs(report_time),
+        n as f64 / secs(report_time)
+    );
     let status = s.sweep_status(launched.id).await.expect("status");
-    assert_eq!(status.progress.recorded, launched.episodes, "every episode recorded once");
+    assert_eq!(
+        status.progress.recorded, launched.episodes,
+        "every episode recorded once"
+    );
 
     // 3. Grouped results over the full table.
-    let axes = [Axis::Suite, Axis::Fault, Axis::Level, Axis::Joint, Axis::Backbone, Axis::Calibrator];
+    let axes = [
+        Axis::Suite,
+        Axis::Fault,
+        Axis::Level,
+        Axis::Joint,
+        Axis::Backbone,
+        Axis::Calibrator,
+    ];
     let mut times = Vec::new();
     let mut rows = 0;
     for _ in 0..7 {
         let t = Instant::now();
-        rows = s.results(launched.id, &axes).await.expect("results").rows.len();
+        rows = s
+            .results(launched.id, &axes)
+            .await
+            .expect("results")
+            .rows
+            .len();
         times.push(t.elapsed());
     }
     times.sort();
@@ -135,15 +175,31 @@ async fn main() {
         verdict(secs(median) < 0.1)
     );
     let t = Instant::now();
-    let by_fault = s.results(launched.id, &[Axis::Fault, Axis::Joint]).await.expect("results").rows.len();
-    println!("grouped query (fault,joint -> {by_fault} rows): {:.1} ms", secs(t.elapsed()) * 1e3);
+    let by_fault = s
+        .results(launched.id, &[Axis::Fault, Axis::Joint])
+        .await
+        .expect("results")
+        .rows
+        .len();
+    println!(
+        "grouped query (fault,joint -> {by_fault} rows): {:.1} ms",
+        secs(t.elapsed()) * 1e3
+    );
     let t = Instant::now();
     s.sweep_status(launched.id).await.expect("status");
-    println!("sweep status (progress counts): {:.1} ms", secs(t.elapsed()) * 1e3);
+    println!(
+        "sweep status (progress counts): {:.1} ms",
+        secs(t.elapsed()) * 1e3
+    );
 
     // Baseline: SQLite's floor for the same number of rows and transactions.
-    let base = Store::open(&dir.path().join("baseline.db")).await.expect("open baseline");
-    sqlx::query("CREATE TABLE baseline (a INTEGER, b INTEGER)").execute(&base_pool(&base)).await.expect("create");
+    let base = Store::open(&dir.path().join("baseline.db"))
+        .await
+        .expect("open baseline");
+    sqlx::query("CREATE TABLE baseline (a INTEGER, b INTEGER)")
+        .execute(&base_pool(&base))
+        .await
+        .expect("create");
     let per_tx = n / batches.max(1);
     let t = Instant::now();
     let mut written = 0u64;

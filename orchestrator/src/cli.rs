@@ -22,7 +22,11 @@ use crate::{Scheduler, SchedulerConfig, Store};
 
 /// A stand-alone command line for the orchestrator (the `faultgrid-orchestrator` test binary).
 #[derive(Debug, Parser)]
-#[command(name = "faultgrid-orchestrator", version, about = "faultgrid's orchestrator")]
+#[command(
+    name = "faultgrid-orchestrator",
+    version,
+    about = "faultgrid's orchestrator"
+)]
 pub struct Cli {
     /// What to do.
     #[command(subcommand)]
@@ -154,7 +158,12 @@ pub async fn run(command: Command) -> Result<()> {
     match command {
         Command::Serve(args) => serve(args).await,
         Command::Sweep(cmd) => sweep(cmd).await,
-        Command::Results(ResultsCommand::Table { id, group_by, csv, api }) => {
+        Command::Results(ResultsCommand::Table {
+            id,
+            group_by,
+            csv,
+            api,
+        }) => {
             Axis::parse_list(&group_by).map_err(|e| Error::BadRequest(e.to_string()))?;
             let table = client(&api).results(id, &group_by).await?;
             if csv {
@@ -172,7 +181,10 @@ pub fn run_blocking(command: Command) -> Result<()> {
     tokio::runtime::Builder::new_multi_thread()
         .enable_all()
         .build()
-        .map_err(|source| Error::Io { path: "tokio runtime".into(), source })?
+        .map_err(|source| Error::Io {
+            path: "tokio runtime".into(),
+            source,
+        })?
         .block_on(run(command))
 }
 
@@ -194,13 +206,26 @@ async fn serve(args: ServeArgs) -> Result<()> {
     );
     let listener = tokio::net::TcpListener::bind(args.http)
         .await
-        .map_err(|source| Error::Io { path: format!("binding {}", args.http), source })?;
-    let addr = listener.local_addr().map_err(|source| Error::Io { path: "listener".into(), source })?;
+        .map_err(|source| Error::Io {
+            path: format!("binding {}", args.http),
+            source,
+        })?;
+    let addr = listener.local_addr().map_err(|source| Error::Io {
+        path: "listener".into(),
+        source,
+    })?;
     // Tests and scripts read this line to learn the port when --http ends in :0.
-    println!("faultgrid orchestrator listening on http://{addr} (db {})", args.db.display());
+    println!(
+        "faultgrid orchestrator listening on http://{addr} (db {})",
+        args.db.display()
+    );
     let _ = std::io::stdout().flush();
     let reap_interval = Duration::from_millis((args.lease_ttl_ms / 4).clamp(50, 5_000));
-    let config = ServeConfig { token: args.token, reap_interval, ..ServeConfig::default() };
+    let config = ServeConfig {
+        token: args.token,
+        reap_interval,
+        ..ServeConfig::default()
+    };
     server::run(listener, scheduler, config, shutdown_signal()).await
 }
 
@@ -230,8 +255,10 @@ pub async fn shutdown_signal() {
 async fn sweep(cmd: SweepCommand) -> Result<()> {
     match cmd {
         SweepCommand::Launch { spec, follow, api } => {
-            let text = std::fs::read_to_string(&spec)
-                .map_err(|source| Error::Io { path: spec.display().to_string(), source })?;
+            let text = std::fs::read_to_string(&spec).map_err(|source| Error::Io {
+                path: spec.display().to_string(),
+                source,
+            })?;
             let parsed = if spec.extension().is_some_and(|e| e == "json") {
                 SweepSpec::from_json_str(&text)
             } else {
@@ -241,10 +268,21 @@ async fn sweep(cmd: SweepCommand) -> Result<()> {
             let r = c.launch(&parsed).await?;
             println!(
                 "sweep {} `{}`: {} cells ({} new, {} reused), {} skipped, {} jobs, {} episodes ({} already recorded)",
-                r.id, r.name, r.cells, r.new_cells, r.reused_cells, r.skipped_cells, r.jobs, r.episodes, r.episodes_reused
+                r.id,
+                r.name,
+                r.cells,
+                r.new_cells,
+                r.reused_cells,
+                r.skipped_cells,
+                r.jobs,
+                r.episodes,
+                r.episodes_reused
             );
             for s in &r.skipped {
-                println!("  skipped {} cells of {} × {}: {}", s.cells, s.calibrator, s.fault, s.reason);
+                println!(
+                    "  skipped {} cells of {} × {}: {}",
+                    s.cells, s.calibrator, s.fault, s.reason
+                );
             }
             if follow {
                 follow_progress(&c, r.id).await?;
@@ -297,8 +335,10 @@ async fn follow_progress(c: &Client, id: i64) -> Result<()> {
     let status = c.status(id).await?;
     let bar = indicatif::ProgressBar::new(status.progress.episodes_total);
     bar.set_style(
-        indicatif::ProgressStyle::with_template("{spinner} [{elapsed_precise}] {bar:40} {pos}/{len} episodes {msg}")
-            .expect("BUG: the template is valid"),
+        indicatif::ProgressStyle::with_template(
+            "{spinner} [{elapsed_precise}] {bar:40} {pos}/{len} episodes {msg}",
+        )
+        .expect("BUG: the template is valid"),
     );
     loop {
         let s = c.status(id).await?;
@@ -319,7 +359,11 @@ async fn follow_progress(c: &Client, id: i64) -> Result<()> {
 
 /// An aligned text table of `table`.
 pub fn render_table(table: &ResultsTable) -> String {
-    let mut header: Vec<String> = table.group_by.iter().map(|a| a.as_str().to_owned()).collect();
+    let mut header: Vec<String> = table
+        .group_by
+        .iter()
+        .map(|a| a.as_str().to_owned())
+        .collect();
     header.extend(["n", "succ", "rate", "95% CI", "infra"].map(String::from));
     let mut rows = vec![header];
     for r in &table.rows {
@@ -342,11 +386,16 @@ pub fn render_table(table: &ResultsTable) -> String {
         row.push(r.infra_errors.to_string());
         rows.push(row);
     }
-    let widths: Vec<usize> =
-        (0..rows[0].len()).map(|i| rows.iter().map(|r| r[i].chars().count()).max().unwrap_or(0)).collect();
+    let widths: Vec<usize> = (0..rows[0].len())
+        .map(|i| rows.iter().map(|r| r[i].chars().count()).max().unwrap_or(0))
+        .collect();
     let mut out = String::new();
     for row in rows {
-        let cells: Vec<String> = row.iter().zip(&widths).map(|(c, w)| format!("{c:<w$}")).collect();
+        let cells: Vec<String> = row
+            .iter()
+            .zip(&widths)
+            .map(|(c, w)| format!("{c:<w$}"))
+            .collect();
         out.push_str(cells.join("  ").trim_end());
         out.push('\n');
     }

@@ -18,7 +18,11 @@ pub struct Client {
 impl Client {
     /// A client for the API at `base` (e.g. `http://127.0.0.1:7878`).
     pub fn new(base: &str, token: Option<String>) -> Self {
-        Client { base: base.trim_end_matches('/').to_owned(), token, http: reqwest::Client::new() }
+        Client {
+            base: base.trim_end_matches('/').to_owned(),
+            token,
+            http: reqwest::Client::new(),
+        }
     }
 
     fn request(&self, method: Method, path: &str) -> RequestBuilder {
@@ -31,26 +35,41 @@ impl Client {
 
     async fn send(&self, r: RequestBuilder) -> Result<reqwest::Response> {
         let url = self.base.clone();
-        let response = r.send().await.map_err(|source| Error::Unreachable { url, source })?;
+        let response = r
+            .send()
+            .await
+            .map_err(|source| Error::Unreachable { url, source })?;
         let status = response.status();
         if status.is_success() {
             return Ok(response);
         }
         let text = response.text().await.unwrap_or_default();
-        let body = serde_json::from_str::<ApiError>(&text).map(|e| e.error).unwrap_or_else(|_| {
-            faultgrid_schemas::api::ApiErrorBody { code: "unknown".into(), message: text, issues: vec![] }
-        });
-        Err(Error::Api { status: status.as_u16(), body })
+        let body = serde_json::from_str::<ApiError>(&text)
+            .map(|e| e.error)
+            .unwrap_or_else(|_| faultgrid_schemas::api::ApiErrorBody {
+                code: "unknown".into(),
+                message: text,
+                issues: vec![],
+            });
+        Err(Error::Api {
+            status: status.as_u16(),
+            body,
+        })
     }
 
     async fn json<T: DeserializeOwned>(&self, r: RequestBuilder) -> Result<T> {
         let url = self.base.clone();
-        self.send(r).await?.json().await.map_err(|source| Error::Unreachable { url, source })
+        self.send(r)
+            .await?
+            .json()
+            .await
+            .map_err(|source| Error::Unreachable { url, source })
     }
 
     /// `POST /api/sweeps`.
     pub async fn launch(&self, spec: &SweepSpec) -> Result<LaunchResponse> {
-        self.json(self.request(Method::POST, "/api/sweeps").json(spec)).await
+        self.json(self.request(Method::POST, "/api/sweeps").json(spec))
+            .await
     }
 
     /// `GET /api/sweeps`.
@@ -60,17 +79,22 @@ impl Client {
 
     /// `GET /api/sweeps/{id}`.
     pub async fn status(&self, id: i64) -> Result<SweepStatus> {
-        self.json(self.request(Method::GET, &format!("/api/sweeps/{id}"))).await
+        self.json(self.request(Method::GET, &format!("/api/sweeps/{id}")))
+            .await
     }
 
     /// `POST /api/sweeps/{id}/{action}` with action `pause`, `resume` or `cancel`.
     pub async fn act(&self, id: i64, action: &str) -> Result<SweepStatus> {
-        self.json(self.request(Method::POST, &format!("/api/sweeps/{id}/{action}"))).await
+        self.json(self.request(Method::POST, &format!("/api/sweeps/{id}/{action}")))
+            .await
     }
 
     /// `GET /api/sweeps/{id}/results?group_by=...`.
     pub async fn results(&self, id: i64, group_by: &str) -> Result<ResultsTable> {
-        self.json(self.request(Method::GET, &format!("/api/sweeps/{id}/results")).query(&[("group_by", group_by)]))
-            .await
+        self.json(
+            self.request(Method::GET, &format!("/api/sweeps/{id}/results"))
+                .query(&[("group_by", group_by)]),
+        )
+        .await
     }
 }

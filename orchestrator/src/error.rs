@@ -26,7 +26,9 @@ pub enum Error {
     #[error("{0}")]
     BadRequest(String),
     /// A mutating request lacked the bearer token.
-    #[error("this endpoint needs `Authorization: Bearer <token>` (the token `serve --token` was started with)")]
+    #[error(
+        "this endpoint needs `Authorization: Bearer <token>` (the token `serve --token` was started with)"
+    )]
     Unauthorized,
     /// A row in the store does not decode: the store was edited by hand or is corrupt.
     #[error("store holds a malformed row: {0}")]
@@ -40,7 +42,9 @@ pub enum Error {
         source: std::io::Error,
     },
     /// The CLI could not reach the API.
-    #[error("cannot reach the orchestrator at {url}: {source} (is `faultgrid serve` running? set --api)")]
+    #[error(
+        "cannot reach the orchestrator at {url}: {source} (is `faultgrid serve` running? set --api)"
+    )]
     Unreachable {
         /// The URL tried.
         url: String,

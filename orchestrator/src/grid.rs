@@ -62,11 +62,15 @@ pub fn expand(spec: &SweepSpec, scene_pack: &str) -> Grid {
                             };
                             for joint in joints {
                                 if let Some(reason) = calibrator_skip_reason(calibrator, &kind) {
-                                    let entry = skipped.entry((calibrator.clone(), kind.name())).or_insert((0, reason));
+                                    let entry = skipped
+                                        .entry((calibrator.clone(), kind.name()))
+                                        .or_insert((0, reason));
                                     entry.0 += 1;
                                     continue;
                                 }
-                                cells.push(plan(spec, scene_pack, task, backbone, calibrator, kind, joint));
+                                cells.push(plan(
+                                    spec, scene_pack, task, backbone, calibrator, kind, joint,
+                                ));
                             }
                         }
                     }
@@ -123,12 +127,18 @@ fn plan(
 /// The shards `[first, first + count)` covering episodes `[from, to)`, `size` at a time.
 pub fn shards(from: u32, to: u32, size: u32) -> impl Iterator<Item = (u32, u32)> {
     let size = size.max(1);
-    (from..to).step_by(size as usize).map(move |first| (first, size.min(to - first)))
+    (from..to)
+        .step_by(size as usize)
+        .map(move |first| (first, size.min(to - first)))
 }
 
 /// The mask of a job's first `count` episodes.
 pub fn full_mask(count: u32) -> u64 {
-    if count >= 64 { u64::MAX } else { (1u64 << count) - 1 }
+    if count >= 64 {
+        u64::MAX
+    } else {
+        (1u64 << count) - 1
+    }
 }
 
 #[cfg(test)]
@@ -137,7 +147,10 @@ mod tests {
 
     #[test]
     fn shards_cover_exactly() {
-        assert_eq!(shards(0, 25, 10).collect::<Vec<_>>(), vec![(0, 10), (10, 10), (20, 5)]);
+        assert_eq!(
+            shards(0, 25, 10).collect::<Vec<_>>(),
+            vec![(0, 10), (10, 10), (20, 5)]
+        );
         assert_eq!(shards(20, 50, 30).collect::<Vec<_>>(), vec![(20, 30)]);
         assert_eq!(shards(50, 50, 10).count(), 0);
         assert_eq!(full_mask(3), 0b111);

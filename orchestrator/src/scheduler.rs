@@ -5,13 +5,14 @@
 //! Every method is one write transaction on the store's single writer connection, so an ack
 //! returned to a worker means the result is committed.
 
+use std::collections::hash_map::Entry;
 use std::collections::{HashMap, HashSet};
 use std::sync::Arc;
 
 use faultgrid_schemas::api::{LaunchResponse, SweepState, SweepStatus};
 use faultgrid_schemas::messages::{
-    AckStatus, CellDescription, CellId, ClaimGrant, ClaimRequest, EpisodeOutcome, EpisodeReport, Heartbeat,
-    HeartbeatAck, JobGrant, LeaseRelease, ReleaseAck, ReportAck, WorkerAnnounce,
+    AckStatus, CellDescription, CellId, ClaimGrant, ClaimRequest, EpisodeOutcome, EpisodeReport,
+    Heartbeat, HeartbeatAck, JobGrant, LeaseRelease, ReleaseAck, ReportAck, WorkerAnnounce,
 };
 use faultgrid_schemas::sweep::SweepSpec;
 use sqlx::{Sqlite, Transaction};
@@ -95,7 +96,11 @@ pub enum SweepAction {
 impl Scheduler {
     /// A scheduler over `store`.
     pub fn new(store: Store, clock: Arc<dyn Clock>, config: SchedulerConfig) -> Self {
-        Scheduler { store, clock, config: Arc::new(config) }
+        Scheduler {
+            store,
+            clock,
+            config: Arc::new(config),
+        }
     }
 
     /// The store.
@@ -123,7 +128,8 @@ impl Scheduler {
         let episodes = spec.episodes;
         let shard = spec.shard_size();
         let spec_json = serde_json::to_string(spec).expect("BUG: a SweepSpec serialises");
-        let skipped_json = serde_json::to_string(&grid.skipped).expect("BUG: SkippedCells serialise");
+        let skipped_json =
+            serde_json::to_string(&grid.skipped).expect("BUG: SkippedCells serialise");
 
         let mut tx = self.store.writer.begin().await?;
         let (id,): (i64,) = sqlx::query_as(sql!("insert_sweep"))
@@ -137,7 +143,8 @@ impl Scheduler {
             .await?;
         let (mut new_cells, mut jobs) = (0u64, 0u64);
         for cell in &grid.cells {
-            let description = serde_json::to_string(&cell.description).expect("BUG: a cell serialises");
+            let description =
+                serde_json::to_string(&cell.description).expect("BUG: a cell serialises");
             let (pk,): (i64,) = sqlx::query_as(sql!("upsert_cell"))
                 .bind(&cell.id.0)
                 .bind(cell.suite.as_str())
@@ -151,19 +158,36 @@ impl Scheduler {
                 .bind(&description)
                 .fetch_one(&mut *tx)
                 .await?;
-            let (covered,): (i64,) = sqlx::query_as(sql!("cell_coverage")).bind(pk).fetch_one(&mut *tx).await?;
+            let (covered,): (i64,) = sqlx::query_as(sql!("cell_coverage"))
+                .bind(pk)
+                .fetch_one(&mut *tx)
+                .await?;
             if covered == 0 {
                 new_cells += 1;
             }
-            let covered = u32::try_from(covered).map_err(|_| Error::Corrupt(format!("cell {pk} coverage")))?;
+            let covered = u32::try_from(covered)
+                .map_err(|_| Error::Corrupt(format!("cell {pk} coverage")))?;
             for (first, count) in grid::shards(covered, episodes, shard) {
-                sqlx::query(sql!("insert_job")).bind(pk).bind(first).bind(count).execute(&mut *tx).await?;
+                sqlx::query(sql!("insert_job"))
+                    .bind(pk)
+                    .bind(first)
+                    .bind(count)
+                    .execute(&mut *tx)
+                    .await?;
                 jobs += 1;
             }
             if covered < episodes {
-                sqlx::query(sql!("cell_planned")).bind(pk).bind(episodes).execute(&mut *tx).await?;
+                sqlx::query(sql!("cell_planned"))
+                    .bind(pk)
+                    .bind(episodes)
+                    .execute(&mut *tx)
+                    .await?;
             }
-            sqlx::query(sql!("insert_sweep_cell")).bind(id).bind(pk).execute(&mut *tx).await?;
+            sqlx::query(sql!("insert_sweep_cell"))
+                .bind(id)
+                .bind(pk)
+                .execute(&mut *tx)
+                .await?;
         }
         tx.commit().await?;
 
@@ -198,9 +222,17 @@ impl Scheduler {
             SweepAction::Cancel => "cancelled",
         };
         let mut tx = self.store.writer.begin().await?;
-        sqlx::query(sql!("set_sweep_state")).bind(id).bind(target).bind(self.now_ms()).execute(&mut *tx).await?;
+        sqlx::query(sql!("set_sweep_state"))
+            .bind(id)
+            .bind(target)
+            .bind(self.now_ms())
+            .execute(&mut *tx)
+            .await?;
         if action == SweepAction::Resume {
-            sqlx::query(sql!("retry_failed_jobs")).bind(id).execute(&mut *tx).await?;
+            sqlx::query(sql!("retry_failed_jobs"))
+                .bind(id)
+                .execute(&mut *tx)
+                .await?;
         }
         tx.commit().await?;
         self.sweep_status(id).await
@@ -221,7 +253,9 @@ impl Scheduler {
     /// Leases up to `request.max_jobs` runnable jobs to `request.worker`, earliest episodes first.
     pub async fn claim(&self, request: &ClaimRequest) -> Result<ClaimGrant> {
         if request.worker.is_empty() {
-            return Err(Error::BadRequest("claim: `worker` must not be empty".into()));
+            return Err(Error::BadRequest(
+                "claim: `worker` must not be empty".into(),
+            ));
         }
         let max_jobs = request.max_jobs.clamp(1, self.config.max_jobs_per_claim);
         let backbones = serde_json::to_string(&request.backbones).expect("BUG: strings serialise");
@@ -230,9 +264,16 @@ impl Scheduler {
         let expires = now.saturating_add(i64::try_from(ttl).unwrap_or(i64::MAX));
 
         let mut tx = self.store.writer.begin().await?;
-        sqlx::query(sql!("upsert_worker")).bind(&request.worker).bind(now).execute(&mut *tx).await?;
-        let mut claimed: Vec<(i64, i64, u32, u32, i64)> =
-            sqlx::query_as(sql!("claim_jobs")).bind(max_jobs).bind(&backbones).fetch_all(&mut *tx).await?;
+        sqlx::query(sql!("upsert_worker"))
+            .bind(&request.worker)
+            .bind(now)
+            .execute(&mut *tx)
+            .await?;
+        let mut claimed: Vec<(i64, i64, u32, u32, i64)> = sqlx::query_as(sql!("claim_jobs"))
+            .bind(max_jobs)
+            .bind(&backbones)
+            .fetch_all(&mut *tx)
+            .await?;
         // RETURNING order is unspecified; the queue order is (first_episode, id).
         claimed.sort_by_key(|&(id, _, first, _, _)| (first, id));
         let mut cells: HashMap<i64, (CellId, CellDescription)> = HashMap::new();
@@ -247,12 +288,14 @@ impl Scheduler {
                 .bind(expires)
                 .fetch_one(&mut *tx)
                 .await?;
-            if !cells.contains_key(&cell_pk) {
-                let (id, description): (String, String) =
-                    sqlx::query_as(sql!("cell_by_pk")).bind(cell_pk).fetch_one(&mut *tx).await?;
+            if let Entry::Vacant(slot) = cells.entry(cell_pk) {
+                let (id, description): (String, String) = sqlx::query_as(sql!("cell_by_pk"))
+                    .bind(cell_pk)
+                    .fetch_one(&mut *tx)
+                    .await?;
                 let description: CellDescription = serde_json::from_str(&description)
                     .map_err(|e| Error::Corrupt(format!("cell {id} description: {e}")))?;
-                cells.insert(cell_pk, (CellId(id), description));
+                slot.insert((CellId(id), description));
             }
             let (cell_id, cell) = cells[&cell_pk].clone();
             jobs.push(JobGrant {
@@ -262,7 +305,10 @@ impl Scheduler {
                 lease_ttl_ms: ttl,
                 cell_id,
                 cell,
-                episodes: (0..count).filter(|k| granted & (1 << k) != 0).map(|k| first + k).collect(),
+                episodes: (0..count)
+                    .filter(|k| granted & (1 << k) != 0)
+                    .map(|k| first + k)
+                    .collect(),
             });
         }
         tx.commit().await?;
@@ -295,12 +341,14 @@ impl Scheduler {
         let mut acks: Vec<Option<AckStatus>> = vec![None; reports.len()];
         let (mut outcomes, mut errors) = (Vec::new(), Vec::new());
         for (i, r) in reports.iter().enumerate() {
-            if !leases.contains_key(&r.lease_id) {
-                let ctx = load_lease(&mut tx, r.lease_id).await?;
-                leases.insert(r.lease_id, ctx);
+            if let Entry::Vacant(slot) = leases.entry(r.lease_id) {
+                slot.insert(load_lease(&mut tx, r.lease_id).await?);
             }
             let Some(ctx) = leases.get(&r.lease_id).expect("BUG: inserted above") else {
-                acks[i] = Some(rejected(format!("unknown lease {}: claim a job first", r.lease_id)));
+                acks[i] = Some(rejected(format!(
+                    "unknown lease {}: claim a job first",
+                    r.lease_id
+                )));
                 continue;
             };
             if let Some(reason) = check_report(ctx, r) {
@@ -347,7 +395,10 @@ impl Scheduler {
         }
         for &i in &outcomes {
             let r = &reports[i];
-            let ctx = leases.get_mut(&r.lease_id).and_then(Option::as_mut).expect("BUG: checked above");
+            let ctx = leases
+                .get_mut(&r.lease_id)
+                .and_then(Option::as_mut)
+                .expect("BUG: checked above");
             let bit = 1u64 << (r.episode - ctx.first_episode);
             // The first report of an episode in the batch is the one that was inserted.
             acks[i] = Some(if inserted.remove(&(ctx.cell_pk, r.episode)) {
@@ -366,12 +417,20 @@ impl Scheduler {
         // 3. Infrastructure errors (rare): logged unless the episode is recorded by now.
         for &i in &errors {
             let r = &reports[i];
-            let ctx = leases.get_mut(&r.lease_id).and_then(Option::as_mut).expect("BUG: checked above");
-            let EpisodeOutcome::InfraError { reason } = &r.outcome else { unreachable!("BUG: sorted above") };
+            let ctx = leases
+                .get_mut(&r.lease_id)
+                .and_then(Option::as_mut)
+                .expect("BUG: checked above");
+            let EpisodeOutcome::InfraError { reason } = &r.outcome else {
+                unreachable!("BUG: sorted above")
+            };
             let bit = 1u64 << (r.episode - ctx.first_episode);
             let p = &r.provenance;
-            let (recorded,): (bool,) =
-                sqlx::query_as(sql!("episode_recorded")).bind(ctx.cell_pk).bind(r.episode).fetch_one(&mut *tx).await?;
+            let (recorded,): (bool,) = sqlx::query_as(sql!("episode_recorded"))
+                .bind(ctx.cell_pk)
+                .bind(r.episode)
+                .fetch_one(&mut *tx)
+                .await?;
             let logged = !recorded
                 && sqlx::query(sql!("insert_infra_error"))
                     .bind(ctx.cell_pk)
@@ -432,8 +491,14 @@ impl Scheduler {
                 .execute(&mut *tx)
                 .await?;
             if done as u64 == full_mask(count) {
-                sqlx::query(sql!("job_done")).bind(job_id).execute(&mut *tx).await?;
-                sqlx::query(sql!("job_leases_done")).bind(job_id).execute(&mut *tx).await?;
+                sqlx::query(sql!("job_done"))
+                    .bind(job_id)
+                    .execute(&mut *tx)
+                    .await?;
+                sqlx::query(sql!("job_leases_done"))
+                    .bind(job_id)
+                    .execute(&mut *tx)
+                    .await?;
             }
         }
         // Leases that have reported everything they were granted end; if their job still has
@@ -443,13 +508,18 @@ impl Scheduler {
             if ctx.reported == 0 {
                 continue;
             }
-            let (reported, granted, state, job_id): (i64, i64, String, i64) = sqlx::query_as(sql!("lease_add_reported"))
-                .bind(lease_id)
-                .bind(ctx.reported as i64)
-                .fetch_one(&mut *tx)
-                .await?;
+            let (reported, granted, state, job_id): (i64, i64, String, i64) =
+                sqlx::query_as(sql!("lease_add_reported"))
+                    .bind(lease_id)
+                    .bind(ctx.reported as i64)
+                    .fetch_one(&mut *tx)
+                    .await?;
             if state == "active" && reported & granted == granted {
-                sqlx::query(sql!("lease_end")).bind(lease_id).bind("done").execute(&mut *tx).await?;
+                sqlx::query(sql!("lease_end"))
+                    .bind(lease_id)
+                    .bind("done")
+                    .execute(&mut *tx)
+                    .await?;
                 sqlx::query(sql!("job_requeue_failed_attempt"))
                     .bind(job_id)
                     .bind(self.config.max_attempts)
@@ -476,7 +546,11 @@ impl Scheduler {
         let ttl = self.config.lease_ttl_ms;
         let expires = now.saturating_add(i64::try_from(ttl).unwrap_or(i64::MAX));
         let mut tx = self.store.writer.begin().await?;
-        sqlx::query(sql!("upsert_worker")).bind(&heartbeat.worker).bind(now).execute(&mut *tx).await?;
+        sqlx::query(sql!("upsert_worker"))
+            .bind(&heartbeat.worker)
+            .bind(now)
+            .execute(&mut *tx)
+            .await?;
         let (mut renewed, mut lost) = (Vec::new(), Vec::new());
         for &lease in &heartbeat.leases {
             let row: Option<(i64,)> = sqlx::query_as(sql!("renew_lease"))
@@ -485,10 +559,18 @@ impl Scheduler {
                 .bind(expires)
                 .fetch_optional(&mut *tx)
                 .await?;
-            if row.is_some() { renewed.push(lease) } else { lost.push(lease) }
+            if row.is_some() {
+                renewed.push(lease)
+            } else {
+                lost.push(lease)
+            }
         }
         tx.commit().await?;
-        Ok(HeartbeatAck { renewed, lost, lease_ttl_ms: ttl })
+        Ok(HeartbeatAck {
+            renewed,
+            lost,
+            lease_ttl_ms: ttl,
+        })
     }
 
     /// Ends the worker's named (or all) active leases and re-queues their jobs at once, without
@@ -496,10 +578,16 @@ impl Scheduler {
     pub async fn release(&self, release: &LeaseRelease) -> Result<ReleaseAck> {
         let list = serde_json::to_string(&release.leases).expect("BUG: ids serialise");
         let mut tx = self.store.writer.begin().await?;
-        let rows: Vec<(i64, i64)> =
-            sqlx::query_as(sql!("release_leases")).bind(&release.worker).bind(&list).fetch_all(&mut *tx).await?;
+        let rows: Vec<(i64, i64)> = sqlx::query_as(sql!("release_leases"))
+            .bind(&release.worker)
+            .bind(&list)
+            .fetch_all(&mut *tx)
+            .await?;
         for (_, job_id) in &rows {
-            sqlx::query(sql!("job_requeue")).bind(job_id).execute(&mut *tx).await?;
+            sqlx::query(sql!("job_requeue"))
+                .bind(job_id)
+                .execute(&mut *tx)
+                .await?;
         }
         tx.commit().await?;
         let mut released: Vec<i64> = rows.into_iter().map(|(id, _)| id).collect();
@@ -512,7 +600,10 @@ impl Scheduler {
     /// while their episode is unrecorded.
     pub async fn expire_leases(&self, now_ms: i64) -> Result<u64> {
         let mut tx = self.store.writer.begin().await?;
-        let rows: Vec<(i64, i64)> = sqlx::query_as(sql!("expire_leases")).bind(now_ms).fetch_all(&mut *tx).await?;
+        let rows: Vec<(i64, i64)> = sqlx::query_as(sql!("expire_leases"))
+            .bind(now_ms)
+            .fetch_all(&mut *tx)
+            .await?;
         for (_, job_id) in &rows {
             sqlx::query(sql!("job_requeue_failed_attempt"))
                 .bind(job_id)
@@ -531,7 +622,8 @@ const ROWS_PER_INSERT: usize = 500;
 /// `insert_episodes_head.sql` with `rows` parameter groups and a RETURNING clause.
 fn insert_episodes_sql(rows: usize) -> String {
     const GROUP: &str = "(?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)";
-    let mut text = String::with_capacity(sql!("insert_episodes_head").len() + rows * (GROUP.len() + 2) + 32);
+    let mut text =
+        String::with_capacity(sql!("insert_episodes_head").len() + rows * (GROUP.len() + 2) + 32);
     text.push_str(sql!("insert_episodes_head"));
     for k in 0..rows {
         if k > 0 {
@@ -547,27 +639,40 @@ fn rejected(reason: String) -> AckStatus {
     AckStatus::Rejected { reason }
 }
 
+/// `lease_context.sql`: job, worker, granted mask, state, cell pk, first episode, count, cell id.
+type LeaseRow = (i64, String, i64, String, i64, u32, u32, String);
+
 async fn load_lease(tx: &mut Transaction<'_, Sqlite>, lease_id: i64) -> Result<Option<LeaseCtx>> {
-    let row: Option<(i64, String, i64, String, i64, u32, u32, String)> =
-        sqlx::query_as(sql!("lease_context")).bind(lease_id).fetch_optional(&mut **tx).await?;
-    Ok(row.map(|(job_id, worker, granted, _state, cell_pk, first_episode, _count, cell_id)| LeaseCtx {
-        job_id,
-        worker,
-        granted: granted as u64,
-        cell_pk,
-        first_episode,
-        cell_id: CellId(cell_id),
-        reported: 0,
-    }))
+    let row: Option<LeaseRow> = sqlx::query_as(sql!("lease_context"))
+        .bind(lease_id)
+        .fetch_optional(&mut **tx)
+        .await?;
+    Ok(row.map(
+        |(job_id, worker, granted, _state, cell_pk, first_episode, _count, cell_id)| LeaseCtx {
+            job_id,
+            worker,
+            granted: granted as u64,
+            cell_pk,
+            first_episode,
+            cell_id: CellId(cell_id),
+            reported: 0,
+        },
+    ))
 }
 
 /// Why a report does not match its lease, if it does not.
 fn check_report(ctx: &LeaseCtx, r: &EpisodeReport) -> Option<String> {
     if r.cell_id != ctx.cell_id {
-        return Some(format!("cell {} is not lease {}'s cell {}", r.cell_id, r.lease_id, ctx.cell_id));
+        return Some(format!(
+            "cell {} is not lease {}'s cell {}",
+            r.cell_id, r.lease_id, ctx.cell_id
+        ));
     }
     if r.worker != ctx.worker {
-        return Some(format!("lease {} belongs to worker `{}`, not `{}`", r.lease_id, ctx.worker, r.worker));
+        return Some(format!(
+            "lease {} belongs to worker `{}`, not `{}`",
+            r.lease_id, ctx.worker, r.worker
+        ));
     }
     let granted = r
         .episode
@@ -575,10 +680,16 @@ fn check_report(ctx: &LeaseCtx, r: &EpisodeReport) -> Option<String> {
         .filter(|&k| k < 64 && ctx.granted & (1 << k) != 0)
         .is_some();
     if !granted {
-        return Some(format!("episode {} was not granted by lease {}", r.episode, r.lease_id));
+        return Some(format!(
+            "episode {} was not granted by lease {}",
+            r.episode, r.lease_id
+        ));
     }
     if !r.wall_time_s.is_finite() || r.wall_time_s < 0.0 {
-        return Some(format!("wall_time_s {} must be a finite number >= 0", r.wall_time_s));
+        return Some(format!(
+            "wall_time_s {} must be a finite number >= 0",
+            r.wall_time_s
+        ));
     }
     None
 }

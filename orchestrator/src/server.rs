@@ -24,7 +24,11 @@ pub struct ServeConfig {
 
 impl Default for ServeConfig {
     fn default() -> Self {
-        ServeConfig { token: None, reap_interval: Duration::from_secs(1), drain_timeout: Duration::from_secs(10) }
+        ServeConfig {
+            token: None,
+            reap_interval: Duration::from_secs(1),
+            drain_timeout: Duration::from_secs(10),
+        }
     }
 }
 
@@ -40,10 +44,19 @@ pub async fn run(
     shutdown: impl Future<Output = ()> + Send + 'static,
 ) -> Result<()> {
     let counters = Arc::new(Counters::default());
-    let ctx = ApiContext { scheduler: scheduler.clone(), token: config.token.as_deref().map(Arc::from), counters: counters.clone() };
+    let ctx = ApiContext {
+        scheduler: scheduler.clone(),
+        token: config.token.as_deref().map(Arc::from),
+        counters: counters.clone(),
+    };
     let (stop_tx, stop_rx) = watch::channel(false);
 
-    let reaper = tokio::spawn(reap(scheduler.clone(), counters, config.reap_interval, stop_rx.clone()));
+    let reaper = tokio::spawn(reap(
+        scheduler.clone(),
+        counters,
+        config.reap_interval,
+        stop_rx.clone(),
+    ));
 
     let mut serve_stop = stop_rx.clone();
     let serve = axum::serve(listener, api::router(ctx)).with_graceful_shutdown(async move {
@@ -62,7 +75,10 @@ pub async fn run(
         None => match tokio::time::timeout(config.drain_timeout, &mut serve).await {
             Ok(done) => done,
             Err(_) => {
-                tracing::warn!("requests still in flight after {:?}; closing anyway", config.drain_timeout);
+                tracing::warn!(
+                    "requests still in flight after {:?}; closing anyway",
+                    config.drain_timeout
+                );
                 serve.abort();
                 Ok(Ok(()))
             }
@@ -72,17 +88,31 @@ pub async fn run(
     scheduler.store().close().await;
     match served {
         Ok(Ok(())) => Ok(()),
-        Ok(Err(e)) => Err(Error::Io { path: "HTTP listener".into(), source: e }),
-        Err(join) => Err(Error::Io { path: "HTTP server task".into(), source: std::io::Error::other(join.to_string()) }),
+        Ok(Err(e)) => Err(Error::Io {
+            path: "HTTP listener".into(),
+            source: e,
+        }),
+        Err(join) => Err(Error::Io {
+            path: "HTTP server task".into(),
+            source: std::io::Error::other(join.to_string()),
+        }),
     }
 }
 
-async fn reap(scheduler: Scheduler, counters: Arc<Counters>, every: Duration, mut stop: watch::Receiver<bool>) {
+async fn reap(
+    scheduler: Scheduler,
+    counters: Arc<Counters>,
+    every: Duration,
+    mut stop: watch::Receiver<bool>,
+) {
     loop {
         match scheduler.expire_leases(scheduler.now_ms()).await {
             Ok(0) => {}
             Ok(n) => {
-                tracing::info!(leases = n, "lapsed leases expired; their jobs are queued again");
+                tracing::info!(
+                    leases = n,
+                    "lapsed leases expired; their jobs are queued again"
+                );
                 Counters::add(&counters.leases_expired, n);
             }
             Err(e) => tracing::error!(error = %e, "expiring leases failed; retrying"),

@@ -4,8 +4,8 @@
 use std::collections::BTreeMap;
 
 use faultgrid_schemas::api::{
-    Axis, EpisodePage, EpisodeRecord, Progress, ResultRow, ResultsTable, SweepList, SweepState, SweepStatus,
-    WorkerList, WorkerStatus,
+    Axis, EpisodePage, EpisodeRecord, Progress, ResultRow, ResultsTable, SweepList, SweepState,
+    SweepStatus, WorkerList, WorkerStatus,
 };
 use faultgrid_schemas::messages::{CellId, EpisodeOutcome, Provenance};
 use serde_json::Value;
@@ -62,6 +62,8 @@ pub struct StoreCounts {
     pub cells: i64,
 }
 
+/// `sweep_row.sql`: id, name, state, episodes, scene pack, created, updated, cells.
+type SweepRow = (i64, String, String, u32, String, i64, i64, i64);
 
 fn column(axis: Axis) -> &'static str {
     match axis {
@@ -87,16 +89,26 @@ fn parse_state(state: &str) -> Result<SweepState> {
 impl Scheduler {
     /// State and progress of sweep `id`.
     pub async fn sweep_status(&self, id: i64) -> Result<SweepStatus> {
-        let row: Option<(i64, String, String, u32, String, i64, i64, i64)> =
-            sqlx::query_as(sql!("sweep_row")).bind(id).fetch_optional(&self.store.reader).await?;
+        let row: Option<SweepRow> = sqlx::query_as(sql!("sweep_row"))
+            .bind(id)
+            .fetch_optional(&self.store.reader)
+            .await?;
         let Some((id, name, state, episodes, scene_pack, created, updated, cells)) = row else {
             return Err(Error::SweepNotFound(id));
         };
-        let (jobs, queued, leased, done, failed, recorded, successes, infra): (i64, i64, i64, i64, i64, i64, i64, i64) =
-            sqlx::query_as(concat!(sql!("sweep_parts"), sql!("sweep_progress_tail")))
-                .bind(id)
-                .fetch_one(&self.store.reader)
-                .await?;
+        let (jobs, queued, leased, done, failed, recorded, successes, infra): (
+            i64,
+            i64,
+            i64,
+            i64,
+            i64,
+            i64,
+            i64,
+            i64,
+        ) = sqlx::query_as(concat!(sql!("sweep_parts"), sql!("sweep_progress_tail")))
+            .bind(id)
+            .fetch_one(&self.store.reader)
+            .await?;
         let mut state = parse_state(&state)?;
         if state == SweepState::Running && queued + leased == 0 {
             state = SweepState::Finished;
@@ -128,7 +140,9 @@ impl Scheduler {
 
     /// Every sweep, newest first.
     pub async fn list_sweeps(&self) -> Result<SweepList> {
-        let ids: Vec<(i64,)> = sqlx::query_as(sql!("sweep_ids")).fetch_all(&self.store.reader).await?;
+        let ids: Vec<(i64,)> = sqlx::query_as(sql!("sweep_ids"))
+            .fetch_all(&self.store.reader)
+            .await?;
         let mut sweeps = Vec::with_capacity(ids.len());
         for (id,) in ids {
             sweeps.push(self.sweep_status(id).await?);
@@ -145,18 +159,30 @@ impl Scheduler {
         let (select, group) = if cols.is_empty() {
             (String::new(), String::new())
         } else {
-            (format!("{list},"), format!("GROUP BY {list} ORDER BY {list}"))
+            (
+                format!("{list},"),
+                format!("GROUP BY {list} ORDER BY {list}"),
+            )
         };
-        let text = concat!(sql!("sweep_parts"), sql!("results_tail")).replace("{cols}", &select).replace("{group}", &group);
-        let rows = sqlx::query(&text).bind(id).fetch_all(&self.store.reader).await?;
+        let text = concat!(sql!("sweep_parts"), sql!("results_tail"))
+            .replace("{cols}", &select)
+            .replace("{group}", &group);
+        let rows = sqlx::query(&text)
+            .bind(id)
+            .fetch_all(&self.store.reader)
+            .await?;
         let mut out = Vec::with_capacity(rows.len());
         for row in rows {
             use sqlx::Row;
             let mut key = BTreeMap::new();
             for (i, &axis) in group_by.iter().enumerate() {
                 let value = match axis {
-                    Axis::Level => row.try_get::<Option<f64>, _>(i)?.map_or(Value::Null, Value::from),
-                    Axis::Joint => row.try_get::<Option<i64>, _>(i)?.map_or(Value::Null, Value::from),
+                    Axis::Level => row
+                        .try_get::<Option<f64>, _>(i)?
+                        .map_or(Value::Null, Value::from),
+                    Axis::Joint => row
+                        .try_get::<Option<i64>, _>(i)?
+                        .map_or(Value::Null, Value::from),
                     _ => Value::from(row.try_get::<String, _>(i)?),
                 };
                 key.insert(axis.as_str().to_owned(), value);
@@ -176,7 +202,11 @@ impl Scheduler {
                 infra_errors,
             });
         }
-        Ok(ResultsTable { sweep_id: id, group_by: group_by.to_vec(), rows: out })
+        Ok(ResultsTable {
+            sweep_id: id,
+            group_by: group_by.to_vec(),
+            rows: out,
+        })
     }
 
     async fn sweep_row_exists(&self, id: i64) -> Result<()> {
@@ -190,7 +220,11 @@ impl Scheduler {
     /// A page of sweep `id`'s episodes (or, with `outcome = infra_error`, its logged errors).
     pub async fn episodes(&self, id: i64, f: &EpisodeFilter) -> Result<EpisodePage> {
         self.sweep_row_exists(id).await?;
-        let text = if f.outcome.as_deref() == Some("infra_error") { sql!("infra_errors_page") } else { sql!("episodes_page") };
+        let text = if f.outcome.as_deref() == Some("infra_error") {
+            sql!("infra_errors_page")
+        } else {
+            sql!("episodes_page")
+        };
         let rows = sqlx::query(text)
             .bind(id)
             .bind(&f.outcome)
@@ -215,11 +249,14 @@ impl Scheduler {
             let outcome = match outcome.as_str() {
                 "success" => EpisodeOutcome::Success,
                 "task_failure" => EpisodeOutcome::TaskFailure,
-                "infra_error" => EpisodeOutcome::InfraError { reason: row.try_get::<Option<String>, _>(8)?.unwrap_or_default() },
+                "infra_error" => EpisodeOutcome::InfraError {
+                    reason: row.try_get::<Option<String>, _>(8)?.unwrap_or_default(),
+                },
                 other => return Err(Error::Corrupt(format!("episode outcome `{other}`"))),
             };
             let metrics: String = row.try_get(18)?;
-            let metrics = serde_json::from_str(&metrics).map_err(|e| Error::Corrupt(format!("episode {id} metrics: {e}")))?;
+            let metrics = serde_json::from_str(&metrics)
+                .map_err(|e| Error::Corrupt(format!("episode {id} metrics: {e}")))?;
             episodes.push(EpisodeRecord {
                 id,
                 cell_id: CellId(row.try_get(1)?),
@@ -244,24 +281,34 @@ impl Scheduler {
                 recorded_at_ms: row.try_get(19)?,
             });
         }
-        let next_after = if full { episodes.last().map(|e| e.id) } else { None };
-        Ok(EpisodePage { episodes, next_after })
+        let next_after = if full {
+            episodes.last().map(|e| e.id)
+        } else {
+            None
+        };
+        Ok(EpisodePage {
+            episodes,
+            next_after,
+        })
     }
 
     /// Every worker seen, most recent first.
     pub async fn workers(&self) -> Result<WorkerList> {
-        let rows: Vec<(String, i64, i64, i64, i64, i64)> =
-            sqlx::query_as(sql!("workers")).fetch_all(&self.store.reader).await?;
+        let rows: Vec<(String, i64, i64, i64, i64, i64)> = sqlx::query_as(sql!("workers"))
+            .fetch_all(&self.store.reader)
+            .await?;
         let workers = rows
             .into_iter()
-            .map(|(worker, first, last, active, recorded, infra)| WorkerStatus {
-                worker,
-                first_seen_ms: first,
-                last_seen_ms: last,
-                active_leases: active.max(0) as u64,
-                episodes_recorded: recorded.max(0) as u64,
-                infra_errors: infra.max(0) as u64,
-            })
+            .map(
+                |(worker, first, last, active, recorded, infra)| WorkerStatus {
+                    worker,
+                    first_seen_ms: first,
+                    last_seen_ms: last,
+                    active_leases: active.max(0) as u64,
+                    episodes_recorded: recorded.max(0) as u64,
+                    infra_errors: infra.max(0) as u64,
+                },
+            )
             .collect();
         Ok(WorkerList { workers })
     }
@@ -269,7 +316,9 @@ impl Scheduler {
     /// Whole-store counts.
     pub async fn counts(&self) -> Result<StoreCounts> {
         use sqlx::Row;
-        let row = sqlx::query(sql!("metrics")).fetch_one(&self.store.reader).await?;
+        let row = sqlx::query(sql!("metrics"))
+            .fetch_one(&self.store.reader)
+            .await?;
         let g = |i: usize| row.try_get::<i64, _>(i);
         Ok(StoreCounts {
             sweeps: [g(0)?, g(1)?, g(2)?],

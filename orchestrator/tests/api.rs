@@ -11,8 +11,12 @@ use faultgrid_orchestrator::api::openapi::ENDPOINTS;
 use faultgrid_orchestrator::clock::SystemClock;
 use faultgrid_orchestrator::server::{self, ServeConfig};
 use faultgrid_orchestrator::{Scheduler, SchedulerConfig, Store};
-use faultgrid_schemas::api::{ApiError, EpisodePage, LaunchResponse, ResultsTable, SweepList, SweepStatus, WorkerList};
-use faultgrid_schemas::messages::{ClaimGrant, EpisodeOutcome, HeartbeatAck, ReportBatch, ReportBatchAck};
+use faultgrid_schemas::api::{
+    ApiError, EpisodePage, LaunchResponse, ResultsTable, SweepList, SweepStatus, WorkerList,
+};
+use faultgrid_schemas::messages::{
+    ClaimGrant, EpisodeOutcome, HeartbeatAck, ReportBatch, ReportBatchAck,
+};
 use reqwest::StatusCode;
 use serde_json::{Value, json};
 use support::{SMALL, outcome_of, report};
@@ -34,11 +38,20 @@ impl TestServer {
         let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
         let base = format!("http://{}", listener.local_addr().unwrap());
         let (stop, stopped) = oneshot::channel();
-        let config = ServeConfig { token: token.map(str::to_owned), ..ServeConfig::default() };
+        let config = ServeConfig {
+            token: token.map(str::to_owned),
+            ..ServeConfig::default()
+        };
         let done = tokio::spawn(server::run(listener, scheduler, config, async move {
             let _ = stopped.await;
         }));
-        TestServer { base, http: reqwest::Client::new(), stop: Some(stop), done, _dir: dir }
+        TestServer {
+            base,
+            http: reqwest::Client::new(),
+            stop: Some(stop),
+            done,
+            _dir: dir,
+        }
     }
 
     fn url(&self, path: &str) -> String {
@@ -46,7 +59,12 @@ impl TestServer {
     }
 
     async fn post(&self, path: &str, body: &Value) -> reqwest::Response {
-        self.http.post(self.url(path)).json(body).send().await.unwrap()
+        self.http
+            .post(self.url(path))
+            .json(body)
+            .send()
+            .await
+            .unwrap()
     }
 
     async fn get(&self, path: &str) -> reqwest::Response {
@@ -66,7 +84,8 @@ fn small_json() -> Value {
 async fn error_of(r: reqwest::Response) -> (StatusCode, ApiError) {
     let status = r.status();
     let text = r.text().await.unwrap();
-    let e: ApiError = serde_json::from_str(&text).unwrap_or_else(|e| panic!("error body `{text}` is not ApiError: {e}"));
+    let e: ApiError = serde_json::from_str(&text)
+        .unwrap_or_else(|e| panic!("error body `{text}` is not ApiError: {e}"));
     (status, e)
 }
 
@@ -76,7 +95,10 @@ async fn launch_status_list_and_lifecycle() {
     let r = s.post("/api/sweeps", &small_json()).await;
     assert_eq!(r.status(), StatusCode::CREATED);
     let launched: LaunchResponse = r.json().await.unwrap();
-    assert_eq!((launched.cells, launched.jobs, launched.episodes), (4, 8, 16));
+    assert_eq!(
+        (launched.cells, launched.jobs, launched.episodes),
+        (4, 8, 16)
+    );
 
     // TOML bodies are accepted too.
     let r = s
@@ -93,24 +115,64 @@ async fn launch_status_list_and_lifecycle() {
     assert_eq!(table1.skipped[0].calibrator, "cik");
 
     let list: SweepList = s.get("/api/sweeps").await.json().await.unwrap();
-    assert_eq!(list.sweeps.iter().map(|s| s.id).collect::<Vec<_>>(), vec![table1.id, launched.id]);
+    assert_eq!(
+        list.sweeps.iter().map(|s| s.id).collect::<Vec<_>>(),
+        vec![table1.id, launched.id]
+    );
 
-    let st: SweepStatus = s.get(&format!("/api/sweeps/{}", launched.id)).await.json().await.unwrap();
+    let st: SweepStatus = s
+        .get(&format!("/api/sweeps/{}", launched.id))
+        .await
+        .json()
+        .await
+        .unwrap();
     assert_eq!(st.progress.jobs_queued, 8);
-    let st: SweepStatus = s.post(&format!("/api/sweeps/{}/pause", launched.id), &json!({})).await.json().await.unwrap();
+    let st: SweepStatus = s
+        .post(&format!("/api/sweeps/{}/pause", launched.id), &json!({}))
+        .await
+        .json()
+        .await
+        .unwrap();
     assert_eq!(st.state.as_str(), "paused");
-    let st: SweepStatus = s.post(&format!("/api/sweeps/{}/resume", launched.id), &json!({})).await.json().await.unwrap();
+    let st: SweepStatus = s
+        .post(&format!("/api/sweeps/{}/resume", launched.id), &json!({}))
+        .await
+        .json()
+        .await
+        .unwrap();
     assert_eq!(st.state.as_str(), "running");
-    let st: SweepStatus = s.post(&format!("/api/sweeps/{}/cancel", launched.id), &json!({})).await.json().await.unwrap();
+    let st: SweepStatus = s
+        .post(&format!("/api/sweeps/{}/cancel", launched.id), &json!({}))
+        .await
+        .json()
+        .await
+        .unwrap();
     assert_eq!(st.state.as_str(), "cancelled");
-    let (status, e) = error_of(s.post(&format!("/api/sweeps/{}/resume", launched.id), &json!({})).await).await;
-    assert_eq!((status, e.error.code.as_str()), (StatusCode::CONFLICT, "conflict"));
-    assert!(e.error.message.contains("launch its spec again"), "{}", e.error.message);
+    let (status, e) = error_of(
+        s.post(&format!("/api/sweeps/{}/resume", launched.id), &json!({}))
+            .await,
+    )
+    .await;
+    assert_eq!(
+        (status, e.error.code.as_str()),
+        (StatusCode::CONFLICT, "conflict")
+    );
+    assert!(
+        e.error.message.contains("launch its spec again"),
+        "{}",
+        e.error.message
+    );
 
     let (status, e) = error_of(s.get("/api/sweeps/999").await).await;
-    assert_eq!((status, e.error.code.as_str()), (StatusCode::NOT_FOUND, "not_found"));
+    assert_eq!(
+        (status, e.error.code.as_str()),
+        (StatusCode::NOT_FOUND, "not_found")
+    );
     let (status, e) = error_of(s.get("/api/sweeps/abc").await).await;
-    assert_eq!((status, e.error.code.as_str()), (StatusCode::BAD_REQUEST, "bad_request"));
+    assert_eq!(
+        (status, e.error.code.as_str()),
+        (StatusCode::BAD_REQUEST, "bad_request")
+    );
     s.stop().await;
 }
 
@@ -121,15 +183,35 @@ async fn malformed_and_invalid_bodies_are_4xx_with_the_error_shape() {
     bad["episodes"] = json!(0);
     bad["joints"] = json!([9]);
     let (status, e) = error_of(s.post("/api/sweeps", &bad).await).await;
-    assert_eq!((status, e.error.code.as_str()), (StatusCode::UNPROCESSABLE_ENTITY, "invalid_spec"));
+    assert_eq!(
+        (status, e.error.code.as_str()),
+        (StatusCode::UNPROCESSABLE_ENTITY, "invalid_spec")
+    );
     let fields: Vec<&str> = e.error.issues.iter().map(|i| i.field.as_str()).collect();
     assert_eq!(fields, vec!["episodes", "joints[0]"]);
 
-    let r = s.http.post(s.url("/api/sweeps")).header("content-type", "application/json").body("{").send().await.unwrap();
+    let r = s
+        .http
+        .post(s.url("/api/sweeps"))
+        .header("content-type", "application/json")
+        .body("{")
+        .send()
+        .await
+        .unwrap();
     let (status, e) = error_of(r).await;
-    assert_eq!((status, e.error.code.as_str()), (StatusCode::BAD_REQUEST, "invalid_spec"));
+    assert_eq!(
+        (status, e.error.code.as_str()),
+        (StatusCode::BAD_REQUEST, "invalid_spec")
+    );
 
-    let r = s.http.post(s.url("/api/sweeps")).header("content-type", "text/plain").body("x").send().await.unwrap();
+    let r = s
+        .http
+        .post(s.url("/api/sweeps"))
+        .header("content-type", "text/plain")
+        .body("x")
+        .send()
+        .await
+        .unwrap();
     assert_eq!(error_of(r).await.0, StatusCode::UNSUPPORTED_MEDIA_TYPE);
 
     let (status, e) = error_of(s.post("/api/worker/claim", &json!({ "worker": 3 })).await).await;
@@ -138,15 +220,29 @@ async fn malformed_and_invalid_bodies_are_4xx_with_the_error_shape() {
 
     let (status, e) = error_of(s.get("/api/sweeps/1/results?group_by=colour").await).await;
     assert_eq!(status, StatusCode::BAD_REQUEST);
-    assert!(e.error.message.contains("unknown axis `colour`"), "{}", e.error.message);
+    assert!(
+        e.error.message.contains("unknown axis `colour`"),
+        "{}",
+        e.error.message
+    );
 
     let (status, e) = error_of(s.get("/api/nope").await).await;
-    assert_eq!((status, e.error.code.as_str()), (StatusCode::NOT_FOUND, "no_such_route"));
+    assert_eq!(
+        (status, e.error.code.as_str()),
+        (StatusCode::NOT_FOUND, "no_such_route")
+    );
     let r = s.http.delete(s.url("/api/sweeps")).send().await.unwrap();
     assert_eq!(error_of(r).await.0, StatusCode::METHOD_NOT_ALLOWED);
 
     let huge = "x".repeat(faultgrid_orchestrator::api::BODY_LIMIT + 1);
-    let r = s.http.post(s.url("/api/sweeps")).header("content-type", "application/json").body(huge).send().await.unwrap();
+    let r = s
+        .http
+        .post(s.url("/api/sweeps"))
+        .header("content-type", "application/json")
+        .body(huge)
+        .send()
+        .await
+        .unwrap();
     assert_eq!(error_of(r).await.0, StatusCode::PAYLOAD_TOO_LARGE);
     s.stop().await;
 }
@@ -154,13 +250,29 @@ async fn malformed_and_invalid_bodies_are_4xx_with_the_error_shape() {
 #[tokio::test]
 async fn worker_protocol_results_episodes_workers_and_metrics() {
     let s = TestServer::start(None).await;
-    let launched: LaunchResponse = s.post("/api/sweeps", &small_json()).await.json().await.unwrap();
+    let launched: LaunchResponse = s
+        .post("/api/sweeps", &small_json())
+        .await
+        .json()
+        .await
+        .unwrap();
     let id = launched.id;
 
-    let grant: ClaimGrant = s.post("/api/worker/claim", &json!({ "worker": "w1", "max_jobs": 100 })).await.json().await.unwrap();
+    let grant: ClaimGrant = s
+        .post(
+            "/api/worker/claim",
+            &json!({ "worker": "w1", "max_jobs": 100 }),
+        )
+        .await
+        .json()
+        .await
+        .unwrap();
     assert_eq!(grant.jobs.len(), 8);
     let hb: HeartbeatAck = s
-        .post("/api/worker/heartbeat", &json!({ "worker": "w1", "leases": [grant.jobs[0].lease_id] }))
+        .post(
+            "/api/worker/heartbeat",
+            &json!({ "worker": "w1", "leases": [grant.jobs[0].lease_id] }),
+        )
         .await
         .json()
         .await
@@ -174,25 +286,65 @@ async fn worker_protocol_results_episodes_workers_and_metrics() {
         }
     }
     // One infrastructure error on top, for a recorded episode: ignored as a duplicate.
-    reports.push(report(&grant.jobs[0], "w1", 0, EpisodeOutcome::InfraError { reason: "late crash".into() }));
-    let acks: ReportBatchAck =
-        s.post("/api/worker/reports", &serde_json::to_value(ReportBatch { reports }).unwrap()).await.json().await.unwrap();
+    reports.push(report(
+        &grant.jobs[0],
+        "w1",
+        0,
+        EpisodeOutcome::InfraError {
+            reason: "late crash".into(),
+        },
+    ));
+    let acks: ReportBatchAck = s
+        .post(
+            "/api/worker/reports",
+            &serde_json::to_value(ReportBatch { reports }).unwrap(),
+        )
+        .await
+        .json()
+        .await
+        .unwrap();
     assert_eq!(acks.acks.len(), 17);
-    assert!(acks.acks[..16].iter().all(|a| a.status == faultgrid_schemas::messages::AckStatus::Recorded));
+    assert!(
+        acks.acks[..16]
+            .iter()
+            .all(|a| a.status == faultgrid_schemas::messages::AckStatus::Recorded)
+    );
 
-    let st: SweepStatus = s.get(&format!("/api/sweeps/{id}")).await.json().await.unwrap();
+    let st: SweepStatus = s
+        .get(&format!("/api/sweeps/{id}"))
+        .await
+        .json()
+        .await
+        .unwrap();
     assert_eq!(st.state.as_str(), "finished");
     assert_eq!(st.progress.recorded, 16);
 
-    let t: ResultsTable = s.get(&format!("/api/sweeps/{id}/results?group_by=fault,joint")).await.json().await.unwrap();
+    let t: ResultsTable = s
+        .get(&format!("/api/sweeps/{id}/results?group_by=fault,joint"))
+        .await
+        .json()
+        .await
+        .unwrap();
     assert_eq!(t.rows.len(), 2);
     assert_eq!(t.rows[0].n, 8);
 
-    let r = s.get(&format!("/api/sweeps/{id}/results.csv?group_by=fault,joint")).await;
-    assert!(r.headers()["content-type"].to_str().unwrap().starts_with("text/csv"));
+    let r = s
+        .get(&format!(
+            "/api/sweeps/{id}/results.csv?group_by=fault,joint"
+        ))
+        .await;
+    assert!(
+        r.headers()["content-type"]
+            .to_str()
+            .unwrap()
+            .starts_with("text/csv")
+    );
     let csv = r.text().await.unwrap();
     let lines: Vec<&str> = csv.lines().collect();
-    assert_eq!(lines[0], "fault,joint,n,successes,rate,ci95_low,ci95_high,infra_errors");
+    assert_eq!(
+        lines[0],
+        "fault,joint,n,successes,rate,ci95_low,ci95_high,infra_errors"
+    );
     assert!(lines[1].starts_with("lock,1,8,4,0.500000,"), "{csv}");
     assert!(lines[2].starts_with("none,,8,4,0.500000,"), "{csv}");
 
@@ -200,8 +352,12 @@ async fn worker_protocol_results_episodes_workers_and_metrics() {
     let mut seen = Vec::new();
     let mut after = 0;
     loop {
-        let page: EpisodePage =
-            s.get(&format!("/api/sweeps/{id}/episodes?limit=5&after={after}")).await.json().await.unwrap();
+        let page: EpisodePage = s
+            .get(&format!("/api/sweeps/{id}/episodes?limit=5&after={after}"))
+            .await
+            .json()
+            .await
+            .unwrap();
         seen.extend(page.episodes.iter().map(|e| (e.cell_id.clone(), e.episode)));
         match page.next_after {
             Some(next) => after = next,
@@ -212,20 +368,37 @@ async fn worker_protocol_results_episodes_workers_and_metrics() {
     seen.sort();
     seen.dedup();
     assert_eq!(seen.len(), 16);
-    let page: EpisodePage =
-        s.get(&format!("/api/sweeps/{id}/episodes?outcome=success&fault=lock")).await.json().await.unwrap();
+    let page: EpisodePage = s
+        .get(&format!(
+            "/api/sweeps/{id}/episodes?outcome=success&fault=lock"
+        ))
+        .await
+        .json()
+        .await
+        .unwrap();
     assert_eq!(page.episodes.len(), 4);
-    assert!(page.episodes.iter().all(|e| e.outcome == EpisodeOutcome::Success && e.fault == "lock:j1"));
+    assert!(
+        page.episodes
+            .iter()
+            .all(|e| e.outcome == EpisodeOutcome::Success && e.fault == "lock:j1")
+    );
     assert_eq!(page.episodes[0].metrics["final_ee_error_m"], 0.01);
     assert_eq!(page.episodes[0].provenance.mujoco_version, "3.3.0");
-    let (status, _) = error_of(s.get(&format!("/api/sweeps/{id}/episodes?outcome=meh")).await).await;
+    let (status, _) = error_of(
+        s.get(&format!("/api/sweeps/{id}/episodes?outcome=meh"))
+            .await,
+    )
+    .await;
     assert_eq!(status, StatusCode::BAD_REQUEST);
     let (status, _) = error_of(s.get(&format!("/api/sweeps/{id}/episodes?limit=0")).await).await;
     assert_eq!(status, StatusCode::BAD_REQUEST);
 
     let w: WorkerList = s.get("/api/workers").await.json().await.unwrap();
     assert_eq!(w.workers.len(), 1);
-    assert_eq!((w.workers[0].worker.as_str(), w.workers[0].episodes_recorded), ("w1", 16));
+    assert_eq!(
+        (w.workers[0].worker.as_str(), w.workers[0].episodes_recorded),
+        ("w1", 16)
+    );
 
     let metrics = s.get("/metrics").await.text().await.unwrap();
     for needle in [
@@ -235,7 +408,10 @@ async fn worker_protocol_results_episodes_workers_and_metrics() {
         "faultgrid_reports_total{status=\"recorded\"} 16",
         "faultgrid_reports_total{status=\"duplicate\"} 1",
     ] {
-        assert!(metrics.contains(needle), "metrics lack `{needle}`:\n{metrics}");
+        assert!(
+            metrics.contains(needle),
+            "metrics lack `{needle}`:\n{metrics}"
+        );
     }
     let health: Value = s.get("/healthz").await.json().await.unwrap();
     assert_eq!(health, json!({ "status": "ok" }));
@@ -246,16 +422,37 @@ async fn worker_protocol_results_episodes_workers_and_metrics() {
 async fn mutating_endpoints_need_the_token_when_one_is_set() {
     let s = TestServer::start(Some("s3cret")).await;
     let (status, e) = error_of(s.post("/api/sweeps", &small_json()).await).await;
-    assert_eq!((status, e.error.code.as_str()), (StatusCode::UNAUTHORIZED, "unauthorized"));
-    let r = s.http.post(s.url("/api/sweeps")).bearer_auth("wrong").json(&small_json()).send().await.unwrap();
+    assert_eq!(
+        (status, e.error.code.as_str()),
+        (StatusCode::UNAUTHORIZED, "unauthorized")
+    );
+    let r = s
+        .http
+        .post(s.url("/api/sweeps"))
+        .bearer_auth("wrong")
+        .json(&small_json())
+        .send()
+        .await
+        .unwrap();
     assert_eq!(r.headers()["www-authenticate"], "Bearer");
     assert_eq!(r.status(), StatusCode::UNAUTHORIZED);
     for e in ENDPOINTS.iter().filter(|e| e.method == "post") {
         let path = e.path.replace("{id}", "1");
         let r = s.post(&path, &json!({})).await;
-        assert_eq!(r.status(), StatusCode::UNAUTHORIZED, "POST {path} without a token");
+        assert_eq!(
+            r.status(),
+            StatusCode::UNAUTHORIZED,
+            "POST {path} without a token"
+        );
     }
-    let r = s.http.post(s.url("/api/sweeps")).bearer_auth("s3cret").json(&small_json()).send().await.unwrap();
+    let r = s
+        .http
+        .post(s.url("/api/sweeps"))
+        .bearer_auth("s3cret")
+        .json(&small_json())
+        .send()
+        .await
+        .unwrap();
     assert_eq!(r.status(), StatusCode::CREATED);
     // Reads stay open.
     assert_eq!(s.get("/api/sweeps").await.status(), StatusCode::OK);
@@ -279,11 +476,23 @@ fn refs(v: &Value, out: &mut Vec<String>) {
 #[tokio::test]
 async fn openapi_documents_every_route_and_its_refs_resolve() {
     let s = TestServer::start(None).await;
-    let id = s.post("/api/sweeps", &small_json()).await.json::<LaunchResponse>().await.unwrap().id;
+    let id = s
+        .post("/api/sweeps", &small_json())
+        .await
+        .json::<LaunchResponse>()
+        .await
+        .unwrap()
+        .id;
     let doc: Value = s.get("/api/openapi.json").await.json().await.unwrap();
     assert_eq!(doc["openapi"], "3.1.0");
     let paths = doc["paths"].as_object().unwrap();
-    assert_eq!(paths.values().map(|p| p.as_object().unwrap().len()).sum::<usize>(), ENDPOINTS.len());
+    assert_eq!(
+        paths
+            .values()
+            .map(|p| p.as_object().unwrap().len())
+            .sum::<usize>(),
+        ENDPOINTS.len()
+    );
     // Every documented route exists (answers something other than the router's fallbacks).
     for (path, item) in paths {
         for method in item.as_object().unwrap().keys() {
@@ -304,11 +513,27 @@ async fn openapi_documents_every_route_and_its_refs_resolve() {
     refs(&doc, &mut all);
     assert!(all.len() > 20);
     for r in all {
-        let name = r.strip_prefix("#/components/schemas/").unwrap_or_else(|| panic!("unexpected $ref {r}"));
-        assert!(doc["components"]["schemas"].get(name).is_some(), "{r} does not resolve");
+        let name = r
+            .strip_prefix("#/components/schemas/")
+            .unwrap_or_else(|| panic!("unexpected $ref {r}"));
+        assert!(
+            doc["components"]["schemas"].get(name).is_some(),
+            "{r} does not resolve"
+        );
     }
-    for name in ["SweepSpec", "EpisodeReport", "ClaimGrant", "ResultsTable", "ApiError", "FaultSpec", "TaskId"] {
-        assert!(doc["components"]["schemas"].get(name).is_some(), "{name} missing");
+    for name in [
+        "SweepSpec",
+        "EpisodeReport",
+        "ClaimGrant",
+        "ResultsTable",
+        "ApiError",
+        "FaultSpec",
+        "TaskId",
+    ] {
+        assert!(
+            doc["components"]["schemas"].get(name).is_some(),
+            "{name} missing"
+        );
     }
     s.stop().await;
 }
@@ -320,16 +545,28 @@ fn garbage_bodies_get_4xx_never_5xx() {
 
     let rt = tokio::runtime::Runtime::new().unwrap();
     let s = rt.block_on(TestServer::start(None));
-    let id = rt.block_on(async { s.post("/api/sweeps", &small_json()).await.json::<LaunchResponse>().await.unwrap().id });
-    let posts: Vec<String> =
-        ENDPOINTS.iter().filter(|e| e.method == "post").map(|e| e.path.replace("{id}", &id.to_string())).collect();
+    let id = rt.block_on(async {
+        s.post("/api/sweeps", &small_json())
+            .await
+            .json::<LaunchResponse>()
+            .await
+            .unwrap()
+            .id
+    });
+    let posts: Vec<String> = ENDPOINTS
+        .iter()
+        .filter(|e| e.method == "post")
+        .map(|e| e.path.replace("{id}", &id.to_string()))
+        .collect();
 
     // Arbitrary JSON values, and near-miss bodies: a valid body with one field replaced by junk.
     let leaf = prop_oneof![
         Just(Value::Null),
         any::<bool>().prop_map(Value::from),
         any::<i64>().prop_map(Value::from),
-        any::<f64>().prop_filter("finite", |f| f.is_finite()).prop_map(Value::from),
+        any::<f64>()
+            .prop_filter("finite", |f| f.is_finite())
+            .prop_map(Value::from),
         "\\PC{0,12}".prop_map(Value::from),
     ];
     let value = leaf.prop_recursive(3, 24, 4, |inner| {
@@ -339,18 +576,46 @@ fn garbage_bodies_get_4xx_never_5xx() {
                 .prop_map(|m| Value::Object(m.into_iter().collect())),
         ]
     });
-    let fields = ["name", "suites", "tasks", "episodes", "joints", "faults", "backbones", "calibrators", "shard_size",
-        "worker", "max_jobs", "lease_id", "cell_id", "episode", "outcome", "reports", "leases"];
-    let strategy = (0..posts.len(), value, 0..fields.len(), any::<bool>(), "\\PC{0,40}");
+    let fields = [
+        "name",
+        "suites",
+        "tasks",
+        "episodes",
+        "joints",
+        "faults",
+        "backbones",
+        "calibrators",
+        "shard_size",
+        "worker",
+        "max_jobs",
+        "lease_id",
+        "cell_id",
+        "episode",
+        "outcome",
+        "reports",
+        "leases",
+    ];
+    let strategy = (
+        0..posts.len(),
+        value,
+        0..fields.len(),
+        any::<bool>(),
+        "\\PC{0,40}",
+    );
 
-    let mut runner = TestRunner::new(Config { cases: 200, ..Config::default() });
+    let mut runner = TestRunner::new(Config {
+        cases: 200,
+        ..Config::default()
+    });
     runner
         .run(&strategy, |(endpoint, junk, field, near_miss, raw)| {
             let path = &posts[endpoint];
             let status = rt.block_on(async {
                 let request = s.http.post(s.url(path));
                 let request = if raw.len() % 5 == 0 {
-                    request.header("content-type", "application/json").body(raw.clone())
+                    request
+                        .header("content-type", "application/json")
+                        .body(raw.clone())
                 } else if near_miss {
                     let mut body = small_json();
                     body[fields[field]] = junk.clone();
@@ -360,7 +625,12 @@ fn garbage_bodies_get_4xx_never_5xx() {
                 };
                 request.send().await.unwrap().status()
             });
-            prop_assert!(!status.is_server_error(), "POST {} answered {}", path, status);
+            prop_assert!(
+                !status.is_server_error(),
+                "POST {} answered {}",
+                path,
+                status
+            );
             Ok(())
         })
         .unwrap();

@@ -5,17 +5,30 @@ use std::sync::Arc;
 
 use faultgrid_orchestrator::clock::ManualClock;
 use faultgrid_orchestrator::{Scheduler, SchedulerConfig, Store};
-use faultgrid_schemas::messages::{ClaimRequest, EpisodeOutcome, EpisodeReport, JobGrant, Provenance};
+use faultgrid_schemas::messages::{
+    ClaimRequest, EpisodeOutcome, EpisodeReport, JobGrant, Provenance,
+};
 use faultgrid_schemas::sweep::SweepSpec;
 
 pub const TTL_MS: u64 = 10_000;
 
 /// A scheduler on a fresh SQLite file, with a manual clock.
 pub async fn scheduler(dir: &tempfile::TempDir) -> (Scheduler, Arc<ManualClock>) {
-    scheduler_with(dir, SchedulerConfig { lease_ttl_ms: TTL_MS, max_attempts: 3, ..SchedulerConfig::default() }).await
+    scheduler_with(
+        dir,
+        SchedulerConfig {
+            lease_ttl_ms: TTL_MS,
+            max_attempts: 3,
+            ..SchedulerConfig::default()
+        },
+    )
+    .await
 }
 
-pub async fn scheduler_with(dir: &tempfile::TempDir, config: SchedulerConfig) -> (Scheduler, Arc<ManualClock>) {
+pub async fn scheduler_with(
+    dir: &tempfile::TempDir,
+    config: SchedulerConfig,
+) -> (Scheduler, Arc<ManualClock>) {
     let store = Store::open(&dir.path().join("faultgrid.db")).await.unwrap();
     let clock = Arc::new(ManualClock::at(1_000_000));
     (Scheduler::new(store, clock.clone(), config), clock)
@@ -38,11 +51,20 @@ backbones = ["scripted"]
 "#;
 
 pub fn claim(worker: &str, max_jobs: u32) -> ClaimRequest {
-    ClaimRequest { worker: worker.into(), max_jobs, backbones: vec![] }
+    ClaimRequest {
+        worker: worker.into(),
+        max_jobs,
+        backbones: vec![],
+    }
 }
 
 /// A report for `episode` of `grant` by `worker`.
-pub fn report(grant: &JobGrant, worker: &str, episode: u32, outcome: EpisodeOutcome) -> EpisodeReport {
+pub fn report(
+    grant: &JobGrant,
+    worker: &str,
+    episode: u32,
+    outcome: EpisodeOutcome,
+) -> EpisodeReport {
     EpisodeReport {
         lease_id: grant.lease_id,
         cell_id: grant.cell_id.clone(),
@@ -64,7 +86,11 @@ pub fn report(grant: &JobGrant, worker: &str, episode: u32, outcome: EpisodeOutc
 
 /// The deterministic outcome the tests' fake policy gets: success on even episodes.
 pub fn outcome_of(episode: u32) -> EpisodeOutcome {
-    if episode % 2 == 0 { EpisodeOutcome::Success } else { EpisodeOutcome::TaskFailure }
+    if episode.is_multiple_of(2) {
+        EpisodeOutcome::Success
+    } else {
+        EpisodeOutcome::TaskFailure
+    }
 }
 
 /// Claims and reports until nothing is left; returns the number of episodes reported.
@@ -78,7 +104,11 @@ pub async fn run_to_completion(s: &Scheduler, worker: &str) -> u64 {
         let reports: Vec<_> = grant
             .jobs
             .iter()
-            .flat_map(|g| g.episodes.iter().map(move |&e| report(g, worker, e, outcome_of(e))))
+            .flat_map(|g| {
+                g.episodes
+                    .iter()
+                    .map(move |&e| report(g, worker, e, outcome_of(e)))
+            })
             .collect();
         n += reports.len() as u64;
         s.report_batch(&reports).await.unwrap();

@@ -42,12 +42,24 @@ async fn start(db: &Path) -> (Child, String) {
         .spawn()
         .unwrap();
     let mut lines = BufReader::new(child.stdout.take().unwrap()).lines();
-    let line = lines.next_line().await.unwrap().expect("the server prints its address");
-    let url = line.split_whitespace().find(|w| w.starts_with("http://")).unwrap().to_owned();
+    let line = lines
+        .next_line()
+        .await
+        .unwrap()
+        .expect("the server prints its address");
+    let url = line
+        .split_whitespace()
+        .find(|w| w.starts_with("http://"))
+        .unwrap()
+        .to_owned();
     (child, url)
 }
 
-async fn post<T: serde::de::DeserializeOwned>(http: &reqwest::Client, url: String, body: &impl serde::Serialize) -> T {
+async fn post<T: serde::de::DeserializeOwned>(
+    http: &reqwest::Client,
+    url: String,
+    body: &impl serde::Serialize,
+) -> T {
     let r = http.post(url).json(body).send().await.unwrap();
     assert!(r.status().is_success(), "{}", r.status());
     r.json().await.unwrap()
@@ -58,7 +70,9 @@ async fn recorded(http: &reqwest::Client, base: &str, id: i64) -> Vec<(String, u
     let mut after = 0;
     loop {
         let page: EpisodePage = http
-            .get(format!("{base}/api/sweeps/{id}/episodes?limit=1000&after={after}"))
+            .get(format!(
+                "{base}/api/sweeps/{id}/episodes?limit=1000&after={after}"
+            ))
             .send()
             .await
             .unwrap()
@@ -77,7 +91,11 @@ fn acked(acks: &[ReportAck], grants: &ClaimGrant) -> Vec<(String, u32)> {
     acks.iter()
         .filter(|a| matches!(a.status, AckStatus::Recorded | AckStatus::Duplicate))
         .map(|a| {
-            let g = grants.jobs.iter().find(|g| g.lease_id == a.lease_id).unwrap();
+            let g = grants
+                .jobs
+                .iter()
+                .find(|g| g.lease_id == a.lease_id)
+                .unwrap();
             (g.cell_id.0.clone(), a.episode)
         })
         .collect()
@@ -100,33 +118,69 @@ async fn slow_kill_9_mid_sweep_then_resume_loses_nothing_acknowledged() {
         .output()
         .await
         .unwrap();
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let stdout = String::from_utf8_lossy(&out.stdout);
-    assert!(stdout.starts_with("sweep 1 `resume`: 6 cells (6 new, 0 reused)"), "{stdout}");
+    assert!(
+        stdout.starts_with("sweep 1 `resume`: 6 cells (6 new, 0 reused)"),
+        "{stdout}"
+    );
     let id = 1;
 
     // 2. A worker claims everything, reports some episodes one batch at a time, keeps the rest.
-    let grants: ClaimGrant = post(&http, format!("{base}/api/worker/claim"), &support::claim("w1", 100)).await;
+    let grants: ClaimGrant = post(
+        &http,
+        format!("{base}/api/worker/claim"),
+        &support::claim("w1", 100),
+    )
+    .await;
     assert_eq!(grants.jobs.len(), 18);
     let mut acked_before = Vec::new();
     for g in grants.jobs.iter().take(5) {
-        let reports = g.episodes.iter().map(|&e| report(g, "w1", e, outcome_of(e))).collect();
-        let acks: ReportBatchAck = post(&http, format!("{base}/api/worker/reports"), &ReportBatch { reports }).await;
+        let reports = g
+            .episodes
+            .iter()
+            .map(|&e| report(g, "w1", e, outcome_of(e)))
+            .collect();
+        let acks: ReportBatchAck = post(
+            &http,
+            format!("{base}/api/worker/reports"),
+            &ReportBatch { reports },
+        )
+        .await;
         acked_before.extend(acked(&acks.acks, &grants));
     }
     // Half of a sixth job, then a batch in flight while the process is killed.
     let g6 = &grants.jobs[5];
-    let acks: ReportBatchAck =
-        post(&http, format!("{base}/api/worker/reports"), &ReportBatch { reports: vec![report(g6, "w1", g6.episodes[0], outcome_of(g6.episodes[0]))] }).await;
+    let acks: ReportBatchAck = post(
+        &http,
+        format!("{base}/api/worker/reports"),
+        &ReportBatch {
+            reports: vec![report(g6, "w1", g6.episodes[0], outcome_of(g6.episodes[0]))],
+        },
+    )
+    .await;
     acked_before.extend(acked(&acks.acks, &grants));
     let in_flight: Vec<_> = grants.jobs[6..9]
         .iter()
-        .flat_map(|g| g.episodes.iter().map(move |&e| report(g, "w1", e, outcome_of(e))))
+        .flat_map(|g| {
+            g.episodes
+                .iter()
+                .map(move |&e| report(g, "w1", e, outcome_of(e)))
+        })
         .collect();
     let flight = {
         let http = http.clone();
         let url = format!("{base}/api/worker/reports");
-        tokio::spawn(async move { http.post(url).json(&ReportBatch { reports: in_flight }).send().await })
+        tokio::spawn(async move {
+            http.post(url)
+                .json(&ReportBatch { reports: in_flight })
+                .send()
+                .await
+        })
     };
     tokio::time::sleep(Duration::from_millis(5)).await;
     server.start_kill().unwrap(); // SIGKILL
@@ -150,18 +204,33 @@ async fn slow_kill_9_mid_sweep_then_resume_loses_nothing_acknowledged() {
     // 4. A late report from a pre-kill lease for an unrecorded episode is accepted.
     let late = report(g6, "w1", g6.episodes[1], outcome_of(g6.episodes[1]));
     let ack: ReportAck = post(&http, format!("{base}/api/worker/report"), &late).await;
-    assert!(matches!(ack.status, AckStatus::Recorded | AckStatus::Duplicate), "{ack:?}");
+    assert!(
+        matches!(ack.status, AckStatus::Recorded | AckStatus::Duplicate),
+        "{ack:?}"
+    );
 
     // 5. Another worker finishes the sweep once the old leases lapse (300 ms) and are re-queued.
     let deadline = Instant::now() + Duration::from_secs(60);
     loop {
-        let st: SweepStatus = http.get(format!("{base}/api/sweeps/{id}")).send().await.unwrap().json().await.unwrap();
+        let st: SweepStatus = http
+            .get(format!("{base}/api/sweeps/{id}"))
+            .send()
+            .await
+            .unwrap()
+            .json()
+            .await
+            .unwrap();
         if st.state.as_str() == "finished" {
             assert_eq!(st.progress.recorded as usize, TOTAL);
             break;
         }
         assert!(Instant::now() < deadline, "sweep did not finish: {st:?}");
-        let grant: ClaimGrant = post(&http, format!("{base}/api/worker/claim"), &support::claim("w2", 4)).await;
+        let grant: ClaimGrant = post(
+            &http,
+            format!("{base}/api/worker/claim"),
+            &support::claim("w2", 4),
+        )
+        .await;
         if grant.jobs.is_empty() {
             tokio::time::sleep(Duration::from_millis(100)).await;
             continue;
@@ -169,35 +238,95 @@ async fn slow_kill_9_mid_sweep_then_resume_loses_nothing_acknowledged() {
         let reports = grant
             .jobs
             .iter()
-            .flat_map(|g| g.episodes.iter().map(move |&e| report(g, "w2", e, outcome_of(e))))
+            .flat_map(|g| {
+                g.episodes
+                    .iter()
+                    .map(move |&e| report(g, "w2", e, outcome_of(e)))
+            })
             .collect();
-        let _: ReportBatchAck = post(&http, format!("{base}/api/worker/reports"), &ReportBatch { reports }).await;
+        let _: ReportBatchAck = post(
+            &http,
+            format!("{base}/api/worker/reports"),
+            &ReportBatch { reports },
+        )
+        .await;
     }
 
     // 6. Exactly the grid: every (cell, episode) once.
     let all = recorded(&http, &base, id).await;
     assert_eq!(all.len(), TOTAL);
-    assert_eq!(all.iter().collect::<HashSet<_>>().len(), TOTAL, "no episode twice");
-    let t: ResultsTable =
-        http.get(format!("{base}/api/sweeps/{id}/results")).send().await.unwrap().json().await.unwrap();
+    assert_eq!(
+        all.iter().collect::<HashSet<_>>().len(),
+        TOTAL,
+        "no episode twice"
+    );
+    let t: ResultsTable = http
+        .get(format!("{base}/api/sweeps/{id}/results"))
+        .send()
+        .await
+        .unwrap()
+        .json()
+        .await
+        .unwrap();
     assert_eq!(t.rows[0].n as usize, TOTAL);
-    assert_eq!(t.rows[0].successes as usize, TOTAL / 2, "even episodes succeed");
+    assert_eq!(
+        t.rows[0].successes as usize,
+        TOTAL / 2,
+        "even episodes succeed"
+    );
 
     // 7. The CLI's read commands against the restarted server.
-    let out = Command::new(BIN).args(["results", "table", "1", "--group-by", "fault", "--api", &base]).output().await.unwrap();
+    let out = Command::new(BIN)
+        .args([
+            "results",
+            "table",
+            "1",
+            "--group-by",
+            "fault",
+            "--api",
+            &base,
+        ])
+        .output()
+        .await
+        .unwrap();
     let table = String::from_utf8_lossy(&out.stdout);
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-    assert!(table.lines().next().unwrap().starts_with("fault  n"), "{table}");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(
+        table.lines().next().unwrap().starts_with("fault  n"),
+        "{table}"
+    );
     assert!(table.contains("lock   24  12    50.0%"), "{table}");
-    let out = Command::new(BIN).args(["sweep", "status", "1", "--api", &base]).output().await.unwrap();
+    let out = Command::new(BIN)
+        .args(["sweep", "status", "1", "--api", &base])
+        .output()
+        .await
+        .unwrap();
     assert!(String::from_utf8_lossy(&out.stdout).contains("finished — 36/36 episodes recorded"));
-    let out = Command::new(BIN).args(["sweep", "status", "7", "--api", &base]).output().await.unwrap();
+    let out = Command::new(BIN)
+        .args(["sweep", "status", "7", "--api", &base])
+        .output()
+        .await
+        .unwrap();
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("no sweep 7"));
 
     // 8. SIGTERM drains and exits cleanly.
     let pid = server.id().unwrap().to_string();
-    assert!(Command::new("kill").args(["-TERM", &pid]).status().await.unwrap().success());
-    let status = tokio::time::timeout(Duration::from_secs(30), server.wait()).await.unwrap().unwrap();
+    assert!(
+        Command::new("kill")
+            .args(["-TERM", &pid])
+            .status()
+            .await
+            .unwrap()
+            .success()
+    );
+    let status = tokio::time::timeout(Duration::from_secs(30), server.wait())
+        .await
+        .unwrap()
+        .unwrap();
     assert!(status.success(), "{status:?}");
 }

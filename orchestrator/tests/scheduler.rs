@@ -34,18 +34,34 @@ fn paper_grid_counts() {
     assert_eq!(g.skipped[0].calibrator, "cik");
     assert_eq!(g.skipped[0].fault, "friction");
     let fault_free = g.cells.iter().filter(|c| c.fault_kind == "none").count();
-    assert_eq!(fault_free, 40 * 2 * 3, "one fault-free cell per (suite, task, backbone, calibrator)");
-    assert!(g.cells.iter().filter(|c| c.fault_kind == "none").all(|c| c.joint.is_none()));
+    assert_eq!(
+        fault_free,
+        40 * 2 * 3,
+        "one fault-free cell per (suite, task, backbone, calibrator)"
+    );
+    assert!(
+        g.cells
+            .iter()
+            .filter(|c| c.fault_kind == "none")
+            .all(|c| c.joint.is_none())
+    );
     let ids: HashSet<_> = g.cells.iter().map(|c| &c.id).collect();
     assert_eq!(ids.len(), g.cells.len(), "cell ids are distinct");
 }
 
 #[test]
 fn issue_example_grid_counts() {
-    let g = grid::expand(&spec(include_str!("../../schemas/tests/fixtures/table1.toml")), "pack");
+    let g = grid::expand(
+        &spec(include_str!("../../schemas/tests/fixtures/table1.toml")),
+        "pack",
+    );
     assert_eq!(g.cells.len(), 40 * (43 + 22));
     assert_eq!(g.skipped_cells(), 40 * 21);
-    assert!(g.skipped[0].reason.contains("cik needs an identified joint constraint"));
+    assert!(
+        g.skipped[0]
+            .reason
+            .contains("cik needs an identified joint constraint")
+    );
 }
 
 #[test]
@@ -61,7 +77,10 @@ async fn launch_persists_cells_and_shards() {
     let dir = tempfile::tempdir().unwrap();
     let (s, _) = scheduler(&dir).await;
     let r = s.launch(&spec(SMALL)).await.unwrap();
-    assert_eq!((r.cells, r.new_cells, r.reused_cells, r.skipped_cells), (4, 4, 0, 0));
+    assert_eq!(
+        (r.cells, r.new_cells, r.reused_cells, r.skipped_cells),
+        (4, 4, 0, 0)
+    );
     assert_eq!(r.jobs, 8);
     assert_eq!(r.episodes, 16);
     let st = s.sweep_status(r.id).await.unwrap();
@@ -77,7 +96,11 @@ async fn every_cell_gets_early_episodes_before_any_gets_late_ones() {
     s.launch(&spec(SMALL)).await.unwrap();
     let first = s.claim(&claim("w", 4)).await.unwrap();
     assert_eq!(first.jobs.len(), 4);
-    assert!(first.jobs.iter().all(|j| j.episodes == vec![0, 1]), "{:?}", first.jobs);
+    assert!(
+        first.jobs.iter().all(|j| j.episodes == vec![0, 1]),
+        "{:?}",
+        first.jobs
+    );
     let cells: HashSet<_> = first.jobs.iter().map(|j| j.cell_id.clone()).collect();
     assert_eq!(cells.len(), 4, "one early shard of each cell");
     let second = s.claim(&claim("w", 8)).await.unwrap();
@@ -99,7 +122,11 @@ async fn duplicate_and_late_reports_are_recorded_once() {
     assert_eq!(s.report(&r0).await.unwrap().status, AckStatus::Duplicate);
     let mut r0_other = r0.clone();
     r0_other.outcome = EpisodeOutcome::TaskFailure;
-    assert_eq!(s.report(&r0_other).await.unwrap().status, AckStatus::Duplicate, "first result wins");
+    assert_eq!(
+        s.report(&r0_other).await.unwrap().status,
+        AckStatus::Duplicate,
+        "first result wins"
+    );
 
     // The lease lapses; the job goes to another worker, which is granted only episode 1.
     clock.advance(TTL_MS as i64 + 1);
@@ -119,9 +146,18 @@ async fn duplicate_and_late_reports_are_recorded_once() {
     assert_eq!(st.progress.recorded, 2);
     assert_eq!(st.progress.successes, 1);
     assert_eq!(st.progress.jobs_done, 1);
-    assert_eq!(st.progress.jobs_leased, 0, "the job completed, ending the new lease too");
+    assert_eq!(
+        st.progress.jobs_leased, 0,
+        "the job completed, ending the new lease too"
+    );
     let page = s
-        .episodes(sweep, &faultgrid_orchestrator::views::EpisodeFilter { limit: 100, ..Default::default() })
+        .episodes(
+            sweep,
+            &faultgrid_orchestrator::views::EpisodeFilter {
+                limit: 100,
+                ..Default::default()
+            },
+        )
         .await
         .unwrap();
     assert_eq!(page.episodes.len(), 2);
@@ -150,9 +186,24 @@ async fn within_one_batch_the_first_report_of_an_episode_wins() {
         .await
         .unwrap();
     let statuses: Vec<_> = acks.into_iter().map(|a| a.status).collect();
-    assert_eq!(statuses, vec![AckStatus::Recorded, AckStatus::Duplicate, AckStatus::Duplicate, AckStatus::Recorded]);
+    assert_eq!(
+        statuses,
+        vec![
+            AckStatus::Recorded,
+            AckStatus::Duplicate,
+            AckStatus::Duplicate,
+            AckStatus::Recorded
+        ]
+    );
     let st = s.sweep_status(sweep).await.unwrap();
-    assert_eq!((st.progress.recorded, st.progress.successes, st.progress.infra_errors), (2, 1, 0));
+    assert_eq!(
+        (
+            st.progress.recorded,
+            st.progress.successes,
+            st.progress.infra_errors
+        ),
+        (2, 1, 0)
+    );
     assert_eq!(st.progress.jobs_done, 1);
 }
 
@@ -164,15 +215,44 @@ async fn reports_that_do_not_match_their_lease_are_rejected() {
     let jobs = s.claim(&claim("a", 2)).await.unwrap().jobs;
     let (g, other) = (&jobs[0], &jobs[1]);
     let cases = [
-        ({ let mut r = report(g, "a", 0, EpisodeOutcome::Success); r.lease_id = 999; r }, "unknown lease 999"),
-        ({ let mut r = report(g, "a", 0, EpisodeOutcome::Success); r.cell_id = other.cell_id.clone(); r }, "is not lease"),
-        (report(g, "intruder", 0, EpisodeOutcome::Success), "belongs to worker `a`"),
-        (report(g, "a", 2, EpisodeOutcome::Success), "episode 2 was not granted"),
-        ({ let mut r = report(g, "a", 0, EpisodeOutcome::Success); r.wall_time_s = f64::NAN; r }, "wall_time_s"),
+        (
+            {
+                let mut r = report(g, "a", 0, EpisodeOutcome::Success);
+                r.lease_id = 999;
+                r
+            },
+            "unknown lease 999",
+        ),
+        (
+            {
+                let mut r = report(g, "a", 0, EpisodeOutcome::Success);
+                r.cell_id = other.cell_id.clone();
+                r
+            },
+            "is not lease",
+        ),
+        (
+            report(g, "intruder", 0, EpisodeOutcome::Success),
+            "belongs to worker `a`",
+        ),
+        (
+            report(g, "a", 2, EpisodeOutcome::Success),
+            "episode 2 was not granted",
+        ),
+        (
+            {
+                let mut r = report(g, "a", 0, EpisodeOutcome::Success);
+                r.wall_time_s = f64::NAN;
+                r
+            },
+            "wall_time_s",
+        ),
     ];
     for (r, needle) in cases {
         match s.report(&r).await.unwrap().status {
-            AckStatus::Rejected { reason } => assert!(reason.contains(needle), "{reason} lacks {needle}"),
+            AckStatus::Rejected { reason } => {
+                assert!(reason.contains(needle), "{reason} lacks {needle}")
+            }
             other => panic!("{needle}: {other:?}"),
         }
     }
@@ -185,20 +265,45 @@ async fn infra_errors_are_retried_never_counted_and_fail_after_max_attempts() {
     let (s, _) = scheduler(&dir).await; // max_attempts = 3
     let sweep = s.launch(&spec(SMALL)).await.unwrap().id;
     let g = s.claim(&claim("a", 1)).await.unwrap().jobs.remove(0);
-    let crash = EpisodeOutcome::InfraError { reason: "segfault in policy server".into() };
+    let crash = EpisodeOutcome::InfraError {
+        reason: "segfault in policy server".into(),
+    };
     let acks = s
-        .report_batch(&[report(&g, "a", 0, EpisodeOutcome::Success), report(&g, "a", 1, crash.clone())])
+        .report_batch(&[
+            report(&g, "a", 0, EpisodeOutcome::Success),
+            report(&g, "a", 1, crash.clone()),
+        ])
         .await
         .unwrap();
     assert_eq!(acks[0].status, AckStatus::Recorded);
     assert_eq!(acks[1].status, AckStatus::Requeued);
     // Retransmitted error: logged once.
-    assert_eq!(s.report(&report(&g, "a", 1, crash.clone())).await.unwrap().status, AckStatus::Duplicate);
+    assert_eq!(
+        s.report(&report(&g, "a", 1, crash.clone()))
+            .await
+            .unwrap()
+            .status,
+        AckStatus::Duplicate
+    );
 
     let st = s.sweep_status(sweep).await.unwrap();
-    assert_eq!((st.progress.recorded, st.progress.task_failures, st.progress.infra_errors), (1, 0, 1));
+    assert_eq!(
+        (
+            st.progress.recorded,
+            st.progress.task_failures,
+            st.progress.infra_errors
+        ),
+        (1, 0, 1)
+    );
     let table = s.results(sweep, &[]).await.unwrap();
-    assert_eq!((table.rows[0].n, table.rows[0].successes, table.rows[0].infra_errors), (1, 1, 1));
+    assert_eq!(
+        (
+            table.rows[0].n,
+            table.rows[0].successes,
+            table.rows[0].infra_errors
+        ),
+        (1, 1, 1)
+    );
 
     // The job is queued again with only the failed episode; it is first in line (episode 0..2).
     let mut g = s.claim(&claim("b", 1)).await.unwrap().jobs.remove(0);
@@ -211,7 +316,10 @@ async fn infra_errors_are_retried_never_counted_and_fail_after_max_attempts() {
             g = next.into_iter().next().unwrap();
             assert_eq!(g.episodes, vec![1]);
         } else {
-            assert!(next.iter().all(|j| j.job_id != g.job_id), "a failed job is not handed out");
+            assert!(
+                next.iter().all(|j| j.job_id != g.job_id),
+                "a failed job is not handed out"
+            );
         }
     }
     let st = s.sweep_status(sweep).await.unwrap();
@@ -219,7 +327,12 @@ async fn infra_errors_are_retried_never_counted_and_fail_after_max_attempts() {
     assert_eq!(st.progress.infra_errors, 3);
 
     // The last claim above leased another job to `b`; hand it back.
-    s.release(&LeaseRelease { worker: "b".into(), leases: vec![] }).await.unwrap();
+    s.release(&LeaseRelease {
+        worker: "b".into(),
+        leases: vec![],
+    })
+    .await
+    .unwrap();
     // Resume retries failed jobs.
     s.set_sweep_state(sweep, SweepAction::Resume).await.unwrap();
     assert_eq!(s.sweep_status(sweep).await.unwrap().progress.jobs_failed, 0);
@@ -239,16 +352,38 @@ async fn leases_expire_unless_renewed() {
 
     clock.advance(TTL_MS as i64 - 1);
     assert_eq!(s.expire_leases(s.now_ms()).await.unwrap(), 0, "not yet");
-    let ack = s.heartbeat(&Heartbeat { worker: "a".into(), leases: vec![kept] }).await.unwrap();
+    let ack = s
+        .heartbeat(&Heartbeat {
+            worker: "a".into(),
+            leases: vec![kept],
+        })
+        .await
+        .unwrap();
     assert_eq!(ack.renewed, vec![kept]);
     clock.advance(2);
-    assert_eq!(s.expire_leases(s.now_ms()).await.unwrap(), 1, "only the unrenewed lease lapses");
+    assert_eq!(
+        s.expire_leases(s.now_ms()).await.unwrap(),
+        1,
+        "only the unrenewed lease lapses"
+    );
 
-    let ack = s.heartbeat(&Heartbeat { worker: "a".into(), leases: vec![kept, dropped, 12345] }).await.unwrap();
+    let ack = s
+        .heartbeat(&Heartbeat {
+            worker: "a".into(),
+            leases: vec![kept, dropped, 12345],
+        })
+        .await
+        .unwrap();
     assert_eq!(ack.renewed, vec![kept]);
     assert_eq!(ack.lost, vec![dropped, 12345]);
     // Someone else's heartbeat does not renew a lease.
-    let ack = s.heartbeat(&Heartbeat { worker: "b".into(), leases: vec![kept] }).await.unwrap();
+    let ack = s
+        .heartbeat(&Heartbeat {
+            worker: "b".into(),
+            leases: vec![kept],
+        })
+        .await
+        .unwrap();
     assert_eq!(ack.lost, vec![kept]);
 
     // The lapsed job is claimable again, ahead of later shards.
@@ -262,7 +397,13 @@ async fn release_hands_work_back_without_a_failed_attempt() {
     let (s, _) = scheduler(&dir).await;
     s.launch(&spec(SMALL)).await.unwrap();
     let jobs = s.claim(&claim("a", 2)).await.unwrap().jobs;
-    let ack = s.release(&LeaseRelease { worker: "a".into(), leases: vec![] }).await.unwrap();
+    let ack = s
+        .release(&LeaseRelease {
+            worker: "a".into(),
+            leases: vec![],
+        })
+        .await
+        .unwrap();
     assert_eq!(ack.released, vec![jobs[0].lease_id, jobs[1].lease_id]);
     let again = s.claim(&claim("b", 2)).await.unwrap().jobs;
     let ids: HashSet<_> = again.iter().map(|j| j.job_id).collect();
@@ -274,15 +415,39 @@ async fn pause_resume_cancel() {
     let dir = tempfile::tempdir().unwrap();
     let (s, _) = scheduler(&dir).await;
     let id = s.launch(&spec(SMALL)).await.unwrap().id;
-    assert_eq!(s.set_sweep_state(id, SweepAction::Pause).await.unwrap().state, SweepState::Paused);
+    assert_eq!(
+        s.set_sweep_state(id, SweepAction::Pause)
+            .await
+            .unwrap()
+            .state,
+        SweepState::Paused
+    );
     assert!(s.claim(&claim("a", 8)).await.unwrap().jobs.is_empty());
-    assert_eq!(s.set_sweep_state(id, SweepAction::Resume).await.unwrap().state, SweepState::Running);
+    assert_eq!(
+        s.set_sweep_state(id, SweepAction::Resume)
+            .await
+            .unwrap()
+            .state,
+        SweepState::Running
+    );
     assert_eq!(s.claim(&claim("a", 1)).await.unwrap().jobs.len(), 1);
-    assert_eq!(s.set_sweep_state(id, SweepAction::Cancel).await.unwrap().state, SweepState::Cancelled);
+    assert_eq!(
+        s.set_sweep_state(id, SweepAction::Cancel)
+            .await
+            .unwrap()
+            .state,
+        SweepState::Cancelled
+    );
     assert!(s.claim(&claim("a", 8)).await.unwrap().jobs.is_empty());
-    let e = s.set_sweep_state(id, SweepAction::Resume).await.unwrap_err();
+    let e = s
+        .set_sweep_state(id, SweepAction::Resume)
+        .await
+        .unwrap_err();
     assert!(matches!(e, Error::Conflict(_)), "{e}");
-    assert!(matches!(s.sweep_status(999).await.unwrap_err(), Error::SweepNotFound(999)));
+    assert!(matches!(
+        s.sweep_status(999).await.unwrap_err(),
+        Error::SweepNotFound(999)
+    ));
 }
 
 #[tokio::test]
@@ -293,23 +458,38 @@ async fn overlapping_sweeps_reuse_finished_episodes() {
     assert_eq!(run_to_completion(&s, "w").await, 16);
 
     // Extending with a new backbone runs only the new cells.
-    let extended = SMALL.replace(r#"backbones = ["scripted"]"#, r#"backbones = ["scripted", "pi05"]"#);
+    let extended = SMALL.replace(
+        r#"backbones = ["scripted"]"#,
+        r#"backbones = ["scripted", "pi05"]"#,
+    );
     let b = s.launch(&spec(&extended)).await.unwrap();
     assert_eq!((b.cells, b.new_cells, b.reused_cells), (8, 4, 4));
     assert_eq!(b.jobs, 8, "jobs only for the new cells");
     assert_eq!(b.episodes_reused, 16);
     let grant = s.claim(&claim("w", 100)).await.unwrap();
     assert!(grant.jobs.iter().all(|j| j.cell.backbone == "pi05"));
-    s.release(&LeaseRelease { worker: "w".into(), leases: vec![] }).await.unwrap();
+    s.release(&LeaseRelease {
+        worker: "w".into(),
+        leases: vec![],
+    })
+    .await
+    .unwrap();
     assert_eq!(run_to_completion(&s, "w").await, 16);
     let st = s.sweep_status(b.id).await.unwrap();
     assert_eq!((st.state, st.progress.recorded), (SweepState::Finished, 32));
-    assert_eq!(s.sweep_status(a.id).await.unwrap().progress.recorded, 16, "a's counts are its own cells");
+    assert_eq!(
+        s.sweep_status(a.id).await.unwrap().progress.recorded,
+        16,
+        "a's counts are its own cells"
+    );
 
     // Relaunching the same spec runs nothing.
     let c = s.launch(&spec(SMALL)).await.unwrap();
     assert_eq!((c.new_cells, c.jobs, c.episodes_reused), (0, 0, 16));
-    assert_eq!(s.sweep_status(c.id).await.unwrap().state, SweepState::Finished);
+    assert_eq!(
+        s.sweep_status(c.id).await.unwrap().state,
+        SweepState::Finished
+    );
 }
 
 #[tokio::test]
@@ -317,8 +497,14 @@ async fn sweeps_with_fewer_episodes_count_only_their_own() {
     let dir = tempfile::tempdir().unwrap();
     let (s, _) = scheduler(&dir).await;
     // The long sweep's shard [0, 4) straddles the short sweep's 3 episodes.
-    let long = s.launch(&spec(&SMALL.replace("shard_size = 2", "shard_size = 4"))).await.unwrap();
-    let short = s.launch(&spec(&SMALL.replace("episodes = 4", "episodes = 3"))).await.unwrap();
+    let long = s
+        .launch(&spec(&SMALL.replace("shard_size = 2", "shard_size = 4")))
+        .await
+        .unwrap();
+    let short = s
+        .launch(&spec(&SMALL.replace("episodes = 4", "episodes = 3")))
+        .await
+        .unwrap();
     assert_eq!(short.jobs, 0);
     run_to_completion(&s, "w").await;
     let t = s.results(short.id, &[Axis::Fault]).await.unwrap();
@@ -326,7 +512,10 @@ async fn sweeps_with_fewer_episodes_count_only_their_own() {
     assert_eq!(n, 4 * 3);
     // Episodes 0 and 2 succeed.
     assert_eq!(t.rows.iter().map(|r| r.successes).sum::<u64>(), 4 * 2);
-    assert_eq!(s.sweep_status(short.id).await.unwrap().progress.recorded, 12);
+    assert_eq!(
+        s.sweep_status(short.id).await.unwrap().progress.recorded,
+        12
+    );
     assert_eq!(s.sweep_status(long.id).await.unwrap().progress.recorded, 16);
 }
 
@@ -349,7 +538,11 @@ async fn results_group_by_any_subset_of_axes() {
         assert!(lo < 0.5 && hi > 0.5 && lo > 0.0 && hi < 1.0);
     }
     let all: Vec<Axis> = Axis::ALL.to_vec();
-    assert_eq!(s.results(id, &all).await.unwrap().rows.len(), 4, "one row per cell");
+    assert_eq!(
+        s.results(id, &all).await.unwrap().rows.len(),
+        4,
+        "one row per cell"
+    );
     let total = s.results(id, &[]).await.unwrap();
     assert_eq!(total.rows.len(), 1);
     assert_eq!(total.rows[0].n, 16);
@@ -359,9 +552,12 @@ async fn results_group_by_any_subset_of_axes() {
 async fn claims_filter_by_backbone() {
     let dir = tempfile::tempdir().unwrap();
     let (s, _) = scheduler(&dir).await;
-    s.launch(&spec(&SMALL.replace(r#"backbones = ["scripted"]"#, r#"backbones = ["scripted", "pi05"]"#)))
-        .await
-        .unwrap();
+    s.launch(&spec(&SMALL.replace(
+        r#"backbones = ["scripted"]"#,
+        r#"backbones = ["scripted", "pi05"]"#,
+    )))
+    .await
+    .unwrap();
     let mut req = claim("w", 100);
     req.backbones = vec!["pi05".into()];
     let jobs = s.claim(&req).await.unwrap().jobs;

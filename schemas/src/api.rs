@@ -131,7 +131,9 @@ pub struct SweepList {
 }
 
 /// A results axis for `group_by`.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize, JsonSchema)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize, JsonSchema,
+)]
 #[serde(rename_all = "snake_case")]
 pub enum Axis {
     /// LIBERO suite.
@@ -152,8 +154,15 @@ pub enum Axis {
 
 impl Axis {
     /// Every axis, in table order.
-    pub const ALL: [Axis; 7] =
-        [Axis::Suite, Axis::Task, Axis::Fault, Axis::Level, Axis::Joint, Axis::Backbone, Axis::Calibrator];
+    pub const ALL: [Axis; 7] = [
+        Axis::Suite,
+        Axis::Task,
+        Axis::Fault,
+        Axis::Level,
+        Axis::Joint,
+        Axis::Backbone,
+        Axis::Calibrator,
+    ];
 
     /// The axis's name in `group_by` and in result rows.
     pub fn as_str(self) -> &'static str {

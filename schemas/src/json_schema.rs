@@ -62,19 +62,34 @@ pub fn schema_of<T: JsonSchema>() -> Schema {
 pub fn documents() -> Vec<(&'static str, Schema)> {
     vec![
         ("sweep_spec.json", schema_of::<sweep::SweepSpec>()),
-        ("cell_description.json", schema_of::<messages::CellDescription>()),
-        ("worker_announce.json", schema_of::<messages::WorkerAnnounce>()),
+        (
+            "cell_description.json",
+            schema_of::<messages::CellDescription>(),
+        ),
+        (
+            "worker_announce.json",
+            schema_of::<messages::WorkerAnnounce>(),
+        ),
         ("claim_request.json", schema_of::<messages::ClaimRequest>()),
         ("claim_grant.json", schema_of::<messages::ClaimGrant>()),
-        ("episode_report.json", schema_of::<messages::EpisodeReport>()),
+        (
+            "episode_report.json",
+            schema_of::<messages::EpisodeReport>(),
+        ),
         ("report_batch.json", schema_of::<messages::ReportBatch>()),
         ("report_ack.json", schema_of::<messages::ReportAck>()),
-        ("report_batch_ack.json", schema_of::<messages::ReportBatchAck>()),
+        (
+            "report_batch_ack.json",
+            schema_of::<messages::ReportBatchAck>(),
+        ),
         ("heartbeat.json", schema_of::<messages::Heartbeat>()),
         ("heartbeat_ack.json", schema_of::<messages::HeartbeatAck>()),
         ("lease_release.json", schema_of::<messages::LeaseRelease>()),
         ("release_ack.json", schema_of::<messages::ReleaseAck>()),
-        ("api_launch_response.json", schema_of::<api::LaunchResponse>()),
+        (
+            "api_launch_response.json",
+            schema_of::<api::LaunchResponse>(),
+        ),
         ("api_sweep_status.json", schema_of::<api::SweepStatus>()),
         ("api_sweep_list.json", schema_of::<api::SweepList>()),
         ("api_results_table.json", schema_of::<api::ResultsTable>()),

@@ -30,7 +30,9 @@ pub const PROTOCOL_VERSION: u32 = 1;
 pub const SEED_RULE: &str = "v1:init_state=i;seed=cell.seed+i";
 
 /// A cell's content address: lowercase hex SHA-256 of [`CellDescription::canonical`].
-#[derive(Debug, Clone, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize, JsonSchema)]
+#[derive(
+    Debug, Clone, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize, JsonSchema,
+)]
 #[serde(transparent)]
 pub struct CellId(pub String);
 
@@ -325,18 +327,21 @@ mod tests {
     fn cell_id_is_stable_and_covers_every_field() {
         let base = cell();
         // Pinned: changing the canonical form changes every stored cell id.
-        assert_eq!(base.id().0, "1df1594949ea755167b96b67a32b14a95cd2785d890f106f294bd7ccc73882e8");
+        assert_eq!(
+            base.id().0,
+            "1df1594949ea755167b96b67a32b14a95cd2785d890f106f294bd7ccc73882e8"
+        );
         assert_eq!(base.id(), cell().id());
-        let variants: Vec<Box<dyn Fn(&mut CellDescription)>> = vec![
-            Box::new(|c| c.task = "libero_spatial/4".parse().unwrap()),
-            Box::new(|c| c.fault = "lock:j3".parse().unwrap()),
-            Box::new(|c| c.backbone = "pi05".into()),
-            Box::new(|c| c.backbone_config = "cfg2".into()),
-            Box::new(|c| c.calibrator = "cik".into()),
-            Box::new(|c| c.calibrator_checkpoint = "abc".into()),
-            Box::new(|c| c.seed = 1),
-            Box::new(|c| c.seed_rule = "v2".into()),
-            Box::new(|c| c.scene_pack = "pack2".into()),
+        let variants: [fn(&mut CellDescription); 9] = [
+            |c| c.task = "libero_spatial/4".parse().unwrap(),
+            |c| c.fault = "lock:j3".parse().unwrap(),
+            |c| c.backbone = "pi05".into(),
+            |c| c.backbone_config = "cfg2".into(),
+            |c| c.calibrator = "cik".into(),
+            |c| c.calibrator_checkpoint = "abc".into(),
+            |c| c.seed = 1,
+            |c| c.seed_rule = "v2".into(),
+            |c| c.scene_pack = "pack2".into(),
         ];
         for change in variants {
             let mut c = cell();
@@ -347,10 +352,23 @@ mod tests {
 
     #[test]
     fn outcome_is_internally_tagged() {
-        let o: EpisodeOutcome = serde_json::from_str(r#"{"kind":"infra_error","reason":"segfault"}"#).unwrap();
-        assert_eq!(o, EpisodeOutcome::InfraError { reason: "segfault".into() });
-        assert_eq!(serde_json::to_string(&EpisodeOutcome::Success).unwrap(), r#"{"kind":"success"}"#);
-        let ack = ReportAck { lease_id: 1, episode: 2, status: AckStatus::Rejected { reason: "x".into() } };
+        let o: EpisodeOutcome =
+            serde_json::from_str(r#"{"kind":"infra_error","reason":"segfault"}"#).unwrap();
+        assert_eq!(
+            o,
+            EpisodeOutcome::InfraError {
+                reason: "segfault".into()
+            }
+        );
+        assert_eq!(
+            serde_json::to_string(&EpisodeOutcome::Success).unwrap(),
+            r#"{"kind":"success"}"#
+        );
+        let ack = ReportAck {
+            lease_id: 1,
+            episode: 2,
+            status: AckStatus::Rejected { reason: "x".into() },
+        };
         assert_eq!(
             serde_json::to_string(&ack).unwrap(),
             r#"{"lease_id":1,"episode":2,"status":"rejected","reason":"x"}"#

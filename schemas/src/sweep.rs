@@ -102,12 +102,15 @@ mod suite_list {
             fn expecting(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
                 f.write_str("a list of LIBERO suite names")
             }
-            fn visit_seq<A: serde::de::SeqAccess<'de>>(self, mut seq: A) -> Result<Vec<Suite>, A::Error> {
+            fn visit_seq<A: serde::de::SeqAccess<'de>>(
+                self,
+                mut seq: A,
+            ) -> Result<Vec<Suite>, A::Error> {
                 let mut list = Vec::new();
                 while let Some(name) = seq.next_element::<String>()? {
-                    let suite = name
-                        .parse::<Suite>()
-                        .map_err(|e| serde::de::Error::custom(format_args!("item {}: {e}", list.len())))?;
+                    let suite = name.parse::<Suite>().map_err(|e| {
+                        serde::de::Error::custom(format_args!("item {}: {e}", list.len()))
+                    })?;
                     list.push(suite);
                 }
                 Ok(list)
@@ -165,7 +168,10 @@ impl<'de> Deserialize<'de> for TaskSelection {
                     Err(E::invalid_value(serde::de::Unexpected::Str(v), &self))
                 }
             }
-            fn visit_seq<A: serde::de::SeqAccess<'de>>(self, mut seq: A) -> Result<TaskSelection, A::Error> {
+            fn visit_seq<A: serde::de::SeqAccess<'de>>(
+                self,
+                mut seq: A,
+            ) -> Result<TaskSelection, A::Error> {
                 let mut list = Vec::new();
                 while let Some(i) = seq.next_element::<u32>()? {
                     list.push(i);
@@ -230,8 +236,14 @@ impl FaultAxis {
         match self {
             FaultAxis::None {} => vec![FaultKind::None],
             FaultAxis::Lock {} => vec![FaultKind::Lock],
-            FaultAxis::Range { ratio } => ratio.0.iter().map(|&ratio| FaultKind::Range { ratio }).collect(),
-            FaultAxis::Friction { scale } => scale.0.iter().map(|&s| FaultKind::friction(s)).collect(),
+            FaultAxis::Range { ratio } => ratio
+                .0
+                .iter()
+                .map(|&ratio| FaultKind::Range { ratio })
+                .collect(),
+            FaultAxis::Friction { scale } => {
+                scale.0.iter().map(|&s| FaultKind::friction(s)).collect()
+            }
         }
     }
 }
@@ -257,7 +269,10 @@ impl<'de> Deserialize<'de> for Levels {
             fn visit_u64<E: serde::de::Error>(self, v: u64) -> Result<Levels, E> {
                 Ok(Levels(vec![v as f64]))
             }
-            fn visit_seq<A: serde::de::SeqAccess<'de>>(self, mut seq: A) -> Result<Levels, A::Error> {
+            fn visit_seq<A: serde::de::SeqAccess<'de>>(
+                self,
+                mut seq: A,
+            ) -> Result<Levels, A::Error> {
                 let mut list = Vec::new();
                 while let Some(v) = seq.next_element::<f64>()? {
                     list.push(v);
@@ -349,7 +364,10 @@ impl SweepSpec {
     pub fn from_toml_str(text: &str) -> Result<SweepSpec, SpecError> {
         let parse_err = |field: String, e: &dyn fmt::Display| SpecError::Parse {
             format: "TOML",
-            issue: SpecIssue { field, reason: e.to_string().trim().replace('\n', " ") },
+            issue: SpecIssue {
+                field,
+                reason: e.to_string().trim().replace('\n', " "),
+            },
         };
         let de = toml::Deserializer::parse(text).map_err(|e| parse_err("(spec)".into(), &e))?;
         let spec: SweepSpec = serde_path_to_error::deserialize(de)
@@ -366,10 +384,14 @@ impl SweepSpec {
     /// Parses and validates a JSON spec from bytes.
     pub fn from_json_slice(bytes: &[u8]) -> Result<SweepSpec, SpecError> {
         let de = &mut serde_json::Deserializer::from_slice(bytes);
-        let spec: SweepSpec = serde_path_to_error::deserialize(de).map_err(|e| SpecError::Parse {
-            format: "JSON",
-            issue: SpecIssue { field: path_or_root(e.path()), reason: e.inner().to_string() },
-        })?;
+        let spec: SweepSpec =
+            serde_path_to_error::deserialize(de).map_err(|e| SpecError::Parse {
+                format: "JSON",
+                issue: SpecIssue {
+                    field: path_or_root(e.path()),
+                    reason: e.inner().to_string(),
+                },
+            })?;
         spec.validate()?;
         Ok(spec)
     }
@@ -381,12 +403,16 @@ impl SweepSpec {
 
     /// The configuration identity of `backbone` that goes into its cells' content address.
     pub fn backbone_config_of(&self, backbone: &str) -> &str {
-        self.backbone_config.get(backbone).map_or(DEFAULT_IDENTITY, String::as_str)
+        self.backbone_config
+            .get(backbone)
+            .map_or(DEFAULT_IDENTITY, String::as_str)
     }
 
     /// The checkpoint identity of `calibrator` that goes into its cells' content address.
     pub fn calibrator_checkpoint_of(&self, calibrator: &str) -> &str {
-        self.calibrator_checkpoint.get(calibrator).map_or(DEFAULT_IDENTITY, String::as_str)
+        self.calibrator_checkpoint
+            .get(calibrator)
+            .map_or(DEFAULT_IDENTITY, String::as_str)
     }
 
     /// Checks every rule; all broken rules are reported at once.
@@ -402,7 +428,10 @@ impl SweepSpec {
         } else if !is_identifier(&self.name) {
             bad(
                 "name".into(),
-                format!("`{}` may contain only letters, digits, '-', '_' and '.'", self.name),
+                format!(
+                    "`{}` may contain only letters, digits, '-', '_' and '.'",
+                    self.name
+                ),
             );
         }
 
@@ -420,7 +449,10 @@ impl SweepSpec {
         // tasks
         if let TaskSelection::List(list) = &self.tasks {
             if list.is_empty() {
-                bad("tasks".into(), "must list at least one task index, or be \"all\"".into());
+                bad(
+                    "tasks".into(),
+                    "must list at least one task index, or be \"all\"".into(),
+                );
             }
             let mut seen = BTreeSet::new();
             for (i, &t) in list.iter().enumerate() {
@@ -431,7 +463,10 @@ impl SweepSpec {
                     if t >= s.num_tasks() {
                         bad(
                             format!("tasks[{i}]"),
-                            format!("task {t} is out of range for {s}, which has tasks 0..{}", s.num_tasks() - 1),
+                            format!(
+                                "task {t} is out of range for {s}, which has tasks 0..{}",
+                                s.num_tasks() - 1
+                            ),
                         );
                     }
                 }
@@ -453,32 +488,55 @@ impl SweepSpec {
 
         // faults
         if self.faults.is_empty() {
-            bad("faults".into(), "must list at least one fault axis, e.g. { kind = \"none\" }".into());
+            bad(
+                "faults".into(),
+                "must list at least one fault axis, e.g. { kind = \"none\" }".into(),
+            );
         }
         let mut kinds_seen = BTreeMap::new();
         for (i, axis) in self.faults.iter().enumerate() {
             if let Some(first) = kinds_seen.insert(axis.name(), i) {
                 bad(
                     format!("faults[{i}]"),
-                    format!("kind `{}` is already listed at faults[{first}]; put all its levels in one entry", axis.name()),
+                    format!(
+                        "kind `{}` is already listed at faults[{first}]; put all its levels in one entry",
+                        axis.name()
+                    ),
                 );
             }
             let (field, levels, valid, rule): (&str, &Levels, fn(f64) -> bool, &str) = match axis {
                 FaultAxis::None {} | FaultAxis::Lock {} => continue,
-                FaultAxis::Range { ratio } => ("ratio", ratio, |v| v > 0.0 && v <= 1.0, "a range ratio must be in (0, 1]"),
-                FaultAxis::Friction { scale } => {
-                    ("scale", scale, |v| v.is_finite() && v >= 0.0, "a friction scale must be finite and >= 0")
-                }
+                FaultAxis::Range { ratio } => (
+                    "ratio",
+                    ratio,
+                    |v| v > 0.0 && v <= 1.0,
+                    "a range ratio must be in (0, 1]",
+                ),
+                FaultAxis::Friction { scale } => (
+                    "scale",
+                    scale,
+                    |v| v.is_finite() && v >= 0.0,
+                    "a friction scale must be finite and >= 0",
+                ),
             };
             if levels.0.is_empty() {
-                bad(format!("faults[{i}].{field}"), "must list at least one value".into());
+                bad(
+                    format!("faults[{i}].{field}"),
+                    "must list at least one value".into(),
+                );
             }
             let mut seen: Vec<f64> = Vec::new();
             for (k, &v) in levels.0.iter().enumerate() {
                 if !valid(v) {
-                    bad(format!("faults[{i}].{field}[{k}]"), format!("{v} is out of range: {rule}"));
+                    bad(
+                        format!("faults[{i}].{field}[{k}]"),
+                        format!("{v} is out of range: {rule}"),
+                    );
                 } else if seen.contains(&v) {
-                    bad(format!("faults[{i}].{field}[{k}]"), format!("lists {v} twice"));
+                    bad(
+                        format!("faults[{i}].{field}[{k}]"),
+                        format!("lists {v} twice"),
+                    );
                 }
                 seen.push(v);
             }
@@ -489,7 +547,8 @@ impl SweepSpec {
         if needs_joints && self.joints.is_empty() {
             bad(
                 "joints".into(),
-                "must list at least one joint (0..6) when a fault other than `none` is listed".into(),
+                "must list at least one joint (0..6) when a fault other than `none` is listed"
+                    .into(),
             );
         }
         let mut seen = BTreeSet::new();
@@ -497,7 +556,10 @@ impl SweepSpec {
             if j >= ARM_JOINTS {
                 bad(
                     format!("joints[{i}]"),
-                    format!("joint {j} is out of range: the Panda's arm joints are 0..{}", ARM_JOINTS - 1),
+                    format!(
+                        "joint {j} is out of range: the Panda's arm joints are 0..{}",
+                        ARM_JOINTS - 1
+                    ),
                 );
             } else if !seen.insert(j) {
                 bad(format!("joints[{i}]"), format!("lists joint {j} twice"));
@@ -506,14 +568,19 @@ impl SweepSpec {
 
         // backbones
         if self.backbones.is_empty() {
-            bad("backbones".into(), "must list at least one backbone, e.g. \"scripted\"".into());
+            bad(
+                "backbones".into(),
+                "must list at least one backbone, e.g. \"scripted\"".into(),
+            );
         }
         let mut seen = BTreeSet::new();
         for (i, b) in self.backbones.iter().enumerate() {
             if !is_identifier(b) || b.len() > 64 {
                 bad(
                     format!("backbones[{i}]"),
-                    format!("`{b}` is not a backbone name: 1 to 64 letters, digits, '-', '_' or '.'"),
+                    format!(
+                        "`{b}` is not a backbone name: 1 to 64 letters, digits, '-', '_' or '.'"
+                    ),
                 );
             } else if !seen.insert(b) {
                 bad(format!("backbones[{i}]"), format!("lists `{b}` twice"));
@@ -522,14 +589,20 @@ impl SweepSpec {
 
         // calibrators
         if self.calibrators.is_empty() {
-            bad("calibrators".into(), "must list at least one calibrator, e.g. \"none\"".into());
+            bad(
+                "calibrators".into(),
+                "must list at least one calibrator, e.g. \"none\"".into(),
+            );
         }
         let mut seen = BTreeSet::new();
         for (i, c) in self.calibrators.iter().enumerate() {
             if !CALIBRATORS.contains(&c.as_str()) {
                 bad(
                     format!("calibrators[{i}]"),
-                    format!("unknown calibrator `{c}`: expected one of {}", CALIBRATORS.join(", ")),
+                    format!(
+                        "unknown calibrator `{c}`: expected one of {}",
+                        CALIBRATORS.join(", ")
+                    ),
                 );
             } else if !seen.insert(c) {
                 bad(format!("calibrators[{i}]"), format!("lists `{c}` twice"));
@@ -541,21 +614,34 @@ impl SweepSpec {
             if n == 0 {
                 bad("shard_size".into(), "must be at least 1".into());
             } else if n > MAX_SHARD_SIZE {
-                bad("shard_size".into(), format!("{n} is too large: at most {MAX_SHARD_SIZE} episodes per job"));
+                bad(
+                    "shard_size".into(),
+                    format!("{n} is too large: at most {MAX_SHARD_SIZE} episodes per job"),
+                );
             }
         }
 
         // identities
         for (field, map, names) in [
             ("backbone_config", &self.backbone_config, &self.backbones),
-            ("calibrator_checkpoint", &self.calibrator_checkpoint, &self.calibrators),
+            (
+                "calibrator_checkpoint",
+                &self.calibrator_checkpoint,
+                &self.calibrators,
+            ),
         ] {
             for (key, value) in map {
                 if !names.contains(key) {
-                    bad(format!("{field}.{key}"), format!("`{key}` is not listed in {}", field_list(field)));
+                    bad(
+                        format!("{field}.{key}"),
+                        format!("`{key}` is not listed in {}", field_list(field)),
+                    );
                 }
                 if value.is_empty() || value.len() > 200 {
-                    bad(format!("{field}.{key}"), "must be 1 to 200 characters".into());
+                    bad(
+                        format!("{field}.{key}"),
+                        "must be 1 to 200 characters".into(),
+                    );
                 }
             }
         }
@@ -571,20 +657,31 @@ impl SweepSpec {
         {
             bad(
                 "calibrators".into(),
-                "every cell would be skipped: no listed calibrator applies to any listed fault".into(),
+                "every cell would be skipped: no listed calibrator applies to any listed fault"
+                    .into(),
             );
         }
 
-        if issues.is_empty() { Ok(()) } else { Err(SpecError::Invalid(issues)) }
+        if issues.is_empty() {
+            Ok(())
+        } else {
+            Err(SpecError::Invalid(issues))
+        }
     }
 }
 
 fn field_list(field: &str) -> &'static str {
-    if field == "backbone_config" { "backbones" } else { "calibrators" }
+    if field == "backbone_config" {
+        "backbones"
+    } else {
+        "calibrators"
+    }
 }
 
 fn is_identifier(s: &str) -> bool {
-    !s.is_empty() && s.chars().all(|c| c.is_ascii_alphanumeric() || matches!(c, '-' | '_' | '.'))
+    !s.is_empty()
+        && s.chars()
+            .all(|c| c.is_ascii_alphanumeric() || matches!(c, '-' | '_' | '.'))
 }
 
 /// toml's errors carry their own "TOML parse error at line..." preamble and a snippet; keep the
@@ -619,8 +716,18 @@ seed = 0
         let spec = SweepSpec::from_toml_str(EXAMPLE).unwrap();
         assert_eq!(spec.suites.len(), 4);
         assert_eq!(spec.tasks, TaskSelection::All);
-        assert_eq!(spec.faults[1], FaultAxis::Range { ratio: Levels(vec![0.05, 0.03]) });
-        assert_eq!(spec.faults[3], FaultAxis::Friction { scale: Levels(vec![150.0, 200.0, 300.0]) });
+        assert_eq!(
+            spec.faults[1],
+            FaultAxis::Range {
+                ratio: Levels(vec![0.05, 0.03])
+            }
+        );
+        assert_eq!(
+            spec.faults[3],
+            FaultAxis::Friction {
+                scale: Levels(vec![150.0, 200.0, 300.0])
+            }
+        );
         assert_eq!(spec.shard_size(), DEFAULT_SHARD_SIZE);
         let json = serde_json::to_string(&spec).unwrap();
         assert_eq!(SweepSpec::from_json_str(&json).unwrap(), spec);
@@ -633,7 +740,12 @@ seed = 0
         )
         .unwrap();
         assert_eq!(spec.tasks, TaskSelection::List(vec![0, 3]));
-        assert_eq!(spec.faults[0], FaultAxis::Range { ratio: Levels(vec![0.5]) });
+        assert_eq!(
+            spec.faults[0],
+            FaultAxis::Range {
+                ratio: Levels(vec![0.5])
+            }
+        );
         assert_eq!(spec.calibrators, vec!["none"]);
     }
 }

@@ -6,14 +6,17 @@ use std::path::PathBuf;
 
 use faultgrid_schemas::api::{LaunchResponse, ResultsTable, SweepStatus};
 use faultgrid_schemas::messages::{
-    AckStatus, ClaimGrant, ClaimRequest, EpisodeOutcome, EpisodeReport, Heartbeat, HeartbeatAck, ReportBatchAck,
+    AckStatus, ClaimGrant, ClaimRequest, EpisodeOutcome, EpisodeReport, Heartbeat, HeartbeatAck,
+    ReportBatchAck,
 };
 use faultgrid_schemas::sweep::SweepSpec;
 use serde::Serialize;
 use serde::de::DeserializeOwned;
 
 fn fixture(name: &str) -> String {
-    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures").join(name);
+    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/fixtures")
+        .join(name);
     std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
 }
 
@@ -21,7 +24,11 @@ fn round_trip<T: DeserializeOwned + Serialize>(name: &str) -> T {
     let text = fixture(name);
     let value: serde_json::Value = serde_json::from_str(&text).unwrap();
     let parsed: T = serde_json::from_str(&text).unwrap_or_else(|e| panic!("{name}: {e}"));
-    assert_eq!(serde_json::to_value(&parsed).unwrap(), value, "{name} does not round-trip");
+    assert_eq!(
+        serde_json::to_value(&parsed).unwrap(),
+        value,
+        "{name} does not round-trip"
+    );
     parsed
 }
 
@@ -35,7 +42,11 @@ fn claim_request() {
 fn claim_grant() {
     let g: ClaimGrant = round_trip("claim_grant.json");
     let job = &g.jobs[0];
-    assert_eq!(job.cell.id(), job.cell_id, "the fixture's cell id is the hash of its cell");
+    assert_eq!(
+        job.cell.id(),
+        job.cell_id,
+        "the fixture's cell id is the hash of its cell"
+    );
     assert_eq!(job.cell.fault.to_string(), "lock:j2");
     assert_eq!(job.episodes, vec![0, 1, 2]);
 }
@@ -46,7 +57,12 @@ fn episode_reports() {
     assert_eq!(r.outcome, EpisodeOutcome::Success);
     assert_eq!(r.metrics["final_ee_error_m"], 0.012);
     let r: EpisodeReport = round_trip("episode_report_infra_error.json");
-    assert_eq!(r.outcome, EpisodeOutcome::InfraError { reason: "mujoco: simulation unstable at step 131".into() });
+    assert_eq!(
+        r.outcome,
+        EpisodeOutcome::InfraError {
+            reason: "mujoco: simulation unstable at step 131".into()
+        }
+    );
 }
 
 #[test]

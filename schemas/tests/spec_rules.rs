@@ -39,7 +39,11 @@ fn with(key: &str, value: &str) -> String {
 fn issues(toml: &str) -> Vec<(String, String)> {
     match SweepSpec::from_toml_str(toml) {
         Ok(_) => vec![],
-        Err(e) => e.issues().into_iter().map(|i| (i.field, i.reason)).collect(),
+        Err(e) => e
+            .issues()
+            .into_iter()
+            .map(|i| (i.field, i.reason))
+            .collect(),
     }
 }
 
@@ -53,42 +57,167 @@ fn each_rule_names_its_field_and_reason() {
     let cases: &[(&str, &str, &str, &str)] = &[
         ("name", "\"\"", "name", "must not be empty"),
         ("name", "\"a b\"", "name", "may contain only letters"),
-        ("name", &format!("\"{}\"", "x".repeat(101)), "name", "at most 100 characters"),
+        (
+            "name",
+            &format!("\"{}\"", "x".repeat(101)),
+            "name",
+            "at most 100 characters",
+        ),
         ("suites", "[]", "suites", "at least one suite"),
-        ("suites", "[\"libero_goal\", \"libero_goal\"]", "suites[1]", "lists `libero_goal` twice"),
-        ("suites", "[\"libero_foo\"]", "suites", "unknown suite `libero_foo`"),
+        (
+            "suites",
+            "[\"libero_goal\", \"libero_goal\"]",
+            "suites[1]",
+            "lists `libero_goal` twice",
+        ),
+        (
+            "suites",
+            "[\"libero_foo\"]",
+            "suites",
+            "unknown suite `libero_foo`",
+        ),
         ("tasks", "[]", "tasks", "at least one task index"),
         ("tasks", "[1, 1]", "tasks[1]", "lists task 1 twice"),
-        ("tasks", "[10]", "tasks[0]", "out of range for libero_spatial, which has tasks 0..9"),
-        ("tasks", "\"some\"", "tasks", "\"all\" or a list of task indices"),
+        (
+            "tasks",
+            "[10]",
+            "tasks[0]",
+            "out of range for libero_spatial, which has tasks 0..9",
+        ),
+        (
+            "tasks",
+            "\"some\"",
+            "tasks",
+            "\"all\" or a list of task indices",
+        ),
         ("episodes", "0", "episodes", "at least 1"),
         ("episodes", "51", "episodes", "LIBERO ships 50 init states"),
         ("episodes", "-1", "episodes", "invalid value"),
-        ("joints", "[7]", "joints[0]", "the Panda's arm joints are 0..6"),
+        (
+            "joints",
+            "[7]",
+            "joints[0]",
+            "the Panda's arm joints are 0..6",
+        ),
         ("joints", "[2, 2]", "joints[1]", "lists joint 2 twice"),
-        ("joints", "[]", "joints", "when a fault other than `none` is listed"),
+        (
+            "joints",
+            "[]",
+            "joints",
+            "when a fault other than `none` is listed",
+        ),
         ("faults", "[]", "faults", "at least one fault axis"),
-        ("faults", "[{ kind = \"lock\" }, { kind = \"lock\" }]", "faults[1]", "already listed at faults[0]"),
-        ("faults", "[{ kind = \"range\", ratio = [] }]", "faults[0].ratio", "at least one value"),
-        ("faults", "[{ kind = \"range\", ratio = [0.0] }]", "faults[0].ratio[0]", "(0, 1]"),
-        ("faults", "[{ kind = \"range\", ratio = [1.5] }]", "faults[0].ratio[0]", "(0, 1]"),
-        ("faults", "[{ kind = \"range\", ratio = [0.5, 0.5] }]", "faults[0].ratio[1]", "lists 0.5 twice"),
-        ("faults", "[{ kind = \"friction\", scale = [-1] }]", "faults[0].scale[0]", "finite and >= 0"),
-        ("faults", "[{ kind = \"friction\", scale = [nan] }]", "faults[0].scale[0]", "finite and >= 0"),
-        ("faults", "[{ kind = \"stuck\" }]", "faults[0].kind", "unknown variant `stuck`"),
-        ("faults", "[{ kind = \"range\" }]", "faults[0]", "missing field `ratio`"),
-        ("faults", "[{ kind = \"lock\", ratio = 1 }]", "faults[0]", "unknown field `ratio`"),
+        (
+            "faults",
+            "[{ kind = \"lock\" }, { kind = \"lock\" }]",
+            "faults[1]",
+            "already listed at faults[0]",
+        ),
+        (
+            "faults",
+            "[{ kind = \"range\", ratio = [] }]",
+            "faults[0].ratio",
+            "at least one value",
+        ),
+        (
+            "faults",
+            "[{ kind = \"range\", ratio = [0.0] }]",
+            "faults[0].ratio[0]",
+            "(0, 1]",
+        ),
+        (
+            "faults",
+            "[{ kind = \"range\", ratio = [1.5] }]",
+            "faults[0].ratio[0]",
+            "(0, 1]",
+        ),
+        (
+            "faults",
+            "[{ kind = \"range\", ratio = [0.5, 0.5] }]",
+            "faults[0].ratio[1]",
+            "lists 0.5 twice",
+        ),
+        (
+            "faults",
+            "[{ kind = \"friction\", scale = [-1] }]",
+            "faults[0].scale[0]",
+            "finite and >= 0",
+        ),
+        (
+            "faults",
+            "[{ kind = \"friction\", scale = [nan] }]",
+            "faults[0].scale[0]",
+            "finite and >= 0",
+        ),
+        (
+            "faults",
+            "[{ kind = \"stuck\" }]",
+            "faults[0].kind",
+            "unknown variant `stuck`",
+        ),
+        (
+            "faults",
+            "[{ kind = \"range\" }]",
+            "faults[0]",
+            "missing field `ratio`",
+        ),
+        (
+            "faults",
+            "[{ kind = \"lock\", ratio = 1 }]",
+            "faults[0]",
+            "unknown field `ratio`",
+        ),
         ("backbones", "[]", "backbones", "at least one backbone"),
-        ("backbones", "[\"a b\"]", "backbones[0]", "not a backbone name"),
-        ("backbones", "[\"x\", \"x\"]", "backbones[1]", "lists `x` twice"),
-        ("calibrators", "[]", "calibrators", "at least one calibrator"),
-        ("calibrators", "[\"magic\"]", "calibrators[0]", "unknown calibrator `magic`: expected one of none, cik, jparc"),
-        ("calibrators", "[\"none\", \"none\"]", "calibrators[1]", "lists `none` twice"),
+        (
+            "backbones",
+            "[\"a b\"]",
+            "backbones[0]",
+            "not a backbone name",
+        ),
+        (
+            "backbones",
+            "[\"x\", \"x\"]",
+            "backbones[1]",
+            "lists `x` twice",
+        ),
+        (
+            "calibrators",
+            "[]",
+            "calibrators",
+            "at least one calibrator",
+        ),
+        (
+            "calibrators",
+            "[\"magic\"]",
+            "calibrators[0]",
+            "unknown calibrator `magic`: expected one of none, cik, jparc",
+        ),
+        (
+            "calibrators",
+            "[\"none\", \"none\"]",
+            "calibrators[1]",
+            "lists `none` twice",
+        ),
         ("shard_size", "0", "shard_size", "at least 1"),
         ("shard_size", "65", "shard_size", "at most 64"),
-        ("backbone_config", "{ pi05 = \"abc\" }", "backbone_config.pi05", "not listed in backbones"),
-        ("calibrator_checkpoint", "{ jparc = \"abc\" }", "calibrator_checkpoint.jparc", "not listed in calibrators"),
-        ("calibrator_checkpoint", "{ cik = \"\" }", "calibrator_checkpoint.cik", "1 to 200 characters"),
+        (
+            "backbone_config",
+            "{ pi05 = \"abc\" }",
+            "backbone_config.pi05",
+            "not listed in backbones",
+        ),
+        (
+            "calibrator_checkpoint",
+            "{ jparc = \"abc\" }",
+            "calibrator_checkpoint.jparc",
+            "not listed in calibrators",
+        ),
+        (
+            "calibrator_checkpoint",
+            "{ cik = \"\" }",
+            "calibrator_checkpoint.cik",
+            "1 to 200 characters",
+        ),
         ("colour", "\"red\"", "colour", "unknown field `colour`"),
         ("seed", "\"zero\"", "seed", "invalid type"),
     ];
@@ -106,7 +235,9 @@ fn missing_required_fields_are_named() {
     for key in ["name", "suites", "episodes", "faults", "backbones"] {
         let found = issues(&with(key, ""));
         assert!(
-            found.iter().any(|(_, r)| r.contains(&format!("missing field `{key}`"))),
+            found
+                .iter()
+                .any(|(_, r)| r.contains(&format!("missing field `{key}`"))),
             "{key}: {found:?}"
         );
     }
@@ -119,16 +250,26 @@ fn a_grid_of_only_skipped_cells_is_rejected() {
         "faults = [{ kind = \"friction\", scale = [150] }]",
     );
     let found = issues(&toml);
-    assert!(found.iter().any(|(f, r)| f == "calibrators" && r.contains("every cell would be skipped")), "{found:?}");
+    assert!(
+        found
+            .iter()
+            .any(|(f, r)| f == "calibrators" && r.contains("every cell would be skipped")),
+        "{found:?}"
+    );
 }
 
 #[test]
 fn all_issues_are_reported_at_once() {
     let toml = with("episodes", "0").replace("joints = [0, 1]", "joints = [9]");
     let e = SweepSpec::from_toml_str(&toml).unwrap_err();
-    let SpecError::Invalid(list) = &e else { panic!("{e}") };
+    let SpecError::Invalid(list) = &e else {
+        panic!("{e}")
+    };
     assert_eq!(list.len(), 2, "{list:?}");
-    assert!(e.to_string().contains("episodes: must be at least 1"), "{e}");
+    assert!(
+        e.to_string().contains("episodes: must be at least 1"),
+        "{e}"
+    );
 }
 
 #[test]
@@ -138,7 +279,10 @@ fn json_errors_name_the_path() {
     let issue = &e.issues()[0];
     // Internally tagged enums are buffered by serde, so the path ends at the entry.
     assert_eq!(issue.field, "faults[0]");
-    assert!(issue.reason.contains("a number or a list of numbers"), "{issue}");
+    assert!(
+        issue.reason.contains("a number or a list of numbers"),
+        "{issue}"
+    );
     let e = SweepSpec::from_json_str("{").unwrap_err();
     assert!(e.to_string().contains("not valid JSON"), "{e}");
 }

@@ -20,9 +20,13 @@ impl Error {
             Error::SweepNotFound(_) => StatusCode::NOT_FOUND,
             Error::Conflict(_) => StatusCode::CONFLICT,
             Error::Unauthorized => StatusCode::UNAUTHORIZED,
-            Error::Api { status, .. } => StatusCode::from_u16(*status).unwrap_or(StatusCode::BAD_GATEWAY),
+            Error::Api { status, .. } => {
+                StatusCode::from_u16(*status).unwrap_or(StatusCode::BAD_GATEWAY)
+            }
             Error::Unreachable { .. } => StatusCode::BAD_GATEWAY,
-            Error::Db(_) | Error::Migrate(_) | Error::Corrupt(_) | Error::Io { .. } => StatusCode::INTERNAL_SERVER_ERROR,
+            Error::Db(_) | Error::Migrate(_) | Error::Corrupt(_) | Error::Io { .. } => {
+                StatusCode::INTERNAL_SERVER_ERROR
+            }
         }
     }
 
@@ -51,12 +55,26 @@ pub struct HttpError {
 impl HttpError {
     /// A new error answer.
     pub fn new(status: StatusCode, code: &'static str, message: impl Into<String>) -> Self {
-        HttpError { status, code, message: message.into() }
+        HttpError {
+            status,
+            code,
+            message: message.into(),
+        }
     }
 }
 
-fn body(code: &str, message: String, issues: Vec<faultgrid_schemas::SpecIssue>) -> axum::Json<ApiError> {
-    axum::Json(ApiError { error: ApiErrorBody { code: code.to_owned(), message, issues } })
+fn body(
+    code: &str,
+    message: String,
+    issues: Vec<faultgrid_schemas::SpecIssue>,
+) -> axum::Json<ApiError> {
+    axum::Json(ApiError {
+        error: ApiErrorBody {
+            code: code.to_owned(),
+            message,
+            issues,
+        },
+    })
 }
 
 impl IntoResponse for HttpError {
@@ -77,7 +95,14 @@ impl IntoResponse for Error {
         if status.is_server_error() {
             // Internal details go to the log, not to the client.
             tracing::error!(error = %self, "request failed");
-            return (status, body("internal", "internal error; the orchestrator's log has the details".into(), vec![]))
+            return (
+                status,
+                body(
+                    "internal",
+                    "internal error; the orchestrator's log has the details".into(),
+                    vec![],
+                ),
+            )
                 .into_response();
         }
         let issues = match &self {
@@ -86,7 +111,9 @@ impl IntoResponse for Error {
         };
         let mut response = (status, body(self.code(), self.to_string(), issues)).into_response();
         if matches!(self, Error::Unauthorized) {
-            response.headers_mut().insert(header::WWW_AUTHENTICATE, HeaderValue::from_static("Bearer"));
+            response
+                .headers_mut()
+                .insert(header::WWW_AUTHENTICATE, HeaderValue::from_static("Bearer"));
         }
         response
     }
@@ -119,7 +146,11 @@ impl<S: Send + Sync, T: DeserializeOwned> FromRequest<S> for ApiJson<T> {
 pub async fn read_body<S: Send + Sync>(req: Request, state: &S) -> Result<Bytes, HttpError> {
     Bytes::from_request(req, state).await.map_err(|rejection| {
         let status = rejection.status();
-        let code = if status == StatusCode::PAYLOAD_TOO_LARGE { "payload_too_large" } else { "bad_request" };
+        let code = if status == StatusCode::PAYLOAD_TOO_LARGE {
+            "payload_too_large"
+        } else {
+            "bad_request"
+        };
         HttpError::new(status, code, rejection.body_text())
     })
 }
@@ -128,8 +159,18 @@ pub async fn read_body<S: Send + Sync>(req: Request, state: &S) -> Result<Bytes,
 pub fn parse_json<T: DeserializeOwned>(bytes: &[u8]) -> Result<T, HttpError> {
     let de = &mut serde_json::Deserializer::from_slice(bytes);
     let value: T = serde_path_to_error::deserialize(&mut *de).map_err(|e| {
-        HttpError::new(StatusCode::BAD_REQUEST, "bad_request", format!("malformed JSON body at `{}`: {}", e.path(), e.inner()))
+        HttpError::new(
+            StatusCode::BAD_REQUEST,
+            "bad_request",
+            format!("malformed JSON body at `{}`: {}", e.path(), e.inner()),
+        )
     })?;
-    de.end().map_err(|e| HttpError::new(StatusCode::BAD_REQUEST, "bad_request", format!("malformed JSON body: {e}")))?;
+    de.end().map_err(|e| {
+        HttpError::new(
+            StatusCode::BAD_REQUEST,
+            "bad_request",
+            format!("malformed JSON body: {e}"),
+        )
+    })?;
     Ok(value)
 }

@@ -31,7 +31,9 @@ async fn openapi() -> Json<serde_json::Value> {
 
 async fn healthz(State(ctx): State<ApiContext>) -> Result<Json<Health>, Error> {
     ctx.scheduler.store().ping().await?;
-    Ok(Json(Health { status: "ok".into() }))
+    Ok(Json(Health {
+        status: "ok".into(),
+    }))
 }
 
 async fn metrics(State(ctx): State<ApiContext>) -> Result<Response, Error> {
@@ -51,7 +53,11 @@ async fn metrics(State(ctx): State<ApiContext>) -> Result<Response, Error> {
         "faultgrid_sweeps",
         "gauge",
         "Sweeps by stored state.",
-        &[("state=\"running\"", c.sweeps[0]), ("state=\"paused\"", c.sweeps[1]), ("state=\"cancelled\"", c.sweeps[2])],
+        &[
+            ("state=\"running\"", c.sweeps[0]),
+            ("state=\"paused\"", c.sweeps[1]),
+            ("state=\"cancelled\"", c.sweeps[2]),
+        ],
     );
     family(
         "faultgrid_jobs",
@@ -64,14 +70,46 @@ async fn metrics(State(ctx): State<ApiContext>) -> Result<Response, Error> {
             ("state=\"failed\"", c.jobs[3]),
         ],
     );
-    family("faultgrid_cells", "gauge", "Content-addressed cells in the store.", &[("", c.cells)]);
-    family("faultgrid_leases_active", "gauge", "Leases currently held by workers.", &[("", c.leases_active)]);
-    family("faultgrid_workers", "gauge", "Workers ever seen.", &[("", c.workers)]);
-    family("faultgrid_episodes_recorded", "gauge", "Episodes with a recorded outcome.", &[("", c.episodes)]);
-    family("faultgrid_episode_successes", "gauge", "Recorded successes.", &[("", c.successes)]);
-    family("faultgrid_infra_errors", "gauge", "Logged infrastructure errors (retried, never outcomes).", &[("", c.infra_errors)]);
+    family(
+        "faultgrid_cells",
+        "gauge",
+        "Content-addressed cells in the store.",
+        &[("", c.cells)],
+    );
+    family(
+        "faultgrid_leases_active",
+        "gauge",
+        "Leases currently held by workers.",
+        &[("", c.leases_active)],
+    );
+    family(
+        "faultgrid_workers",
+        "gauge",
+        "Workers ever seen.",
+        &[("", c.workers)],
+    );
+    family(
+        "faultgrid_episodes_recorded",
+        "gauge",
+        "Episodes with a recorded outcome.",
+        &[("", c.episodes)],
+    );
+    family(
+        "faultgrid_episode_successes",
+        "gauge",
+        "Recorded successes.",
+        &[("", c.successes)],
+    );
+    family(
+        "faultgrid_infra_errors",
+        "gauge",
+        "Logged infrastructure errors (retried, never outcomes).",
+        &[("", c.infra_errors)],
+    );
     let k = &ctx.counters;
-    let n = |a: &std::sync::atomic::AtomicU64| i64::try_from(a.load(Ordering::Relaxed)).unwrap_or(i64::MAX);
+    let n = |a: &std::sync::atomic::AtomicU64| {
+        i64::try_from(a.load(Ordering::Relaxed)).unwrap_or(i64::MAX)
+    };
     family(
         "faultgrid_reports_total",
         "counter",
@@ -83,6 +121,18 @@ async fn metrics(State(ctx): State<ApiContext>) -> Result<Response, Error> {
             ("status=\"rejected\"", n(&k.rejected)),
         ],
     );
-    family("faultgrid_leases_expired_total", "counter", "Leases expired by the reaper since start.", &[("", n(&k.leases_expired))]);
-    Ok(([(header::CONTENT_TYPE, "text/plain; version=0.0.4; charset=utf-8")], out).into_response())
+    family(
+        "faultgrid_leases_expired_total",
+        "counter",
+        "Leases expired by the reaper since start.",
+        &[("", n(&k.leases_expired))],
+    );
+    Ok((
+        [(
+            header::CONTENT_TYPE,
+            "text/plain; version=0.0.4; charset=utf-8",
+        )],
+        out,
+    )
+        .into_response())
 }

@@ -77,16 +77,26 @@ pub fn router(ctx: ApiContext) -> Router {
 }
 
 async fn no_route() -> HttpError {
-    HttpError::new(StatusCode::NOT_FOUND, "no_such_route", "no such endpoint: see GET /api/openapi.json")
+    HttpError::new(
+        StatusCode::NOT_FOUND,
+        "no_such_route",
+        "no such endpoint: see GET /api/openapi.json",
+    )
 }
 
 async fn method_not_allowed() -> HttpError {
-    HttpError::new(StatusCode::METHOD_NOT_ALLOWED, "method_not_allowed", "method not allowed on this endpoint")
+    HttpError::new(
+        StatusCode::METHOD_NOT_ALLOWED,
+        "method_not_allowed",
+        "method not allowed on this endpoint",
+    )
 }
 
 /// When a token is configured, every request that can change state needs it.
 async fn require_token(State(ctx): State<ApiContext>, req: Request, next: Next) -> Response {
-    let Some(token) = &ctx.token else { return next.run(req).await };
+    let Some(token) = &ctx.token else {
+        return next.run(req).await;
+    };
     if matches!(*req.method(), Method::GET | Method::HEAD | Method::OPTIONS) {
         return next.run(req).await;
     }

@@ -7,8 +7,8 @@ use faultgrid_schemas::api::{
     ApiError, EpisodePage, Health, LaunchResponse, ResultsTable, SweepList, SweepStatus, WorkerList,
 };
 use faultgrid_schemas::messages::{
-    ClaimGrant, ClaimRequest, EpisodeReport, Heartbeat, HeartbeatAck, LeaseRelease, ReleaseAck, ReportAck, ReportBatch,
-    ReportBatchAck, WorkerAnnounce,
+    ClaimGrant, ClaimRequest, EpisodeReport, Heartbeat, HeartbeatAck, LeaseRelease, ReleaseAck,
+    ReportAck, ReportBatch, ReportBatchAck, WorkerAnnounce,
 };
 use faultgrid_schemas::sweep::SweepSpec;
 use schemars::generate::SchemaSettings;
@@ -41,7 +41,10 @@ pub struct Endpoint {
 }
 
 const EPISODE_FILTERS: &[(&str, &str)] = &[
-    ("outcome", "success, task_failure or infra_error (lists logged errors)"),
+    (
+        "outcome",
+        "success, task_failure or infra_error (lists logged errors)",
+    ),
     ("suite", "suite name"),
     ("task", "task id <suite>/<index>"),
     ("fault", "fault kind: none, lock, range, friction"),
@@ -54,30 +57,184 @@ const EPISODE_FILTERS: &[(&str, &str)] = &[
     ("limit", "page size 1..=1000 (default 100)"),
 ];
 
-const GROUP_BY: &[(&str, &str)] =
-    &[("group_by", "comma-separated subset of suite, task, fault, level, joint, backbone, calibrator")];
+const GROUP_BY: &[(&str, &str)] = &[(
+    "group_by",
+    "comma-separated subset of suite, task, fault, level, joint, backbone, calibrator",
+)];
 
 /// Every endpoint the router serves.
 pub const ENDPOINTS: &[Endpoint] = &[
-    Endpoint { method: "post", path: "/api/sweeps", summary: "Launch a sweep (JSON body, or TOML with Content-Type: application/toml)", query: &[], request: Some(schema::<SweepSpec>), ok: (201, Some(schema::<LaunchResponse>)), content: "" },
-    Endpoint { method: "get", path: "/api/sweeps", summary: "List sweeps, newest first", query: &[], request: None, ok: (200, Some(schema::<SweepList>)), content: "" },
-    Endpoint { method: "get", path: "/api/sweeps/{id}", summary: "A sweep's state and progress counts", query: &[], request: None, ok: (200, Some(schema::<SweepStatus>)), content: "" },
-    Endpoint { method: "post", path: "/api/sweeps/{id}/pause", summary: "Stop handing out the sweep's jobs", query: &[], request: None, ok: (200, Some(schema::<SweepStatus>)), content: "" },
-    Endpoint { method: "post", path: "/api/sweeps/{id}/resume", summary: "Hand out the sweep's jobs again and retry failed jobs", query: &[], request: None, ok: (200, Some(schema::<SweepStatus>)), content: "" },
-    Endpoint { method: "post", path: "/api/sweeps/{id}/cancel", summary: "Stop the sweep for good (recorded episodes stay)", query: &[], request: None, ok: (200, Some(schema::<SweepStatus>)), content: "" },
-    Endpoint { method: "get", path: "/api/sweeps/{id}/results", summary: "Success rates with Wilson 95% intervals, grouped by any subset of axes", query: GROUP_BY, request: None, ok: (200, Some(schema::<ResultsTable>)), content: "" },
-    Endpoint { method: "get", path: "/api/sweeps/{id}/results.csv", summary: "The same table as CSV", query: GROUP_BY, request: None, ok: (200, None), content: "text/csv" },
-    Endpoint { method: "get", path: "/api/sweeps/{id}/episodes", summary: "Recorded episodes (or logged infrastructure errors), filtered, paginated by cursor", query: EPISODE_FILTERS, request: None, ok: (200, Some(schema::<EpisodePage>)), content: "" },
-    Endpoint { method: "get", path: "/api/workers", summary: "Workers seen, most recent first", query: &[], request: None, ok: (200, Some(schema::<WorkerList>)), content: "" },
-    Endpoint { method: "post", path: "/api/worker/announce", summary: "A worker says who it is and what it runs", query: &[], request: Some(schema::<WorkerAnnounce>), ok: (200, None), content: "application/json" },
-    Endpoint { method: "post", path: "/api/worker/claim", summary: "Lease up to max_jobs jobs, earliest episodes first", query: &[], request: Some(schema::<ClaimRequest>), ok: (200, Some(schema::<ClaimGrant>)), content: "" },
-    Endpoint { method: "post", path: "/api/worker/report", summary: "Report one episode", query: &[], request: Some(schema::<EpisodeReport>), ok: (200, Some(schema::<ReportAck>)), content: "" },
-    Endpoint { method: "post", path: "/api/worker/reports", summary: "Report a batch of episodes in one transaction", query: &[], request: Some(schema::<ReportBatch>), ok: (200, Some(schema::<ReportBatchAck>)), content: "" },
-    Endpoint { method: "post", path: "/api/worker/heartbeat", summary: "Renew leases", query: &[], request: Some(schema::<Heartbeat>), ok: (200, Some(schema::<HeartbeatAck>)), content: "" },
-    Endpoint { method: "post", path: "/api/worker/release", summary: "Hand leases back (draining)", query: &[], request: Some(schema::<LeaseRelease>), ok: (200, Some(schema::<ReleaseAck>)), content: "" },
-    Endpoint { method: "get", path: "/api/openapi.json", summary: "This document", query: &[], request: None, ok: (200, None), content: "application/json" },
-    Endpoint { method: "get", path: "/metrics", summary: "Prometheus text exposition", query: &[], request: None, ok: (200, None), content: "text/plain" },
-    Endpoint { method: "get", path: "/healthz", summary: "Liveness: the store answers", query: &[], request: None, ok: (200, Some(schema::<Health>)), content: "" },
+    Endpoint {
+        method: "post",
+        path: "/api/sweeps",
+        summary: "Launch a sweep (JSON body, or TOML with Content-Type: application/toml)",
+        query: &[],
+        request: Some(schema::<SweepSpec>),
+        ok: (201, Some(schema::<LaunchResponse>)),
+        content: "",
+    },
+    Endpoint {
+        method: "get",
+        path: "/api/sweeps",
+        summary: "List sweeps, newest first",
+        query: &[],
+        request: None,
+        ok: (200, Some(schema::<SweepList>)),
+        content: "",
+    },
+    Endpoint {
+        method: "get",
+        path: "/api/sweeps/{id}",
+        summary: "A sweep's state and progress counts",
+        query: &[],
+        request: None,
+        ok: (200, Some(schema::<SweepStatus>)),
+        content: "",
+    },
+    Endpoint {
+        method: "post",
+        path: "/api/sweeps/{id}/pause",
+        summary: "Stop handing out the sweep's jobs",
+        query: &[],
+        request: None,
+        ok: (200, Some(schema::<SweepStatus>)),
+        content: "",
+    },
+    Endpoint {
+        method: "post",
+        path: "/api/sweeps/{id}/resume",
+        summary: "Hand out the sweep's jobs again and retry failed jobs",
+        query: &[],
+        request: None,
+        ok: (200, Some(schema::<SweepStatus>)),
+        content: "",
+    },
+    Endpoint {
+        method: "post",
+        path: "/api/sweeps/{id}/cancel",
+        summary: "Stop the sweep for good (recorded episodes stay)",
+        query: &[],
+        request: None,
+        ok: (200, Some(schema::<SweepStatus>)),
+        content: "",
+    },
+    Endpoint {
+        method: "get",
+        path: "/api/sweeps/{id}/results",
+        summary: "Success rates with Wilson 95% intervals, grouped by any subset of axes",
+        query: GROUP_BY,
+        request: None,
+        ok: (200, Some(schema::<ResultsTable>)),
+        content: "",
+    },
+    Endpoint {
+        method: "get",
+        path: "/api/sweeps/{id}/results.csv",
+        summary: "The same table as CSV",
+        query: GROUP_BY,
+        request: None,
+        ok: (200, None),
+        content: "text/csv",
+    },
+    Endpoint {
+        method: "get",
+        path: "/api/sweeps/{id}/episodes",
+        summary: "Recorded episodes (or logged infrastructure errors), filtered, paginated by cursor",
+        query: EPISODE_FILTERS,
+        request: None,
+        ok: (200, Some(schema::<EpisodePage>)),
+        content: "",
+    },
+    Endpoint {
+        method: "get",
+        path: "/api/workers",
+        summary: "Workers seen, most recent first",
+        query: &[],
+        request: None,
+        ok: (200, Some(schema::<WorkerList>)),
+        content: "",
+    },
+    Endpoint {
+        method: "post",
+        path: "/api/worker/announce",
+        summary: "A worker says who it is and what it runs",
+        query: &[],
+        request: Some(schema::<WorkerAnnounce>),
+        ok: (200, None),
+        content: "application/json",
+    },
+    Endpoint {
+        method: "post",
+        path: "/api/worker/claim",
+        summary: "Lease up to max_jobs jobs, earliest episodes first",
+        query: &[],
+        request: Some(schema::<ClaimRequest>),
+        ok: (200, Some(schema::<ClaimGrant>)),
+        content: "",
+    },
+    Endpoint {
+        method: "post",
+        path: "/api/worker/report",
+        summary: "Report one episode",
+        query: &[],
+        request: Some(schema::<EpisodeReport>),
+        ok: (200, Some(schema::<ReportAck>)),
+        content: "",
+    },
+    Endpoint {
+        method: "post",
+        path: "/api/worker/reports",
+        summary: "Report a batch of episodes in one transaction",
+        query: &[],
+        request: Some(schema::<ReportBatch>),
+        ok: (200, Some(schema::<ReportBatchAck>)),
+        content: "",
+    },
+    Endpoint {
+        method: "post",
+        path: "/api/worker/heartbeat",
+        summary: "Renew leases",
+        query: &[],
+        request: Some(schema::<Heartbeat>),
+        ok: (200, Some(schema::<HeartbeatAck>)),
+        content: "",
+    },
+    Endpoint {
+        method: "post",
+        path: "/api/worker/release",
+        summary: "Hand leases back (draining)",
+        query: &[],
+        request: Some(schema::<LeaseRelease>),
+        ok: (200, Some(schema::<ReleaseAck>)),
+        content: "",
+    },
+    Endpoint {
+        method: "get",
+        path: "/api/openapi.json",
+        summary: "This document",
+        query: &[],
+        request: None,
+        ok: (200, None),
+        content: "application/json",
+    },
+    Endpoint {
+        method: "get",
+        path: "/metrics",
+        summary: "Prometheus text exposition",
+        query: &[],
+        request: None,
+        ok: (200, None),
+        content: "text/plain",
+    },
+    Endpoint {
+        method: "get",
+        path: "/healthz",
+        summary: "Liveness: the store answers",
+        query: &[],
+        request: None,
+        ok: (200, Some(schema::<Health>)),
+        content: "",
+    },
 ];
 
 /// The OpenAPI document.
@@ -112,29 +269,45 @@ pub fn document() -> Value {
             if e.path == "/api/sweeps" {
                 content["application/toml"] = json!({ "schema": { "type": "string", "description": "the same spec as TOML" } });
             }
-            op.insert("requestBody".into(), json!({ "required": true, "content": content }));
+            op.insert(
+                "requestBody".into(),
+                json!({ "required": true, "content": content }),
+            );
         }
         let ok_content = match e.ok.1 {
             Some(f) => json!({ "application/json": { "schema": f(&mut g) } }),
             None => json!({ e.content: {} }),
         };
         let mut responses = Map::new();
-        responses.insert(e.ok.0.to_string(), json!({ "description": "success", "content": ok_content }));
+        responses.insert(
+            e.ok.0.to_string(),
+            json!({ "description": "success", "content": ok_content }),
+        );
         let err = |d: &str| json!({ "description": d, "content": { "application/json": { "schema": error_ref.clone() } } });
         if e.request.is_some() || e.method == "post" {
             responses.insert("400".into(), err("malformed body or parameters"));
-            responses.insert("401".into(), err("a token is configured and the request lacks `Authorization: Bearer <token>`"));
+            responses.insert(
+                "401".into(),
+                err("a token is configured and the request lacks `Authorization: Bearer <token>`"),
+            );
         }
         if e.path == "/api/sweeps" && e.method == "post" {
-            responses.insert("422".into(), err("the spec breaks a rule; `issues` lists each"));
+            responses.insert(
+                "422".into(),
+                err("the spec breaks a rule; `issues` lists each"),
+            );
         }
         if e.path.contains("{id}") {
             responses.insert("404".into(), err("no such sweep"));
         }
-        if e.path.ends_with("/pause") || e.path.ends_with("/resume") || e.path.ends_with("/cancel") {
+        if e.path.ends_with("/pause") || e.path.ends_with("/resume") || e.path.ends_with("/cancel")
+        {
             responses.insert("409".into(), err("the sweep is cancelled"));
         }
-        responses.insert("500".into(), err("internal error (details in the orchestrator's log)"));
+        responses.insert(
+            "500".into(),
+            err("internal error (details in the orchestrator's log)"),
+        );
         op.insert("responses".into(), Value::Object(responses));
         if e.method == "post" {
             op.insert("security".into(), json!([{ "bearer": [] }, {}]));
@@ -160,7 +333,11 @@ pub fn document() -> Value {
 
 fn operation_id(e: &Endpoint) -> String {
     let mut id = e.method.to_owned();
-    for part in e.path.split(['/', '.']).filter(|p| !p.is_empty() && *p != "api") {
+    for part in e
+        .path
+        .split(['/', '.'])
+        .filter(|p| !p.is_empty() && *p != "api")
+    {
         let part = part.trim_matches(['{', '}']);
         id.push('_');
         id.push_str(part);

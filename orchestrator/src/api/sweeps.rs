@@ -6,7 +6,9 @@ use axum::http::{StatusCode, header};
 use axum::response::{IntoResponse, Response};
 use axum::routing::{get, post};
 use axum::{Json, Router};
-use faultgrid_schemas::api::{Axis, EpisodePage, LaunchResponse, ResultsTable, SweepList, SweepStatus};
+use faultgrid_schemas::api::{
+    Axis, EpisodePage, LaunchResponse, ResultsTable, SweepList, SweepStatus,
+};
 use faultgrid_schemas::sweep::SweepSpec;
 use serde::Deserialize;
 
@@ -52,7 +54,9 @@ impl<S: Send + Sync> FromRequest<S> for SpecBody {
             )
             .into_response());
         }
-        let bytes = read_body(req, state).await.map_err(IntoResponse::into_response)?;
+        let bytes = read_body(req, state)
+            .await
+            .map_err(IntoResponse::into_response)?;
         let spec = if toml {
             let text = std::str::from_utf8(&bytes)
                 .map_err(|_| Error::BadRequest("TOML body is not UTF-8".into()).into_response())?;
@@ -60,16 +64,24 @@ impl<S: Send + Sync> FromRequest<S> for SpecBody {
         } else {
             SweepSpec::from_json_slice(&bytes)
         };
-        spec.map(SpecBody).map_err(|e| Error::Spec(e).into_response())
+        spec.map(SpecBody)
+            .map_err(|e| Error::Spec(e).into_response())
     }
 }
 
 fn sweep_id(path: Result<Path<i64>, PathRejection>) -> Result<i64, Error> {
-    path.map(|Path(id)| id)
-        .map_err(|e| Error::BadRequest(format!("bad sweep id: {} (ids are integers)", e.body_text())))
+    path.map(|Path(id)| id).map_err(|e| {
+        Error::BadRequest(format!(
+            "bad sweep id: {} (ids are integers)",
+            e.body_text()
+        ))
+    })
 }
 
-async fn launch(State(ctx): State<ApiContext>, SpecBody(spec): SpecBody) -> Result<(StatusCode, Json<LaunchResponse>), Error> {
+async fn launch(
+    State(ctx): State<ApiContext>,
+    SpecBody(spec): SpecBody,
+) -> Result<(StatusCode, Json<LaunchResponse>), Error> {
     let launched = ctx.scheduler.launch(&spec).await?;
     tracing::info!(id = launched.id, name = %launched.name, cells = launched.cells, jobs = launched.jobs, "sweep launched");
     Ok((StatusCode::CREATED, Json(launched)))
@@ -79,20 +91,44 @@ async fn list(State(ctx): State<ApiContext>) -> Result<Json<SweepList>, Error> {
     Ok(Json(ctx.scheduler.list_sweeps().await?))
 }
 
-async fn status(State(ctx): State<ApiContext>, id: Result<Path<i64>, PathRejection>) -> Result<Json<SweepStatus>, Error> {
+async fn status(
+    State(ctx): State<ApiContext>,
+    id: Result<Path<i64>, PathRejection>,
+) -> Result<Json<SweepStatus>, Error> {
     Ok(Json(ctx.scheduler.sweep_status(sweep_id(id)?).await?))
 }
 
-async fn pause(State(ctx): State<ApiContext>, id: Result<Path<i64>, PathRejection>) -> Result<Json<SweepStatus>, Error> {
-    Ok(Json(ctx.scheduler.set_sweep_state(sweep_id(id)?, SweepAction::Pause).await?))
+async fn pause(
+    State(ctx): State<ApiContext>,
+    id: Result<Path<i64>, PathRejection>,
+) -> Result<Json<SweepStatus>, Error> {
+    Ok(Json(
+        ctx.scheduler
+            .set_sweep_state(sweep_id(id)?, SweepAction::Pause)
+            .await?,
+    ))
 }
 
-async fn resume(State(ctx): State<ApiContext>, id: Result<Path<i64>, PathRejection>) -> Result<Json<SweepStatus>, Error> {
-    Ok(Json(ctx.scheduler.set_sweep_state(sweep_id(id)?, SweepAction::Resume).await?))
+async fn resume(
+    State(ctx): State<ApiContext>,
+    id: Result<Path<i64>, PathRejection>,
+) -> Result<Json<SweepStatus>, Error> {
+    Ok(Json(
+        ctx.scheduler
+            .set_sweep_state(sweep_id(id)?, SweepAction::Resume)
+            .await?,
+    ))
 }
 
-async fn cancel(State(ctx): State<ApiContext>, id: Result<Path<i64>, PathRejection>) -> Result<Json<SweepStatus>, Error> {
-    Ok(Json(ctx.scheduler.set_sweep_state(sweep_id(id)?, SweepAction::Cancel).await?))
+async fn cancel(
+    State(ctx): State<ApiContext>,
+    id: Result<Path<i64>, PathRejection>,
+) -> Result<Json<SweepStatus>, Error> {
+    Ok(Json(
+        ctx.scheduler
+            .set_sweep_state(sweep_id(id)?, SweepAction::Cancel)
+            .await?,
+    ))
 }
 
 /// `?group_by=suite,fault`.
@@ -127,7 +163,11 @@ async fn results_csv(
     query: Result<Query<ResultsQuery>, QueryRejection>,
 ) -> Result<Response, Error> {
     let table = grouped(&ctx, id, query).await?;
-    Ok(([(header::CONTENT_TYPE, "text/csv; charset=utf-8")], results_to_csv(&table)).into_response())
+    Ok((
+        [(header::CONTENT_TYPE, "text/csv; charset=utf-8")],
+        results_to_csv(&table),
+    )
+        .into_response())
 }
 
 /// The results table as CSV: the group axes, then n, successes, rate, ci95_low, ci95_high,
@@ -135,7 +175,14 @@ async fn results_csv(
 pub fn results_to_csv(table: &ResultsTable) -> String {
     let mut out = String::new();
     let mut header: Vec<&str> = table.group_by.iter().map(|a| a.as_str()).collect();
-    header.extend(["n", "successes", "rate", "ci95_low", "ci95_high", "infra_errors"]);
+    header.extend([
+        "n",
+        "successes",
+        "rate",
+        "ci95_low",
+        "ci95_high",
+        "infra_errors",
+    ]);
     out.push_str(&header.join(","));
     out.push('\n');
     let num = |v: Option<f64>| v.map(|v| format!("{v:.6}")).unwrap_or_default();
@@ -164,7 +211,11 @@ pub fn results_to_csv(table: &ResultsTable) -> String {
 }
 
 fn csv_field(s: &str) -> String {
-    if s.contains([',', '"', '\n']) { format!("\"{}\"", s.replace('"', "\"\"")) } else { s.to_owned() }
+    if s.contains([',', '"', '\n']) {
+        format!("\"{}\"", s.replace('"', "\"\""))
+    } else {
+        s.to_owned()
+    }
 }
 
 /// `GET /api/sweeps/{id}/episodes` filters.
@@ -194,7 +245,9 @@ async fn episodes(
     if let Some(o) = &q.outcome
         && !["success", "task_failure", "infra_error"].contains(&o.as_str())
     {
-        return Err(Error::BadRequest(format!("bad outcome `{o}`: expected success, task_failure or infra_error")));
+        return Err(Error::BadRequest(format!(
+            "bad outcome `{o}`: expected success, task_failure or infra_error"
+        )));
     }
     let limit = q.limit.unwrap_or(100);
     if limit == 0 || limit > MAX_PAGE {

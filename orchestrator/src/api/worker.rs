@@ -5,8 +5,8 @@ use axum::extract::State;
 use axum::routing::post;
 use axum::{Json, Router};
 use faultgrid_schemas::messages::{
-    AckStatus, ClaimGrant, ClaimRequest, EpisodeReport, Heartbeat, HeartbeatAck, LeaseRelease, ReleaseAck, ReportAck,
-    ReportBatch, ReportBatchAck, WorkerAnnounce,
+    AckStatus, ClaimGrant, ClaimRequest, EpisodeReport, Heartbeat, HeartbeatAck, LeaseRelease,
+    ReleaseAck, ReportAck, ReportBatch, ReportBatchAck, WorkerAnnounce,
 };
 
 use super::error::ApiJson;
@@ -23,12 +23,18 @@ pub(super) fn router() -> Router<ApiContext> {
         .route("/api/worker/release", post(release))
 }
 
-async fn announce(State(ctx): State<ApiContext>, ApiJson(a): ApiJson<WorkerAnnounce>) -> Result<Json<serde_json::Value>, Error> {
+async fn announce(
+    State(ctx): State<ApiContext>,
+    ApiJson(a): ApiJson<WorkerAnnounce>,
+) -> Result<Json<serde_json::Value>, Error> {
     ctx.scheduler.announce(&a).await?;
     Ok(Json(serde_json::json!({ "ok": true })))
 }
 
-async fn claim(State(ctx): State<ApiContext>, ApiJson(req): ApiJson<ClaimRequest>) -> Result<Json<ClaimGrant>, Error> {
+async fn claim(
+    State(ctx): State<ApiContext>,
+    ApiJson(req): ApiJson<ClaimRequest>,
+) -> Result<Json<ClaimGrant>, Error> {
     Ok(Json(ctx.scheduler.claim(&req).await?))
 }
 
@@ -45,22 +51,34 @@ fn count(ctx: &ApiContext, acks: &[ReportAck]) {
     }
 }
 
-async fn report(State(ctx): State<ApiContext>, ApiJson(r): ApiJson<EpisodeReport>) -> Result<Json<ReportAck>, Error> {
+async fn report(
+    State(ctx): State<ApiContext>,
+    ApiJson(r): ApiJson<EpisodeReport>,
+) -> Result<Json<ReportAck>, Error> {
     let ack = ctx.scheduler.report(&r).await?;
     count(&ctx, std::slice::from_ref(&ack));
     Ok(Json(ack))
 }
 
-async fn report_batch(State(ctx): State<ApiContext>, ApiJson(b): ApiJson<ReportBatch>) -> Result<Json<ReportBatchAck>, Error> {
+async fn report_batch(
+    State(ctx): State<ApiContext>,
+    ApiJson(b): ApiJson<ReportBatch>,
+) -> Result<Json<ReportBatchAck>, Error> {
     let acks = ctx.scheduler.report_batch(&b.reports).await?;
     count(&ctx, &acks);
     Ok(Json(ReportBatchAck { acks }))
 }
 
-async fn heartbeat(State(ctx): State<ApiContext>, ApiJson(h): ApiJson<Heartbeat>) -> Result<Json<HeartbeatAck>, Error> {
+async fn heartbeat(
+    State(ctx): State<ApiContext>,
+    ApiJson(h): ApiJson<Heartbeat>,
+) -> Result<Json<HeartbeatAck>, Error> {
     Ok(Json(ctx.scheduler.heartbeat(&h).await?))
 }
 
-async fn release(State(ctx): State<ApiContext>, ApiJson(r): ApiJson<LeaseRelease>) -> Result<Json<ReleaseAck>, Error> {
+async fn release(
+    State(ctx): State<ApiContext>,
+    ApiJson(r): ApiJson<LeaseRelease>,
+) -> Result<Json<ReleaseAck>, Error> {
     Ok(Json(ctx.scheduler.release(&r).await?))
 }
