@@ -86,6 +86,7 @@ CREATE TABLE leases (
 );
 CREATE INDEX leases_active ON leases(state, expires_at);
 CREATE INDEX leases_by_worker ON leases(worker_id, state);
+CREATE INDEX leases_by_job ON leases(job_id);
 
 -- Exactly one outcome per (cell, episode): the UNIQUE constraint is the guard, inserts are
 -- INSERT OR IGNORE.

@@ -141,11 +141,13 @@ impl Scheduler {
             .bind(now)
             .fetch_one(&mut *tx)
             .await?;
-        let (mut new_cells, mut jobs) = (0u64, 0u64);
+        let mut new_cells = 0u64;
+        let mut cell_pks = Vec::with_capacity(grid.cells.len());
+        let mut new_jobs: Vec<(i64, u32, u32)> = Vec::new();
         for cell in &grid.cells {
             let description =
                 serde_json::to_string(&cell.description).expect("BUG: a cell serialises");
-            let (pk,): (i64,) = sqlx::query_as(sql!("upsert_cell"))
+            let (pk, planned): (i64, u32) = sqlx::query_as(sql!("upsert_cell"))
                 .bind(&cell.id.0)
                 .bind(cell.suite.as_str())
                 .bind(cell.description.task.to_string())
@@ -158,37 +160,42 @@ impl Scheduler {
                 .bind(&description)
                 .fetch_one(&mut *tx)
                 .await?;
-            let (covered,): (i64,) = sqlx::query_as(sql!("cell_coverage"))
-                .bind(pk)
-                .fetch_one(&mut *tx)
-                .await?;
-            if covered == 0 {
+            if planned == 0 {
                 new_cells += 1;
             }
-            let covered = u32::try_from(covered)
-                .map_err(|_| Error::Corrupt(format!("cell {pk} coverage")))?;
-            for (first, count) in grid::shards(covered, episodes, shard) {
-                sqlx::query(sql!("insert_job"))
-                    .bind(pk)
-                    .bind(first)
-                    .bind(count)
-                    .execute(&mut *tx)
-                    .await?;
-                jobs += 1;
-            }
-            if covered < episodes {
-                sqlx::query(sql!("cell_planned"))
-                    .bind(pk)
-                    .bind(episodes)
-                    .execute(&mut *tx)
-                    .await?;
-            }
-            sqlx::query(sql!("insert_sweep_cell"))
-                .bind(id)
-                .bind(pk)
-                .execute(&mut *tx)
-                .await?;
+            new_jobs.extend(
+                grid::shards(planned, episodes, shard).map(|(first, count)| (pk, first, count)),
+            );
+            cell_pks.push(pk);
         }
+        // Jobs and sweep membership, many rows per statement.
+        for chunk in new_jobs.chunks(ROWS_PER_INSERT) {
+            let text = multi_row_sql(
+                sql!("insert_jobs_head"),
+                "(?, ?, ?, 'queued')",
+                chunk.len(),
+                "",
+            );
+            let mut q = sqlx::query(&text);
+            for &(pk, first, count) in chunk {
+                q = q.bind(pk).bind(first).bind(count);
+            }
+            q.execute(&mut *tx).await?;
+        }
+        for chunk in cell_pks.chunks(ROWS_PER_INSERT) {
+            let text = multi_row_sql(sql!("insert_sweep_cells_head"), "(?, ?)", chunk.len(), "");
+            let mut q = sqlx::query(&text);
+            for &pk in chunk {
+                q = q.bind(id).bind(pk);
+            }
+            q.execute(&mut *tx).await?;
+        }
+        sqlx::query(sql!("sweep_cells_planned"))
+            .bind(id)
+            .bind(episodes)
+            .execute(&mut *tx)
+            .await?;
+        let jobs = new_jobs.len() as u64;
         tx.commit().await?;
 
         let status = self.sweep_status(id).await?;
@@ -276,28 +283,50 @@ impl Scheduler {
             .await?;
         // RETURNING order is unspecified; the queue order is (first_episode, id).
         claimed.sort_by_key(|&(id, _, first, _, _)| (first, id));
+        // One lease per job and the jobs' cells, a statement per ROWS_PER_INSERT rows.
+        let mut leases: HashMap<i64, i64> = HashMap::with_capacity(claimed.len());
+        for chunk in claimed.chunks(ROWS_PER_INSERT) {
+            let text = multi_row_sql(
+                sql!("insert_leases_head"),
+                "(?, ?, ?, 'active', ?, ?)",
+                chunk.len(),
+                "RETURNING job_id, id",
+            );
+            let mut q = sqlx::query_as::<_, (i64, i64)>(&text);
+            for &(job_id, _, _, count, done) in chunk {
+                let granted = full_mask(count) & !(done as u64);
+                q = q
+                    .bind(job_id)
+                    .bind(&request.worker)
+                    .bind(granted as i64)
+                    .bind(now)
+                    .bind(expires);
+            }
+            leases.extend(q.fetch_all(&mut *tx).await?);
+        }
+        let pks: Vec<i64> = claimed.iter().map(|c| c.1).collect();
         let mut cells: HashMap<i64, (CellId, CellDescription)> = HashMap::new();
+        if !pks.is_empty() {
+            let list = serde_json::to_string(&pks).expect("BUG: ids serialise");
+            let rows: Vec<(i64, String, String)> = sqlx::query_as(sql!("cells_by_pk"))
+                .bind(&list)
+                .fetch_all(&mut *tx)
+                .await?;
+            for (pk, id, description) in rows {
+                let description: CellDescription = serde_json::from_str(&description)
+                    .map_err(|e| Error::Corrupt(format!("cell {id} description: {e}")))?;
+                cells.insert(pk, (CellId(id), description));
+            }
+        }
         let mut jobs = Vec::with_capacity(claimed.len());
         for (job_id, cell_pk, first, count, done) in claimed {
             let granted = full_mask(count) & !(done as u64);
-            let (lease_id,): (i64,) = sqlx::query_as(sql!("insert_lease"))
-                .bind(job_id)
-                .bind(&request.worker)
-                .bind(granted as i64)
-                .bind(now)
-                .bind(expires)
-                .fetch_one(&mut *tx)
-                .await?;
-            if let Entry::Vacant(slot) = cells.entry(cell_pk) {
-                let (id, description): (String, String) = sqlx::query_as(sql!("cell_by_pk"))
-                    .bind(cell_pk)
-                    .fetch_one(&mut *tx)
-                    .await?;
-                let description: CellDescription = serde_json::from_str(&description)
-                    .map_err(|e| Error::Corrupt(format!("cell {id} description: {e}")))?;
-                slot.insert((CellId(id), description));
-            }
-            let (cell_id, cell) = cells[&cell_pk].clone();
+            let (cell_id, cell) = cells.get(&cell_pk).cloned().ok_or_else(|| {
+                Error::Corrupt(format!("job {job_id} names missing cell {cell_pk}"))
+            })?;
+            let lease_id = *leases
+                .get(&job_id)
+                .ok_or_else(|| Error::Corrupt(format!("no lease row returned for job {job_id}")))?;
             jobs.push(JobGrant {
                 job_id,
                 lease_id,
@@ -368,7 +397,12 @@ impl Scheduler {
             .collect();
         let mut inserted: HashSet<(i64, u32)> = HashSet::new();
         for chunk in outcomes.chunks(ROWS_PER_INSERT) {
-            let text = insert_episodes_sql(chunk.len());
+            let text = multi_row_sql(
+                sql!("insert_episodes_head"),
+                "(?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                chunk.len(),
+                "RETURNING cell_pk, episode",
+            );
             let mut q = sqlx::query_as::<_, (i64, u32)>(&text);
             for &i in chunk {
                 let r = &reports[i];
@@ -473,58 +507,95 @@ impl Scheduler {
             })
             .collect();
 
-        // Job counters, and jobs that are now complete.
-        for (job_id, delta) in &jobs {
-            let (done, count): (i64, u32) = sqlx::query_as(sql!("job_add_results"))
-                .bind(job_id)
-                .bind(delta.done as i64)
-                .bind(delta.done.count_ones())
-                .bind(delta.successes)
-                .bind(delta.infra)
-                .fetch_one(&mut *tx)
-                .await?;
-            sqlx::query(sql!("cell_add_results"))
-                .bind(delta.cell_pk)
-                .bind(delta.done.count_ones())
-                .bind(delta.successes)
-                .bind(delta.infra)
+        // Job and cell counters, a statement per ROWS_PER_INSERT rows; complete jobs are done.
+        let deltas: Vec<(&i64, &JobDelta)> = jobs.iter().collect();
+        let mut finished = Vec::new();
+        let mut cells: HashMap<i64, (u32, i64, i64)> = HashMap::new();
+        for chunk in deltas.chunks(ROWS_PER_INSERT) {
+            let text = multi_row_sql(
+                sql!("jobs_add_results_head"),
+                "(?, ?, ?, ?, ?)",
+                chunk.len(),
+                sql!("jobs_add_results_tail"),
+            );
+            let mut q = sqlx::query_as::<_, (i64, i64, u32)>(&text);
+            for &(job_id, d) in chunk {
+                q = q
+                    .bind(job_id)
+                    .bind(d.done as i64)
+                    .bind(d.done.count_ones())
+                    .bind(d.successes)
+                    .bind(d.infra);
+                let cell = cells.entry(d.cell_pk).or_default();
+                cell.0 += d.done.count_ones();
+                cell.1 += d.successes;
+                cell.2 += d.infra;
+            }
+            for (job_id, done, count) in q.fetch_all(&mut *tx).await? {
+                if done as u64 == full_mask(count) {
+                    finished.push(job_id);
+                }
+            }
+        }
+        let cells: Vec<_> = cells.into_iter().collect();
+        for chunk in cells.chunks(ROWS_PER_INSERT) {
+            let text = multi_row_sql(
+                sql!("cells_add_results_head"),
+                "(?, ?, ?, ?)",
+                chunk.len(),
+                sql!("cells_add_results_tail"),
+            );
+            let mut q = sqlx::query(&text);
+            for &(pk, (recorded, successes, infra)) in chunk {
+                q = q.bind(pk).bind(recorded).bind(successes).bind(infra);
+            }
+            q.execute(&mut *tx).await?;
+        }
+        if !finished.is_empty() {
+            let list = serde_json::to_string(&finished).expect("BUG: ids serialise");
+            sqlx::query(sql!("jobs_done"))
+                .bind(&list)
                 .execute(&mut *tx)
                 .await?;
-            if done as u64 == full_mask(count) {
-                sqlx::query(sql!("job_done"))
-                    .bind(job_id)
-                    .execute(&mut *tx)
-                    .await?;
-                sqlx::query(sql!("job_leases_done"))
-                    .bind(job_id)
-                    .execute(&mut *tx)
-                    .await?;
-            }
+            sqlx::query(sql!("jobs_done_leases"))
+                .bind(&list)
+                .execute(&mut *tx)
+                .await?;
         }
         // Leases that have reported everything they were granted end; if their job still has
         // unrecorded episodes (infrastructure errors), it goes back to the queue.
-        for (lease_id, ctx) in &leases {
-            let Some(ctx) = ctx else { continue };
-            if ctx.reported == 0 {
-                continue;
+        let reported: Vec<(i64, u64)> = leases
+            .iter()
+            .filter_map(|(&id, ctx)| {
+                ctx.as_ref()
+                    .filter(|c| c.reported != 0)
+                    .map(|c| (id, c.reported))
+            })
+            .collect();
+        for chunk in reported.chunks(ROWS_PER_INSERT) {
+            let text = multi_row_sql(
+                sql!("leases_add_reported_head"),
+                "(?, ?)",
+                chunk.len(),
+                sql!("leases_add_reported_tail"),
+            );
+            let mut q = sqlx::query_as::<_, (i64, i64, i64, String, i64)>(&text);
+            for &(id, bits) in chunk {
+                q = q.bind(id).bind(bits as i64);
             }
-            let (reported, granted, state, job_id): (i64, i64, String, i64) =
-                sqlx::query_as(sql!("lease_add_reported"))
-                    .bind(lease_id)
-                    .bind(ctx.reported as i64)
-                    .fetch_one(&mut *tx)
-                    .await?;
-            if state == "active" && reported & granted == granted {
-                sqlx::query(sql!("lease_end"))
-                    .bind(lease_id)
-                    .bind("done")
-                    .execute(&mut *tx)
-                    .await?;
-                sqlx::query(sql!("job_requeue_failed_attempt"))
-                    .bind(job_id)
-                    .bind(self.config.max_attempts)
-                    .execute(&mut *tx)
-                    .await?;
+            for (lease_id, reported, granted, state, job_id) in q.fetch_all(&mut *tx).await? {
+                if state == "active" && reported & granted == granted {
+                    sqlx::query(sql!("lease_end"))
+                        .bind(lease_id)
+                        .bind("done")
+                        .execute(&mut *tx)
+                        .await?;
+                    sqlx::query(sql!("job_requeue_failed_attempt"))
+                        .bind(job_id)
+                        .bind(self.config.max_attempts)
+                        .execute(&mut *tx)
+                        .await?;
+                }
             }
         }
         for (worker, (recorded, infra)) in workers {
@@ -616,22 +687,21 @@ impl Scheduler {
     }
 }
 
-/// Rows per multi-row episode INSERT (15 parameters each; SQLite allows 32766).
+/// Rows per multi-row INSERT (at most 15 parameters each; SQLite allows 32766 per statement).
 const ROWS_PER_INSERT: usize = 500;
 
-/// `insert_episodes_head.sql` with `rows` parameter groups and a RETURNING clause.
-fn insert_episodes_sql(rows: usize) -> String {
-    const GROUP: &str = "(?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)";
-    let mut text =
-        String::with_capacity(sql!("insert_episodes_head").len() + rows * (GROUP.len() + 2) + 32);
-    text.push_str(sql!("insert_episodes_head"));
+/// `head` (a query file ending in `VALUES`) with `rows` copies of `group`, then `tail`.
+fn multi_row_sql(head: &str, group: &str, rows: usize, tail: &str) -> String {
+    let mut text = String::with_capacity(head.len() + rows * (group.len() + 2) + tail.len() + 1);
+    text.push_str(head);
     for k in 0..rows {
         if k > 0 {
             text.push_str(",\n");
         }
-        text.push_str(GROUP);
+        text.push_str(group);
     }
-    text.push_str("\nRETURNING cell_pk, episode");
+    text.push('\n');
+    text.push_str(tail);
     text
 }
 

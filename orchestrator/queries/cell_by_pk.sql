@@ -1,1 +1,0 @@
-SELECT id, description FROM cells WHERE pk = ?1

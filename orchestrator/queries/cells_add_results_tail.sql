@@ -1,0 +1,2 @@
+) AS d
+WHERE cells.pk = d.column1

@@ -1,1 +1,0 @@
-UPDATE leases SET state = 'done' WHERE job_id = ?1 AND state = 'active'
