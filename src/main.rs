@@ -21,6 +21,8 @@ enum Command {
     /// Run, replay and inspect single LIBERO episodes in the native env.
     #[command(subcommand)]
     Env(env_cmd::EnvCommand),
+    #[command(flatten)]
+    Orchestrator(faultgrid_orchestrator::cli::Command),
 }
 
 fn main() -> anyhow::Result<()> {
@@ -30,5 +32,6 @@ fn main() -> anyhow::Result<()> {
         .init();
     match Cli::parse().command {
         Command::Env(cmd) => env_cmd::run(cmd),
+        Command::Orchestrator(cmd) => Ok(faultgrid_orchestrator::cli::run_blocking(cmd)?),
     }
 }

@@ -16,8 +16,10 @@ pub enum Suite {
     /// Same scene, different goals.
     LiberoGoal,
     /// Ten long-horizon tasks (LIBERO-Long).
+    #[serde(rename = "libero_10")]
     Libero10,
     /// The ninety short tasks LIBERO-100 is pre-trained on.
+    #[serde(rename = "libero_90")]
     Libero90,
 }
 
@@ -161,6 +163,15 @@ mod tests {
         assert_eq!(t.suite, Suite::LiberoObject);
         assert_eq!(t.index, 4);
         assert_eq!(t.to_string(), "libero_object/4");
+    }
+
+    #[test]
+    fn serde_names_match_libero() {
+        for suite in Suite::ALL {
+            let json = serde_json::to_string(&suite).unwrap();
+            assert_eq!(json, format!("\"{}\"", suite.as_str()));
+            assert_eq!(serde_json::from_str::<Suite>(&json).unwrap(), suite);
+        }
     }
 
     #[test]
