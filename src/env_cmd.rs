@@ -24,6 +24,12 @@ pub enum EnvCommand {
     /// Replay LIBERO's recorded reference actions under several faults and tabulate how far
     /// each fault pushes the end effector and the faulted joint from the healthy run.
     Compare(CompareArgs),
+    /// Run one episode exactly as a worker runs it (wait steps, step budget, chunking) and print
+    /// its outcome as JSON (`success`, `steps`, `outcome`).
+    ///
+    /// Example: faultgrid env run --task libero_object/4 --init 42 --backbone scripted
+    /// --fault lock:j2 --out episode.json
+    Run(faultgrid_worker::cli::EnvRunArgs),
 }
 
 #[derive(Args)]
@@ -92,6 +98,17 @@ pub fn run(cmd: EnvCommand) -> anyhow::Result<()> {
     match cmd {
         EnvCommand::Replay(args) => replay(args),
         EnvCommand::Compare(args) => compare(args),
+        EnvCommand::Run(args) => {
+            // Infra errors are reported in the JSON and also make the exit status non-zero.
+            let r = faultgrid_worker::cli::env_run(&args)?;
+            if r.outcome == faultgrid_worker::EpisodeOutcome::InfraError {
+                bail!(
+                    "episode could not be run: {}",
+                    r.error.map(|e| e.reason).unwrap_or_default()
+                );
+            }
+            Ok(())
+        }
         EnvCommand::Tasks(args) => {
             let pack = ScenePack::open_default(args.pack.as_deref())?;
             println!(

@@ -21,6 +21,9 @@ enum Command {
     /// Run, replay and inspect single LIBERO episodes in the native env.
     #[command(subcommand)]
     Env(env_cmd::EnvCommand),
+    /// Evaluate built-in backbones (policies) over suites.
+    #[command(subcommand)]
+    Backbone(faultgrid_worker::cli::BackboneCommand),
 }
 
 fn main() -> anyhow::Result<()> {
@@ -30,5 +33,6 @@ fn main() -> anyhow::Result<()> {
         .init();
     match Cli::parse().command {
         Command::Env(cmd) => env_cmd::run(cmd),
+        Command::Backbone(cmd) => Ok(faultgrid_worker::cli::backbone_run(&cmd)?),
     }
 }

@@ -115,6 +115,20 @@ impl Sim {
         site_xmat, site_xmat_mut: site_xmat[|m: &mjModel| 9 * m.nsite as usize];
     }
 
+    /// Geom positions, 3 per geom (read-only; for planners that need object extents).
+    pub fn geom_xpos(&self) -> &[f64] {
+        let (m, d) = (self.m(), self.d());
+        // SAFETY: MuJoCo allocates geom_xpos with 3 × ngeom entries for this model.
+        unsafe { std::slice::from_raw_parts(d.geom_xpos, 3 * m.ngeom as usize) }
+    }
+
+    /// Geom orientations, row-major 3×3 per geom (read-only).
+    pub fn geom_xmat(&self) -> &[f64] {
+        let (m, d) = (self.m(), self.d());
+        // SAFETY: MuJoCo allocates geom_xmat with 9 × ngeom entries for this model.
+        unsafe { std::slice::from_raw_parts(d.geom_xmat, 9 * m.ngeom as usize) }
+    }
+
     /// Simulation time.
     pub fn time(&self) -> f64 {
         self.d().time
@@ -291,5 +305,29 @@ pub mod model_arrays {
     pub fn geom_bodyid(m: &mjModel) -> &[i32] {
         // SAFETY: ngeom entries.
         unsafe { std::slice::from_raw_parts(m.geom_bodyid, m.ngeom as usize) }
+    }
+
+    /// Body → parent body (the world body is its own parent).
+    pub fn body_parentid(m: &mjModel) -> &[i32] {
+        // SAFETY: nbody entries.
+        unsafe { std::slice::from_raw_parts(m.body_parentid, m.nbody as usize) }
+    }
+
+    /// Geom collision type bits (0 with `conaffinity` 0 for visual-only geoms).
+    pub fn geom_contype(m: &mjModel) -> &[i32] {
+        // SAFETY: ngeom entries.
+        unsafe { std::slice::from_raw_parts(m.geom_contype, m.ngeom as usize) }
+    }
+
+    /// Geom collision affinity bits.
+    pub fn geom_conaffinity(m: &mjModel) -> &[i32] {
+        // SAFETY: ngeom entries.
+        unsafe { std::slice::from_raw_parts(m.geom_conaffinity, m.ngeom as usize) }
+    }
+
+    /// Geom bounding boxes in the geom frame, `(centre[3], half size[3])` per geom.
+    pub fn geom_aabb(m: &mjModel) -> &[f64] {
+        // SAFETY: 6 × ngeom entries.
+        unsafe { std::slice::from_raw_parts(m.geom_aabb, 6 * m.ngeom as usize) }
     }
 }

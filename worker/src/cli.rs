@@ -1,0 +1,352 @@
+//! Command-line entry points of the worker crate: `faultgrid env run` (one episode, as a worker
+//! runs it) and `faultgrid backbone eval` (fault-free success of a backbone over a suite).
+
+use std::io::Write;
+use std::path::PathBuf;
+use std::sync::Mutex;
+use std::sync::atomic::{AtomicUsize, Ordering};
+
+use clap::{Args, Subcommand};
+use faultgrid_env::{LiberoEnv, ScenePack};
+use faultgrid_schemas::{FaultSpec, Suite, TaskId};
+use indicatif::{ProgressBar, ProgressStyle};
+
+use crate::backbone::{self, BackboneOptions, ChunkConfig};
+use crate::episode::{EpisodeOutcome, EpisodeResult, EpisodeSpec, run_episode};
+use crate::error::{Result, WorkerError};
+
+/// Options every episode-running command shares.
+#[derive(Args, Debug, Clone)]
+pub struct RunOptions {
+    /// Backbone (policy) to run.
+    #[arg(long, default_value = "scripted")]
+    pub backbone: String,
+    /// Calibrator between backbone and robot (only `none` exists so far).
+    #[arg(long, default_value = "none")]
+    pub calibrator: String,
+    /// Actions per policy query.
+    #[arg(long, default_value_t = 8)]
+    pub chunk: usize,
+    /// Actions executed before the next query (1..=chunk).
+    #[arg(long, default_value_t = 8)]
+    pub replan: usize,
+    /// Scene pack directory [default: $FAULTGRID_PACK, else ~/.cache/faultgrid/pack].
+    #[arg(long, env = "FAULTGRID_PACK")]
+    pub pack: Option<PathBuf>,
+}
+
+impl RunOptions {
+    fn check(&self) -> Result<(Box<dyn backbone::Backbone>, ChunkConfig)> {
+        if self.calibrator != "none" {
+            return Err(WorkerError::UnknownCalibrator(self.calibrator.clone()));
+        }
+        let chunk = ChunkConfig::new(self.chunk, self.replan)?;
+        Ok((
+            backbone::by_name(&self.backbone, &BackboneOptions::default())?,
+            chunk,
+        ))
+    }
+}
+
+/// `faultgrid env run`: one episode exactly as a worker runs it.
+#[derive(Args, Debug, Clone)]
+pub struct EnvRunArgs {
+    /// `<suite>/<task index>`, e.g. libero_object/4.
+    #[arg(long)]
+    pub task: TaskId,
+    /// Init state index (0..49).
+    #[arg(long, default_value_t = 0)]
+    pub init: usize,
+    /// Joint fault (none, lock:jK, range:jK:RATIO, friction:jK:SCALE, with @START..END).
+    #[arg(long, default_value = "none")]
+    pub fault: FaultSpec,
+    /// Write the full episode result (metrics, timings, identity) as JSON here.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Include every action, eef position and joint position in --out.
+    #[arg(long)]
+    pub trajectory: bool,
+    #[command(flatten)]
+    #[allow(missing_docs)]
+    pub run: RunOptions,
+}
+
+/// Run one episode; prints `{"success", "steps", "outcome", ...}` on stdout.
+pub fn env_run(args: &EnvRunArgs) -> Result<EpisodeResult> {
+    let (backbone, chunk) = args.run.check()?;
+    let pack = ScenePack::open_default(args.run.pack.as_deref())?;
+    let mut env = LiberoEnv::new(pack.load_task(args.task)?)?;
+    let result = run_episode(
+        &mut env,
+        backbone.as_ref(),
+        &EpisodeSpec {
+            init: args.init,
+            fault: args.fault,
+            chunk,
+            record_trajectory: args.trajectory,
+        },
+    );
+    let summary = serde_json::json!({
+        "task": result.task,
+        "init": result.init,
+        "fault": result.fault,
+        "backbone": result.backbone.version,
+        "success": result.success,
+        "steps": result.steps,
+        "outcome": result.outcome,
+        "error": result.error.as_ref().map(|e| &e.reason),
+    });
+    println!("{summary}");
+    if let Some(path) = &args.out {
+        let text = serde_json::to_string_pretty(&result).expect("BUG: results serialise");
+        std::fs::write(path, text).map_err(|source| WorkerError::Io {
+            path: path.clone(),
+            source,
+        })?;
+    }
+    Ok(result)
+}
+
+/// `faultgrid backbone …`.
+#[derive(Subcommand, Debug, Clone)]
+pub enum BackboneCommand {
+    /// Fault-free (or faulted) success of a backbone over a suite's tasks: a per-task table.
+    ///
+    /// Example: faultgrid backbone eval --suite libero_spatial --backbone scripted --episodes 50
+    Eval(EvalArgs),
+}
+
+/// `faultgrid backbone eval`.
+#[derive(Args, Debug, Clone)]
+pub struct EvalArgs {
+    /// Suites to evaluate (every exported task of each).
+    #[arg(long, value_delimiter = ',', required_unless_present = "tasks")]
+    pub suite: Vec<Suite>,
+    /// Or explicit tasks, comma-separated.
+    #[arg(long, value_delimiter = ',')]
+    pub tasks: Vec<TaskId>,
+    /// Episodes per task: init states 0..N.
+    #[arg(long, default_value_t = 50)]
+    pub episodes: usize,
+    /// Fault for every episode.
+    #[arg(long, default_value = "none")]
+    pub fault: FaultSpec,
+    /// Worker threads (each with its own env).
+    #[arg(long, default_value_t = 1)]
+    pub jobs: usize,
+    /// Write every episode result here, one JSON object a line.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Print the table as Markdown.
+    #[arg(long)]
+    pub markdown: bool,
+    #[command(flatten)]
+    #[allow(missing_docs)]
+    pub run: RunOptions,
+}
+
+/// Run a `faultgrid backbone` command.
+pub fn backbone_run(cmd: &BackboneCommand) -> Result<()> {
+    match cmd {
+        BackboneCommand::Eval(args) => eval(args).map(|_| ()),
+    }
+}
+
+/// Per-task tally.
+#[derive(Debug, Clone, Default)]
+pub struct TaskTally {
+    /// Episodes run.
+    pub episodes: usize,
+    /// Successes.
+    pub successes: usize,
+    /// Infrastructure errors.
+    pub infra: usize,
+    /// Sum of steps over successful episodes.
+    pub success_steps: u64,
+}
+
+/// Evaluate and print the table; returns every result in (task, init) order.
+pub fn eval(args: &EvalArgs) -> Result<Vec<EpisodeResult>> {
+    let (backbone, chunk) = args.run.check()?;
+    let pack = ScenePack::open_default(args.run.pack.as_deref())?;
+    let mut tasks = args.tasks.clone();
+    for suite in &args.suite {
+        let found: Vec<TaskId> = pack
+            .tasks()
+            .into_iter()
+            .filter(|t| t.suite == *suite)
+            .collect();
+        if found.is_empty() {
+            return Err(WorkerError::NoTasks(suite.as_str().into()));
+        }
+        tasks.extend(found);
+    }
+    let jobs: Vec<(TaskId, usize)> = tasks
+        .iter()
+        .flat_map(|t| (0..args.episodes).map(move |i| (*t, i)))
+        .collect();
+    let bar = ProgressBar::new(jobs.len() as u64);
+    bar.set_style(
+        ProgressStyle::with_template("{bar:40} {pos}/{len} episodes {elapsed} (eta {eta}) {msg}")
+            .expect("BUG: the template is valid"),
+    );
+    let next = AtomicUsize::new(0);
+    let results: Mutex<Vec<Option<EpisodeResult>>> = Mutex::new(vec![None; jobs.len()]);
+    let first_error: Mutex<Option<WorkerError>> = Mutex::new(None);
+    let wins = AtomicUsize::new(0);
+    std::thread::scope(|s| {
+        for _ in 0..args.jobs.max(1) {
+            s.spawn(|| {
+                let mut env: Option<(TaskId, LiberoEnv)> = None;
+                loop {
+                    let k = next.fetch_add(1, Ordering::Relaxed);
+                    let Some(&(task, init)) = jobs.get(k) else {
+                        break;
+                    };
+                    if env.as_ref().is_none_or(|(t, _)| *t != task) {
+                        match pack.load_task(task).and_then(LiberoEnv::new) {
+                            Ok(e) => env = Some((task, e)),
+                            Err(e) => {
+                                first_error
+                                    .lock()
+                                    .expect("BUG: no panics while held")
+                                    .get_or_insert(e.into());
+                                break;
+                            }
+                        }
+                    }
+                    let (_, e) = env.as_mut().expect("BUG: loaded above");
+                    let r = run_episode(
+                        e,
+                        backbone.as_ref(),
+                        &EpisodeSpec {
+                            init,
+                            fault: args.fault,
+                            chunk,
+                            record_trajectory: false,
+                        },
+                    );
+                    if r.success {
+                        wins.fetch_add(1, Ordering::Relaxed);
+                    }
+                    results.lock().expect("BUG: no panics while held")[k] = Some(r);
+                    bar.inc(1);
+                    let done = bar.position() as usize;
+                    bar.set_message(format!(
+                        "{:.1}% success",
+                        100.0 * wins.load(Ordering::Relaxed) as f64 / done as f64
+                    ));
+                }
+            });
+        }
+    });
+    bar.finish_and_clear();
+    if let Some(e) = first_error.into_inner().expect("BUG: no panics while held") {
+        return Err(e);
+    }
+    let results: Vec<EpisodeResult> = results
+        .into_inner()
+        .expect("BUG: no panics while held")
+        .into_iter()
+        .map(|r| r.expect("BUG: every job ran"))
+        .collect();
+    if let Some(path) = &args.out {
+        let io = |source| WorkerError::Io {
+            path: path.clone(),
+            source,
+        };
+        let mut f = std::io::BufWriter::new(std::fs::File::create(path).map_err(io)?);
+        for r in &results {
+            writeln!(
+                f,
+                "{}",
+                serde_json::to_string(r).expect("BUG: results serialise")
+            )
+            .map_err(io)?;
+        }
+        f.flush().map_err(io)?;
+    }
+    print_table(&results, &pack, args.markdown);
+    Ok(results)
+}
+
+fn print_table(results: &[EpisodeResult], pack: &ScenePack, markdown: bool) {
+    let mut tasks: Vec<(String, TaskTally)> = Vec::new();
+    for r in results {
+        if tasks.last().is_none_or(|(t, _)| *t != r.task) {
+            tasks.push((r.task.clone(), TaskTally::default()));
+        }
+        let t = &mut tasks.last_mut().expect("BUG: pushed above").1;
+        t.episodes += 1;
+        if r.success {
+            t.successes += 1;
+            t.success_steps += u64::from(r.steps);
+        }
+        if r.outcome == EpisodeOutcome::InfraError {
+            t.infra += 1;
+        }
+    }
+    let language = |t: &str| {
+        pack.manifest()
+            .tasks
+            .get(t)
+            .map_or(String::new(), |m| m.language.clone())
+    };
+    let rate = |t: &TaskTally| 100.0 * t.successes as f64 / t.episodes.max(1) as f64;
+    let mean = |t: &TaskTally| t.success_steps as f64 / t.successes.max(1) as f64;
+    if markdown {
+        println!("| task | success | rate | mean steps (successes) | infra errors | instruction |");
+        println!("|---|---|---|---|---|---|");
+    } else {
+        println!(
+            "{:<18} {:>9} {:>7} {:>11} {:>6}  instruction",
+            "task", "success", "rate", "mean steps", "infra"
+        );
+    }
+    let mut suites: Vec<(String, TaskTally)> = Vec::new();
+    for (task, t) in &tasks {
+        let suite = task.split('/').next().unwrap_or_default().to_owned();
+        if suites.last().is_none_or(|(s, _)| *s != suite) {
+            suites.push((suite, TaskTally::default()));
+        }
+        let s = &mut suites.last_mut().expect("BUG: pushed above").1;
+        s.episodes += t.episodes;
+        s.successes += t.successes;
+        s.infra += t.infra;
+        s.success_steps += t.success_steps;
+        let line = [
+            task.clone(),
+            format!("{}/{}", t.successes, t.episodes),
+            format!("{:.0}%", rate(t)),
+            format!("{:.0}", mean(t)),
+            t.infra.to_string(),
+            language(task),
+        ];
+        if markdown {
+            println!("| {} |", line.join(" | "));
+        } else {
+            println!(
+                "{:<18} {:>9} {:>7} {:>11} {:>6}  {}",
+                line[0], line[1], line[2], line[3], line[4], line[5]
+            );
+        }
+    }
+    for (suite, s) in &suites {
+        let line = [
+            format!("**{suite}**"),
+            format!("{}/{}", s.successes, s.episodes),
+            format!("{:.1}%", rate(s)),
+            format!("{:.0}", mean(s)),
+            s.infra.to_string(),
+            String::new(),
+        ];
+        if markdown {
+            println!("| {} |", line.join(" | "));
+        } else {
+            println!(
+                "{:<18} {:>9} {:>7} {:>11} {:>6}",
+                suite, line[1], line[2], line[3], line[4]
+            );
+        }
+    }
+}

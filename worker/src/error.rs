@@ -1,0 +1,76 @@
+//! The worker crate's one error type.
+
+use std::path::PathBuf;
+
+use faultgrid_env::EnvError;
+
+/// Everything that can go wrong setting up or running an episode outside the physics itself.
+///
+/// Failures *during* an episode (a diverging simulation, a policy that returns garbage) are not
+/// errors of the runner: [`crate::episode::run_episode`] records them as
+/// [`crate::episode::EpisodeOutcome::InfraError`] with their reason.
+#[derive(Debug, thiserror::Error)]
+pub enum WorkerError {
+    /// The env failed (pack missing, task not exported, bad init index, divergence, ...).
+    #[error(transparent)]
+    Env(#[from] EnvError),
+    /// No backbone of that name is built in.
+    #[error("unknown backbone `{name}`: built-in backbones are {known}")]
+    UnknownBackbone {
+        /// The name asked for.
+        name: String,
+        /// The names that exist, comma-separated.
+        known: String,
+    },
+    /// Only `none` exists until the calibrator issue lands.
+    #[error("unknown calibrator `{0}`: only `none` exists so far")]
+    UnknownCalibrator(String),
+    /// Chunk length and replan steps do not fit together.
+    #[error(
+        "chunk length {chunk_len} with replan every {replan_steps} steps: need 1 <= replan_steps <= chunk_len \
+         (the study uses --chunk 8 --replan 8)"
+    )]
+    BadChunkConfig {
+        /// Actions per chunk.
+        chunk_len: usize,
+        /// Actions executed before the next query.
+        replan_steps: usize,
+    },
+    /// A backbone returned a chunk of the wrong length.
+    #[error("backbone `{backbone}` returned {got} actions, the chunk length is {expected}")]
+    BadChunk {
+        /// The backbone.
+        backbone: String,
+        /// Actions returned.
+        got: usize,
+        /// Actions expected.
+        expected: usize,
+    },
+    /// A backbone needs privileged state and the runner gave it none.
+    #[error("backbone `{0}` plans from privileged state but was queried without the env")]
+    NeedsPrivilegedState(String),
+    /// The backbone cannot plan this task at all (a goal it has no skill for).
+    #[error("backbone `{backbone}` cannot plan {task}: {why}")]
+    Unsupported {
+        /// The backbone.
+        backbone: String,
+        /// The task.
+        task: String,
+        /// What it lacks.
+        why: String,
+    },
+    /// A file could not be written or read.
+    #[error("{path}: {source}")]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// The cause.
+        source: std::io::Error,
+    },
+    /// The suite has no exported tasks in the pack.
+    #[error("no tasks of {0} in the scene pack: export them with `make setup-all`")]
+    NoTasks(String),
+}
+
+/// Result alias for the worker crate.
+pub type Result<T, E = WorkerError> = std::result::Result<T, E>;

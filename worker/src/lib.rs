@@ -1,0 +1,24 @@
+//! The worker side of faultgrid: policies ("backbones") and the episode runner that drives them
+//! in the native LIBERO env.
+//!
+//! # Layout
+//! - [`backbone`]: the [`Backbone`] trait every policy implements (a shareable policy that opens
+//!   one [`BackboneEpisode`] per episode and returns action chunks), [`ChunkConfig`], and the
+//!   registry of built-in backbones by name ([`backbone::by_name`]).
+//! - [`episode`]: [`run_episode`], one episode exactly as LIBERO's evaluators run it (wait steps,
+//!   step budget, chunking), returning a serialisable [`EpisodeResult`].
+//! - [`scripted`]: the privileged-state expert, re-planning from object poses every chunk.
+//! - [`cli`]: `faultgrid env run` and `faultgrid backbone eval` (argument structs and their
+//!   `run` functions; the binary only wires them in).
+//! - [`error`]: [`WorkerError`].
+#![warn(missing_docs)]
+
+pub mod backbone;
+pub mod cli;
+pub mod episode;
+pub mod error;
+pub mod scripted;
+
+pub use backbone::{Action, Backbone, BackboneEpisode, BackboneIdentity, ChunkConfig};
+pub use episode::{EpisodeOutcome, EpisodeResult, EpisodeSpec, run_episode};
+pub use error::{Result, WorkerError};

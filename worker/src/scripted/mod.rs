@@ -1,0 +1,260 @@
+//! `scripted`: a privileged-state expert. It plans from object and fixture poses (grasp, lift,
+//! carry, place) and re-plans at every chunk from the current simulation state, so it reacts to
+//! what the (possibly faulted) body actually did. It never sees the fault: under a fault it fails
+//! only because the arm does not go where it is told.
+//!
+//! # How it plans
+//! The goal's atoms are handled in order, one skill per atom ([`skill`]). A skill turns the current
+//! state into a short list of [`Segment`]s (move to a point with a given yaw and gripper command,
+//! or hold for some steps). A chunk is produced by rolling a model of the OSC_POSE controller
+//! ([`model::SiteModel`]) through those segments open-loop, so one chunk can finish a descent and
+//! start closing the gripper. Where the skill stands ([`skill::Stage`]) is kept between chunks
+//! but re-checked against the real state every time (an object that slipped out of the hand
+//! sends the skill back to its approach).
+//!
+//! Deterministic: the same state gives the same chunk (no randomness, no clocks).
+
+mod model;
+mod scene;
+mod skill;
+
+use faultgrid_env::LiberoEnv;
+use nalgebra::{Matrix3, Rotation3, Vector3};
+
+use crate::backbone::{Action, Backbone, BackboneEpisode, BackboneIdentity, EpisodeStart, Query};
+use crate::error::{Result, WorkerError};
+use model::{POS_SCALE, ROT_SCALE, SiteModel, rotation_between};
+use scene::Scene;
+use skill::{Skill, Stage};
+
+/// The scripted expert (no parameters: everything it needs is in the task metadata).
+#[derive(Debug, Clone, Default)]
+pub struct Scripted;
+
+impl Scripted {
+    /// Registry name.
+    pub const NAME: &'static str = "scripted";
+    /// Bumped whenever a change can change an action.
+    pub const VERSION: &'static str = "1";
+}
+
+impl Backbone for Scripted {
+    fn identity(&self) -> BackboneIdentity {
+        BackboneIdentity {
+            name: Self::NAME.into(),
+            version: format!("{}-v{}", Self::NAME, Self::VERSION),
+        }
+    }
+
+    fn uses_privileged_state(&self) -> bool {
+        true
+    }
+
+    fn start_episode(&self, start: &EpisodeStart<'_>) -> Result<Box<dyn BackboneEpisode>> {
+        let env = start
+            .env
+            .ok_or_else(|| WorkerError::NeedsPrivilegedState(Self::NAME.into()))?;
+        Ok(Box::new(ScriptedEpisode::new(env)?))
+    }
+}
+
+/// One waypoint of a plan.
+#[derive(Debug, Clone)]
+pub(crate) struct Segment {
+    /// The skill stage this segment belongs to.
+    pub stage: Stage,
+    /// Grip-site target.
+    pub target: Vector3<f64>,
+    /// Yaw about world z relative to the home (pointing-down) orientation.
+    pub yaw: f64,
+    /// Gripper command: −1 open, +1 close.
+    pub grip: f64,
+    /// Largest position action norm (1 is the controller's full 5 cm step).
+    pub vmax: f64,
+    /// When the segment is over.
+    pub done: Done,
+}
+
+/// When a segment is over.
+#[derive(Debug, Clone, Copy)]
+pub(crate) enum Done {
+    /// Within `tol` of the target, rotation within `rot_tol`, slower than `speed`.
+    Reached { tol: f64, rot_tol: f64, speed: f64 },
+    /// After this many steps in the segment.
+    Steps(u32),
+}
+
+struct ScriptedEpisode {
+    scene: Scene,
+    skills: Vec<Skill>,
+    current: usize,
+    jacp: Vec<f64>,
+    jacr: Vec<f64>,
+    kp: [f64; 2],
+    kd: [f64; 2],
+    substeps: u32,
+    dt: f64,
+}
+
+impl ScriptedEpisode {
+    fn new(env: &LiberoEnv) -> Result<ScriptedEpisode> {
+        let task = env.task();
+        let scene = Scene::new(task, env)?;
+        let skills = task
+            .meta
+            .goal
+            .iter()
+            .enumerate()
+            .map(|(i, atom)| Skill::for_atom(i, atom, &scene, env))
+            .collect::<Result<Vec<_>>>()?;
+        let c = &task.meta.controller;
+        let nv = task.meta.nv;
+        Ok(ScriptedEpisode {
+            scene,
+            skills,
+            current: 0,
+            jacp: vec![0.0; 3 * nv],
+            jacr: vec![0.0; 3 * nv],
+            kp: [c.kp[0], c.kp[3]],
+            kd: [c.kd[0], c.kd[3]],
+            substeps: c.control_substeps,
+            dt: env.sim().m().opt.timestep,
+        })
+    }
+}
+
+impl BackboneEpisode for ScriptedEpisode {
+    fn next_chunk(&mut self, query: &Query<'_>) -> Result<Vec<Action>> {
+        let env = query.privileged(Scripted::NAME)?;
+        let sim = env.sim();
+        let atoms = env.atoms();
+        let eff = self.scene.effector(sim, &mut self.jacp, &mut self.jacr);
+        // Skip atoms that already hold (finished earlier, or true from the start).
+        while self.current < self.skills.len() && self.skills[self.current].finished(&atoms) {
+            self.current += 1;
+        }
+        let segments = match self.skills.get_mut(self.current) {
+            Some(skill) => skill.plan(&self.scene, sim, &eff, &atoms),
+            None => Vec::new(),
+        };
+        let segments = if segments.is_empty() {
+            // Nothing left to do (or nothing this expert can do): hold still, hand open.
+            vec![Segment {
+                stage: Stage::Idle,
+                target: eff.pos,
+                yaw: yaw_of(&self.scene.home_rot, &eff.rot),
+                grip: -1.0,
+                vmax: 1.0,
+                done: Done::Steps(u32::MAX),
+            }]
+        } else {
+            segments
+        };
+        let mut model = SiteModel::new(
+            eff.pos,
+            eff.vel,
+            eff.rot,
+            eff.ang_vel,
+            self.kp,
+            self.kd,
+            self.substeps,
+            self.dt,
+        );
+        let start_count = self
+            .skills
+            .get(self.current)
+            .map_or(0, |s| s.count_in(segments[0].stage));
+        let (actions, idx, count) = rollout(
+            &mut model,
+            &segments,
+            start_count,
+            query.chunk_len,
+            &self.scene.home_rot,
+        );
+        if let Some(skill) = self.skills.get_mut(self.current) {
+            match segments.get(idx) {
+                Some(seg) => skill.advance(seg.stage, count),
+                None => skill.advance(Stage::Check, 0),
+            }
+        }
+        Ok(actions)
+    }
+}
+
+/// The target orientation for a yaw relative to home.
+fn oriented(home: &Matrix3<f64>, yaw: f64) -> Matrix3<f64> {
+    Rotation3::from_axis_angle(&Vector3::z_axis(), yaw).into_inner() * home
+}
+
+/// The yaw (about world z) of `rot` relative to `home`.
+fn yaw_of(home: &Matrix3<f64>, rot: &Matrix3<f64>) -> f64 {
+    let (a, b) = (home.column(0), rot.column(0));
+    b.y.atan2(b.x) - a.y.atan2(a.x)
+}
+
+fn done(seg: &Segment, m: &SiteModel, count: u32, home: &Matrix3<f64>) -> bool {
+    match seg.done {
+        Done::Steps(n) => count >= n,
+        Done::Reached {
+            tol,
+            rot_tol,
+            speed,
+        } => {
+            (seg.target - m.pos).norm() < tol
+                && rotation_between(&m.rot, &oriented(home, seg.yaw)).norm() < rot_tol
+                && m.vel.norm() < speed
+        }
+    }
+}
+
+fn action(seg: &Segment, m: &SiteModel, home: &Matrix3<f64>) -> Action {
+    let mut dp = (seg.target - m.pos) / POS_SCALE;
+    let n = dp.norm();
+    if n > seg.vmax {
+        dp *= seg.vmax / n;
+    }
+    let mut dr = rotation_between(&m.rot, &oriented(home, seg.yaw)) / ROT_SCALE;
+    let n = dr.norm();
+    if n > 1.0 {
+        dr /= n;
+    }
+    let c = |x: f64| x.clamp(-1.0, 1.0);
+    [
+        c(dp.x),
+        c(dp.y),
+        c(dp.z),
+        c(dr.x),
+        c(dr.y),
+        c(dr.z),
+        seg.grip,
+    ]
+}
+
+/// Roll the model through `segments` for `n` actions. Returns the actions, the index of the
+/// segment in progress at the end (`segments.len()` once all are done) and the steps spent in it.
+fn rollout(
+    m: &mut SiteModel,
+    segments: &[Segment],
+    start_count: u32,
+    n: usize,
+    home: &Matrix3<f64>,
+) -> (Vec<Action>, usize, u32) {
+    let (mut i, mut count) = (0, start_count);
+    let mut actions = Vec::with_capacity(n);
+    for _ in 0..n {
+        while i < segments.len() && done(&segments[i], m, count, home) {
+            i += 1;
+            count = 0;
+        }
+        let seg = &segments[i.min(segments.len() - 1)];
+        let a = action(seg, m, home);
+        m.step(&a);
+        count += 1;
+        actions.push(a);
+    }
+    while i < segments.len() && done(&segments[i], m, count, home) {
+        i += 1;
+        count = 0;
+    }
+    (actions, i, count)
+}

@@ -1,0 +1,539 @@
+//! Skills: one per goal atom. Each turns the current state into segments (see the module docs
+//! of [`super`]); a small stage machine says where it stands, re-checked against the state at
+//! every chunk.
+
+use faultgrid_env::LiberoEnv;
+use faultgrid_env::pack::GoalAtom;
+use faultgrid_env::sim::Sim;
+use mujoco_rs::mujoco_c::mjtObj;
+use nalgebra::{Matrix3, Vector2, Vector3};
+
+use super::scene::{Effector, Entity, Scene};
+use super::{Done, Segment};
+use crate::error::Result;
+
+/// Steps the gripper closes before lifting (the command needs 8 to go from open to closed).
+const CLOSE_STEPS: u32 = 10;
+/// Steps the gripper opens before retreating.
+const RELEASE_STEPS: u32 = 6;
+/// Steps to let a released object settle before judging the atom.
+const SETTLE_STEPS: u32 = 6;
+/// Grasp attempts before giving up on an atom.
+const MAX_ATTEMPTS: u32 = 4;
+/// Widest object (m) the Panda's fingers close around; wider ones are grasped by a wall or rim.
+const MAX_GRASP_WIDTH: f64 = 0.07;
+/// Fully open fingertips sit about this far from the grip site along the finger axis.
+const FINGER_REACH: f64 = 0.045;
+
+/// Where a pick-and-place skill stands.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) enum Stage {
+    /// Above the grasp point, then down to it, hand open.
+    Approach,
+    /// Closing on the object.
+    Close,
+    /// Lift, carry over the target, lower.
+    Transport,
+    /// Opening.
+    Release,
+    /// Moving up and away.
+    Retreat,
+    /// Waiting for the object to come to rest.
+    Settle,
+    /// Judge: the atom holds, or try again.
+    Check,
+    /// Nothing to do.
+    Idle,
+}
+
+/// What an object must end up on or in.
+#[derive(Debug, Clone)]
+enum Target {
+    /// On another object (`On(a, b)`, b an object): b's name.
+    Object(String),
+    /// On a region (`On(a, region)`): whatever is under the region's centre is the support.
+    OnRegion { site: usize },
+    /// In a region (`In(a, region)`).
+    InRegion {
+        site: usize,
+        size: Vector3<f64>,
+        parent: Option<String>,
+    },
+}
+
+/// A skill for one goal atom.
+pub(crate) enum Skill {
+    /// Pick an object and place it.
+    PickPlace(PickPlace),
+    /// An atom this expert has no skill for: it holds still (the episode fails honestly).
+    Unsupported { atom: usize },
+}
+
+/// Pick `object`, put it on or in `target`.
+pub(crate) struct PickPlace {
+    atom: usize,
+    object: String,
+    target: Target,
+    stage: Stage,
+    count: u32,
+    attempts: u32,
+    /// Grasp chosen in the last approach: point and yaw.
+    grasp: Option<(Vector3<f64>, f64)>,
+    /// Where the last transport planned to release (grip site).
+    release_at: Option<Vector3<f64>>,
+}
+
+impl Skill {
+    pub fn for_atom(atom: usize, goal: &GoalAtom, scene: &Scene, env: &LiberoEnv) -> Result<Skill> {
+        let sim = env.sim();
+        let site = |name: &str| sim.id(mjtObj::mjOBJ_SITE, name);
+        let (object, target) = match goal {
+            GoalAtom::OnObject { a, b, .. } => (a.name.clone(), Target::Object(b.name.clone())),
+            GoalAtom::OnRegion { a, site: s, .. } => {
+                (a.name.clone(), Target::OnRegion { site: site(s)? })
+            }
+            GoalAtom::InRegion {
+                a,
+                site: s,
+                size,
+                parent,
+                ..
+            } => (
+                a.name.clone(),
+                Target::InRegion {
+                    site: site(s)?,
+                    size: Vector3::from_column_slice(size),
+                    parent: parent.as_ref().map(|p| p.name.clone()),
+                },
+            ),
+            _ => return Ok(Skill::Unsupported { atom }),
+        };
+        if scene.entity(&object).is_none() {
+            return Ok(Skill::Unsupported { atom });
+        }
+        Ok(Skill::PickPlace(PickPlace {
+            atom,
+            object,
+            target,
+            stage: Stage::Approach,
+            count: 0,
+            attempts: 0,
+            grasp: None,
+            release_at: None,
+        }))
+    }
+
+    /// The atom holds and the skill is not in the middle of moving the object.
+    pub fn finished(&self, atoms: &[bool]) -> bool {
+        match self {
+            Skill::PickPlace(p) => {
+                atoms[p.atom] && matches!(p.stage, Stage::Approach | Stage::Check | Stage::Idle)
+            }
+            Skill::Unsupported { atom } => atoms[*atom],
+        }
+    }
+
+    /// Segments from the current state; empty when there is nothing to do.
+    pub fn plan(
+        &mut self,
+        scene: &Scene,
+        sim: &Sim,
+        eff: &Effector,
+        atoms: &[bool],
+    ) -> Vec<Segment> {
+        match self {
+            Skill::PickPlace(p) => p.plan(scene, sim, eff, atoms),
+            Skill::Unsupported { .. } => Vec::new(),
+        }
+    }
+
+    /// Steps already spent in `stage` (for timed stages carried across chunks).
+    pub fn count_in(&self, stage: Stage) -> u32 {
+        match self {
+            Skill::PickPlace(p) if p.stage == stage => p.count,
+            _ => 0,
+        }
+    }
+
+    /// Record where the chunk's rollout left the plan.
+    pub fn advance(&mut self, stage: Stage, count: u32) {
+        if let Skill::PickPlace(p) = self {
+            p.stage = stage;
+            p.count = count;
+        }
+    }
+}
+
+fn seg(stage: Stage, target: Vector3<f64>, yaw: f64, grip: f64, vmax: f64, done: Done) -> Segment {
+    Segment {
+        stage,
+        target,
+        yaw,
+        grip,
+        vmax,
+        done,
+    }
+}
+
+fn reached(tol: f64, rot_tol: f64, speed: f64) -> Done {
+    Done::Reached {
+        tol,
+        rot_tol,
+        speed,
+    }
+}
+
+/// The yaw that turns the home finger axis `f0` parallel to `u` (either sign), in (−π/2, π/2].
+fn align_yaw(f0: Vector2<f64>, u: Vector2<f64>) -> f64 {
+    let mut d = u.y.atan2(u.x) - f0.y.atan2(f0.x);
+    while d > std::f64::consts::FRAC_PI_2 {
+        d -= std::f64::consts::PI;
+    }
+    while d <= -std::f64::consts::FRAC_PI_2 {
+        d += std::f64::consts::PI;
+    }
+    d
+}
+
+impl PickPlace {
+    fn entity<'s>(&self, scene: &'s Scene) -> &'s Entity {
+        scene
+            .entity(&self.object)
+            .expect("BUG: the skill was only built for objects the scene has")
+    }
+
+    fn plan(&mut self, scene: &Scene, sim: &Sim, eff: &Effector, atoms: &[bool]) -> Vec<Segment> {
+        let obj = self.entity(scene);
+        let held = scene.held(sim, obj);
+        // Re-check the stage against the state.
+        match self.stage {
+            Stage::Transport if !held => self.retry(),
+            Stage::Check => {
+                if atoms[self.atom] {
+                    self.stage = Stage::Idle;
+                } else {
+                    self.retry();
+                }
+            }
+            _ => {}
+        }
+        if self.attempts > MAX_ATTEMPTS || self.stage == Stage::Idle {
+            return Vec::new();
+        }
+        let mut out = Vec::new();
+        let yaw = if matches!(self.stage, Stage::Approach) || self.grasp.is_none() {
+            let (g, yaw) = self.choose_grasp(scene, sim, eff);
+            self.grasp = Some((g, yaw));
+            yaw
+        } else {
+            self.grasp.expect("BUG: set above when missing").1
+        };
+        let grasp = self.grasp.expect("BUG: set above").0;
+        let obj_pos = Scene::pos(sim, obj);
+        let obj_box = Scene::aabb(sim, obj);
+        // The object relative to the grip site: measured when held, predicted from the grasp.
+        let (offset, bottom) = if held && self.stage != Stage::Approach {
+            (obj_pos - eff.pos, obj_box.lo.z - eff.pos.z)
+        } else {
+            (obj_pos - grasp, obj_box.lo.z - grasp.z)
+        };
+        let stages = [
+            Stage::Approach,
+            Stage::Close,
+            Stage::Transport,
+            Stage::Release,
+            Stage::Retreat,
+            Stage::Settle,
+        ];
+        let from = stages
+            .iter()
+            .position(|s| *s == self.stage)
+            .expect("BUG: Idle and Check are handled above");
+        let mut release = self.release_at.unwrap_or(eff.pos);
+        for stage in &stages[from..] {
+            match stage {
+                Stage::Approach => self.approach(scene, sim, eff, grasp, yaw, &mut out),
+                Stage::Close => out.push(seg(
+                    Stage::Close,
+                    if self.stage == Stage::Close {
+                        eff.pos
+                    } else {
+                        grasp
+                    },
+                    yaw,
+                    1.0,
+                    0.3,
+                    Done::Steps(CLOSE_STEPS),
+                )),
+                Stage::Transport => {
+                    let start = if self.stage == Stage::Transport {
+                        eff.pos
+                    } else {
+                        grasp
+                    };
+                    let obj_now = start + offset;
+                    release =
+                        self.transport(scene, sim, start, obj_now, offset, bottom, yaw, &mut out);
+                    self.release_at = Some(release);
+                }
+                Stage::Release => out.push(seg(
+                    Stage::Release,
+                    release,
+                    yaw,
+                    -1.0,
+                    0.3,
+                    Done::Steps(RELEASE_STEPS),
+                )),
+                Stage::Retreat => out.push(seg(
+                    Stage::Retreat,
+                    release + Vector3::new(0.0, 0.0, 0.08),
+                    yaw,
+                    -1.0,
+                    0.6,
+                    reached(0.02, 0.3, 1.0),
+                )),
+                Stage::Settle => out.push(seg(
+                    Stage::Settle,
+                    release + Vector3::new(0.0, 0.0, 0.08),
+                    yaw,
+                    -1.0,
+                    0.6,
+                    Done::Steps(SETTLE_STEPS),
+                )),
+                _ => unreachable!("BUG: only the stages listed above"),
+            }
+        }
+        out
+    }
+
+    fn retry(&mut self) {
+        self.attempts += 1;
+        self.stage = Stage::Approach;
+        self.count = 0;
+        self.release_at = None;
+    }
+
+    /// Rise if low, move above the grasp point at a safe height while turning to the grasp yaw,
+    /// then descend onto it.
+    fn approach(
+        &self,
+        scene: &Scene,
+        sim: &Sim,
+        eff: &Effector,
+        grasp: Vector3<f64>,
+        yaw: f64,
+        out: &mut Vec<Segment>,
+    ) {
+        let clear = scene
+            .clearance(sim, eff.pos.xy(), grasp.xy(), 0.05, &[])
+            .unwrap_or(grasp.z);
+        let hover = (grasp.z + 0.08).max(clear + 0.05);
+        if (eff.pos.xy() - grasp.xy()).norm() > 0.012 {
+            if eff.pos.z < hover - 0.03 {
+                out.push(seg(
+                    Stage::Approach,
+                    Vector3::new(eff.pos.x, eff.pos.y, hover),
+                    yaw,
+                    -1.0,
+                    1.0,
+                    reached(0.03, 10.0, 10.0),
+                ));
+            }
+            out.push(seg(
+                Stage::Approach,
+                Vector3::new(grasp.x, grasp.y, hover),
+                yaw,
+                -1.0,
+                1.0,
+                reached(0.01, 0.05, 0.1),
+            ));
+        }
+        out.push(seg(
+            Stage::Approach,
+            grasp,
+            yaw,
+            -1.0,
+            0.5,
+            reached(0.006, 0.05, 0.03),
+        ));
+    }
+
+    /// Lift to a height that clears everything between here and the target, carry, lower to
+    /// the release height. Returns the planned release point of the grip site.
+    #[allow(clippy::too_many_arguments)]
+    fn transport(
+        &self,
+        scene: &Scene,
+        sim: &Sim,
+        eef: Vector3<f64>,
+        obj_now: Vector3<f64>,
+        offset: Vector3<f64>,
+        bottom: f64,
+        yaw: f64,
+        out: &mut Vec<Segment>,
+    ) -> Vector3<f64> {
+        let obj = self.entity(scene);
+        let ob = Scene::oriented_box(sim, obj);
+        let radius = ob.half.x.max(ob.half.y).max(ob.half.z).min(0.06) + 0.02;
+        let (target, release_bottom, min_eef_z) = self.place(scene, sim);
+        let clear = scene
+            .clearance(sim, obj_now.xy(), target, radius, &[&self.object])
+            .unwrap_or(release_bottom);
+        let carry_bottom = clear.max(release_bottom) + 0.04;
+        let carry_z = carry_bottom - bottom;
+        let over = Vector3::new(target.x - offset.x, target.y - offset.y, carry_z);
+        let lower = Vector3::new(over.x, over.y, (release_bottom - bottom).max(min_eef_z));
+        let xy_err = (obj_now.xy() - target).norm();
+        let obj_bottom_now = eef.z + bottom;
+        let lowering = xy_err < 0.04 && obj_bottom_now < carry_bottom - 0.02;
+        if xy_err > 0.015 && !lowering {
+            if obj_bottom_now < carry_bottom - 0.02 {
+                out.push(seg(
+                    Stage::Transport,
+                    Vector3::new(eef.x, eef.y, carry_z),
+                    yaw,
+                    1.0,
+                    0.8,
+                    reached(0.02, 10.0, 10.0),
+                ));
+            }
+            out.push(seg(
+                Stage::Transport,
+                over,
+                yaw,
+                1.0,
+                1.0,
+                reached(0.01, 0.3, 0.1),
+            ));
+        }
+        out.push(seg(
+            Stage::Transport,
+            lower,
+            yaw,
+            1.0,
+            0.5,
+            reached(0.006, 0.3, 0.05),
+        ));
+        lower
+    }
+
+    /// Where the object goes: target point (horizontal), the height its bottom is released at,
+    /// and the lowest the grip site may go (keeps the hand above a container's rim).
+    fn place(&self, scene: &Scene, sim: &Sim) -> (Vector2<f64>, f64, f64) {
+        let site = |s: usize| {
+            (
+                Vector3::from_column_slice(&sim.site_xpos()[3 * s..3 * s + 3]),
+                Matrix3::from_row_slice(&sim.site_xmat()[9 * s..9 * s + 9]),
+            )
+        };
+        let support = |p: Vector2<f64>, below: f64| -> Option<f64> {
+            scene
+                .entities()
+                .filter(|(n, _)| **n != self.object)
+                .flat_map(|(_, e)| e.geoms.iter())
+                .map(|&g| Scene::geom_box(sim, g))
+                .filter(|b| b.contains_xy(p, 0.0) && b.hi.z < below)
+                .map(|b| b.hi.z)
+                .reduce(f64::max)
+        };
+        match &self.target {
+            Target::Object(b) => {
+                let e = scene
+                    .entity(b)
+                    .expect("BUG: goal objects are entities of the scene");
+                let p = Scene::pos(sim, e).xy();
+                let top = e
+                    .geoms
+                    .iter()
+                    .map(|&g| Scene::geom_box(sim, g))
+                    .filter(|bx| bx.contains_xy(p, 0.005))
+                    .map(|bx| bx.hi.z)
+                    .reduce(f64::max)
+                    .unwrap_or_else(|| Scene::aabb(sim, e).hi.z);
+                (p, top + 0.012, f64::NEG_INFINITY)
+            }
+            Target::OnRegion { site: s } => {
+                let (c, _) = site(*s);
+                let top = support(c.xy(), c.z + 0.3).unwrap_or(c.z).max(c.z);
+                (c.xy(), top + 0.012, f64::NEG_INFINITY)
+            }
+            Target::InRegion {
+                site: s,
+                size,
+                parent,
+            } => {
+                let (c, r) = site(*s);
+                let h = (r * size).abs();
+                let floor = support(c.xy(), c.z).unwrap_or(c.z - h.z);
+                let rim = parent
+                    .as_ref()
+                    .and_then(|p| scene.entity(p))
+                    .map_or(f64::NEG_INFINITY, |e| Scene::aabb(sim, e).hi.z);
+                (c.xy(), (floor + 0.015).max(c.z - 0.5 * h.z), rim - 0.04)
+            }
+        }
+    }
+
+    /// Grasp point and yaw from the object's box: straddle it across a side narrow enough for
+    /// the fingers, or, for wide objects (bowls, plates), pinch the wall on one side. Candidates
+    /// whose open fingers would land on something are avoided; then the least yaw wins.
+    fn choose_grasp(&self, scene: &Scene, sim: &Sim, eff: &Effector) -> (Vector3<f64>, f64) {
+        let obj = self.entity(scene);
+        let ob = Scene::oriented_box(sim, obj);
+        let aabb = Scene::aabb(sim, obj);
+        let up = (0..3)
+            .max_by(|&a, &b| {
+                ob.axes
+                    .column(a)
+                    .z
+                    .abs()
+                    .total_cmp(&ob.axes.column(b).z.abs())
+            })
+            .expect("BUG: three axes");
+        let f0 = scene.home_rot.column(0).xy().normalize();
+        let (top, low) = (aabb.hi.z, aabb.lo.z);
+        let mut cands: Vec<(Vector3<f64>, f64, Vector2<f64>, f64)> = Vec::new();
+        let horizontal: Vec<(Vector2<f64>, f64)> = (0..3)
+            .filter(|&k| k != up)
+            .map(|k| {
+                let d = ob.axes.column(k).xy();
+                let n = d.norm().max(1e-9);
+                (d / n, ob.half[k] * n.max(0.0))
+            })
+            .collect();
+        for &(u, half) in &horizontal {
+            if 2.0 * half <= MAX_GRASP_WIDTH {
+                let z = (top - 0.025).max(low + 0.012).min(top - 0.004);
+                let p = Vector3::new(ob.center.x, ob.center.y, z);
+                cands.push((p, align_yaw(f0, u), u, 0.0));
+            }
+        }
+        if cands.is_empty() {
+            for &(u, half) in &horizontal {
+                for s in [1.0, -1.0] {
+                    let xy = ob.center.xy() + u * s * (half - 0.006);
+                    let p = Vector3::new(xy.x, xy.y, top - 0.012);
+                    let near = (eff.pos.xy() - xy).norm();
+                    cands.push((p, align_yaw(f0, u), u, 0.3 * near));
+                }
+            }
+        }
+        let blocked = |p: &Vector3<f64>, u: &Vector2<f64>| -> bool {
+            [1.0, -1.0].iter().any(|s| {
+                let f = p.xy() + u * (*s * FINGER_REACH);
+                scene
+                    .clearance(sim, f, f, 0.012, &[&self.object])
+                    .is_some_and(|t| t > p.z - 0.012)
+            })
+        };
+        cands
+            .into_iter()
+            .map(|(p, yaw, u, cost)| {
+                let score = cost + 0.2 * yaw.abs() + if blocked(&p, &u) { 10.0 } else { 0.0 };
+                (p, yaw, score)
+            })
+            .min_by(|a, b| a.2.total_cmp(&b.2))
+            .map(|(p, yaw, _)| (p, yaw))
+            .expect("BUG: an object has two horizontal axes, so there are candidates")
+    }
+}
