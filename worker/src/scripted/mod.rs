@@ -67,7 +67,8 @@ pub(crate) struct Segment {
     pub target: Vector3<f64>,
     /// Yaw about world z relative to the home (pointing-down) orientation.
     pub yaw: f64,
-    /// Gripper command: −1 open, +1 close.
+    /// Gripper state to reach: −1 fully open, +1 closed, in between partly open (the env's
+    /// gripper integrates the sign of the command, so 0 holds the opening).
     pub grip: f64,
     /// Largest position action norm (1 is the controller's full 5 cm step).
     pub vmax: f64,
@@ -94,6 +95,12 @@ struct ScriptedEpisode {
     kd: [f64; 2],
     substeps: u32,
     dt: f64,
+    /// The env's gripper state as our commands drove it (it integrates the command's sign).
+    grip_state: f64,
+    /// Gripper state change per control step at a non-zero command.
+    grip_rate: f64,
+    /// The last chunk and the step it was asked at, to replay what was executed of it.
+    last: Option<(u32, Vec<Action>)>,
 }
 
 impl ScriptedEpisode {
@@ -119,13 +126,32 @@ impl ScriptedEpisode {
             kd: [c.kd[0], c.kd[3]],
             substeps: c.control_substeps,
             dt: env.sim().m().opt.timestep,
+            // Reset leaves the gripper at 0; the evaluator's wait steps open it fully.
+            grip_state: (-grip_rate(task) * f64::from(task.meta.wait_steps)).max(-1.0),
+            grip_rate: grip_rate(task),
+            last: None,
         })
     }
+}
+
+fn grip_rate(task: &faultgrid_env::TaskData) -> f64 {
+    task.meta.robot.gripper_speed * f64::from(task.meta.controller.control_substeps)
+}
+
+/// The gripper state after one command.
+fn grip_after(state: f64, command: f64, rate: f64) -> f64 {
+    (state + rate * command.signum() * f64::from(command != 0.0)).clamp(-1.0, 1.0)
 }
 
 impl BackboneEpisode for ScriptedEpisode {
     fn next_chunk(&mut self, query: &Query<'_>) -> Result<Vec<Action>> {
         let env = query.privileged(Scripted::NAME)?;
+        if let Some((step, chunk)) = self.last.take() {
+            let executed = (query.step.saturating_sub(step) as usize).min(chunk.len());
+            for a in &chunk[..executed] {
+                self.grip_state = grip_after(self.grip_state, a[6], self.grip_rate);
+            }
+        }
         let sim = env.sim();
         let atoms = env.atoms();
         let eff = self.scene.effector(sim, &mut self.jacp, &mut self.jacr);
@@ -170,7 +196,9 @@ impl BackboneEpisode for ScriptedEpisode {
             start_count,
             query.chunk_len,
             &self.scene.home_rot,
+            (self.grip_state, self.grip_rate),
         );
+        self.last = Some((query.step, actions.clone()));
         if let Some(skill) = self.skills.get_mut(self.current) {
             match segments.get(idx) {
                 Some(seg) => skill.advance(seg.stage, count),
@@ -207,7 +235,7 @@ fn done(seg: &Segment, m: &SiteModel, count: u32, home: &Matrix3<f64>) -> bool {
     }
 }
 
-fn action(seg: &Segment, m: &SiteModel, home: &Matrix3<f64>) -> Action {
+fn action(seg: &Segment, m: &SiteModel, home: &Matrix3<f64>, grip: f64, rate: f64) -> Action {
     let mut dp = (seg.target - m.pos) / POS_SCALE;
     let n = dp.norm();
     if n > seg.vmax {
@@ -238,6 +266,7 @@ fn rollout(
     start_count: u32,
     n: usize,
     home: &Matrix3<f64>,
+    (mut grip, rate): (f64, f64),
 ) -> (Vec<Action>, usize, u32) {
     let (mut i, mut count) = (0, start_count);
     let mut actions = Vec::with_capacity(n);
@@ -247,7 +276,8 @@ fn rollout(
             count = 0;
         }
         let seg = &segments[i.min(segments.len() - 1)];
-        let a = action(seg, m, home);
+        let a = action(seg, m, home, grip, rate);
+        grip = grip_after(grip, a[6], rate);
         m.step(&a);
         count += 1;
         actions.push(a);

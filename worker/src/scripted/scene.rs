@@ -155,6 +155,28 @@ impl Scene {
         }
     }
 
+    /// Whether geom `g`'s oriented box, grown by `r` horizontally, lies over or under the point
+    /// `p`, and if so the height of its top. Oriented rather than axis-aligned: a fixture turned
+    /// by 25° has walls whose world AABBs cover the whole drawer between them.
+    pub fn geom_top_at(sim: &Sim, g: usize, p: Vector2<f64>, r: f64) -> Option<f64> {
+        let aabb = &ma::geom_aabb(sim.m())[6 * g..6 * g + 6];
+        let rg = Matrix3::from_row_slice(&sim.geom_xmat()[9 * g..9 * g + 9]);
+        let h = Vector3::from_column_slice(&aabb[3..]);
+        let c = Vector3::from_column_slice(&sim.geom_xpos()[3 * g..3 * g + 3])
+            + rg * Vector3::from_column_slice(&aabb[..3]);
+        // The box axis closest to vertical spans the height; the other two span the footprint.
+        let up = (0..3)
+            .max_by(|&a, &b| rg.column(a).z.abs().total_cmp(&rg.column(b).z.abs()))
+            .expect("BUG: three axes");
+        let d = Vector3::new(p.x - c.x, p.y - c.y, 0.0);
+        let inside = (0..3).filter(|&k| k != up).all(|k| {
+            let axis = rg.column(k);
+            let n = axis.xy().norm().max(1e-9);
+            (d.dot(&axis) / n).abs() <= h[k] + r
+        });
+        inside.then(|| c.z + (rg.abs() * h).z)
+    }
+
     /// World AABB of an entity's collision geoms.
     pub fn aabb(sim: &Sim, e: &Entity) -> Aabb {
         let mut b = Aabb::empty();
@@ -214,11 +236,13 @@ impl Scene {
                 continue;
             }
             for &g in &e.geoms {
-                let bx = Self::geom_box(sim, g);
-                let hit =
-                    (0..=n).any(|i| bx.contains_xy(a + (b - a) * (i as f64 / n as f64), radius));
-                if hit {
-                    top = Some(top.map_or(bx.hi.z, |t: f64| t.max(bx.hi.z)));
+                let hit = (0..=n)
+                    .filter_map(|i| {
+                        Self::geom_top_at(sim, g, a + (b - a) * (i as f64 / n as f64), radius)
+                    })
+                    .reduce(f64::max);
+                if let Some(z) = hit {
+                    top = Some(top.map_or(z, |t: f64| t.max(z)));
                 }
             }
         }

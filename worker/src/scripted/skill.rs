@@ -22,8 +22,14 @@ const SETTLE_STEPS: u32 = 6;
 const MAX_ATTEMPTS: u32 = 4;
 /// Widest object (m) the Panda's fingers close around; wider ones are grasped by a wall or rim.
 const MAX_GRASP_WIDTH: f64 = 0.07;
-/// Fully open fingertips sit about this far from the grip site along the finger axis.
-const FINGER_REACH: f64 = 0.045;
+/// The outer faces of fully open fingers are about this far from the grip site along the finger
+/// axis (the finger bodies are 2.4 cm thicker than their pads).
+const FINGER_REACH: f64 = 0.064;
+/// Gripper state for pinching a wall or rim: half open (fingers 2 cm from the grip site), so the
+/// outer finger fits between a bowl and a drawer's wall.
+const PINCH_OPENING: f64 = 0.0;
+/// Where the fingers' outer faces sit at that opening.
+const PINCH_REACH: f64 = 0.044;
 
 /// Where a pick-and-place skill stands.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -77,8 +83,8 @@ pub(crate) struct PickPlace {
     stage: Stage,
     count: u32,
     attempts: u32,
-    /// Grasp chosen in the last approach: point and yaw.
-    grasp: Option<(Vector3<f64>, f64)>,
+    /// Grasp chosen in the last approach: point, yaw and the gripper opening to approach with.
+    grasp: Option<(Vector3<f64>, f64, f64)>,
     /// Where the last transport planned to release (grip site).
     release_at: Option<Vector3<f64>>,
 }
@@ -206,8 +212,26 @@ impl PickPlace {
         let obj = self.entity(scene);
         let held = scene.held(sim, obj);
         // Re-check the stage against the state.
+        let far_from_grasp = self
+            .grasp
+            .is_some_and(|(g, _, _)| (eff.pos - g).norm() > 0.012);
         match self.stage {
+            // The model thought the descent was over; the arm is not there yet.
+            Stage::Close if self.count < CLOSE_STEPS / 2 && far_from_grasp => {
+                self.stage = Stage::Approach;
+                self.count = 0;
+            }
             Stage::Transport if !held => self.retry(),
+            // Lowered as far as it goes (resting on the support sooner than planned): let go.
+            Stage::Transport
+                if self
+                    .release_at
+                    .is_some_and(|r| (eff.pos - r).norm() < 0.025 && eff.vel.norm() < 0.02) =>
+            {
+                self.stage = Stage::Release;
+                self.count = 0;
+                self.release_at = Some(eff.pos);
+            }
             Stage::Check => {
                 if atoms[self.atom] {
                     self.stage = Stage::Idle;
@@ -221,14 +245,10 @@ impl PickPlace {
             return Vec::new();
         }
         let mut out = Vec::new();
-        let yaw = if matches!(self.stage, Stage::Approach) || self.grasp.is_none() {
-            let (g, yaw) = self.choose_grasp(scene, sim, eff);
-            self.grasp = Some((g, yaw));
-            yaw
-        } else {
-            self.grasp.expect("BUG: set above when missing").1
-        };
-        let grasp = self.grasp.expect("BUG: set above").0;
+        if matches!(self.stage, Stage::Approach) || self.grasp.is_none() {
+            self.grasp = Some(self.choose_grasp(scene, sim, eff));
+        }
+        let (grasp, yaw, opening) = self.grasp.expect("BUG: set above when missing");
         let obj_pos = Scene::pos(sim, obj);
         let obj_box = Scene::aabb(sim, obj);
         // The object relative to the grip site: measured when held, predicted from the grasp.
@@ -249,17 +269,24 @@ impl PickPlace {
             .iter()
             .position(|s| *s == self.stage)
             .expect("BUG: Idle and Check are handled above");
+        tracing::debug!(
+            stage = ?self.stage,
+            count = self.count,
+            attempts = self.attempts,
+            held,
+            eef = ?eff.pos.as_slice(),
+            obj = ?obj_pos.as_slice(),
+            grasp = ?grasp.as_slice(),
+            yaw,
+            "scripted plan"
+        );
         let mut release = self.release_at.unwrap_or(eff.pos);
         for stage in &stages[from..] {
             match stage {
-                Stage::Approach => self.approach(scene, sim, eff, grasp, yaw, &mut out),
+                Stage::Approach => self.approach(scene, sim, eff, (grasp, yaw, opening), &mut out),
                 Stage::Close => out.push(seg(
                     Stage::Close,
-                    if self.stage == Stage::Close {
-                        eff.pos
-                    } else {
-                        grasp
-                    },
+                    grasp,
                     yaw,
                     1.0,
                     0.3,
@@ -320,21 +347,23 @@ impl PickPlace {
         scene: &Scene,
         sim: &Sim,
         eff: &Effector,
-        grasp: Vector3<f64>,
-        yaw: f64,
+        (grasp, yaw, opening): (Vector3<f64>, f64, f64),
         out: &mut Vec<Segment>,
     ) {
         let clear = scene
             .clearance(sim, eff.pos.xy(), grasp.xy(), 0.05, &[])
             .unwrap_or(grasp.z);
         let hover = (grasp.z + 0.08).max(clear + 0.05);
-        if (eff.pos.xy() - grasp.xy()).norm() > 0.012 {
+        let xy_err = (eff.pos.xy() - grasp.xy()).norm();
+        // Already on the way down close to the grasp point: keep descending, correcting xy.
+        let descending = xy_err < 0.03 && eff.pos.z < hover - 0.02;
+        if xy_err > 0.012 && !descending {
             if eff.pos.z < hover - 0.03 {
                 out.push(seg(
                     Stage::Approach,
                     Vector3::new(eff.pos.x, eff.pos.y, hover),
                     yaw,
-                    -1.0,
+                    opening,
                     1.0,
                     reached(0.03, 10.0, 10.0),
                 ));
@@ -343,7 +372,7 @@ impl PickPlace {
                 Stage::Approach,
                 Vector3::new(grasp.x, grasp.y, hover),
                 yaw,
-                -1.0,
+                opening,
                 1.0,
                 reached(0.01, 0.05, 0.1),
             ));
@@ -352,7 +381,7 @@ impl PickPlace {
             Stage::Approach,
             grasp,
             yaw,
-            -1.0,
+            opening,
             0.5,
             reached(0.006, 0.05, 0.03),
         ));
@@ -431,9 +460,8 @@ impl PickPlace {
                 .entities()
                 .filter(|(n, _)| **n != self.object)
                 .flat_map(|(_, e)| e.geoms.iter())
-                .map(|&g| Scene::geom_box(sim, g))
-                .filter(|b| b.contains_xy(p, 0.0) && b.hi.z < below)
-                .map(|b| b.hi.z)
+                .filter_map(|&g| Scene::geom_top_at(sim, g, p, 0.0))
+                .filter(|&top| top < below)
                 .reduce(f64::max)
         };
         match &self.target {
@@ -445,9 +473,7 @@ impl PickPlace {
                 let top = e
                     .geoms
                     .iter()
-                    .map(|&g| Scene::geom_box(sim, g))
-                    .filter(|bx| bx.contains_xy(p, 0.005))
-                    .map(|bx| bx.hi.z)
+                    .filter_map(|&g| Scene::geom_top_at(sim, g, p, 0.005))
                     .reduce(f64::max)
                     .unwrap_or_else(|| Scene::aabb(sim, e).hi.z);
                 (p, top + 0.012, f64::NEG_INFINITY)
@@ -477,7 +503,7 @@ impl PickPlace {
     /// Grasp point and yaw from the object's box: straddle it across a side narrow enough for
     /// the fingers, or, for wide objects (bowls, plates), pinch the wall on one side. Candidates
     /// whose open fingers would land on something are avoided; then the least yaw wins.
-    fn choose_grasp(&self, scene: &Scene, sim: &Sim, eff: &Effector) -> (Vector3<f64>, f64) {
+    fn choose_grasp(&self, scene: &Scene, sim: &Sim, eff: &Effector) -> (Vector3<f64>, f64, f64) {
         let obj = self.entity(scene);
         let ob = Scene::oriented_box(sim, obj);
         let aabb = Scene::aabb(sim, obj);
@@ -493,6 +519,7 @@ impl PickPlace {
         let f0 = scene.home_rot.column(0).xy().normalize();
         let (top, low) = (aabb.hi.z, aabb.lo.z);
         let mut cands: Vec<(Vector3<f64>, f64, Vector2<f64>, f64)> = Vec::new();
+        let mut pinch = false;
         let horizontal: Vec<(Vector2<f64>, f64)> = (0..3)
             .filter(|&k| k != up)
             .map(|k| {
@@ -509,31 +536,48 @@ impl PickPlace {
             }
         }
         if cands.is_empty() {
-            for &(u, half) in &horizontal {
-                for s in [1.0, -1.0] {
-                    let xy = ob.center.xy() + u * s * (half - 0.006);
-                    let p = Vector3::new(xy.x, xy.y, top - 0.012);
-                    let near = (eff.pos.xy() - xy).norm();
-                    cands.push((p, align_yaw(f0, u), u, 0.3 * near));
-                }
+            pinch = true;
+            let (h1, h2) = (horizontal[0].1, horizontal[1].1);
+            // Round (bowls, plates): any direction, at the inscribed radius. Otherwise the sides.
+            let dirs: Vec<(Vector2<f64>, f64)> = if (h1 - h2).abs() < 0.01 {
+                (0..16)
+                    .map(|k| {
+                        let a = f0.y.atan2(f0.x) + k as f64 * std::f64::consts::PI / 8.0;
+                        (Vector2::new(a.cos(), a.sin()), h1.min(h2))
+                    })
+                    .collect()
+            } else {
+                horizontal
+                    .iter()
+                    .flat_map(|&(u, h)| [(u, h), (-u, h)])
+                    .collect()
+            };
+            for (u, half) in dirs {
+                let xy = ob.center.xy() + u * (half - 0.006);
+                let p = Vector3::new(xy.x, xy.y, top - 0.012);
+                let near = (eff.pos.xy() - xy).norm();
+                cands.push((p, align_yaw(f0, u), u, 0.3 * near));
             }
         }
+        let reach = if pinch { PINCH_REACH } else { FINGER_REACH };
         let blocked = |p: &Vector3<f64>, u: &Vector2<f64>| -> bool {
             [1.0, -1.0].iter().any(|s| {
-                let f = p.xy() + u * (*s * FINGER_REACH);
+                let (inner, outer) = (p.xy() + u * (*s * 0.02), p.xy() + u * (*s * reach));
                 scene
-                    .clearance(sim, f, f, 0.012, &[&self.object])
+                    .clearance(sim, inner, outer, 0.01, &[&self.object])
                     .is_some_and(|t| t > p.z - 0.012)
             })
         };
         cands
             .into_iter()
             .map(|(p, yaw, u, cost)| {
-                let score = cost + 0.2 * yaw.abs() + if blocked(&p, &u) { 10.0 } else { 0.0 };
+                let b = blocked(&p, &u);
+                let score = cost + 0.2 * yaw.abs() + if b { 10.0 } else { 0.0 };
+                tracing::trace!(p = ?p.as_slice(), yaw, blocked = b, score, "grasp candidate");
                 (p, yaw, score)
             })
             .min_by(|a, b| a.2.total_cmp(&b.2))
-            .map(|(p, yaw, _)| (p, yaw))
+            .map(|(p, yaw, _)| (p, yaw, if pinch { PINCH_OPENING } else { -1.0 }))
             .expect("BUG: an object has two horizontal axes, so there are candidates")
     }
 }
