@@ -101,6 +101,12 @@ struct ScriptedEpisode {
     grip_rate: f64,
     /// The last chunk and the step it was asked at, to replay what was executed of it.
     last: Option<(u32, Vec<Action>)>,
+    /// Integral correction added to targets: the OSC law has no integral term, so near joint
+    /// limits or under load the arm settles short of its goal. Learned from where the arm came to
+    /// rest versus where the model said it would.
+    bias: Vector3<f64>,
+    /// The (uncorrected) target the last chunk's model came to rest at, if it did.
+    settle_target: Option<Vector3<f64>>,
 }
 
 impl ScriptedEpisode {
@@ -130,6 +136,8 @@ impl ScriptedEpisode {
             grip_state: (-grip_rate(task) * f64::from(task.meta.wait_steps)).max(-1.0),
             grip_rate: grip_rate(task),
             last: None,
+            bias: Vector3::zeros(),
+            settle_target: None,
         })
     }
 }
@@ -146,6 +154,10 @@ fn grip_after(state: f64, command: f64, rate: f64) -> f64 {
 impl BackboneEpisode for ScriptedEpisode {
     fn next_chunk(&mut self, query: &Query<'_>) -> Result<Vec<Action>> {
         let env = query.privileged(Scripted::NAME)?;
+        let executed_all = self
+            .last
+            .as_ref()
+            .is_some_and(|(step, chunk)| query.step.saturating_sub(*step) as usize >= chunk.len());
         if let Some((step, chunk)) = self.last.take() {
             let executed = (query.step.saturating_sub(step) as usize).min(chunk.len());
             for a in &chunk[..executed] {
@@ -155,6 +167,16 @@ impl BackboneEpisode for ScriptedEpisode {
         let sim = env.sim();
         let atoms = env.atoms();
         let eff = self.scene.effector(sim, &mut self.jacp, &mut self.jacr);
+        match self.settle_target.take() {
+            Some(t) if executed_all && eff.vel.norm() < 0.03 => {
+                self.bias += 0.7 * (t - eff.pos);
+                let n = self.bias.norm();
+                if n > MAX_BIAS {
+                    self.bias *= MAX_BIAS / n;
+                }
+            }
+            _ => self.bias *= 0.7,
+        }
         // Skip atoms that already hold (finished earlier, or true from the start).
         while self.current < self.skills.len() && self.skills[self.current].finished(&atoms) {
             self.current += 1;
@@ -190,15 +212,26 @@ impl BackboneEpisode for ScriptedEpisode {
             .skills
             .get(self.current)
             .map_or(0, |s| s.count_in(segments[0].stage));
+        let biased: Vec<Segment> = segments
+            .iter()
+            .map(|s| Segment {
+                target: s.target + self.bias,
+                ..s.clone()
+            })
+            .collect();
         let (actions, idx, count) = rollout(
             &mut model,
-            &segments,
+            &biased,
             start_count,
             query.chunk_len,
             &self.scene.home_rot,
             (self.grip_state, self.grip_rate),
         );
         self.last = Some((query.step, actions.clone()));
+        let end = &biased[idx.min(biased.len() - 1)];
+        if model.vel.norm() < 0.02 && (model.pos - end.target).norm() < 0.01 {
+            self.settle_target = Some(end.target - self.bias);
+        }
         if let Some(skill) = self.skills.get_mut(self.current) {
             match segments.get(idx) {
                 Some(seg) => skill.advance(seg.stage, count),
@@ -208,6 +241,9 @@ impl BackboneEpisode for ScriptedEpisode {
         Ok(actions)
     }
 }
+
+/// Largest integral correction (m).
+const MAX_BIAS: f64 = 0.03;
 
 /// The target orientation for a yaw relative to home.
 fn oriented(home: &Matrix3<f64>, yaw: f64) -> Matrix3<f64> {

@@ -25,6 +25,12 @@ const MAX_GRASP_WIDTH: f64 = 0.07;
 /// The outer faces of fully open fingers are about this far from the grip site along the finger
 /// axis (the finger bodies are 2.4 cm thicker than their pads).
 const FINGER_REACH: f64 = 0.064;
+/// The hand's ends along the finger axis, from the grip site (m).
+const HAND_REACH: f64 = 0.105;
+/// The hand's half width across the finger axis (m).
+const HAND_HALF_WIDTH: f64 = 0.03;
+/// The hand's underside above the grip site (m).
+const HAND_CLEARANCE: f64 = 0.03;
 /// Gripper state for pinching a wall or rim: half open (fingers 2 cm from the grip site), so the
 /// outer finger fits between a bowl and a drawer's wall.
 const PINCH_OPENING: f64 = 0.0;
@@ -83,10 +89,23 @@ pub(crate) struct PickPlace {
     stage: Stage,
     count: u32,
     attempts: u32,
-    /// Grasp chosen in the last approach: point, yaw and the gripper opening to approach with.
-    grasp: Option<(Vector3<f64>, f64, f64)>,
+    /// Grasp chosen in the last approach.
+    grasp: Option<Grasp>,
     /// Where the last transport planned to release (grip site).
     release_at: Option<Vector3<f64>>,
+}
+
+/// A grasp: where the grip site goes, turned how, with the fingers open how far.
+#[derive(Debug, Clone, Copy)]
+struct Grasp {
+    point: Vector3<f64>,
+    yaw: f64,
+    /// Gripper state while approaching (−1 fully open).
+    opening: f64,
+    /// A height just above the object's top: the last stop before the final descent.
+    above: f64,
+    /// How well the fingers must be centred before going down (the room either side).
+    tol: f64,
 }
 
 impl Skill {
@@ -214,7 +233,7 @@ impl PickPlace {
         // Re-check the stage against the state.
         let far_from_grasp = self
             .grasp
-            .is_some_and(|(g, _, _)| (eff.pos - g).norm() > 0.012);
+            .is_some_and(|g| (eff.pos - g.point).norm() > 0.012);
         match self.stage {
             // The model thought the descent was over; the arm is not there yet.
             Stage::Close if self.count < CLOSE_STEPS / 2 && far_from_grasp => {
@@ -248,7 +267,8 @@ impl PickPlace {
         if matches!(self.stage, Stage::Approach) || self.grasp.is_none() {
             self.grasp = Some(self.choose_grasp(scene, sim, eff));
         }
-        let (grasp, yaw, opening) = self.grasp.expect("BUG: set above when missing");
+        let chosen = self.grasp.expect("BUG: set above when missing");
+        let (grasp, yaw) = (chosen.point, chosen.yaw);
         let obj_pos = Scene::pos(sim, obj);
         let obj_box = Scene::aabb(sim, obj);
         // The object relative to the grip site: measured when held, predicted from the grasp.
@@ -283,7 +303,7 @@ impl PickPlace {
         let mut release = self.release_at.unwrap_or(eff.pos);
         for stage in &stages[from..] {
             match stage {
-                Stage::Approach => self.approach(scene, sim, eff, (grasp, yaw, opening), &mut out),
+                Stage::Approach => self.approach(scene, sim, eff, &chosen, &mut out),
                 Stage::Close => out.push(seg(
                     Stage::Close,
                     grasp,
@@ -347,18 +367,19 @@ impl PickPlace {
         scene: &Scene,
         sim: &Sim,
         eff: &Effector,
-        (grasp, yaw, opening): (Vector3<f64>, f64, f64),
+        g: &Grasp,
         out: &mut Vec<Segment>,
     ) {
+        let (grasp, yaw, opening) = (g.point, g.yaw, g.opening);
         let clear = scene
             .clearance(sim, eff.pos.xy(), grasp.xy(), 0.05, &[])
             .unwrap_or(grasp.z);
         let hover = (grasp.z + 0.08).max(clear + 0.05);
         let xy_err = (eff.pos.xy() - grasp.xy()).norm();
-        // Already on the way down close to the grasp point: keep descending, correcting xy.
-        let descending = xy_err < 0.03 && eff.pos.z < hover - 0.02;
-        if xy_err > 0.012 && !descending {
-            if eff.pos.z < hover - 0.03 {
+        // Already centred and below the object's top: finish the descent.
+        let descending = xy_err < 2.0 * g.tol && eff.pos.z < g.above - 0.005;
+        if !descending {
+            if xy_err > 0.03 && eff.pos.z < hover - 0.03 {
                 out.push(seg(
                     Stage::Approach,
                     Vector3::new(eff.pos.x, eff.pos.y, hover),
@@ -368,13 +389,24 @@ impl PickPlace {
                     reached(0.03, 10.0, 10.0),
                 ));
             }
+            if xy_err > 0.03 {
+                out.push(seg(
+                    Stage::Approach,
+                    Vector3::new(grasp.x, grasp.y, hover),
+                    yaw,
+                    opening,
+                    1.0,
+                    reached(0.015, 0.1, 0.15),
+                ));
+            }
+            // Centre precisely just above the object, then go straight down.
             out.push(seg(
                 Stage::Approach,
-                Vector3::new(grasp.x, grasp.y, hover),
+                Vector3::new(grasp.x, grasp.y, g.above),
                 yaw,
                 opening,
-                1.0,
-                reached(0.01, 0.05, 0.1),
+                0.6,
+                reached(g.tol, 0.05, 0.05),
             ));
         }
         out.push(seg(
@@ -503,7 +535,7 @@ impl PickPlace {
     /// Grasp point and yaw from the object's box: straddle it across a side narrow enough for
     /// the fingers, or, for wide objects (bowls, plates), pinch the wall on one side. Candidates
     /// whose open fingers would land on something are avoided; then the least yaw wins.
-    fn choose_grasp(&self, scene: &Scene, sim: &Sim, eff: &Effector) -> (Vector3<f64>, f64, f64) {
+    fn choose_grasp(&self, scene: &Scene, sim: &Sim, eff: &Effector) -> Grasp {
         let obj = self.entity(scene);
         let ob = Scene::oriented_box(sim, obj);
         let aabb = Scene::aabb(sim, obj);
@@ -518,7 +550,8 @@ impl PickPlace {
             .expect("BUG: three axes");
         let f0 = scene.home_rot.column(0).xy().normalize();
         let (top, low) = (aabb.hi.z, aabb.lo.z);
-        let mut cands: Vec<(Vector3<f64>, f64, Vector2<f64>, f64)> = Vec::new();
+        // (point, yaw, finger axis, cost, centring tolerance)
+        let mut cands: Vec<(Vector3<f64>, f64, Vector2<f64>, f64, f64)> = Vec::new();
         let mut pinch = false;
         let horizontal: Vec<(Vector2<f64>, f64)> = (0..3)
             .filter(|&k| k != up)
@@ -528,11 +561,24 @@ impl PickPlace {
                 (d / n, ob.half[k] * n.max(0.0))
             })
             .collect();
-        for &(u, half) in &horizontal {
-            if 2.0 * half <= MAX_GRASP_WIDTH {
+        // Across each horizontal side, and turned up to 30° off it where the object still fits
+        // between the fingers (lets the hand's long ends miss a neighbour).
+        for (k, &(u, half)) in horizontal.iter().enumerate() {
+            let other = horizontal[1 - k].1;
+            for tilt in [0.0f64, 0.17, -0.17, 0.35, -0.35, 0.52, -0.52] {
+                let width = 2.0 * (half * tilt.cos().abs() + other * tilt.sin().abs());
+                if width > MAX_GRASP_WIDTH {
+                    continue;
+                }
+                let d = nalgebra::Rotation2::new(tilt) * u;
                 let z = (top - 0.025).max(low + 0.012).min(top - 0.004);
                 let p = Vector3::new(ob.center.x, ob.center.y, z);
-                cands.push((p, align_yaw(f0, u), u, 0.0));
+                let room = 0.5 * (MAX_GRASP_WIDTH + 0.002 - width);
+                if room < 0.005 && tilt != 0.0 {
+                    continue;
+                }
+                let tol = (0.6 * room).clamp(0.003, 0.01);
+                cands.push((p, align_yaw(f0, d), d, 0.3 * tilt.abs(), tol));
             }
         }
         if cands.is_empty() {
@@ -556,28 +602,40 @@ impl PickPlace {
                 let xy = ob.center.xy() + u * (half - 0.006);
                 let p = Vector3::new(xy.x, xy.y, top - 0.012);
                 let near = (eff.pos.xy() - xy).norm();
-                cands.push((p, align_yaw(f0, u), u, 0.3 * near));
+                cands.push((p, align_yaw(f0, u), u, 0.3 * near, 0.005));
             }
         }
         let reach = if pinch { PINCH_REACH } else { FINGER_REACH };
         let blocked = |p: &Vector3<f64>, u: &Vector2<f64>| -> bool {
             [1.0, -1.0].iter().any(|s| {
                 let (inner, outer) = (p.xy() + u * (*s * 0.02), p.xy() + u * (*s * reach));
-                scene
+                let fingers = scene
                     .clearance(sim, inner, outer, 0.01, &[&self.object])
-                    .is_some_and(|t| t > p.z - 0.012)
+                    .is_some_and(|t| t > p.z - 0.012);
+                // The hand is long along the finger axis and starts a few cm above the pads.
+                let (h0, h1) = (p.xy() + u * (*s * reach), p.xy() + u * (*s * HAND_REACH));
+                let hand = scene
+                    .clearance(sim, h0, h1, HAND_HALF_WIDTH, &[&self.object])
+                    .is_some_and(|t| t > p.z + HAND_CLEARANCE);
+                fingers || hand
             })
         };
         cands
             .into_iter()
-            .map(|(p, yaw, u, cost)| {
+            .map(|(p, yaw, u, cost, tol)| {
                 let b = blocked(&p, &u);
                 let score = cost + 0.2 * yaw.abs() + if b { 10.0 } else { 0.0 };
                 tracing::trace!(p = ?p.as_slice(), yaw, blocked = b, score, "grasp candidate");
-                (p, yaw, score)
+                (p, yaw, score, tol)
             })
             .min_by(|a, b| a.2.total_cmp(&b.2))
-            .map(|(p, yaw, _)| (p, yaw, if pinch { PINCH_OPENING } else { -1.0 }))
+            .map(|(point, yaw, _, tol)| Grasp {
+                point,
+                yaw,
+                opening: if pinch { PINCH_OPENING } else { -1.0 },
+                above: top + 0.015,
+                tol,
+            })
             .expect("BUG: an object has two horizontal axes, so there are candidates")
     }
 }
