@@ -4,9 +4,9 @@
 //! `cargo run --release -p faultgrid-worker --example contacts -- libero_spatial/4 0 40 48`
 
 use faultgrid_env::{LiberoEnv, ScenePack};
+use faultgrid_worker::ChunkConfig;
 use faultgrid_worker::backbone::by_name;
 use faultgrid_worker::episode::{EpisodeSpec, WAIT_ACTION, run_episode};
-use faultgrid_worker::ChunkConfig;
 use mujoco_rs::mujoco_c::mjtObj;
 
 fn main() {
@@ -37,7 +37,9 @@ fn main() {
             format!("#{id}")
         } else {
             // SAFETY: MuJoCo returns a NUL-terminated name.
-            unsafe { std::ffi::CStr::from_ptr(p) }.to_string_lossy().into_owned()
+            unsafe { std::ffi::CStr::from_ptr(p) }
+                .to_string_lossy()
+                .into_owned()
         }
     };
     for (t, a) in actions.iter().enumerate() {
@@ -45,8 +47,15 @@ fn main() {
         if at.contains(&(t as u32 + 1)) {
             println!("step {} eef {:?} action {:?}", t + 1, env.eef_pos(), a);
             for c in env.sim().contacts() {
-                let (g1, g2) = (name(&env, mjtObj::mjOBJ_GEOM, c.geom1), name(&env, mjtObj::mjOBJ_GEOM, c.geom2));
-                if g1.contains("gripper") || g2.contains("gripper") || g1.contains("robot") || g2.contains("robot") {
+                let (g1, g2) = (
+                    name(&env, mjtObj::mjOBJ_GEOM, c.geom1),
+                    name(&env, mjtObj::mjOBJ_GEOM, c.geom2),
+                );
+                if g1.contains("gripper")
+                    || g2.contains("gripper")
+                    || g1.contains("robot")
+                    || g2.contains("robot")
+                {
                     println!("  {g1} <-> {g2} dist {:.4} pos {:?}", c.dist, c.pos);
                 }
             }

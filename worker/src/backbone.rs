@@ -131,7 +131,7 @@ pub const BUILTIN: &[&str] = &[Scripted::NAME];
 /// A built-in backbone by name.
 pub fn by_name(name: &str, _options: &BackboneOptions) -> Result<Box<dyn Backbone>> {
     match name {
-        Scripted::NAME => Ok(Box::new(Scripted::default())),
+        Scripted::NAME => Ok(Box::new(Scripted)),
         _ => Err(WorkerError::UnknownBackbone {
             name: name.to_owned(),
             known: BUILTIN.join(", "),

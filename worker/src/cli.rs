@@ -303,13 +303,10 @@ fn print_table(results: &[EpisodeResult], pack: &ScenePack, markdown: bool) {
             "task", "success", "rate", "mean steps", "infra"
         );
     }
-    let mut suites: Vec<(String, TaskTally)> = Vec::new();
+    let mut suites: std::collections::BTreeMap<String, TaskTally> = Default::default();
     for (task, t) in &tasks {
         let suite = task.split('/').next().unwrap_or_default().to_owned();
-        if suites.last().is_none_or(|(s, _)| *s != suite) {
-            suites.push((suite, TaskTally::default()));
-        }
-        let s = &mut suites.last_mut().expect("BUG: pushed above").1;
+        let s = suites.entry(suite).or_default();
         s.episodes += t.episodes;
         s.successes += t.successes;
         s.infra += t.infra;

@@ -200,9 +200,7 @@ pub fn run_episode(
 
 type Staged<T> = std::result::Result<T, (&'static str, WorkerError)>;
 
-fn at<T, E: Into<WorkerError>>(
-    stage: &'static str,
-) -> impl FnOnce(E) -> (&'static str, WorkerError) {
+fn at<E: Into<WorkerError>>(stage: &'static str) -> impl FnOnce(E) -> (&'static str, WorkerError) {
     move |e| (stage, e.into())
 }
 
@@ -212,8 +210,7 @@ fn drive(
     spec: &EpisodeSpec,
     r: &mut EpisodeResult,
 ) -> Staged<()> {
-    env.reset(spec.init, spec.fault)
-        .map_err(at::<(), _>("reset"))?;
+    env.reset(spec.init, spec.fault).map_err(at("reset"))?;
     let privileged = backbone.uses_privileged_state();
     let task = env.task().clone();
     let prompt = task.meta.language.clone();
@@ -224,10 +221,10 @@ fn drive(
             chunk: spec.chunk,
             env: privileged.then_some(&*env),
         })
-        .map_err(at::<(), _>("policy"))?;
+        .map_err(at("policy"))?;
     for _ in 0..r.wait_steps {
         let t0 = Instant::now();
-        env.step(&WAIT_ACTION).map_err(at::<(), _>("wait"))?;
+        env.step(&WAIT_ACTION).map_err(at("wait"))?;
         r.env_s += t0.elapsed().as_secs_f64();
     }
     let mut queue: VecDeque<Action> = VecDeque::with_capacity(spec.chunk.chunk_len);
@@ -246,7 +243,7 @@ fn drive(
                     chunk_len: spec.chunk.chunk_len,
                     env: privileged.then_some(&*env),
                 })
-                .map_err(at::<(), _>("policy"))?;
+                .map_err(at("policy"))?;
             r.policy_s += t0.elapsed().as_secs_f64();
             r.replans += 1;
             if chunk.len() != spec.chunk.chunk_len {
@@ -263,7 +260,7 @@ fn drive(
         }
         let action = queue.pop_front().expect("BUG: the queue was just refilled");
         let t0 = Instant::now();
-        let step = env.step(&action).map_err(at::<(), _>("step"))?;
+        let step = env.step(&action).map_err(at("step"))?;
         r.env_s += t0.elapsed().as_secs_f64();
         r.steps += 1;
         let q = env.arm_q();

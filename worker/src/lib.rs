@@ -10,7 +10,7 @@
 //! - [`scripted`]: the privileged-state expert, re-planning from object poses every chunk.
 //! - [`cli`]: `faultgrid env run` and `faultgrid backbone eval` (argument structs and their
 //!   `run` functions; the binary only wires them in).
-//! - [`error`]: [`WorkerError`].
+//! - [`error`]: the crate's one error type, [`WorkerError`].
 #![warn(missing_docs)]
 
 pub mod backbone;

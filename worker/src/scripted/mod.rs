@@ -23,7 +23,7 @@ use nalgebra::{Matrix3, Rotation3, Vector3};
 
 use crate::backbone::{Action, Backbone, BackboneEpisode, BackboneIdentity, EpisodeStart, Query};
 use crate::error::{Result, WorkerError};
-use model::{POS_SCALE, ROT_SCALE, SiteModel, rotation_between};
+use model::{OscGains, POS_SCALE, ROT_SCALE, SiteModel, rotation_between};
 use scene::Scene;
 use skill::{Skill, Stage};
 
@@ -91,10 +91,7 @@ struct ScriptedEpisode {
     current: usize,
     jacp: Vec<f64>,
     jacr: Vec<f64>,
-    kp: [f64; 2],
-    kd: [f64; 2],
-    substeps: u32,
-    dt: f64,
+    gains: OscGains,
     /// The env's gripper state as our commands drove it (it integrates the command's sign).
     grip_state: f64,
     /// Gripper state change per control step at a non-zero command.
@@ -128,10 +125,12 @@ impl ScriptedEpisode {
             current: 0,
             jacp: vec![0.0; 3 * nv],
             jacr: vec![0.0; 3 * nv],
-            kp: [c.kp[0], c.kp[3]],
-            kd: [c.kd[0], c.kd[3]],
-            substeps: c.control_substeps,
-            dt: env.sim().m().opt.timestep,
+            gains: OscGains {
+                kp: [c.kp[0], c.kp[3]],
+                kd: [c.kd[0], c.kd[3]],
+                substeps: c.control_substeps,
+                dt: env.sim().m().opt.timestep,
+            },
             // Reset leaves the gripper at 0; the evaluator's wait steps open it fully.
             grip_state: (-grip_rate(task) * f64::from(task.meta.wait_steps)).max(-1.0),
             grip_rate: grip_rate(task),
@@ -198,16 +197,7 @@ impl BackboneEpisode for ScriptedEpisode {
         } else {
             segments
         };
-        let mut model = SiteModel::new(
-            eff.pos,
-            eff.vel,
-            eff.rot,
-            eff.ang_vel,
-            self.kp,
-            self.kd,
-            self.substeps,
-            self.dt,
-        );
+        let mut model = SiteModel::new((eff.pos, eff.vel), (eff.rot, eff.ang_vel), &self.gains);
         let start_count = self
             .skills
             .get(self.current)
@@ -283,15 +273,16 @@ fn action(seg: &Segment, m: &SiteModel, home: &Matrix3<f64>, grip: f64, rate: f6
         dr /= n;
     }
     let c = |x: f64| x.clamp(-1.0, 1.0);
-    [
-        c(dp.x),
-        c(dp.y),
-        c(dp.z),
-        c(dr.x),
-        c(dr.y),
-        c(dr.z),
-        seg.grip,
-    ]
+    // Step the gripper state toward the segment's; 0 holds it where it is. Fully open or closed
+    // targets keep commanding ±1 (squeezing an object needs the command held).
+    let g = if seg.grip >= 1.0 || seg.grip > grip + 0.5 * rate {
+        1.0
+    } else if seg.grip <= -1.0 || seg.grip < grip - 0.5 * rate {
+        -1.0
+    } else {
+        0.0
+    };
+    [c(dp.x), c(dp.y), c(dp.z), c(dr.x), c(dr.y), c(dr.z), g]
 }
 
 /// Roll the model through `segments` for `n` actions. Returns the actions, the index of the

@@ -13,6 +13,19 @@ pub(crate) const POS_SCALE: f64 = 0.05;
 /// Output scale of the rotation delta (rad per unit action).
 pub(crate) const ROT_SCALE: f64 = 0.5;
 
+/// The task's controller, as far as the model needs it.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct OscGains {
+    /// Stiffness (position, rotation).
+    pub kp: [f64; 2],
+    /// Damping (position, rotation).
+    pub kd: [f64; 2],
+    /// MuJoCo steps per control step.
+    pub substeps: u32,
+    /// MuJoCo timestep.
+    pub dt: f64,
+}
+
 /// The modelled end effector.
 #[derive(Debug, Clone)]
 pub(crate) struct SiteModel {
@@ -28,16 +41,11 @@ pub(crate) struct SiteModel {
 }
 
 impl SiteModel {
-    /// A model at the observed state; gains (position, rotation) from the task's controller.
+    /// A model at the observed state.
     pub fn new(
-        pos: Vector3<f64>,
-        vel: Vector3<f64>,
-        rot: Matrix3<f64>,
-        ang_vel: Vector3<f64>,
-        kp: [f64; 2],
-        kd: [f64; 2],
-        substeps: u32,
-        dt: f64,
+        (pos, vel): (Vector3<f64>, Vector3<f64>),
+        (rot, ang_vel): (Matrix3<f64>, Vector3<f64>),
+        gains: &OscGains,
     ) -> SiteModel {
         SiteModel {
             pos,
@@ -45,10 +53,10 @@ impl SiteModel {
             rot,
             ang_vel,
             goal_rot: rot,
-            kp,
-            kd,
-            substeps,
-            dt,
+            kp: gains.kp,
+            kd: gains.kd,
+            substeps: gains.substeps,
+            dt: gains.dt,
         }
     }
 

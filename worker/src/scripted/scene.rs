@@ -36,11 +36,6 @@ impl Aabb {
         self.lo = self.lo.inf(&o.lo);
         self.hi = self.hi.sup(&o.hi);
     }
-
-    /// Whether the horizontal footprint, grown by `r`, contains `p`.
-    pub fn contains_xy(&self, p: Vector2<f64>, r: f64) -> bool {
-        p.x > self.lo.x - r && p.x < self.hi.x + r && p.y > self.lo.y - r && p.y < self.hi.y + r
-    }
 }
 
 /// An object's box in its own body frame, placed in the world: tighter than the world AABB for

@@ -95,6 +95,9 @@ pub(crate) struct PickPlace {
     release_at: Option<Vector3<f64>>,
 }
 
+/// A grasp candidate: point, yaw, finger axis, cost, centring tolerance.
+type Candidate = (Vector3<f64>, f64, Vector2<f64>, f64, f64);
+
 /// A grasp: where the grip site goes, turned how, with the fingers open how far.
 #[derive(Debug, Clone, Copy)]
 struct Grasp {
@@ -550,8 +553,7 @@ impl PickPlace {
             .expect("BUG: three axes");
         let f0 = scene.home_rot.column(0).xy().normalize();
         let (top, low) = (aabb.hi.z, aabb.lo.z);
-        // (point, yaw, finger axis, cost, centring tolerance)
-        let mut cands: Vec<(Vector3<f64>, f64, Vector2<f64>, f64, f64)> = Vec::new();
+        let mut cands: Vec<Candidate> = Vec::new();
         let mut pinch = false;
         let horizontal: Vec<(Vector2<f64>, f64)> = (0..3)
             .filter(|&k| k != up)
