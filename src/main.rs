@@ -23,6 +23,9 @@ enum Command {
     Env(env_cmd::EnvCommand),
     #[command(flatten)]
     Orchestrator(faultgrid_orchestrator::cli::Command),
+    /// Evaluate built-in backbones (policies) over suites.
+    #[command(subcommand)]
+    Backbone(faultgrid_worker::cli::BackboneCommand),
 }
 
 fn main() -> anyhow::Result<()> {
@@ -33,5 +36,6 @@ fn main() -> anyhow::Result<()> {
     match Cli::parse().command {
         Command::Env(cmd) => env_cmd::run(cmd),
         Command::Orchestrator(cmd) => Ok(faultgrid_orchestrator::cli::run_blocking(cmd)?),
+        Command::Backbone(cmd) => Ok(faultgrid_worker::cli::backbone_run(&cmd)?),
     }
 }
