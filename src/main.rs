@@ -23,6 +23,8 @@ enum Command {
     Env(env_cmd::EnvCommand),
     #[command(flatten)]
     Orchestrator(faultgrid_orchestrator::cli::Command),
+    /// Join a deployment over Zenoh: claim jobs, run their episodes, report every result.
+    Worker(faultgrid_worker::service::WorkerArgs),
     /// Evaluate built-in backbones (policies) over suites.
     #[command(subcommand)]
     Backbone(faultgrid_worker::cli::BackboneCommand),
@@ -36,6 +38,10 @@ fn main() -> anyhow::Result<()> {
     match Cli::parse().command {
         Command::Env(cmd) => env_cmd::run(cmd),
         Command::Orchestrator(cmd) => Ok(faultgrid_orchestrator::cli::run_blocking(cmd)?),
+        Command::Worker(args) => {
+            faultgrid_worker::service::run_cli(&args).map_err(|e| anyhow::anyhow!(e))?;
+            Ok(())
+        }
         Command::Backbone(cmd) => Ok(faultgrid_worker::cli::backbone_run(&cmd)?),
     }
 }

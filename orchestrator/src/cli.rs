@@ -67,6 +67,42 @@ pub struct ServeArgs {
     /// Failed attempts (lapsed leases, infrastructure errors) before a job is marked failed.
     #[arg(long, default_value_t = 5)]
     pub max_attempts: u32,
+    /// Where workers meet the orchestrator on Zenoh.
+    #[command(flatten)]
+    pub bus: BusArgs,
+}
+
+/// Where the orchestrator meets its workers on Zenoh.
+#[derive(Debug, Clone, Args)]
+pub struct BusArgs {
+    /// Zenoh endpoint to listen on for workers (`tcp/0.0.0.0:7447` to accept other hosts).
+    #[arg(long, default_value = "tcp/127.0.0.1:7447")]
+    pub zenoh_listen: Vec<String>,
+    /// Zenoh endpoints to connect to, e.g. a `zenohd` router shared by several deployments.
+    #[arg(long)]
+    pub zenoh_connect: Vec<String>,
+    /// Zenoh mode: `router` (workers connect here directly) or `peer`/`client` (behind zenohd).
+    #[arg(long, default_value = "router")]
+    pub zenoh_mode: faultgrid_bus::Mode,
+    /// Key-expression namespace, so several deployments can share one router.
+    #[arg(long, default_value = "faultgrid")]
+    pub namespace: String,
+    /// Serve HTTP only (workers then use the HTTP worker protocol, if at all).
+    #[arg(long)]
+    pub no_zenoh: bool,
+}
+
+impl BusArgs {
+    /// The bus configuration these flags describe.
+    pub fn config(&self) -> faultgrid_bus::BusConfig {
+        faultgrid_bus::BusConfig {
+            mode: self.zenoh_mode,
+            listen: self.zenoh_listen.clone(),
+            connect: self.zenoh_connect.clone(),
+            namespace: self.namespace.clone(),
+            multicast_scouting: false,
+        }
+    }
 }
 
 /// Where the API is, for the client subcommands.
@@ -226,7 +262,35 @@ async fn serve(args: ServeArgs) -> Result<()> {
         reap_interval,
         ..ServeConfig::default()
     };
-    server::run(listener, scheduler, config, shutdown_signal()).await
+    // One signal stops both the HTTP server and the bus; each drains on its own.
+    let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);
+    let stopped = move || {
+        let mut rx = stop_rx.clone();
+        async move {
+            let _ = rx.wait_for(|s| *s).await;
+        }
+    };
+    let bus = if args.bus.no_zenoh {
+        None
+    } else {
+        let bus_config = args.bus.config();
+        let session = faultgrid_bus::open(&bus_config).await.map_err(|e| Error::Bus(e.to_string()))?;
+        println!(
+            "faultgrid orchestrator on zenoh {:?} (mode {:?}, namespace {})",
+            bus_config.listen, bus_config.mode, bus_config.namespace
+        );
+        let _ = std::io::stdout().flush();
+        Some(tokio::spawn(crate::bus::run(scheduler.clone(), session, bus_config.keys(), stopped())))
+    };
+    tokio::spawn(async move {
+        shutdown_signal().await;
+        let _ = stop_tx.send(true);
+    });
+    let served = server::run(listener, scheduler, config, stopped()).await;
+    if let Some(bus) = bus {
+        let _ = bus.await;
+    }
+    served
 }
 
 /// Resolves on Ctrl-C or SIGTERM.

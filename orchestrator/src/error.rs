@@ -30,6 +30,9 @@ pub enum Error {
         "this endpoint needs `Authorization: Bearer <token>` (the token `serve --token` was started with)"
     )]
     Unauthorized,
+    /// The Zenoh bus could not be opened (port taken, bad endpoint).
+    #[error("zenoh bus: {0}")]
+    Bus(String),
     /// A row in the store does not decode: the store was edited by hand or is corrupt.
     #[error("store holds a malformed row: {0}")]
     Corrupt(String),

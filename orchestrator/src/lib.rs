@@ -19,6 +19,7 @@
 #![warn(missing_docs)]
 
 pub mod api;
+pub mod bus;
 pub mod cli;
 pub mod client;
 pub mod clock;

@@ -18,6 +18,7 @@ pub mod cli;
 pub mod episode;
 pub mod error;
 pub mod scripted;
+pub mod service;
 
 pub use backbone::{Action, Backbone, BackboneEpisode, BackboneIdentity, ChunkConfig};
 pub use episode::{EpisodeOutcome, EpisodeResult, EpisodeSpec, run_episode};

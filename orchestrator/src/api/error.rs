@@ -24,7 +24,7 @@ impl Error {
                 StatusCode::from_u16(*status).unwrap_or(StatusCode::BAD_GATEWAY)
             }
             Error::Unreachable { .. } => StatusCode::BAD_GATEWAY,
-            Error::Db(_) | Error::Migrate(_) | Error::Corrupt(_) | Error::Io { .. } => {
+            Error::Db(_) | Error::Migrate(_) | Error::Corrupt(_) | Error::Bus(_) | Error::Io { .. } => {
                 StatusCode::INTERNAL_SERVER_ERROR
             }
         }

@@ -1,0 +1,103 @@
+//! The orchestrator's side of the Zenoh bus: the worker protocol's queryables, and liveliness
+//! watching. A thin adapter: every request goes straight to one [`Scheduler`] method.
+//!
+//! A worker whose liveliness token disappears (process killed, host cut off, session closed) has
+//! all its active leases released at once, so its unfinished episodes go back to the queue
+//! without waiting for the lease to lapse. Episodes it already reported stay recorded.
+
+use std::future::Future;
+
+use faultgrid_bus::{Keys, serve};
+use faultgrid_schemas::messages::{
+    ClaimRequest, Heartbeat, LeaseRelease, ReportBatch, ReportBatchAck, WorkerAnnounce,
+};
+use tokio::sync::watch;
+use zenoh::Session;
+use zenoh::sample::SampleKind;
+
+use crate::scheduler::Scheduler;
+
+/// Serve the worker protocol on `session` until `shutdown` resolves.
+pub async fn run(
+    scheduler: Scheduler,
+    session: Session,
+    keys: Keys,
+    shutdown: impl Future<Output = ()> + Send + 'static,
+) -> Result<(), faultgrid_bus::BusError> {
+    let (stop_tx, stop_rx) = watch::channel(false);
+    let stopped = move || {
+        let mut rx = stop_rx.clone();
+        async move {
+            let _ = rx.wait_for(|s| *s).await;
+        }
+    };
+    let err = |e: crate::Error| e.to_string();
+    let mut tasks = tokio::task::JoinSet::new();
+
+    macro_rules! rpc {
+        ($name:literal, $req:ty, |$s:ident, $r:ident| $body:expr) => {{
+            let (session, key, sched, stop) = (session.clone(), keys.rpc($name), scheduler.clone(), stopped());
+            tasks.spawn(async move {
+                serve(
+                    &session,
+                    &key,
+                    move |$r: $req| {
+                        let $s = sched.clone();
+                        async move { $body.map_err(err) }
+                    },
+                    stop,
+                )
+                .await
+            });
+        }};
+    }
+    rpc!("announce", WorkerAnnounce, |s, r| s.announce(&r).await);
+    rpc!("claim", ClaimRequest, |s, r| s.claim(&r).await);
+    rpc!("report", ReportBatch, |s, r| s
+        .report_batch(&r.reports)
+        .await
+        .map(|acks| ReportBatchAck { acks }));
+    rpc!("heartbeat", Heartbeat, |s, r| s.heartbeat(&r).await);
+    rpc!("release", LeaseRelease, |s, r| s.release(&r).await);
+
+    // Liveliness: a worker that vanishes gets its leases released.
+    let watcher = session
+        .liveliness()
+        .declare_subscriber(keys.workers())
+        .history(true)
+        .await
+        .map_err(|e| faultgrid_bus::BusError::Zenoh(e.to_string()))?;
+    let (sched, stop, wkeys) = (scheduler.clone(), stopped(), keys.clone());
+    tasks.spawn(async move {
+        tokio::pin!(stop);
+        loop {
+            let sample = tokio::select! {
+                s = watcher.recv_async() => match s { Ok(s) => s, Err(_) => break },
+                () = &mut stop => break,
+            };
+            let Some(worker) = wkeys.worker_id(sample.key_expr().as_str()).map(str::to_owned) else {
+                continue;
+            };
+            match sample.kind() {
+                SampleKind::Put => tracing::info!(worker, "worker joined"),
+                SampleKind::Delete => {
+                    let release = LeaseRelease { worker: worker.clone(), leases: vec![] };
+                    match sched.release(&release).await {
+                        Ok(ack) => tracing::info!(worker, released = ?ack.released, "worker left; leases re-queued"),
+                        Err(e) => tracing::warn!(worker, error = %e, "worker left; releasing its leases failed"),
+                    }
+                }
+            }
+        }
+        Ok(())
+    });
+
+    shutdown.await;
+    let _ = stop_tx.send(true);
+    while let Some(done) = tasks.join_next().await {
+        if let Ok(Err(e)) = done {
+            tracing::warn!(error = %e, "bus task ended with an error");
+        }
+    }
+    Ok(())
+}

@@ -1,0 +1,502 @@
+//! `faultgrid worker`: a process that joins the bus, claims jobs, runs their episodes in N env
+//! slots and reports every episode as it finishes.
+//!
+//! Each slot owns its envs (one compiled model per task, reused across episodes) and runs
+//! episodes on a blocking thread; slots share the Zenoh session, the liveliness token and a
+//! heartbeat task that renews every lease the worker holds. Reports are retried until the
+//! orchestrator acknowledges them, so an orchestrator restart loses nothing: the worker's session
+//! reconnects on its own and the late report is accepted while its episode is unrecorded.
+//!
+//! SIGTERM (the `shutdown` future) drains: every slot finishes the episode it is running,
+//! reports it, and hands the rest of its job back (`release`) before the worker leaves.
+
+use std::collections::{HashMap, HashSet};
+use std::future::Future;
+use std::path::PathBuf;
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+
+use faultgrid_bus::{BusConfig, BusError, Keys, call};
+use faultgrid_env::{LiberoEnv, ScenePack};
+use faultgrid_schemas::TaskId;
+use faultgrid_schemas::messages::{
+    ClaimGrant, ClaimRequest, EpisodeOutcome as WireOutcome, EpisodeReport, Heartbeat, HeartbeatAck,
+    JobGrant, LeaseRelease, Provenance, ReleaseAck, ReportBatch, ReportBatchAck, WorkerAnnounce,
+};
+use tokio::sync::watch;
+use zenoh::Session;
+
+use crate::backbone::{self, BackboneOptions, ChunkConfig};
+use crate::episode::{EpisodeOutcome, EpisodeResult, EpisodeSpec, run_episode};
+
+/// Wire protocol version this worker speaks.
+pub const PROTOCOL: u32 = 1;
+
+/// How a worker runs.
+#[derive(Debug, Clone)]
+pub struct ServiceConfig {
+    /// Unique worker id (hostname-pid by default).
+    pub worker_id: String,
+    /// Concurrent env slots.
+    pub envs: usize,
+    /// Backbones this worker serves; claims ask only for their jobs.
+    pub backbones: Vec<String>,
+    /// Scene pack directory (default: `ScenePack::default_path`).
+    pub pack: Option<PathBuf>,
+    /// Action chunking.
+    pub chunk: ChunkConfig,
+    /// How long to wait for the orchestrator's reply to one request.
+    pub rpc_timeout: Duration,
+    /// Sleep between claims when there is no work.
+    pub idle_poll: Duration,
+    /// Heartbeat period.
+    pub heartbeat: Duration,
+}
+
+impl ServiceConfig {
+    /// Defaults for `backbones` with one env per core.
+    pub fn new(worker_id: String, backbones: Vec<String>) -> ServiceConfig {
+        ServiceConfig {
+            worker_id,
+            envs: std::thread::available_parallelism().map_or(1, |n| n.get()),
+            backbones,
+            pack: None,
+            chunk: ChunkConfig::STUDY,
+            rpc_timeout: Duration::from_secs(5),
+            idle_poll: Duration::from_millis(250),
+            heartbeat: Duration::from_secs(5),
+        }
+    }
+}
+
+/// What a worker did before it stopped.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct ServiceStats {
+    /// Jobs claimed.
+    pub jobs: u64,
+    /// Episodes run and acknowledged.
+    pub episodes: u64,
+    /// Of those, infrastructure errors.
+    pub infra_errors: u64,
+    /// Leases handed back unfinished.
+    pub released: u64,
+}
+
+/// Errors that stop a worker (episode failures never do: they are reported).
+#[derive(Debug, thiserror::Error)]
+pub enum ServiceError {
+    /// The bus failed.
+    #[error(transparent)]
+    Bus(#[from] BusError),
+    /// The scene pack is missing or broken.
+    #[error(transparent)]
+    Env(#[from] faultgrid_env::EnvError),
+    /// Nothing to serve.
+    #[error("no backbone to serve: pass --backbone (built-in: {0})")]
+    NoBackbone(String),
+}
+
+struct Shared {
+    session: Session,
+    keys: Keys,
+    cfg: ServiceConfig,
+    pack: ScenePack,
+    leases: Mutex<HashSet<i64>>,
+    lost: Mutex<HashSet<i64>>,
+    stats: Mutex<ServiceStats>,
+}
+
+impl Shared {
+    async fn call<Req: serde::Serialize, Resp: serde::de::DeserializeOwned>(
+        &self,
+        name: &str,
+        req: &Req,
+    ) -> Result<Resp, BusError> {
+        call(&self.session, &self.keys.rpc(name), req, self.cfg.rpc_timeout).await
+    }
+}
+
+/// Run a worker until `shutdown` resolves, then drain.
+pub async fn run(
+    cfg: ServiceConfig,
+    bus: BusConfig,
+    shutdown: impl Future<Output = ()> + Send + 'static,
+) -> Result<ServiceStats, ServiceError> {
+    if cfg.backbones.is_empty() {
+        return Err(ServiceError::NoBackbone(backbone::BUILTIN.join(", ")));
+    }
+    for name in &cfg.backbones {
+        backbone::by_name(name, &BackboneOptions::default()).map_err(|e| {
+            ServiceError::NoBackbone(format!("{e}"))
+        })?;
+    }
+    let pack = ScenePack::open_default(cfg.pack.as_deref())?;
+    let session = faultgrid_bus::open(&bus).await?;
+    let keys = bus.keys();
+    let token = session
+        .liveliness()
+        .declare_token(keys.worker(&cfg.worker_id))
+        .await
+        .map_err(|e| BusError::Zenoh(e.to_string()))?;
+    let shared = Arc::new(Shared {
+        session: session.clone(),
+        keys,
+        cfg,
+        pack,
+        leases: Mutex::default(),
+        lost: Mutex::default(),
+        stats: Mutex::default(),
+    });
+    let (stop_tx, stop_rx) = watch::channel(false);
+    tokio::spawn(async move {
+        shutdown.await;
+        let _ = stop_tx.send(true);
+    });
+
+    // Announce (retrying until the orchestrator answers, or we are told to stop).
+    let announce = WorkerAnnounce {
+        worker: shared.cfg.worker_id.clone(),
+        backbones: shared.cfg.backbones.clone(),
+        env_slots: shared.cfg.envs as u32,
+        version: env!("CARGO_PKG_VERSION").into(),
+        protocol: PROTOCOL,
+    };
+    loop {
+        if *stop_rx.borrow() {
+            break;
+        }
+        match shared.call::<_, serde_json::Value>("announce", &announce).await {
+            Ok(_) => break,
+            Err(e) => {
+                tracing::info!(error = %e, "waiting for the orchestrator");
+                sleep_or_stop(Duration::from_millis(500), &stop_rx).await;
+            }
+        }
+    }
+    tracing::info!(worker = shared.cfg.worker_id, envs = shared.cfg.envs, "worker ready");
+
+    let heartbeat = tokio::spawn(heartbeat_loop(shared.clone(), stop_rx.clone()));
+    let mut slots = tokio::task::JoinSet::new();
+    for slot in 0..shared.cfg.envs {
+        slots.spawn(slot_loop(shared.clone(), slot, stop_rx.clone()));
+    }
+    while slots.join_next().await.is_some() {}
+    heartbeat.abort();
+    drop(token);
+    let _ = session.close().await;
+    let stats = shared.stats.lock().expect("BUG: stats lock poisoned").clone();
+    Ok(stats)
+}
+
+async fn sleep_or_stop(d: Duration, stop: &watch::Receiver<bool>) {
+    let mut stop = stop.clone();
+    tokio::select! {
+        () = tokio::time::sleep(d) => {},
+        _ = stop.wait_for(|s| *s) => {},
+    }
+}
+
+async fn heartbeat_loop(shared: Arc<Shared>, stop: watch::Receiver<bool>) {
+    loop {
+        sleep_or_stop(shared.cfg.heartbeat, &stop).await;
+        if *stop.borrow() {
+            return;
+        }
+        let leases: Vec<i64> = shared.leases.lock().expect("BUG: lock").iter().copied().collect();
+        if leases.is_empty() {
+            continue;
+        }
+        let hb = Heartbeat { worker: shared.cfg.worker_id.clone(), leases };
+        match shared.call::<_, HeartbeatAck>("heartbeat", &hb).await {
+            Ok(ack) if !ack.lost.is_empty() => {
+                tracing::warn!(lost = ?ack.lost, "leases lost (expired or released elsewhere)");
+                shared.lost.lock().expect("BUG: lock").extend(ack.lost);
+            }
+            Ok(_) => {}
+            Err(e) => tracing::warn!(error = %e, "heartbeat failed; retrying"),
+        }
+    }
+}
+
+async fn slot_loop(shared: Arc<Shared>, slot: usize, stop: watch::Receiver<bool>) {
+    let mut envs: HashMap<TaskId, LiberoEnv> = HashMap::new();
+    let mut backoff = shared.cfg.idle_poll;
+    loop {
+        if *stop.borrow() {
+            return;
+        }
+        let req = ClaimRequest {
+            worker: shared.cfg.worker_id.clone(),
+            max_jobs: 1,
+            backbones: shared.cfg.backbones.clone(),
+        };
+        let grant = match shared.call::<_, ClaimGrant>("claim", &req).await {
+            Ok(g) => g,
+            Err(e) => {
+                tracing::debug!(slot, error = %e, "claim failed");
+                sleep_or_stop(backoff, &stop).await;
+                backoff = (backoff * 2).min(Duration::from_secs(2));
+                continue;
+            }
+        };
+        backoff = shared.cfg.idle_poll;
+        if grant.jobs.is_empty() {
+            sleep_or_stop(shared.cfg.idle_poll, &stop).await;
+            continue;
+        }
+        for job in grant.jobs {
+            run_job(&shared, slot, job, &mut envs, &stop).await;
+        }
+    }
+}
+
+async fn run_job(
+    shared: &Arc<Shared>,
+    slot: usize,
+    job: JobGrant,
+    envs: &mut HashMap<TaskId, LiberoEnv>,
+    stop: &watch::Receiver<bool>,
+) {
+    shared.leases.lock().expect("BUG: lock").insert(job.lease_id);
+    shared.stats.lock().expect("BUG: lock").jobs += 1;
+    let task = job.cell.task;
+    let mut done = 0;
+    for &episode in &job.episodes {
+        if *stop.borrow() || shared.lost.lock().expect("BUG: lock").contains(&job.lease_id) {
+            break;
+        }
+        let env = match envs.remove(&task) {
+            Some(env) => Ok(env),
+            None => shared.pack.load_task(task).and_then(LiberoEnv::new),
+        };
+        let report = match env {
+            Ok(env) => {
+                let (env, result) = run_blocking(env, &job, episode, shared.cfg.chunk).await;
+                if let Some(env) = env {
+                    if envs.len() >= 16 {
+                        envs.clear();
+                    }
+                    envs.insert(task, env);
+                }
+                report_from(shared, &job, episode, result)
+            }
+            Err(e) => infra_report(shared, &job, episode, format!("loading {task}: {e}")),
+        };
+        let infra = matches!(report.outcome, WireOutcome::InfraError { .. });
+        if send_report(shared, report, stop).await {
+            done += 1;
+            let mut stats = shared.stats.lock().expect("BUG: lock");
+            stats.episodes += 1;
+            stats.infra_errors += u64::from(infra);
+        }
+        tracing::debug!(slot, task = %task, episode, "episode reported");
+    }
+    let lost = shared.lost.lock().expect("BUG: lock").remove(&job.lease_id);
+    if done < job.episodes.len() && !lost {
+        let release = LeaseRelease { worker: shared.cfg.worker_id.clone(), leases: vec![job.lease_id] };
+        match shared.call::<_, ReleaseAck>("release", &release).await {
+            Ok(_) => shared.stats.lock().expect("BUG: lock").released += 1,
+            Err(e) => tracing::warn!(error = %e, "could not hand the job back; its lease will lapse"),
+        }
+    }
+    shared.leases.lock().expect("BUG: lock").remove(&job.lease_id);
+}
+
+/// Run one episode on a blocking thread; a panic in the episode becomes an infrastructure error
+/// (and the env is dropped, since its state is unknown).
+async fn run_blocking(
+    mut env: LiberoEnv,
+    job: &JobGrant,
+    episode: u32,
+    chunk: ChunkConfig,
+) -> (Option<LiberoEnv>, Result<EpisodeResult, String>) {
+    let cell = job.cell.clone();
+    let handle = tokio::task::spawn_blocking(move || {
+        let result = (|| {
+            if cell.calibrator != "none" {
+                return Err(format!("calibrator `{}` is not available on this worker", cell.calibrator));
+            }
+            let backbone = backbone::by_name(&cell.backbone, &BackboneOptions::default()).map_err(|e| e.to_string())?;
+            let spec = EpisodeSpec { init: episode as usize, fault: cell.fault, chunk, record_trajectory: false };
+            Ok(run_episode(&mut env, backbone.as_ref(), &spec))
+        })();
+        (env, result)
+    });
+    match handle.await {
+        Ok((env, result)) => (Some(env), result),
+        Err(e) => (None, Err(format!("episode panicked: {e}"))),
+    }
+}
+
+fn provenance(shared: &Shared, backbone: String) -> Provenance {
+    Provenance {
+        scene_pack: shared.pack.manifest().pack_hash.clone(),
+        mujoco_version: faultgrid_env::mujoco_version(),
+        backbone,
+        calibrator: "none".into(),
+        calibrator_checkpoint: "none".into(),
+    }
+}
+
+fn infra_report(shared: &Shared, job: &JobGrant, episode: u32, reason: String) -> EpisodeReport {
+    EpisodeReport {
+        lease_id: job.lease_id,
+        cell_id: job.cell_id.clone(),
+        episode,
+        outcome: WireOutcome::InfraError { reason },
+        steps: 0,
+        wall_time_s: 0.0,
+        worker: shared.cfg.worker_id.clone(),
+        provenance: provenance(shared, job.cell.backbone.clone()),
+        metrics: serde_json::Map::new(),
+    }
+}
+
+fn report_from(shared: &Shared, job: &JobGrant, episode: u32, result: Result<EpisodeResult, String>) -> EpisodeReport {
+    let r = match result {
+        Ok(r) => r,
+        Err(reason) => return infra_report(shared, job, episode, reason),
+    };
+    let outcome = match r.outcome {
+        EpisodeOutcome::Success => WireOutcome::Success,
+        EpisodeOutcome::TaskFailure => WireOutcome::TaskFailure,
+        EpisodeOutcome::InfraError => WireOutcome::InfraError {
+            reason: r.error.as_ref().map_or_else(|| "unknown".into(), |e| format!("{} at step {}: {}", e.stage, e.step, e.reason)),
+        },
+    };
+    let mut metrics = match serde_json::to_value(&r.metrics) {
+        Ok(serde_json::Value::Object(m)) => m,
+        _ => serde_json::Map::new(),
+    };
+    metrics.insert("task_hash".into(), r.task_hash.clone().into());
+    metrics.insert("replans".into(), r.replans.into());
+    metrics.insert("policy_s".into(), r.policy_s.into());
+    metrics.insert("env_s".into(), r.env_s.into());
+    metrics.insert("max_steps".into(), r.max_steps.into());
+    EpisodeReport {
+        lease_id: job.lease_id,
+        cell_id: job.cell_id.clone(),
+        episode,
+        outcome,
+        steps: r.steps,
+        wall_time_s: r.wall_s,
+        worker: shared.cfg.worker_id.clone(),
+        provenance: provenance(shared, format!("{}@{}", r.backbone.name, r.backbone.version)),
+        metrics,
+    }
+}
+
+/// Send one report until the orchestrator acknowledges it (or we are stopping and it stays
+/// unreachable for a while). Returns whether it was acknowledged.
+async fn send_report(shared: &Shared, report: EpisodeReport, stop: &watch::Receiver<bool>) -> bool {
+    let batch = ReportBatch { reports: vec![report] };
+    let mut tries = 0u32;
+    loop {
+        match shared.call::<_, ReportBatchAck>("report", &batch).await {
+            Ok(ack) => {
+                tracing::debug!(acks = ?ack.acks, "report acknowledged");
+                return true;
+            }
+            Err(e) => {
+                tries += 1;
+                tracing::warn!(error = %e, tries, "report not acknowledged; retrying");
+                if *stop.borrow() && tries >= 10 {
+                    return false;
+                }
+                tokio::time::sleep(Duration::from_millis(200 * u64::from(tries.min(10)))).await;
+            }
+        }
+    }
+}
+
+/// `faultgrid worker`: join a deployment and run its episodes.
+///
+/// Example (same host as `faultgrid serve`): `faultgrid worker --backbone scripted --envs 2`.
+/// Across hosts: start the orchestrator with `--zenoh-listen tcp/0.0.0.0:7447` (or run `zenohd`)
+/// and give workers `--connect tcp/ORCHESTRATOR:7447`.
+#[derive(Debug, Clone, clap::Args)]
+pub struct WorkerArgs {
+    /// Zenoh endpoint of the orchestrator (or of a zenohd router).
+    #[arg(long, default_value = "tcp/127.0.0.1:7447")]
+    pub connect: Vec<String>,
+    /// Zenoh mode: `client` (through the endpoint) or `peer`.
+    #[arg(long, default_value = "client")]
+    pub zenoh_mode: faultgrid_bus::Mode,
+    /// Key-expression namespace of the deployment.
+    #[arg(long, default_value = "faultgrid")]
+    pub namespace: String,
+    /// Concurrent env slots [default: one per core].
+    #[arg(long)]
+    pub envs: Option<usize>,
+    /// Backbones to serve (repeat or comma-separate).
+    #[arg(long, value_delimiter = ',', default_value = "scripted")]
+    pub backbone: Vec<String>,
+    /// Worker id [default: HOSTNAME-PID].
+    #[arg(long)]
+    pub id: Option<String>,
+    /// Scene pack directory [default: $FAULTGRID_PACK, else the one `make setup` made].
+    #[arg(long, env = "FAULTGRID_PACK")]
+    pub pack: Option<PathBuf>,
+    /// Actions per backbone query.
+    #[arg(long, default_value_t = 8)]
+    pub chunk: usize,
+    /// Actions executed before the next query.
+    #[arg(long, default_value_t = 8)]
+    pub replan: usize,
+    /// Seconds between lease heartbeats.
+    #[arg(long, default_value_t = 5.0)]
+    pub heartbeat_s: f64,
+}
+
+impl WorkerArgs {
+    /// The service and bus configuration these flags describe.
+    pub fn configs(&self) -> Result<(ServiceConfig, BusConfig), crate::error::WorkerError> {
+        let id = self.id.clone().unwrap_or_else(|| {
+            let host = std::fs::read_to_string("/etc/hostname").map(|h| h.trim().to_owned()).unwrap_or_else(|_| "worker".into());
+            format!("{host}-{}", std::process::id())
+        });
+        let mut cfg = ServiceConfig::new(id, self.backbone.clone());
+        if let Some(n) = self.envs {
+            cfg.envs = n.max(1);
+        }
+        cfg.pack = self.pack.clone();
+        cfg.chunk = ChunkConfig::new(self.chunk, self.replan)?;
+        cfg.heartbeat = Duration::from_secs_f64(self.heartbeat_s.max(0.05));
+        let bus = BusConfig {
+            mode: self.zenoh_mode,
+            listen: vec![],
+            connect: self.connect.clone(),
+            namespace: self.namespace.clone(),
+            multicast_scouting: false,
+        };
+        Ok((cfg, bus))
+    }
+}
+
+/// Run `faultgrid worker` on a fresh runtime until SIGTERM / Ctrl-C, then drain.
+pub fn run_cli(args: &WorkerArgs) -> Result<ServiceStats, Box<dyn std::error::Error + Send + Sync>> {
+    let (cfg, bus) = args.configs()?;
+    let rt = tokio::runtime::Builder::new_multi_thread().enable_all().build()?;
+    let stats = rt.block_on(run(cfg, bus, shutdown_signal()))?;
+    eprintln!(
+        "worker stopped: {} jobs, {} episodes ({} infrastructure errors), {} handed back",
+        stats.jobs, stats.episodes, stats.infra_errors, stats.released
+    );
+    Ok(stats)
+}
+
+/// Resolves on Ctrl-C or SIGTERM.
+pub async fn shutdown_signal() {
+    let term = async {
+        match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
+            Ok(mut s) => {
+                s.recv().await;
+            }
+            Err(_) => std::future::pending::<()>().await,
+        }
+    };
+    tokio::select! {
+        _ = tokio::signal::ctrl_c() => {},
+        () = term => {},
+    }
+}
