@@ -307,6 +307,12 @@ pub mod model_arrays {
         unsafe { std::slice::from_raw_parts(m.geom_bodyid, m.ngeom as usize) }
     }
 
+    /// Joint → the body it moves.
+    pub fn jnt_bodyid(m: &mjModel) -> &[i32] {
+        // SAFETY: njnt entries.
+        unsafe { std::slice::from_raw_parts(m.jnt_bodyid, m.njnt as usize) }
+    }
+
     /// Body → parent body (the world body is its own parent).
     pub fn body_parentid(m: &mjModel) -> &[i32] {
         // SAFETY: nbody entries.

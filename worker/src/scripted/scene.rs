@@ -112,6 +112,26 @@ impl Scene {
         })
     }
 
+    /// The collision geoms of one body's subtree (a fixture's moving part, e.g. a knob), keeping
+    /// only those whose tops are within `top_band` of the highest (the part a hand can reach).
+    pub fn body_entity(sim: &Sim, body: usize, top_band: f64) -> Entity {
+        let geom_body = ma::geom_bodyid(sim.m());
+        let geoms: Vec<usize> = (0..sim.m().ngeom as usize)
+            .filter(|&g| collides(sim, g) && is_descendant(sim, geom_body[g] as usize, body))
+            .collect();
+        let top = geoms
+            .iter()
+            .map(|&g| Self::geom_box(sim, g).hi.z)
+            .fold(f64::NEG_INFINITY, f64::max);
+        Entity {
+            body,
+            geoms: geoms
+                .into_iter()
+                .filter(|&g| Self::geom_box(sim, g).hi.z >= top - top_band)
+                .collect(),
+        }
+    }
+
     pub fn entity(&self, name: &str) -> Option<&Entity> {
         self.entities.get(name)
     }

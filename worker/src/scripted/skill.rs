@@ -65,6 +65,9 @@ enum Target {
     Object(String),
     /// On a region (`On(a, region)`): whatever is under the region's centre is the support.
     OnRegion { site: usize },
+    /// Turn a knob (`TurnOn`/`TurnOff` of a hinge about the vertical): grasp it, twist the hand
+    /// by this yaw (rad), let go.
+    Twist { turn: f64 },
     /// In a region (`In(a, region)`).
     InRegion {
         site: usize,
@@ -84,7 +87,10 @@ pub(crate) enum Skill {
 /// Pick `object`, put it on or in `target`.
 pub(crate) struct PickPlace {
     atom: usize,
+    /// The entity (object or fixture) by BDDL name; it is left out of obstacle checks.
     object: String,
+    /// The part actually grasped when it is not the whole entity (a fixture's knob).
+    handle: Option<Entity>,
     target: Target,
     stage: Stage,
     count: u32,
@@ -134,6 +140,9 @@ impl Skill {
                     parent: parent.as_ref().map(|p| p.name.clone()),
                 },
             ),
+            GoalAtom::Turnon(x) | GoalAtom::Turnoff(x) => {
+                return Ok(Self::twist(atom, x, scene, sim)?.unwrap_or(Skill::Unsupported { atom }));
+            }
             _ => return Ok(Skill::Unsupported { atom }),
         };
         if scene.entity(&object).is_none() {
@@ -142,6 +151,7 @@ impl Skill {
         Ok(Skill::PickPlace(PickPlace {
             atom,
             object,
+            handle: None,
             target,
             stage: Stage::Approach,
             count: 0,
@@ -149,6 +159,38 @@ impl Skill {
             grasp: None,
             release_at: None,
         }))
+    }
+
+    /// A knob on a vertical hinge: grasp its top part and twist past the threshold.
+    fn twist(
+        atom: usize,
+        x: &faultgrid_env::pack::ArticulationAtom,
+        scene: &Scene,
+        sim: &Sim,
+    ) -> Result<Option<Skill>> {
+        let Some(joint) = x.joints.first() else {
+            return Ok(None);
+        };
+        let j = sim.id(mjtObj::mjOBJ_JOINT, joint)?;
+        let body = faultgrid_env::sim::model_arrays::jnt_bodyid(sim.m())[j] as usize;
+        let Some(owner) = x.args.first().filter(|n| scene.entity(n).is_some()) else {
+            return Ok(None);
+        };
+        // Turn toward the threshold: increase q for `ge`/`gt`, decrease for `lt`. The hinge is
+        // assumed vertical (the stoves'); q grows with yaw about +z.
+        let sign = if x.rule.op == "lt" { -1.0 } else { 1.0 };
+        let turn = sign * (x.rule.value.abs() + 0.25).min(1.2);
+        Ok(Some(Skill::PickPlace(PickPlace {
+            atom,
+            object: owner.clone(),
+            handle: Some(Scene::body_entity(sim, body, 0.02)),
+            target: Target::Twist { turn },
+            stage: Stage::Approach,
+            count: 0,
+            attempts: 0,
+            grasp: None,
+            release_at: None,
+        })))
     }
 
     /// The atom holds and the skill is not in the middle of moving the object.
@@ -224,14 +266,17 @@ fn align_yaw(f0: Vector2<f64>, u: Vector2<f64>) -> f64 {
 }
 
 impl PickPlace {
-    fn entity<'s>(&self, scene: &'s Scene) -> &'s Entity {
-        scene
-            .entity(&self.object)
-            .expect("BUG: the skill was only built for objects the scene has")
+    fn entity<'s>(&'s self, scene: &'s Scene) -> &'s Entity {
+        self.handle.as_ref().unwrap_or_else(|| {
+            scene
+                .entity(&self.object)
+                .expect("BUG: the skill was only built for objects the scene has")
+        })
     }
 
     fn plan(&mut self, scene: &Scene, sim: &Sim, eff: &Effector, atoms: &[bool]) -> Vec<Segment> {
-        let obj = self.entity(scene);
+        let obj = self.entity(scene).clone();
+        let obj = &obj;
         let held = scene.held(sim, obj);
         // Re-check the stage against the state.
         let far_from_grasp = self
@@ -272,6 +317,11 @@ impl PickPlace {
         }
         let chosen = self.grasp.expect("BUG: set above when missing");
         let (grasp, yaw) = (chosen.point, chosen.yaw);
+        // Once twisted, let go and leave with the hand where the twist left it.
+        let yaw_after = match self.target {
+            Target::Twist { turn } => yaw + turn,
+            _ => yaw,
+        };
         let obj_pos = Scene::pos(sim, obj);
         let obj_box = Scene::aabb(sim, obj);
         // The object relative to the grip site: measured when held, predicted from the grasp.
@@ -315,6 +365,21 @@ impl PickPlace {
                     0.3,
                     Done::Steps(CLOSE_STEPS),
                 )),
+                Stage::Transport if matches!(self.target, Target::Twist { .. }) => {
+                    let Target::Twist { turn } = self.target else {
+                        unreachable!("BUG: matched above")
+                    };
+                    out.push(seg(
+                        Stage::Transport,
+                        grasp,
+                        yaw + turn,
+                        1.0,
+                        0.3,
+                        reached(0.03, 0.06, 1.0),
+                    ));
+                    release = grasp;
+                    self.release_at = Some(release);
+                }
                 Stage::Transport => {
                     let start = if self.stage == Stage::Transport {
                         eff.pos
@@ -329,7 +394,7 @@ impl PickPlace {
                 Stage::Release => out.push(seg(
                     Stage::Release,
                     release,
-                    yaw,
+                    yaw_after,
                     -1.0,
                     0.3,
                     Done::Steps(RELEASE_STEPS),
@@ -337,7 +402,7 @@ impl PickPlace {
                 Stage::Retreat => out.push(seg(
                     Stage::Retreat,
                     release + Vector3::new(0.0, 0.0, 0.08),
-                    yaw,
+                    yaw_after,
                     -1.0,
                     0.6,
                     reached(0.02, 0.3, 1.0),
@@ -345,7 +410,7 @@ impl PickPlace {
                 Stage::Settle => out.push(seg(
                     Stage::Settle,
                     release + Vector3::new(0.0, 0.0, 0.08),
-                    yaw,
+                    yaw_after,
                     -1.0,
                     0.6,
                     Done::Steps(SETTLE_STEPS),
@@ -500,6 +565,11 @@ impl PickPlace {
                 .reduce(f64::max)
         };
         match &self.target {
+            Target::Twist { .. } => {
+                // A twist puts nothing anywhere: "place" where it is.
+                let p = Scene::pos(sim, self.entity(scene));
+                (p.xy(), p.z, f64::NEG_INFINITY)
+            }
             Target::Object(b) => {
                 let e = scene
                     .entity(b)
@@ -565,22 +635,31 @@ impl PickPlace {
             .collect();
         // Across each horizontal side, and turned up to 30° off it where the object still fits
         // between the fingers (lets the hand's long ends miss a neighbour).
+        // Also off centre along the other side (a long box held near one end keeps the hand
+        // clear of a neighbour).
         for (k, &(u, half)) in horizontal.iter().enumerate() {
-            let other = horizontal[1 - k].1;
-            for tilt in [0.0f64, 0.17, -0.17, 0.35, -0.35, 0.52, -0.52] {
+            let (v, other) = horizontal[1 - k];
+            let slide = (other - 0.015).max(0.0);
+            for (shift, tilt) in [-1.0f64, -0.5, 0.0, 0.5, 1.0].into_iter().flat_map(|s| {
+                [0.0f64, 0.17, -0.17, 0.35, -0.35, 0.52, -0.52]
+                    .into_iter()
+                    .map(move |t| (s * slide, t))
+            }) {
                 let width = 2.0 * (half * tilt.cos().abs() + other * tilt.sin().abs());
                 if width > MAX_GRASP_WIDTH {
                     continue;
                 }
                 let d = nalgebra::Rotation2::new(tilt) * u;
                 let z = (top - 0.025).max(low + 0.012).min(top - 0.004);
-                let p = Vector3::new(ob.center.x, ob.center.y, z);
+                let c = ob.center.xy() + v * shift;
+                let p = Vector3::new(c.x, c.y, z);
                 let room = 0.5 * (MAX_GRASP_WIDTH + 0.002 - width);
                 if room < 0.005 && tilt != 0.0 {
                     continue;
                 }
                 let tol = (0.6 * room).clamp(0.003, 0.01);
-                cands.push((p, align_yaw(f0, d), d, 0.3 * tilt.abs(), tol));
+                let cost = 0.3 * tilt.abs() + 3.0 * shift.abs();
+                cands.push((p, align_yaw(f0, d), d, cost, tol));
             }
         }
         if cands.is_empty() {
