@@ -1,6 +1,7 @@
 //! The episode runner and the scripted expert on real LIBERO scenes, real episodes.
 //!
-//! Kept to a handful of episodes: each is a few hundred control steps of real MuJoCo.
+//! Kept to a handful of episodes: each is a few hundred control steps of real MuJoCo. Only
+//! tasks in the exporter's TEST_TASKS (what `make test` exports) are used.
 
 use faultgrid_env::{LiberoEnv, ScenePack};
 use faultgrid_schemas::FaultSpec;
@@ -83,11 +84,13 @@ impl BackboneEpisode for ShortEpisode {
 
 #[test]
 fn scripted_solves_fixed_episodes_fault_free() {
+    // Only tasks `make test` exports (TEST_TASKS in the exporter).
     for (task, init) in [
         ("libero_spatial/0", 0),
-        ("libero_spatial/7", 3),
+        ("libero_spatial/3", 3),
         ("libero_object/0", 0),
-        ("libero_object/7", 1),
+        ("libero_object/4", 1),
+        ("libero_goal/1", 2),
     ] {
         let mut env = env(task);
         let r = scripted(&mut env, init, "none");

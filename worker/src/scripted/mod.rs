@@ -315,3 +315,63 @@ fn rollout(
     }
     (actions, i, count)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use faultgrid_env::ScenePack;
+    use faultgrid_schemas::FaultSpec;
+
+    /// The open-loop model a chunk is planned with tracks the real controller in free space:
+    /// after 8 steps of one action the real grip site is within 2 cm and 0.1 rad of the
+    /// prediction. Measured: 1.2 cm on a 6.7 cm move, 1.7 cm on a 4.5 cm move (the real arm lags
+    /// the ideal unit-mass law), 0.06 rad on a 1.2 rad turn. Re-planning every chunk absorbs it.
+    #[test]
+    fn site_model_predicts_the_real_arm_in_free_space() {
+        let pack = ScenePack::open_default(None).unwrap_or_else(|e| panic!("{e}"));
+        let mut env =
+            LiberoEnv::new(pack.load_task("libero_spatial/0".parse().unwrap()).unwrap()).unwrap();
+        env.reset(0, FaultSpec::NONE).unwrap();
+        for _ in 0..10 {
+            env.step(&crate::episode::WAIT_ACTION).unwrap();
+        }
+        let ep = ScriptedEpisode::new(&env).unwrap();
+        let (mut jacp, mut jacr) = (
+            vec![0.0; 3 * env.task().meta.nv],
+            vec![0.0; 3 * env.task().meta.nv],
+        );
+        for a in [
+            [0.6, 0.0, -0.4, 0.0, 0.0, 0.3, -1.0],
+            [-0.3, 0.5, 0.2, 0.0, 0.0, -0.3, -1.0],
+        ] {
+            let eff = ep.scene.effector(env.sim(), &mut jacp, &mut jacr);
+            let mut m = SiteModel::new((eff.pos, eff.vel), (eff.rot, eff.ang_vel), &ep.gains);
+            for _ in 0..8 {
+                m.step(&a);
+                env.step(&a).unwrap();
+            }
+            let real = ep.scene.effector(env.sim(), &mut jacp, &mut jacr);
+            let moved = (real.pos - eff.pos).norm();
+            let err = (real.pos - m.pos).norm();
+            assert!(moved > 0.03, "the arm moved {moved} m");
+            assert!(
+                err < 0.02,
+                "model off by {err} m after a chunk (moved {moved} m)"
+            );
+            let rot_err = rotation_between(&real.rot, &m.rot).norm();
+            eprintln!(
+                "moved {moved:.3} m: position off {err:.4} m, orientation off {rot_err:.3} rad"
+            );
+            assert!(rot_err < 0.1, "orientation off by {rot_err} rad");
+        }
+    }
+
+    #[test]
+    fn gripper_state_integrates_the_command_sign() {
+        let rate = 0.25;
+        assert_eq!(grip_after(-1.0, 1.0, rate), -0.75);
+        assert_eq!(grip_after(-1.0, 0.0, rate), -1.0);
+        assert_eq!(grip_after(0.9, 1.0, rate), 1.0);
+        assert_eq!(grip_after(0.0, -0.2, rate), -0.25);
+    }
+}

@@ -78,8 +78,8 @@ enum Target {
 
 /// A skill for one goal atom.
 pub(crate) enum Skill {
-    /// Pick an object and place it.
-    PickPlace(PickPlace),
+    /// Pick an object and place it (boxed: it is large and skills are few).
+    PickPlace(Box<PickPlace>),
     /// An atom this expert has no skill for: it holds still (the episode fails honestly).
     Unsupported { atom: usize },
 }
@@ -148,7 +148,7 @@ impl Skill {
         if scene.entity(&object).is_none() {
             return Ok(Skill::Unsupported { atom });
         }
-        Ok(Skill::PickPlace(PickPlace {
+        Ok(Skill::PickPlace(Box::new(PickPlace {
             atom,
             object,
             handle: None,
@@ -158,7 +158,7 @@ impl Skill {
             attempts: 0,
             grasp: None,
             release_at: None,
-        }))
+        })))
     }
 
     /// A knob on a vertical hinge: grasp its top part and twist past the threshold.
@@ -180,7 +180,7 @@ impl Skill {
         // assumed vertical (the stoves'); q grows with yaw about +z.
         let sign = if x.rule.op == "lt" { -1.0 } else { 1.0 };
         let turn = sign * (x.rule.value.abs() + 0.25).min(1.2);
-        Ok(Some(Skill::PickPlace(PickPlace {
+        Ok(Some(Skill::PickPlace(Box::new(PickPlace {
             atom,
             object: owner.clone(),
             handle: Some(Scene::body_entity(sim, body, 0.02)),
@@ -190,7 +190,7 @@ impl Skill {
             attempts: 0,
             grasp: None,
             release_at: None,
-        })))
+        }))))
     }
 
     /// The atom holds and the skill is not in the middle of moving the object.
@@ -718,5 +718,24 @@ impl PickPlace {
                 tol,
             })
             .expect("BUG: an object has two horizontal axes, so there are candidates")
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn align_yaw_takes_the_shorter_turn_either_sign() {
+        let f0 = Vector2::new(0.0, 1.0);
+        let close = |a: f64, b: f64| (a - b).abs() < 1e-12;
+        assert!(close(align_yaw(f0, Vector2::new(0.0, 1.0)), 0.0));
+        assert!(close(align_yaw(f0, Vector2::new(0.0, -1.0)), 0.0));
+        assert!(close(
+            align_yaw(f0, Vector2::new(-1.0, 0.0)).abs(),
+            std::f64::consts::FRAC_PI_2
+        ));
+        let d = align_yaw(f0, Vector2::new(1.0, 1.0).normalize());
+        assert!(close(d, -std::f64::consts::FRAC_PI_4), "{d}");
     }
 }
