@@ -36,7 +36,12 @@ pub async fn run(
 
     macro_rules! rpc {
         ($name:literal, $req:ty, |$s:ident, $r:ident| $body:expr) => {{
-            let (session, key, sched, stop) = (session.clone(), keys.rpc($name), scheduler.clone(), stopped());
+            let (session, key, sched, stop) = (
+                session.clone(),
+                keys.rpc($name),
+                scheduler.clone(),
+                stopped(),
+            );
             tasks.spawn(async move {
                 serve(
                     &session,

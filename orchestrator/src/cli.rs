@@ -274,13 +274,20 @@ async fn serve(args: ServeArgs) -> Result<()> {
         None
     } else {
         let bus_config = args.bus.config();
-        let session = faultgrid_bus::open(&bus_config).await.map_err(|e| Error::Bus(e.to_string()))?;
+        let session = faultgrid_bus::open(&bus_config)
+            .await
+            .map_err(|e| Error::Bus(e.to_string()))?;
         println!(
             "faultgrid orchestrator on zenoh {:?} (mode {:?}, namespace {})",
             bus_config.listen, bus_config.mode, bus_config.namespace
         );
         let _ = std::io::stdout().flush();
-        Some(tokio::spawn(crate::bus::run(scheduler.clone(), session, bus_config.keys(), stopped())))
+        Some(tokio::spawn(crate::bus::run(
+            scheduler.clone(),
+            session,
+            bus_config.keys(),
+            stopped(),
+        )))
     };
     tokio::spawn(async move {
         shutdown_signal().await;

@@ -20,8 +20,9 @@ use faultgrid_bus::{BusConfig, BusError, Keys, call};
 use faultgrid_env::{LiberoEnv, ScenePack};
 use faultgrid_schemas::TaskId;
 use faultgrid_schemas::messages::{
-    ClaimGrant, ClaimRequest, EpisodeOutcome as WireOutcome, EpisodeReport, Heartbeat, HeartbeatAck,
-    JobGrant, LeaseRelease, Provenance, ReleaseAck, ReportBatch, ReportBatchAck, WorkerAnnounce,
+    ClaimGrant, ClaimRequest, EpisodeOutcome as WireOutcome, EpisodeReport, Heartbeat,
+    HeartbeatAck, JobGrant, LeaseRelease, Provenance, ReleaseAck, ReportBatch, ReportBatchAck,
+    WorkerAnnounce,
 };
 use tokio::sync::watch;
 use zenoh::Session;
@@ -112,7 +113,13 @@ impl Shared {
         name: &str,
         req: &Req,
     ) -> Result<Resp, BusError> {
-        call(&self.session, &self.keys.rpc(name), req, self.cfg.rpc_timeout).await
+        call(
+            &self.session,
+            &self.keys.rpc(name),
+            req,
+            self.cfg.rpc_timeout,
+        )
+        .await
     }
 }
 
@@ -126,9 +133,8 @@ pub async fn run(
         return Err(ServiceError::NoBackbone(backbone::BUILTIN.join(", ")));
     }
     for name in &cfg.backbones {
-        backbone::by_name(name, &BackboneOptions::default()).map_err(|e| {
-            ServiceError::NoBackbone(format!("{e}"))
-        })?;
+        backbone::by_name(name, &BackboneOptions::default())
+            .map_err(|e| ServiceError::NoBackbone(format!("{e}")))?;
     }
     let pack = ScenePack::open_default(cfg.pack.as_deref())?;
     let session = faultgrid_bus::open(&bus).await?;
@@ -165,7 +171,10 @@ pub async fn run(
         if *stop_rx.borrow() {
             break;
         }
-        match shared.call::<_, serde_json::Value>("announce", &announce).await {
+        match shared
+            .call::<_, serde_json::Value>("announce", &announce)
+            .await
+        {
             Ok(_) => break,
             Err(e) => {
                 tracing::info!(error = %e, "waiting for the orchestrator");
@@ -173,7 +182,11 @@ pub async fn run(
             }
         }
     }
-    tracing::info!(worker = shared.cfg.worker_id, envs = shared.cfg.envs, "worker ready");
+    tracing::info!(
+        worker = shared.cfg.worker_id,
+        envs = shared.cfg.envs,
+        "worker ready"
+    );
 
     let heartbeat = tokio::spawn(heartbeat_loop(shared.clone(), stop_rx.clone()));
     let mut slots = tokio::task::JoinSet::new();
@@ -184,7 +197,11 @@ pub async fn run(
     heartbeat.abort();
     drop(token);
     let _ = session.close().await;
-    let stats = shared.stats.lock().expect("BUG: stats lock poisoned").clone();
+    let stats = shared
+        .stats
+        .lock()
+        .expect("BUG: stats lock poisoned")
+        .clone();
     Ok(stats)
 }
 
@@ -202,11 +219,20 @@ async fn heartbeat_loop(shared: Arc<Shared>, stop: watch::Receiver<bool>) {
         if *stop.borrow() {
             return;
         }
-        let leases: Vec<i64> = shared.leases.lock().expect("BUG: lock").iter().copied().collect();
+        let leases: Vec<i64> = shared
+            .leases
+            .lock()
+            .expect("BUG: lock")
+            .iter()
+            .copied()
+            .collect();
         if leases.is_empty() {
             continue;
         }
-        let hb = Heartbeat { worker: shared.cfg.worker_id.clone(), leases };
+        let hb = Heartbeat {
+            worker: shared.cfg.worker_id.clone(),
+            leases,
+        };
         match shared.call::<_, HeartbeatAck>("heartbeat", &hb).await {
             Ok(ack) if !ack.lost.is_empty() => {
                 tracing::warn!(lost = ?ack.lost, "leases lost (expired or released elsewhere)");
@@ -257,12 +283,22 @@ async fn run_job(
     envs: &mut HashMap<TaskId, LiberoEnv>,
     stop: &watch::Receiver<bool>,
 ) {
-    shared.leases.lock().expect("BUG: lock").insert(job.lease_id);
+    shared
+        .leases
+        .lock()
+        .expect("BUG: lock")
+        .insert(job.lease_id);
     shared.stats.lock().expect("BUG: lock").jobs += 1;
     let task = job.cell.task;
     let mut done = 0;
     for &episode in &job.episodes {
-        if *stop.borrow() || shared.lost.lock().expect("BUG: lock").contains(&job.lease_id) {
+        if *stop.borrow()
+            || shared
+                .lost
+                .lock()
+                .expect("BUG: lock")
+                .contains(&job.lease_id)
+        {
             break;
         }
         let env = match envs.remove(&task) {
@@ -293,13 +329,22 @@ async fn run_job(
     }
     let lost = shared.lost.lock().expect("BUG: lock").remove(&job.lease_id);
     if done < job.episodes.len() && !lost {
-        let release = LeaseRelease { worker: shared.cfg.worker_id.clone(), leases: vec![job.lease_id] };
+        let release = LeaseRelease {
+            worker: shared.cfg.worker_id.clone(),
+            leases: vec![job.lease_id],
+        };
         match shared.call::<_, ReleaseAck>("release", &release).await {
             Ok(_) => shared.stats.lock().expect("BUG: lock").released += 1,
-            Err(e) => tracing::warn!(error = %e, "could not hand the job back; its lease will lapse"),
+            Err(e) => {
+                tracing::warn!(error = %e, "could not hand the job back; its lease will lapse")
+            }
         }
     }
-    shared.leases.lock().expect("BUG: lock").remove(&job.lease_id);
+    shared
+        .leases
+        .lock()
+        .expect("BUG: lock")
+        .remove(&job.lease_id);
 }
 
 /// Run one episode on a blocking thread; a panic in the episode becomes an infrastructure error
@@ -314,10 +359,19 @@ async fn run_blocking(
     let handle = tokio::task::spawn_blocking(move || {
         let result = (|| {
             if cell.calibrator != "none" {
-                return Err(format!("calibrator `{}` is not available on this worker", cell.calibrator));
+                return Err(format!(
+                    "calibrator `{}` is not available on this worker",
+                    cell.calibrator
+                ));
             }
-            let backbone = backbone::by_name(&cell.backbone, &BackboneOptions::default()).map_err(|e| e.to_string())?;
-            let spec = EpisodeSpec { init: episode as usize, fault: cell.fault, chunk, record_trajectory: false };
+            let backbone = backbone::by_name(&cell.backbone, &BackboneOptions::default())
+                .map_err(|e| e.to_string())?;
+            let spec = EpisodeSpec {
+                init: episode as usize,
+                fault: cell.fault,
+                chunk,
+                record_trajectory: false,
+            };
             Ok(run_episode(&mut env, backbone.as_ref(), &spec))
         })();
         (env, result)
@@ -352,7 +406,12 @@ fn infra_report(shared: &Shared, job: &JobGrant, episode: u32, reason: String) -
     }
 }
 
-fn report_from(shared: &Shared, job: &JobGrant, episode: u32, result: Result<EpisodeResult, String>) -> EpisodeReport {
+fn report_from(
+    shared: &Shared,
+    job: &JobGrant,
+    episode: u32,
+    result: Result<EpisodeResult, String>,
+) -> EpisodeReport {
     let r = match result {
         Ok(r) => r,
         Err(reason) => return infra_report(shared, job, episode, reason),
@@ -361,7 +420,10 @@ fn report_from(shared: &Shared, job: &JobGrant, episode: u32, result: Result<Epi
         EpisodeOutcome::Success => WireOutcome::Success,
         EpisodeOutcome::TaskFailure => WireOutcome::TaskFailure,
         EpisodeOutcome::InfraError => WireOutcome::InfraError {
-            reason: r.error.as_ref().map_or_else(|| "unknown".into(), |e| format!("{} at step {}: {}", e.stage, e.step, e.reason)),
+            reason: r.error.as_ref().map_or_else(
+                || "unknown".into(),
+                |e| format!("{} at step {}: {}", e.stage, e.step, e.reason),
+            ),
         },
     };
     let mut metrics = match serde_json::to_value(&r.metrics) {
@@ -381,7 +443,10 @@ fn report_from(shared: &Shared, job: &JobGrant, episode: u32, result: Result<Epi
         steps: r.steps,
         wall_time_s: r.wall_s,
         worker: shared.cfg.worker_id.clone(),
-        provenance: provenance(shared, format!("{}@{}", r.backbone.name, r.backbone.version)),
+        provenance: provenance(
+            shared,
+            format!("{}@{}", r.backbone.name, r.backbone.version),
+        ),
         metrics,
     }
 }
@@ -389,7 +454,9 @@ fn report_from(shared: &Shared, job: &JobGrant, episode: u32, result: Result<Epi
 /// Send one report until the orchestrator acknowledges it (or we are stopping and it stays
 /// unreachable for a while). Returns whether it was acknowledged.
 async fn send_report(shared: &Shared, report: EpisodeReport, stop: &watch::Receiver<bool>) -> bool {
-    let batch = ReportBatch { reports: vec![report] };
+    let batch = ReportBatch {
+        reports: vec![report],
+    };
     let mut tries = 0u32;
     loop {
         match shared.call::<_, ReportBatchAck>("report", &batch).await {
@@ -452,7 +519,9 @@ impl WorkerArgs {
     /// The service and bus configuration these flags describe.
     pub fn configs(&self) -> Result<(ServiceConfig, BusConfig), crate::error::WorkerError> {
         let id = self.id.clone().unwrap_or_else(|| {
-            let host = std::fs::read_to_string("/etc/hostname").map(|h| h.trim().to_owned()).unwrap_or_else(|_| "worker".into());
+            let host = std::fs::read_to_string("/etc/hostname")
+                .map(|h| h.trim().to_owned())
+                .unwrap_or_else(|_| "worker".into());
             format!("{host}-{}", std::process::id())
         });
         let mut cfg = ServiceConfig::new(id, self.backbone.clone());
@@ -474,9 +543,13 @@ impl WorkerArgs {
 }
 
 /// Run `faultgrid worker` on a fresh runtime until SIGTERM / Ctrl-C, then drain.
-pub fn run_cli(args: &WorkerArgs) -> Result<ServiceStats, Box<dyn std::error::Error + Send + Sync>> {
+pub fn run_cli(
+    args: &WorkerArgs,
+) -> Result<ServiceStats, Box<dyn std::error::Error + Send + Sync>> {
     let (cfg, bus) = args.configs()?;
-    let rt = tokio::runtime::Builder::new_multi_thread().enable_all().build()?;
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()?;
     let stats = rt.block_on(run(cfg, bus, shutdown_signal()))?;
     eprintln!(
         "worker stopped: {} jobs, {} episodes ({} infrastructure errors), {} handed back",

@@ -24,9 +24,11 @@ impl Error {
                 StatusCode::from_u16(*status).unwrap_or(StatusCode::BAD_GATEWAY)
             }
             Error::Unreachable { .. } => StatusCode::BAD_GATEWAY,
-            Error::Db(_) | Error::Migrate(_) | Error::Corrupt(_) | Error::Bus(_) | Error::Io { .. } => {
-                StatusCode::INTERNAL_SERVER_ERROR
-            }
+            Error::Db(_)
+            | Error::Migrate(_)
+            | Error::Corrupt(_)
+            | Error::Bus(_)
+            | Error::Io { .. } => StatusCode::INTERNAL_SERVER_ERROR,
         }
     }
 

@@ -37,7 +37,9 @@ pub enum BusError {
         why: String,
     },
     /// The session could not be opened (nothing listening at a connect endpoint, port taken).
-    #[error("cannot open a Zenoh session ({endpoints}): {why}; is the orchestrator (or zenohd) running and reachable?")]
+    #[error(
+        "cannot open a Zenoh session ({endpoints}): {why}; is the orchestrator (or zenohd) running and reachable?"
+    )]
     Open {
         /// The endpoints tried.
         endpoints: String,
@@ -94,7 +96,9 @@ impl std::str::FromStr for Mode {
             "router" => Ok(Mode::Router),
             "peer" => Ok(Mode::Peer),
             "client" => Ok(Mode::Client),
-            _ => Err(format!("unknown Zenoh mode `{s}`: expected router, peer or client")),
+            _ => Err(format!(
+                "unknown Zenoh mode `{s}`: expected router, peer or client"
+            )),
         }
     }
 }
@@ -150,11 +154,18 @@ impl BusConfig {
     fn zenoh_config(&self) -> Result<zenoh::Config> {
         let mut c = zenoh::Config::default();
         let set = |c: &mut zenoh::Config, key: &str, value: String| {
-            c.insert_json5(key, &value).map_err(|e| BusError::Config { what: format!("{key}={value}"), why: e.to_string() })
+            c.insert_json5(key, &value).map_err(|e| BusError::Config {
+                what: format!("{key}={value}"),
+                why: e.to_string(),
+            })
         };
         let list = |v: &[String]| serde_json::to_string(v).expect("BUG: strings serialise");
         set(&mut c, "mode", format!("\"{}\"", self.mode.as_str()))?;
-        set(&mut c, "scouting/multicast/enabled", self.multicast_scouting.to_string())?;
+        set(
+            &mut c,
+            "scouting/multicast/enabled",
+            self.multicast_scouting.to_string(),
+        )?;
         if !self.listen.is_empty() {
             set(&mut c, "listen/endpoints", list(&self.listen))?;
         }
@@ -169,14 +180,21 @@ impl BusConfig {
 
     /// The key expressions of this deployment.
     pub fn keys(&self) -> Keys {
-        Keys { ns: self.namespace.clone() }
+        Keys {
+            ns: self.namespace.clone(),
+        }
     }
 }
 
 /// Open a Zenoh session.
 pub async fn open(config: &BusConfig) -> Result<Session> {
     let endpoints = format!("listen {:?}, connect {:?}", config.listen, config.connect);
-    zenoh::open(config.zenoh_config()?).await.map_err(|e| BusError::Open { endpoints, why: e.to_string() })
+    zenoh::open(config.zenoh_config()?)
+        .await
+        .map_err(|e| BusError::Open {
+            endpoints,
+            why: e.to_string(),
+        })
 }
 
 /// Key expressions, namespaced.
@@ -218,13 +236,17 @@ pub async fn call<Req: Serialize, Resp: DeserializeOwned>(
         .timeout(timeout)
         .await
         .map_err(|e| BusError::Zenoh(e.to_string()))?;
-    let reply = replies
-        .recv_async()
-        .await
-        .map_err(|_| BusError::NoReply { key: key.to_owned(), timeout })?;
+    let reply = replies.recv_async().await.map_err(|_| BusError::NoReply {
+        key: key.to_owned(),
+        timeout,
+    })?;
     match reply.result() {
-        Ok(sample) => serde_json::from_slice(&sample.payload().to_bytes())
-            .map_err(|e| BusError::Malformed { key: key.to_owned(), why: e.to_string() }),
+        Ok(sample) => {
+            serde_json::from_slice(&sample.payload().to_bytes()).map_err(|e| BusError::Malformed {
+                key: key.to_owned(),
+                why: e.to_string(),
+            })
+        }
         Err(err) => Err(BusError::Remote {
             key: key.to_owned(),
             why: String::from_utf8_lossy(&err.payload().to_bytes()).into_owned(),
@@ -246,14 +268,20 @@ where
     F: FnMut(Req) -> Fut,
     Fut: Future<Output = std::result::Result<Resp, String>>,
 {
-    let queryable = session.declare_queryable(key).await.map_err(|e| BusError::Zenoh(e.to_string()))?;
+    let queryable = session
+        .declare_queryable(key)
+        .await
+        .map_err(|e| BusError::Zenoh(e.to_string()))?;
     tokio::pin!(shutdown);
     loop {
         let query = tokio::select! {
             q = queryable.recv_async() => match q { Ok(q) => q, Err(_) => break },
             () = &mut shutdown => break,
         };
-        let body = query.payload().map(|p| p.to_bytes().into_owned()).unwrap_or_default();
+        let body = query
+            .payload()
+            .map(|p| p.to_bytes().into_owned())
+            .unwrap_or_default();
         let answer = match serde_json::from_slice::<Req>(&body) {
             Ok(req) => handler(req).await,
             Err(e) => {
@@ -262,7 +290,14 @@ where
             }
         };
         let sent = match answer {
-            Ok(resp) => query.reply(key, serde_json::to_vec(&resp).expect("BUG: schema types serialise")).await,
+            Ok(resp) => {
+                query
+                    .reply(
+                        key,
+                        serde_json::to_vec(&resp).expect("BUG: schema types serialise"),
+                    )
+                    .await
+            }
             Err(why) => query.reply_err(why.into_bytes()).await,
         };
         if let Err(e) = sent {

@@ -1,0 +1,148 @@
+//! A real sweep over real Zenoh: orchestrator (real SQLite file, scheduler, bus adapter acting
+//! as router on a loopback port) and a worker service (real MuJoCo, real scene pack, scripted
+//! backbone) in one process, talking only through Zenoh.
+
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use faultgrid_bus::BusConfig;
+use faultgrid_env::ScenePack;
+use faultgrid_orchestrator::clock::SystemClock;
+use faultgrid_orchestrator::scheduler::{Scheduler, SchedulerConfig};
+use faultgrid_orchestrator::store::Store;
+use faultgrid_schemas::api::Axis;
+use faultgrid_schemas::sweep::SweepSpec;
+use faultgrid_worker::service::{self, ServiceConfig};
+use tokio::sync::watch;
+
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+fn stopper() -> (
+    watch::Sender<bool>,
+    impl Fn() -> std::pin::Pin<Box<dyn Future<Output = ()> + Send>>,
+) {
+    let (tx, rx) = watch::channel(false);
+    let make = move || {
+        let mut rx = rx.clone();
+        Box::pin(async move {
+            let _ = rx.wait_for(|s| *s).await;
+        }) as std::pin::Pin<Box<dyn Future<Output = ()> + Send>>
+    };
+    (tx, make)
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 4)]
+async fn a_sweep_runs_to_completion_over_zenoh() {
+    let pack = ScenePack::open_default(None).unwrap_or_else(|e| panic!("{e}"));
+    let dir = tempfile::tempdir().unwrap();
+    let store = Store::open(&dir.path().join("fg.db")).await.unwrap();
+    let scheduler = Scheduler::new(
+        store,
+        Arc::new(SystemClock),
+        SchedulerConfig {
+            scene_pack: pack.manifest().pack_hash.clone(),
+            lease_ttl_ms: 20_000,
+            ..SchedulerConfig::default()
+        },
+    );
+    let spec = SweepSpec::from_toml_str(
+        r#"
+        name = "zenoh-e2e"
+        suites = ["libero_spatial"]
+        tasks = [0]
+        episodes = 2
+        joints = [1]
+        faults = [{ kind = "none" }, { kind = "lock" }]
+        backbones = ["scripted"]
+        calibrators = ["none"]
+        seed = 0
+        "#,
+    )
+    .unwrap();
+    let launched = scheduler.launch(&spec).await.unwrap();
+
+    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+    let ns = format!("fgtest{}", std::process::id());
+    let bus = BusConfig::router(&endpoint, &ns);
+    let session = faultgrid_bus::open(&bus).await.unwrap();
+    let (stop_orch, orch_stopped) = stopper();
+    let orch = tokio::spawn(faultgrid_orchestrator::bus::run(
+        scheduler.clone(),
+        session,
+        bus.keys(),
+        orch_stopped(),
+    ));
+
+    let mut cfg = ServiceConfig::new("w-test".into(), vec!["scripted".into()]);
+    cfg.envs = 1;
+    cfg.idle_poll = Duration::from_millis(50);
+    cfg.heartbeat = Duration::from_millis(500);
+    let (stop_worker, worker_stopped) = stopper();
+    let worker = tokio::spawn(service::run(
+        cfg,
+        BusConfig::client(&endpoint, &ns),
+        worker_stopped(),
+    ));
+
+    let started = Instant::now();
+    let status = loop {
+        let s = scheduler.sweep_status(launched.id).await.unwrap();
+        if s.progress.recorded == s.progress.episodes_total {
+            break s;
+        }
+        assert!(
+            started.elapsed() < Duration::from_secs(240),
+            "sweep stuck: {:?}",
+            s.progress
+        );
+        tokio::time::sleep(Duration::from_millis(200)).await;
+    };
+    stop_worker.send(true).unwrap();
+    let stats = worker.await.unwrap().unwrap();
+    stop_orch.send(true).unwrap();
+    orch.await.unwrap().unwrap();
+
+    assert_eq!(status.progress.episodes_total, 4);
+    assert_eq!(status.progress.infra_errors, 0);
+    assert_eq!(stats.episodes, 4, "{stats:?}");
+    // Physics, not bookkeeping: the healthy robot solves these inits, a locked shoulder cannot lift.
+    let table = scheduler
+        .results(launched.id, &[Axis::Fault])
+        .await
+        .unwrap();
+    let by_fault: std::collections::BTreeMap<String, (u64, u64)> = table
+        .rows
+        .iter()
+        .map(|r| {
+            (
+                r.group["fault"].as_str().unwrap_or("?").to_owned(),
+                (r.n, r.successes),
+            )
+        })
+        .collect();
+    assert_eq!(by_fault.get("none"), Some(&(2, 2)), "{by_fault:?}");
+    assert_eq!(by_fault.get("lock"), Some(&(2, 0)), "{by_fault:?}");
+    // Every episode row carries what produced it.
+    let filter = faultgrid_orchestrator::views::EpisodeFilter {
+        limit: 100,
+        ..Default::default()
+    };
+    let episodes = scheduler.episodes(launched.id, &filter).await.unwrap();
+    assert_eq!(episodes.episodes.len(), 4);
+    for e in &episodes.episodes {
+        assert_eq!(e.provenance.scene_pack, pack.manifest().pack_hash);
+        assert_eq!(e.provenance.mujoco_version, faultgrid_env::mujoco_version());
+        assert!(
+            e.provenance.backbone.starts_with("scripted@"),
+            "{:?}",
+            e.provenance
+        );
+        assert_eq!(e.worker, "w-test");
+    }
+}
