@@ -1,0 +1,158 @@
+//! Scheduling overhead over real Zenoh: many simulated workers on loopback claim trivial jobs
+//! and report every episode, against the real scheduler on a real SQLite file.
+//!
+//! Prints claims/s, episode reports acknowledged/s and claim/report latency percentiles, next
+//! to the goals (p99 claim latency < 10 ms with 64 workers, ≥ 5,000 reports/s).
+//! Run: `cargo bench -p faultgrid-orchestrator --bench bus`.
+
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use faultgrid_bus::{BusConfig, call};
+use faultgrid_orchestrator::clock::SystemClock;
+use faultgrid_orchestrator::scheduler::{Scheduler, SchedulerConfig};
+use faultgrid_orchestrator::store::Store;
+use faultgrid_schemas::messages::{
+    ClaimGrant, ClaimRequest, EpisodeOutcome, EpisodeReport, Provenance, ReportBatch,
+    ReportBatchAck,
+};
+use faultgrid_schemas::sweep::SweepSpec;
+
+const WORKERS: usize = 64;
+
+fn pct(v: &mut [f64], p: f64) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v[((v.len() - 1) as f64 * p).round() as usize]
+}
+
+#[tokio::main(flavor = "multi_thread")]
+async fn main() {
+    let dir = tempfile::tempdir().unwrap();
+    let store = Store::open(&dir.path().join("bus.db")).await.unwrap();
+    let scheduler = Scheduler::new(store, Arc::new(SystemClock), SchedulerConfig::default());
+    let spec = SweepSpec::from_toml_str(
+        r#"
+        name = "bus-bench"
+        suites = ["libero_spatial"]
+        tasks = "all"
+        episodes = 50
+        shard_size = 10
+        joints = [0, 1, 2, 3, 4, 5, 6]
+        faults = [{ kind = "none" }, { kind = "lock" }, { kind = "range", ratio = [0.05, 0.03] },
+                  { kind = "friction", scale = [150, 200, 300] }]
+        backbones = ["scripted"]
+        calibrators = ["none"]
+        seed = 0
+        "#,
+    )
+    .unwrap();
+    let launched = scheduler.launch(&spec).await.unwrap();
+    let port = std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port();
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let bus = BusConfig::router(&endpoint, "fgbench");
+    let session = faultgrid_bus::open(&bus).await.unwrap();
+    let (stop_tx, mut stop_rx) = tokio::sync::watch::channel(false);
+    let orch = tokio::spawn(faultgrid_orchestrator::bus::run(
+        scheduler.clone(),
+        session,
+        bus.keys(),
+        async move {
+            let _ = stop_rx.wait_for(|s| *s).await;
+        },
+    ));
+
+    let mut sessions = Vec::new();
+    for _ in 0..WORKERS {
+        sessions.push(
+            faultgrid_bus::open(&BusConfig::client(&endpoint, "fgbench"))
+                .await
+                .unwrap(),
+        );
+    }
+    let keys = bus.keys();
+    let started = Instant::now();
+    let mut tasks = tokio::task::JoinSet::new();
+    for (w, s) in sessions.into_iter().enumerate() {
+        let keys = keys.clone();
+        tasks.spawn(async move {
+            let worker = format!("sim-{w}");
+            let (mut claim_ms, mut report_ms, mut reports) = (Vec::new(), Vec::new(), 0u64);
+            loop {
+                let t = Instant::now();
+                let req = ClaimRequest {
+                    worker: worker.clone(),
+                    max_jobs: 1,
+                    backbones: vec!["scripted".into()],
+                };
+                let grant: ClaimGrant = call(&s, &keys.rpc("claim"), &req, Duration::from_secs(10))
+                    .await
+                    .unwrap();
+                claim_ms.push(t.elapsed().as_secs_f64() * 1e3);
+                let Some(job) = grant.jobs.into_iter().next() else {
+                    break;
+                };
+                let batch = ReportBatch {
+                    reports: job
+                        .episodes
+                        .iter()
+                        .map(|&e| EpisodeReport {
+                            lease_id: job.lease_id,
+                            cell_id: job.cell_id.clone(),
+                            episode: e,
+                            outcome: EpisodeOutcome::Success,
+                            steps: 1,
+                            wall_time_s: 0.0,
+                            worker: worker.clone(),
+                            provenance: Provenance::default(),
+                            metrics: Default::default(),
+                        })
+                        .collect(),
+                };
+                let t = Instant::now();
+                let ack: ReportBatchAck =
+                    call(&s, &keys.rpc("report"), &batch, Duration::from_secs(10))
+                        .await
+                        .unwrap();
+                report_ms.push(t.elapsed().as_secs_f64() * 1e3);
+                reports += ack.acks.len() as u64;
+            }
+            (claim_ms, report_ms, reports)
+        });
+    }
+    let (mut claims, mut report_lat, mut reports) = (Vec::new(), Vec::new(), 0);
+    while let Some(r) = tasks.join_next().await {
+        let (c, rl, n) = r.unwrap();
+        claims.extend(c);
+        report_lat.extend(rl);
+        reports += n;
+    }
+    let wall = started.elapsed().as_secs_f64();
+    let _ = stop_tx.send(true);
+    let _ = orch.await;
+    let status = scheduler.sweep_status(launched.id).await.unwrap();
+    assert_eq!(
+        status.progress.recorded, status.progress.episodes_total,
+        "every episode recorded once"
+    );
+    let n_claims = claims.len();
+    println!(
+        "{WORKERS} simulated workers over loopback Zenoh, {} jobs, {reports} episodes, {wall:.2} s",
+        launched.jobs
+    );
+    println!(
+        "claims: {:.0}/s, p50 {:.2} ms, p99 {:.2} ms (goal p99 < 10 ms)",
+        n_claims as f64 / wall,
+        pct(&mut claims, 0.5),
+        pct(&mut claims, 0.99)
+    );
+    println!(
+        "episode reports acknowledged: {:.0}/s in batches of one job (10 episodes); report p50 {:.2} ms, p99 {:.2} ms (goal >= 5000/s)",
+        reports as f64 / wall,
+        pct(&mut report_lat, 0.5),
+        pct(&mut report_lat, 0.99)
+    );
+}
