@@ -35,7 +35,13 @@ async fn start(db: &Path) -> (Child, String) {
     let mut child = Command::new(BIN)
         .args(["serve", "--db"])
         .arg(db)
-        .args(["--http", "127.0.0.1:0", "--lease-ttl-ms", "300", "--no-zenoh"])
+        .args([
+            "--http",
+            "127.0.0.1:0",
+            "--lease-ttl-ms",
+            "300",
+            "--no-zenoh",
+        ])
         .stdout(Stdio::piped())
         .stderr(Stdio::null())
         .kill_on_drop(true)
