@@ -13,7 +13,6 @@ use faultgrid_orchestrator::store::Store;
 use faultgrid_schemas::api::Axis;
 use faultgrid_schemas::sweep::SweepSpec;
 use faultgrid_worker::service::{self, ServiceConfig};
-use tokio::sync::watch;
 
 fn free_port() -> u16 {
     std::net::TcpListener::bind("127.0.0.1:0")
@@ -21,20 +20,6 @@ fn free_port() -> u16 {
         .local_addr()
         .unwrap()
         .port()
-}
-
-fn stopper() -> (
-    watch::Sender<bool>,
-    impl Fn() -> std::pin::Pin<Box<dyn Future<Output = ()> + Send>>,
-) {
-    let (tx, rx) = watch::channel(false);
-    let make = move || {
-        let mut rx = rx.clone();
-        Box::pin(async move {
-            let _ = rx.wait_for(|s| *s).await;
-        }) as std::pin::Pin<Box<dyn Future<Output = ()> + Send>>
-    };
-    (tx, make)
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 4)]
@@ -71,23 +56,23 @@ async fn a_sweep_runs_to_completion_over_zenoh() {
     let ns = format!("fgtest{}", std::process::id());
     let bus = BusConfig::router(&endpoint, &ns);
     let session = faultgrid_bus::open(&bus).await.unwrap();
-    let (stop_orch, orch_stopped) = stopper();
+    let (stop_orch, orch_stopped) = faultgrid_bus::stop_signal();
     let orch = tokio::spawn(faultgrid_orchestrator::bus::run(
         scheduler.clone(),
         session,
         bus.keys(),
-        orch_stopped(),
+        orch_stopped.wait(),
     ));
 
     let mut cfg = ServiceConfig::new("w-test".into(), vec!["scripted".into()]);
     cfg.envs = 1;
     cfg.idle_poll = Duration::from_millis(50);
     cfg.heartbeat = Duration::from_millis(500);
-    let (stop_worker, worker_stopped) = stopper();
+    let (stop_worker, worker_stopped) = faultgrid_bus::stop_signal();
     let worker = tokio::spawn(service::run(
         cfg,
         BusConfig::client(&endpoint, &ns),
-        worker_stopped(),
+        worker_stopped.wait(),
     ));
 
     let started = Instant::now();

@@ -11,7 +11,6 @@ use faultgrid_bus::{Keys, serve};
 use faultgrid_schemas::messages::{
     ClaimRequest, Heartbeat, LeaseRelease, ReportBatch, ReportBatchAck, WorkerAnnounce,
 };
-use tokio::sync::watch;
 use zenoh::Session;
 use zenoh::sample::SampleKind;
 
@@ -24,13 +23,8 @@ pub async fn run(
     keys: Keys,
     shutdown: impl Future<Output = ()> + Send + 'static,
 ) -> Result<(), faultgrid_bus::BusError> {
-    let (stop_tx, stop_rx) = watch::channel(false);
-    let stopped = move || {
-        let mut rx = stop_rx.clone();
-        async move {
-            let _ = rx.wait_for(|s| *s).await;
-        }
-    };
+    let (stop_tx, stop) = faultgrid_bus::stop_signal();
+    let stopped = || stop.wait();
     let err = |e: crate::Error| e.to_string();
     let mut tasks = tokio::task::JoinSet::new();
 

@@ -263,13 +263,8 @@ async fn serve(args: ServeArgs) -> Result<()> {
         ..ServeConfig::default()
     };
     // One signal stops both the HTTP server and the bus; each drains on its own.
-    let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);
-    let stopped = move || {
-        let mut rx = stop_rx.clone();
-        async move {
-            let _ = rx.wait_for(|s| *s).await;
-        }
-    };
+    let (stop_tx, stop) = faultgrid_bus::stop_signal();
+    let stopped = || stop.wait();
     let bus = if args.bus.no_zenoh {
         None
     } else {

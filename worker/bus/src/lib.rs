@@ -306,3 +306,23 @@ where
     }
     Ok(())
 }
+
+/// A stop signal that any number of tasks can wait on (shutdown passed in and fanned out).
+#[derive(Debug, Clone)]
+pub struct Stop(tokio::sync::watch::Receiver<bool>);
+
+/// A stop signal and the sender that fires it.
+pub fn stop_signal() -> (tokio::sync::watch::Sender<bool>, Stop) {
+    let (tx, rx) = tokio::sync::watch::channel(false);
+    (tx, Stop(rx))
+}
+
+impl Stop {
+    /// Resolves once the signal fires (or its sender is dropped).
+    pub fn wait(&self) -> impl Future<Output = ()> + Send + 'static {
+        let mut rx = self.0.clone();
+        async move {
+            let _ = rx.wait_for(|s| *s).await;
+        }
+    }
+}
