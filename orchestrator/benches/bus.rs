@@ -9,6 +9,7 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use faultgrid_bus::{BusConfig, call};
+use faultgrid_orchestrator::bus::MAX_BATCH;
 use faultgrid_orchestrator::clock::SystemClock;
 use faultgrid_orchestrator::scheduler::{Scheduler, SchedulerConfig};
 use faultgrid_orchestrator::store::Store;
@@ -25,8 +26,19 @@ fn pct(v: &mut [f64], p: f64) -> f64 {
     v[((v.len() - 1) as f64 * p).round() as usize]
 }
 
-#[tokio::main(flavor = "multi_thread")]
-async fn main() {
+struct Phase {
+    wall: f64,
+    jobs: u64,
+    reports: u64,
+    claims: Vec<f64>,
+    report_lat: Vec<f64>,
+}
+
+/// One run of the whole grid on a fresh store, the orchestrator coalescing at most `max_batch`
+/// requests per scheduler call. Without `pace` every worker claims again as soon as its report
+/// is acknowledged (saturation); with it, each worker starts one claim-and-report cycle per
+/// `pace`, staggered, so the orchestrator sees a steady offered load.
+async fn phase(max_batch: usize, pace: Option<Duration>) -> Phase {
     let dir = tempfile::tempdir().unwrap();
     let store = Store::open(&dir.path().join("bus.db")).await.unwrap();
     let scheduler = Scheduler::new(store, Arc::new(SystemClock), SchedulerConfig::default());
@@ -55,14 +67,13 @@ async fn main() {
     let endpoint = format!("tcp/127.0.0.1:{port}");
     let bus = BusConfig::router(&endpoint, "fgbench");
     let session = faultgrid_bus::open(&bus).await.unwrap();
-    let (stop_tx, mut stop_rx) = tokio::sync::watch::channel(false);
-    let orch = tokio::spawn(faultgrid_orchestrator::bus::run(
+    let (stop_tx, stop) = faultgrid_bus::stop_signal();
+    let orch = tokio::spawn(faultgrid_orchestrator::bus::run_batched(
         scheduler.clone(),
         session,
         bus.keys(),
-        async move {
-            let _ = stop_rx.wait_for(|s| *s).await;
-        },
+        max_batch,
+        stop.wait(),
     ));
 
     let mut sessions = Vec::new();
@@ -73,6 +84,8 @@ async fn main() {
                 .unwrap(),
         );
     }
+    // Let every client finish connecting and the router learn the queryables.
+    tokio::time::sleep(Duration::from_millis(500)).await;
     let keys = bus.keys();
     let started = Instant::now();
     let mut tasks = tokio::task::JoinSet::new();
@@ -81,7 +94,15 @@ async fn main() {
         tasks.spawn(async move {
             let worker = format!("sim-{w}");
             let (mut claim_ms, mut report_ms, mut reports) = (Vec::new(), Vec::new(), 0u64);
+            let mut tick = tokio::time::Instant::now();
+            if let Some(pace) = pace {
+                tick += pace * w as u32 / WORKERS as u32;
+            }
             loop {
+                if let Some(pace) = pace {
+                    tokio::time::sleep_until(tick).await;
+                    tick += pace;
+                }
                 let t = Instant::now();
                 let req = ClaimRequest {
                     worker: worker.clone(),
@@ -138,21 +159,67 @@ async fn main() {
         status.progress.recorded, status.progress.episodes_total,
         "every episode recorded once"
     );
-    let n_claims = claims.len();
-    println!(
-        "{WORKERS} simulated workers over loopback Zenoh, {} jobs, {reports} episodes, {wall:.2} s",
-        launched.jobs
+    assert_eq!(
+        reports, status.progress.episodes_total,
+        "no report acked twice"
     );
+    scheduler.store().close().await;
+    Phase {
+        wall,
+        jobs: launched.jobs,
+        reports,
+        claims,
+        report_lat,
+    }
+}
+
+fn print(label: &str, p: &mut Phase) {
     println!(
-        "claims: {:.0}/s, p50 {:.2} ms, p99 {:.2} ms (goal p99 < 10 ms)",
-        n_claims as f64 / wall,
-        pct(&mut claims, 0.5),
-        pct(&mut claims, 0.99)
+        "{label}: {} jobs, {} episodes, {:.2} s; claims {:.0}/s, p50 {:.2} ms, p99 {:.2} ms; \
+         reports acked {:.0}/s, report p50 {:.2} ms, p99 {:.2} ms",
+        p.jobs,
+        p.reports,
+        p.wall,
+        p.claims.len() as f64 / p.wall,
+        pct(&mut p.claims, 0.5),
+        pct(&mut p.claims, 0.99),
+        p.reports as f64 / p.wall,
+        pct(&mut p.report_lat, 0.5),
+        pct(&mut p.report_lat, 0.99),
     );
+}
+
+#[tokio::main(flavor = "multi_thread")]
+async fn main() {
     println!(
-        "episode reports acknowledged: {:.0}/s in batches of one job (10 episodes); report p50 {:.2} ms, p99 {:.2} ms (goal >= 5000/s)",
-        reports as f64 / wall,
-        pct(&mut report_lat, 0.5),
-        pct(&mut report_lat, 0.99)
+        "{WORKERS} simulated workers over loopback Zenoh, one job (10 episodes) per claim, \
+         one report batch per job; goals: p99 claim < 10 ms, >= 5000 reports/s"
+    );
+    let mut base = phase(1, None).await;
+    print(
+        "saturated, one request per transaction (baseline)",
+        &mut base,
+    );
+    let mut coalesced = phase(MAX_BATCH, None).await;
+    print(
+        "saturated, coalesced (the orchestrator's setting)",
+        &mut coalesced,
+    );
+    let rate = |p: &Phase| p.reports as f64 / p.wall;
+    println!(
+        "coalesced / baseline: reports/s {:.2}x, p99 claim latency {:.2}x",
+        rate(&coalesced) / rate(&base),
+        pct(&mut coalesced.claims, 0.99) / pct(&mut base.claims, 0.99),
+    );
+    let pace = Duration::from_millis(100);
+    let mut paced = phase(MAX_BATCH, Some(pace)).await;
+    print(
+        &format!(
+            "paced, coalesced: each worker one job per {} ms ({} claims/s and {} episode reports/s offered)",
+            pace.as_millis(),
+            WORKERS as u128 * 1000 / pace.as_millis(),
+            WORKERS as u128 * 10_000 / pace.as_millis()
+        ),
+        &mut paced,
     );
 }

@@ -1,5 +1,7 @@
 //! The orchestrator's side of the Zenoh bus: the worker protocol's queryables, and liveliness
-//! watching. A thin adapter: every request goes straight to one [`Scheduler`] method.
+//! watching. A thin adapter: every request goes straight to one [`Scheduler`] method, except that
+//! the claims (and the report batches) waiting at their key are coalesced into one scheduler
+//! call, i.e. one SQLite transaction, however many workers asked at once.
 //!
 //! A worker whose liveliness token disappears (process killed, host cut off, session closed) has
 //! all its active leases released at once, so its unfinished episodes go back to the queue
@@ -7,7 +9,7 @@
 
 use std::future::Future;
 
-use faultgrid_bus::{Keys, serve};
+use faultgrid_bus::{Keys, serve, serve_batched};
 use faultgrid_schemas::messages::{
     ClaimRequest, Heartbeat, LeaseRelease, ReportBatch, ReportBatchAck, WorkerAnnounce,
 };
@@ -16,11 +18,26 @@ use zenoh::sample::SampleKind;
 
 use crate::scheduler::Scheduler;
 
+/// The most requests coalesced into one scheduler call.
+pub const MAX_BATCH: usize = 128;
+
 /// Serve the worker protocol on `session` until `shutdown` resolves.
 pub async fn run(
     scheduler: Scheduler,
     session: Session,
     keys: Keys,
+    shutdown: impl Future<Output = ()> + Send + 'static,
+) -> Result<(), faultgrid_bus::BusError> {
+    run_batched(scheduler, session, keys, MAX_BATCH, shutdown).await
+}
+
+/// [`run`], coalescing at most `max_batch` claims or report batches per scheduler call;
+/// `max_batch = 1` serves them one by one (the bench's baseline).
+pub async fn run_batched(
+    scheduler: Scheduler,
+    session: Session,
+    keys: Keys,
+    max_batch: usize,
     shutdown: impl Future<Output = ()> + Send + 'static,
 ) -> Result<(), faultgrid_bus::BusError> {
     let (stop_tx, stop) = faultgrid_bus::stop_signal();
@@ -50,12 +67,50 @@ pub async fn run(
             });
         }};
     }
+    macro_rules! batched {
+        ($name:literal, $req:ty, |$s:ident, $r:ident| $body:expr) => {{
+            let (session, key, sched, stop) = (
+                session.clone(),
+                keys.rpc($name),
+                scheduler.clone(),
+                stopped(),
+            );
+            tasks.spawn(async move {
+                serve_batched(
+                    &session,
+                    &key,
+                    max_batch,
+                    move |$r: Vec<$req>| {
+                        let $s = sched.clone();
+                        async move { $body }
+                    },
+                    stop,
+                )
+                .await
+            });
+        }};
+    }
     rpc!("announce", WorkerAnnounce, |s, r| s.announce(&r).await);
-    rpc!("claim", ClaimRequest, |s, r| s.claim(&r).await);
-    rpc!("report", ReportBatch, |s, r| s
-        .report_batch(&r.reports)
-        .await
-        .map(|acks| ReportBatchAck { acks }));
+    batched!("claim", ClaimRequest, |s, r| match s.claim_many(&r).await {
+        Ok(grants) => grants.into_iter().map(|g| g.map_err(err)).collect(),
+        Err(e) => vec![Err(e.to_string()); r.len()],
+    });
+    batched!("report", ReportBatch, |s, r| {
+        let all: Vec<_> = r.iter().flat_map(|b| b.reports.iter().cloned()).collect();
+        match s.report_batch(&all).await {
+            Ok(acks) => {
+                let mut acks = acks.into_iter();
+                r.iter()
+                    .map(|b| {
+                        Ok(ReportBatchAck {
+                            acks: acks.by_ref().take(b.reports.len()).collect(),
+                        })
+                    })
+                    .collect()
+            }
+            Err(e) => vec![Err(e.to_string()); r.len()],
+        }
+    });
     rpc!("heartbeat", Heartbeat, |s, r| s.heartbeat(&r).await);
     rpc!("release", LeaseRelease, |s, r| s.release(&r).await);
 

@@ -259,33 +259,72 @@ impl Scheduler {
 
     /// Leases up to `request.max_jobs` runnable jobs to `request.worker`, earliest episodes first.
     pub async fn claim(&self, request: &ClaimRequest) -> Result<ClaimGrant> {
-        if request.worker.is_empty() {
-            return Err(Error::BadRequest(
-                "claim: `worker` must not be empty".into(),
-            ));
-        }
-        let max_jobs = request.max_jobs.clamp(1, self.config.max_jobs_per_claim);
-        let backbones = serde_json::to_string(&request.backbones).expect("BUG: strings serialise");
+        let mut grants = self.claim_many(std::slice::from_ref(request)).await?;
+        grants.pop().expect("BUG: one grant per request")
+    }
+
+    /// Several workers' claims in one transaction (the bus coalesces the claims waiting at its
+    /// key), with the same grants as answering them one by one in arrival order; consecutive
+    /// requests for the same backbones share one queue query. A request that is itself wrong gets its own
+    /// error; a store error fails them all and commits nothing.
+    pub async fn claim_many(&self, requests: &[ClaimRequest]) -> Result<Vec<Result<ClaimGrant>>> {
         let now = self.now_ms();
         let ttl = self.config.lease_ttl_ms;
         let expires = now.saturating_add(i64::try_from(ttl).unwrap_or(i64::MAX));
-
+        let wants = |r: &ClaimRequest| r.max_jobs.clamp(1, self.config.max_jobs_per_claim);
         let mut tx = self.store.writer.begin().await?;
-        sqlx::query(sql!("upsert_worker"))
-            .bind(&request.worker)
-            .bind(now)
-            .execute(&mut *tx)
-            .await?;
-        let mut claimed: Vec<(i64, i64, u32, u32, i64)> = sqlx::query_as(sql!("claim_jobs"))
-            .bind(max_jobs)
-            .bind(&backbones)
-            .fetch_all(&mut *tx)
-            .await?;
-        // RETURNING order is unspecified; the queue order is (first_episode, id).
-        claimed.sort_by_key(|&(id, _, first, _, _)| (first, id));
-        // One lease per job and the jobs' cells, a statement per ROWS_PER_INSERT rows.
-        let mut leases: HashMap<i64, i64> = HashMap::with_capacity(claimed.len());
-        for chunk in claimed.chunks(ROWS_PER_INSERT) {
+
+        // 1. Workers seen; consecutive requests with the same backbone filter form a group, so
+        //    the result is the same as answering them one by one in arrival order.
+        let mut groups: Vec<(String, Vec<usize>)> = Vec::new();
+        let mut refused: HashMap<usize, Error> = HashMap::new();
+        for (i, request) in requests.iter().enumerate() {
+            if request.worker.is_empty() {
+                refused.insert(
+                    i,
+                    Error::BadRequest("claim: `worker` must not be empty".into()),
+                );
+                continue;
+            }
+            sqlx::query(sql!("upsert_worker"))
+                .bind(&request.worker)
+                .bind(now)
+                .execute(&mut *tx)
+                .await?;
+            let backbones =
+                serde_json::to_string(&request.backbones).expect("BUG: strings serialise");
+            match groups.last_mut() {
+                Some((b, members)) if *b == backbones => members.push(i),
+                _ => groups.push((backbones, vec![i])),
+            }
+        }
+
+        // 2. One queue query per group, its jobs dealt out in queue order (first_episode, id);
+        //    the query takes exactly as many jobs as the group wants, so none is left unleased.
+        let mut dealt: Vec<(usize, (i64, i64, u32, u32, i64))> = Vec::new();
+        for (backbones, members) in &groups {
+            let limit: u32 = members.iter().map(|&i| wants(&requests[i])).sum();
+            let mut claimed: Vec<(i64, i64, u32, u32, i64)> = sqlx::query_as(sql!("claim_jobs"))
+                .bind(limit)
+                .bind(backbones)
+                .fetch_all(&mut *tx)
+                .await?;
+            // RETURNING order is unspecified.
+            claimed.sort_by_key(|&(id, _, first, _, _)| (first, id));
+            let mut queue = claimed.into_iter();
+            for &i in members {
+                dealt.extend(
+                    queue
+                        .by_ref()
+                        .take(wants(&requests[i]) as usize)
+                        .map(|j| (i, j)),
+                );
+            }
+        }
+
+        // 3. One lease per job, a statement per ROWS_PER_INSERT rows; the jobs' cells.
+        let mut leases: HashMap<i64, i64> = HashMap::with_capacity(dealt.len());
+        for chunk in dealt.chunks(ROWS_PER_INSERT) {
             let text = multi_row_sql(
                 sql!("insert_leases_head"),
                 "(?, ?, ?, 'active', ?, ?)",
@@ -293,20 +332,20 @@ impl Scheduler {
                 "RETURNING job_id, id",
             );
             let mut q = sqlx::query_as::<_, (i64, i64)>(&text);
-            for &(job_id, _, _, count, done) in chunk {
+            for &(i, (job_id, _, _, count, done)) in chunk {
                 let granted = full_mask(count) & !(done as u64);
                 q = q
                     .bind(job_id)
-                    .bind(&request.worker)
+                    .bind(&requests[i].worker)
                     .bind(granted as i64)
                     .bind(now)
                     .bind(expires);
             }
             leases.extend(q.fetch_all(&mut *tx).await?);
         }
-        let pks: Vec<i64> = claimed.iter().map(|c| c.1).collect();
         let mut cells: HashMap<i64, (CellId, CellDescription)> = HashMap::new();
-        if !pks.is_empty() {
+        if !dealt.is_empty() {
+            let pks: Vec<i64> = dealt.iter().map(|(_, j)| j.1).collect();
             let list = serde_json::to_string(&pks).expect("BUG: ids serialise");
             let rows: Vec<(i64, String, String)> = sqlx::query_as(sql!("cells_by_pk"))
                 .bind(&list)
@@ -318,8 +357,10 @@ impl Scheduler {
                 cells.insert(pk, (CellId(id), description));
             }
         }
-        let mut jobs = Vec::with_capacity(claimed.len());
-        for (job_id, cell_pk, first, count, done) in claimed {
+
+        // 4. The grants.
+        let mut jobs: Vec<Vec<JobGrant>> = vec![Vec::new(); requests.len()];
+        for (i, (job_id, cell_pk, first, count, done)) in dealt {
             let granted = full_mask(count) & !(done as u64);
             let (cell_id, cell) = cells.get(&cell_pk).cloned().ok_or_else(|| {
                 Error::Corrupt(format!("job {job_id} names missing cell {cell_pk}"))
@@ -327,7 +368,7 @@ impl Scheduler {
             let lease_id = *leases
                 .get(&job_id)
                 .ok_or_else(|| Error::Corrupt(format!("no lease row returned for job {job_id}")))?;
-            jobs.push(JobGrant {
+            jobs[i].push(JobGrant {
                 job_id,
                 lease_id,
                 lease_expires_at_ms: expires,
@@ -341,7 +382,14 @@ impl Scheduler {
             });
         }
         tx.commit().await?;
-        Ok(ClaimGrant { jobs })
+        Ok(jobs
+            .into_iter()
+            .enumerate()
+            .map(|(i, jobs)| match refused.remove(&i) {
+                Some(e) => Err(e),
+                None => Ok(ClaimGrant { jobs }),
+            })
+            .collect())
     }
 
     /// Records one episode report; see [`Scheduler::report_batch`].

@@ -564,3 +564,43 @@ async fn claims_filter_by_backbone() {
     assert_eq!(jobs.len(), 8);
     assert!(jobs.iter().all(|j| j.cell.backbone == "pi05"));
 }
+
+#[tokio::test]
+async fn coalesced_claims_deal_disjoint_jobs_in_arrival_order() {
+    let dir = tempfile::tempdir().unwrap();
+    let (s, _) = scheduler(&dir).await;
+    s.launch(&spec(&SMALL.replace(
+        r#"backbones = ["scripted"]"#,
+        r#"backbones = ["scripted", "pi05"]"#,
+    )))
+    .await
+    .unwrap();
+    let mut pi = claim("c", 3);
+    pi.backbones = vec!["pi05".into()];
+    let requests = vec![claim("a", 2), claim("", 1), pi, claim("b", 100)];
+    let grants = s.claim_many(&requests).await.unwrap();
+    assert_eq!(grants.len(), 4, "one answer per request");
+    assert!(
+        matches!(&grants[1], Err(Error::BadRequest(_))),
+        "an empty worker is refused on its own: {:?}",
+        grants[1]
+    );
+    let jobs = |i: usize| grants[i].as_ref().unwrap().jobs.clone();
+    let (a, c, b) = (jobs(0), jobs(2), jobs(3));
+    // 16 jobs: 8 scripted, 8 pi05, dealt as if one by one: `a` 2, `c` 3 of pi05, `b` the rest.
+    assert_eq!(a.len(), 2);
+    assert_eq!(c.len(), 3);
+    assert!(c.iter().all(|j| j.cell.backbone == "pi05"));
+    assert_eq!(a.len() + b.len() + c.len(), 16, "every job dealt once");
+    let ids: HashSet<i64> = a.iter().chain(&b).chain(&c).map(|j| j.job_id).collect();
+    assert_eq!(ids.len(), 16, "no job granted twice");
+    let leases: HashSet<i64> = a.iter().chain(&b).chain(&c).map(|j| j.lease_id).collect();
+    assert_eq!(leases.len(), 16, "one lease per job");
+    // Arrival order within a group: `a` asked first and got the queue's head (episodes 0, 1).
+    assert!(a.iter().all(|j| j.episodes == vec![0, 1]), "{a:?}");
+    assert!(s.claim(&claim("d", 8)).await.unwrap().jobs.is_empty());
+    // The leases belong to their own workers: `a` reporting on `b`'s lease is rejected.
+    let foreign = report(&b[0], "a", b[0].episodes[0], EpisodeOutcome::Success);
+    let ack = s.report(&foreign).await.unwrap();
+    assert!(matches!(ack.status, AckStatus::Rejected { .. }), "{ack:?}");
+}

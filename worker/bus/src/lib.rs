@@ -268,43 +268,113 @@ where
     F: FnMut(Req) -> Fut,
     Fut: Future<Output = std::result::Result<Resp, String>>,
 {
+    let one = move |mut batch: Vec<Req>| {
+        let answer = handler(batch.pop().expect("BUG: batches of one are never empty"));
+        async move { vec![answer.await] }
+    };
+    serve_batched(session, key, 1, one, shutdown).await
+}
+
+/// Like [`serve`], but hands `handler` every request already waiting at `key` (up to
+/// `max_batch`) at once, so a handler that does one unit of work per call (one database
+/// transaction, say) does it once for all of them. Under load the batches grow by themselves:
+/// requests that arrive while a batch is being handled form the next one. `handler` returns one
+/// answer per request, in order; the replies go back to their own askers.
+pub async fn serve_batched<Req, Resp, F, Fut>(
+    session: &Session,
+    key: &str,
+    max_batch: usize,
+    mut handler: F,
+    shutdown: impl Future<Output = ()>,
+) -> Result<()>
+where
+    Req: DeserializeOwned,
+    Resp: Serialize,
+    F: FnMut(Vec<Req>) -> Fut,
+    Fut: Future<Output = Vec<std::result::Result<Resp, String>>>,
+{
     let queryable = session
         .declare_queryable(key)
         .await
         .map_err(|e| BusError::Zenoh(e.to_string()))?;
     tokio::pin!(shutdown);
+    let max_batch = max_batch.max(1);
     loop {
-        let query = tokio::select! {
+        let first = tokio::select! {
             q = queryable.recv_async() => match q { Ok(q) => q, Err(_) => break },
             () = &mut shutdown => break,
         };
-        let body = query
-            .payload()
-            .map(|p| p.to_bytes().into_owned())
-            .unwrap_or_default();
-        let answer = match serde_json::from_slice::<Req>(&body) {
-            Ok(req) => handler(req).await,
-            Err(e) => {
-                tracing::warn!(key, error = %e, "dropping a malformed request");
-                Err(format!("malformed request: {e}"))
+        let mut waiting = vec![first];
+        while waiting.len() < max_batch {
+            match queryable.try_recv() {
+                Ok(Some(q)) => waiting.push(q),
+                _ => break,
             }
-        };
-        let sent = match answer {
-            Ok(resp) => {
-                query
-                    .reply(
+        }
+        let (mut askers, mut requests) = (Vec::with_capacity(waiting.len()), Vec::new());
+        for query in waiting {
+            let body = query
+                .payload()
+                .map(|p| p.to_bytes().into_owned())
+                .unwrap_or_default();
+            match serde_json::from_slice::<Req>(&body) {
+                Ok(req) => {
+                    requests.push(req);
+                    askers.push(query);
+                }
+                Err(e) => {
+                    tracing::warn!(key, error = %e, "dropping a malformed request");
+                    reply(
+                        &query,
                         key,
-                        serde_json::to_vec(&resp).expect("BUG: schema types serialise"),
+                        Err::<Resp, _>(format!("malformed request: {e}")),
                     )
-                    .await
+                    .await;
+                }
             }
-            Err(why) => query.reply_err(why.into_bytes()).await,
-        };
-        if let Err(e) = sent {
-            tracing::warn!(key, error = %e, "could not reply (the asker left?)");
+        }
+        if requests.is_empty() {
+            continue;
+        }
+        let answers = handler(requests).await;
+        if answers.len() != askers.len() {
+            tracing::error!(
+                key,
+                "BUG: the handler answered {} of {} requests",
+                answers.len(),
+                askers.len()
+            );
+        }
+        let mut answers = answers.into_iter();
+        for query in askers {
+            let answer = answers
+                .next()
+                .unwrap_or_else(|| Err("internal error: no answer for this request".into()));
+            reply(&query, key, answer).await;
         }
     }
     Ok(())
+}
+
+async fn reply<Resp: Serialize>(
+    query: &zenoh::query::Query,
+    key: &str,
+    answer: std::result::Result<Resp, String>,
+) {
+    let sent = match answer {
+        Ok(resp) => {
+            query
+                .reply(
+                    key,
+                    serde_json::to_vec(&resp).expect("BUG: schema types serialise"),
+                )
+                .await
+        }
+        Err(why) => query.reply_err(why.into_bytes()).await,
+    };
+    if let Err(e) = sent {
+        tracing::warn!(key, error = %e, "could not reply (the asker left?)");
+    }
 }
 
 /// A stop signal that any number of tasks can wait on (shutdown passed in and fanned out).
