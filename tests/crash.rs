@@ -1,13 +1,14 @@
 //! Crash tests with real processes, real Zenoh and a real SQLite file: `faultgrid serve` and
 //! `faultgrid worker` are started as a user starts them, and killed with SIGKILL mid-sweep.
 
-use std::io::{BufRead, BufReader};
-use std::process::{Child, Command, Stdio};
-use std::time::{Duration, Instant};
+mod support;
+
+use std::time::Duration;
 
 use faultgrid_env::ScenePack;
 use faultgrid_orchestrator::client::Client;
 use faultgrid_schemas::sweep::SweepSpec;
+use support::{episodes, free_port, serve, wait_for, worker};
 
 const SPEC: &str = r#"
 name = "crash"
@@ -22,114 +23,13 @@ calibrators = ["none"]
 seed = 0
 "#;
 
-struct Proc(Child);
-impl Drop for Proc {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
-
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
-}
-
-fn serve(db: &std::path::Path, http: u16, zenoh: &str, pack_hash: &str) -> Proc {
-    let mut child = Command::new(env!("CARGO_BIN_EXE_faultgrid"))
-        .args([
-            "serve",
-            "--http",
-            &format!("127.0.0.1:{http}"),
-            "--zenoh-listen",
-            zenoh,
-        ])
-        .args(["--scene-pack", pack_hash, "--lease-ttl-ms", "4000", "--db"])
-        .arg(db)
-        .stdout(Stdio::piped())
-        .stderr(Stdio::null())
-        .spawn()
-        .unwrap();
-    // Wait for the HTTP line: the store is open and the API is up.
-    let mut out = BufReader::new(child.stdout.take().unwrap());
-    let mut line = String::new();
-    while out.read_line(&mut line).unwrap() > 0 && !line.contains("listening on http://") {
-        line.clear();
-    }
-    std::thread::spawn(move || for _ in out.lines() {});
-    Proc(child)
-}
-
-fn worker(zenoh: &str, id: &str) -> Proc {
-    Proc(
-        Command::new(env!("CARGO_BIN_EXE_faultgrid"))
-            .args([
-                "worker",
-                "--connect",
-                zenoh,
-                "--envs",
-                "1",
-                "--id",
-                id,
-                "--heartbeat-s",
-                "0.5",
-            ])
-            .stdout(Stdio::null())
-            .stderr(Stdio::null())
-            .spawn()
-            .unwrap(),
-    )
-}
-
 /// Per-episode (cell, episode) → (outcome, steps), read back through the API.
 async fn outcomes(api: &str, id: i64) -> Vec<(String, u32, String, u32)> {
-    let body: serde_json::Value =
-        reqwest_get(&format!("{api}/api/sweeps/{id}/episodes?limit=1000")).await;
-    let mut v: Vec<_> = body["episodes"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|e| {
-            (
-                e["cell_id"].as_str().unwrap().to_owned(),
-                e["episode"].as_u64().unwrap() as u32,
-                e["outcome"]["kind"].as_str().unwrap().to_owned(),
-                e["steps"].as_u64().unwrap() as u32,
-            )
-        })
-        .collect();
-    v.sort();
-    v
-}
-
-async fn reqwest_get(url: &str) -> serde_json::Value {
-    reqwest::get(url)
+    episodes(api, id)
         .await
-        .unwrap()
-        .error_for_status()
-        .unwrap()
-        .json()
-        .await
-        .unwrap()
-}
-
-async fn wait_for(client: &Client, id: i64, recorded_at_least: u64, limit: Duration) -> u64 {
-    let t = Instant::now();
-    loop {
-        if let Ok(s) = client.status(id).await
-            && s.progress.recorded >= recorded_at_least
-        {
-            return s.progress.recorded;
-        }
-        assert!(
-            t.elapsed() < limit,
-            "sweep did not reach {recorded_at_least} episodes in {limit:?}"
-        );
-        tokio::time::sleep(Duration::from_millis(100)).await;
-    }
+        .into_iter()
+        .map(|r| (r.cell, r.episode, r.outcome, r.steps))
+        .collect()
 }
 
 /// Run the spec once through `serve` + workers, with `crash` interrupting it; return outcomes.

@@ -14,7 +14,7 @@ use std::collections::{HashMap, HashSet};
 use std::future::Future;
 use std::path::PathBuf;
 use std::sync::{Arc, Mutex};
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 use faultgrid_bus::{BusConfig, BusError, Keys, call};
 use faultgrid_env::{LiberoEnv, ScenePack};
@@ -70,8 +70,8 @@ impl ServiceConfig {
     }
 }
 
-/// What a worker did before it stopped.
-#[derive(Debug, Clone, Default, PartialEq, Eq)]
+/// What a worker did before it stopped, and where its slots' time went.
+#[derive(Debug, Clone, Default, PartialEq, serde::Serialize)]
 pub struct ServiceStats {
     /// Jobs claimed.
     pub jobs: u64,
@@ -81,6 +81,34 @@ pub struct ServiceStats {
     pub infra_errors: u64,
     /// Leases handed back unfinished.
     pub released: u64,
+    /// Slot-seconds spent running episodes (loading envs included).
+    pub episode_s: f64,
+    /// Slot-seconds spent waiting on the orchestrator: claim, report and release round trips,
+    /// retries included.
+    pub orchestrator_s: f64,
+    /// Slot-seconds idle because the orchestrator had no job to give.
+    pub idle_s: f64,
+}
+
+impl ServiceStats {
+    /// The share of working slot time (episodes + orchestrator) spent waiting on the
+    /// orchestrator.
+    pub fn wait_fraction(&self) -> f64 {
+        let working = self.episode_s + self.orchestrator_s;
+        if working > 0.0 {
+            self.orchestrator_s / working
+        } else {
+            0.0
+        }
+    }
+}
+
+/// Which part of a slot's time a span belongs to.
+#[derive(Clone, Copy)]
+enum Spent {
+    Episode,
+    Orchestrator,
+    Idle,
 }
 
 /// Errors that stop a worker (episode failures never do: they are reported).
@@ -108,6 +136,16 @@ struct Shared {
 }
 
 impl Shared {
+    fn spent(&self, what: Spent, since: std::time::Instant) {
+        let s = since.elapsed().as_secs_f64();
+        let mut stats = self.stats.lock().expect("BUG: stats lock poisoned");
+        match what {
+            Spent::Episode => stats.episode_s += s,
+            Spent::Orchestrator => stats.orchestrator_s += s,
+            Spent::Idle => stats.idle_s += s,
+        }
+    }
+
     async fn call<Req: serde::Serialize, Resp: serde::de::DeserializeOwned>(
         &self,
         name: &str,
@@ -256,18 +294,23 @@ async fn slot_loop(shared: Arc<Shared>, slot: usize, stop: watch::Receiver<bool>
             max_jobs: 1,
             backbones: shared.cfg.backbones.clone(),
         };
+        let asked = Instant::now();
         let grant = match shared.call::<_, ClaimGrant>("claim", &req).await {
             Ok(g) => g,
             Err(e) => {
                 tracing::debug!(slot, error = %e, "claim failed");
                 sleep_or_stop(backoff, &stop).await;
+                shared.spent(Spent::Orchestrator, asked);
                 backoff = (backoff * 2).min(Duration::from_secs(2));
                 continue;
             }
         };
+        shared.spent(Spent::Orchestrator, asked);
         backoff = shared.cfg.idle_poll;
         if grant.jobs.is_empty() {
+            let idle = Instant::now();
             sleep_or_stop(shared.cfg.idle_poll, &stop).await;
+            shared.spent(Spent::Idle, idle);
             continue;
         }
         for job in grant.jobs {
@@ -301,6 +344,7 @@ async fn run_job(
         {
             break;
         }
+        let started = Instant::now();
         let env = match envs.remove(&task) {
             Some(env) => Ok(env),
             None => shared.pack.load_task(task).and_then(LiberoEnv::new),
@@ -318,8 +362,12 @@ async fn run_job(
             }
             Err(e) => infra_report(shared, &job, episode, format!("loading {task}: {e}")),
         };
+        shared.spent(Spent::Episode, started);
         let infra = matches!(report.outcome, WireOutcome::InfraError { .. });
-        if send_report(shared, report, stop).await {
+        let sending = Instant::now();
+        let acked = send_report(shared, report, stop).await;
+        shared.spent(Spent::Orchestrator, sending);
+        if acked {
             done += 1;
             let mut stats = shared.stats.lock().expect("BUG: lock");
             stats.episodes += 1;
@@ -333,12 +381,14 @@ async fn run_job(
             worker: shared.cfg.worker_id.clone(),
             leases: vec![job.lease_id],
         };
+        let asked = Instant::now();
         match shared.call::<_, ReleaseAck>("release", &release).await {
             Ok(_) => shared.stats.lock().expect("BUG: lock").released += 1,
             Err(e) => {
                 tracing::warn!(error = %e, "could not hand the job back; its lease will lapse")
             }
         }
+        shared.spent(Spent::Orchestrator, asked);
     }
     shared
         .leases
@@ -513,6 +563,10 @@ pub struct WorkerArgs {
     /// Seconds between lease heartbeats.
     #[arg(long, default_value_t = 5.0)]
     pub heartbeat_s: f64,
+    /// On exit, write what the worker did as JSON to this file (jobs, episodes, and slot-seconds
+    /// spent on episodes, waiting on the orchestrator, and idle).
+    #[arg(long)]
+    pub stats_out: Option<PathBuf>,
 }
 
 impl WorkerArgs {
@@ -552,9 +606,22 @@ pub fn run_cli(
         .build()?;
     let stats = rt.block_on(run(cfg, bus, shutdown_signal()))?;
     eprintln!(
-        "worker stopped: {} jobs, {} episodes ({} infrastructure errors), {} handed back",
-        stats.jobs, stats.episodes, stats.infra_errors, stats.released
+        "worker stopped: {} jobs, {} episodes ({} infrastructure errors), {} handed back; \
+         slot time {:.1} s on episodes, {:.1} s waiting on the orchestrator ({:.2}%), {:.1} s idle",
+        stats.jobs,
+        stats.episodes,
+        stats.infra_errors,
+        stats.released,
+        stats.episode_s,
+        stats.orchestrator_s,
+        100.0 * stats.wait_fraction(),
+        stats.idle_s,
     );
+    if let Some(path) = &args.stats_out {
+        let json = serde_json::to_string_pretty(&stats).expect("BUG: stats serialise");
+        std::fs::write(path, json + "\n")
+            .map_err(|e| format!("writing worker stats to {}: {e}", path.display()))?;
+    }
     Ok(stats)
 }
 

@@ -1,0 +1,149 @@
+//! Shared by the process-level tests and benches: `faultgrid serve` and `faultgrid worker` started
+//! as a user starts them, and the API read back.
+#![allow(dead_code)] // each test binary uses its own subset
+
+use std::io::{BufRead, BufReader};
+use std::path::Path;
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use faultgrid_orchestrator::client::Client;
+
+/// The `faultgrid` binary under test.
+pub const FAULTGRID: &str = env!("CARGO_BIN_EXE_faultgrid");
+
+/// A child process, killed (SIGKILL) when dropped.
+pub struct Proc(pub Child);
+
+impl Drop for Proc {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+impl Proc {
+    /// SIGTERM, then wait for the process to drain and exit.
+    pub fn terminate(mut self) -> std::process::ExitStatus {
+        let _ = Command::new("kill")
+            .args(["-TERM", &self.0.id().to_string()])
+            .status();
+        self.0.wait().expect("wait for a terminated child")
+    }
+}
+
+/// A TCP port nobody listens on right now.
+pub fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+/// `faultgrid serve` on `db`, HTTP on `127.0.0.1:http`, Zenoh router listening on `zenoh`;
+/// returns once the API is up.
+pub fn serve(db: &Path, http: u16, zenoh: &str, pack_hash: &str) -> Proc {
+    let mut child = Command::new(FAULTGRID)
+        .args([
+            "serve",
+            "--http",
+            &format!("127.0.0.1:{http}"),
+            "--zenoh-listen",
+            zenoh,
+        ])
+        .args(["--scene-pack", pack_hash, "--lease-ttl-ms", "4000", "--db"])
+        .arg(db)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    // Wait for the HTTP line: the store is open and the API is up.
+    let mut out = BufReader::new(child.stdout.take().unwrap());
+    let mut line = String::new();
+    while out.read_line(&mut line).unwrap() > 0 && !line.contains("listening on http://") {
+        line.clear();
+    }
+    std::thread::spawn(move || for _ in out.lines() {});
+    Proc(child)
+}
+
+/// `faultgrid worker` with one env slot connecting to `zenoh`, run through `prefix` (e.g.
+/// `ip netns exec NS`) when it is not empty, with `extra` flags.
+pub fn worker_with(prefix: &[&str], zenoh: &str, id: &str, extra: &[&str]) -> Proc {
+    let mut cmd = match prefix.split_first() {
+        Some((program, args)) => {
+            let mut c = Command::new(program);
+            c.args(args).arg(FAULTGRID);
+            c
+        }
+        None => Command::new(FAULTGRID),
+    };
+    cmd.args(["worker", "--connect", zenoh, "--envs", "1", "--id", id])
+        .args(["--heartbeat-s", "0.5"])
+        .args(extra)
+        .stdout(Stdio::null())
+        .stderr(Stdio::null());
+    Proc(cmd.spawn().unwrap())
+}
+
+/// `faultgrid worker` on this host.
+pub fn worker(zenoh: &str, id: &str) -> Proc {
+    worker_with(&[], zenoh, id, &[])
+}
+
+/// One recorded episode as the tests compare them.
+#[derive(Debug, Clone, PartialEq, Eq, PartialOrd, Ord)]
+pub struct Row {
+    pub cell: String,
+    pub episode: u32,
+    pub outcome: String,
+    pub steps: u32,
+    pub worker: String,
+    pub lease: i64,
+}
+
+/// Every recorded episode of sweep `id`, sorted by (cell, episode), read back through the API.
+pub async fn episodes(api: &str, id: i64) -> Vec<Row> {
+    let body: serde_json::Value =
+        reqwest::get(format!("{api}/api/sweeps/{id}/episodes?limit=1000"))
+            .await
+            .unwrap()
+            .error_for_status()
+            .unwrap()
+            .json()
+            .await
+            .unwrap();
+    let mut v: Vec<Row> = body["episodes"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|e| Row {
+            cell: e["cell_id"].as_str().unwrap().to_owned(),
+            episode: e["episode"].as_u64().unwrap() as u32,
+            outcome: e["outcome"]["kind"].as_str().unwrap().to_owned(),
+            steps: e["steps"].as_u64().unwrap() as u32,
+            worker: e["worker"].as_str().unwrap().to_owned(),
+            lease: e["lease_id"].as_i64().unwrap(),
+        })
+        .collect();
+    v.sort();
+    v
+}
+
+/// Wait until sweep `id` has at least `recorded_at_least` episodes recorded; panics after `limit`.
+pub async fn wait_for(client: &Client, id: i64, recorded_at_least: u64, limit: Duration) -> u64 {
+    let t = Instant::now();
+    loop {
+        if let Ok(s) = client.status(id).await
+            && s.progress.recorded >= recorded_at_least
+        {
+            return s.progress.recorded;
+        }
+        assert!(
+            t.elapsed() < limit,
+            "sweep did not reach {recorded_at_least} episodes in {limit:?}"
+        );
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+}
