@@ -9,8 +9,9 @@ use serde::Serialize;
 use crate::controller::{ArmState, Gripper, OscPose, quat2axisangle};
 use crate::error::{EnvError, Result};
 use crate::faults::FaultInjector;
-use crate::pack::TaskData;
+use crate::pack::{GoalAtom, TaskData};
 use crate::predicates::Predicate;
+use crate::render::{Image, Renderer};
 use crate::sim::{Sim, model_arrays as ma};
 
 /// Model indices of the robot, resolved once.
@@ -93,6 +94,39 @@ pub struct LiberoEnv {
     jacr: Vec<f64>,
     /// `(row, col, address in d.M)` of the arm's 7×7 inertia block.
     mass_index: Vec<(usize, usize, usize)>,
+    /// The camera renderer, made on the first [`LiberoEnv::camera_images`] call: only
+    /// backbones that look at images pay for a GL context.
+    renderer: Option<Renderer>,
+    /// Sites LIBERO shows or hides at run time, with the visibility rule (see
+    /// [`LiberoEnv::update_site_visibility`]).
+    vis_sites: Vec<(usize, SiteRule)>,
+}
+
+/// When LIBERO shows a site.
+#[derive(Debug, Clone, Copy)]
+enum SiteRule {
+    /// robosuite's `visualize(False)` at reset: robot and gripper sites are hidden.
+    Hidden,
+    /// A stove's burner shows while goal atom `atom` (a TurnOn) holds, as LIBERO's `turn_on`
+    /// toggles it whenever the goal is checked; with no such atom it stays hidden.
+    WhileAtom { atom: usize, holds: bool },
+}
+
+/// LIBERO's camera names (robosuite's `camera_names` in both evaluators), in this order.
+pub const CAMERAS: [&str; 2] = ["agentview", "robot0_eye_in_hand"];
+
+/// The evaluators' render size (`camera_heights = camera_widths = 256`).
+pub const CAMERA_SIZE: usize = 256;
+
+/// The two LIBERO camera views as both evaluators feed them to a policy: 256×256 RGB, rotated
+/// 180° from robosuite's raw render (`img[::-1, ::-1]`). Resizing to the policy's input size is
+/// the backbone's business (openpi and OpenVLA-OFT resize differently).
+#[derive(Debug, Clone)]
+pub struct CameraImages {
+    /// `agentview` (third-person, in front of the robot).
+    pub agentview: Image,
+    /// `robot0_eye_in_hand` (the wrist camera).
+    pub wrist: Image,
 }
 
 impl LiberoEnv {
@@ -174,6 +208,7 @@ impl LiberoEnv {
                 ),
             });
         }
+        let vis_sites = visualisation_sites(&sim, &meta.goal);
         Ok(LiberoEnv {
             osc: OscPose::new(&meta.controller),
             gripper: Gripper::new(r.gripper_speed, grip_range),
@@ -186,6 +221,8 @@ impl LiberoEnv {
             jacp: vec![0.0; 3 * nv],
             jacr: vec![0.0; 3 * nv],
             mass_index,
+            renderer: None,
+            vis_sites,
             sim,
             task,
         })
@@ -416,6 +453,68 @@ impl LiberoEnv {
             .expect("BUG: 3 coordinates")
     }
 
+    /// Render both LIBERO cameras of the current state (see [`CameraImages`]). The first call
+    /// makes the EGL context and uploads the scene (~0.1–0.5 s); it fails with the packages to
+    /// install on a machine without an EGL vendor.
+    pub fn camera_images(&mut self) -> Result<CameraImages> {
+        if self.renderer.is_none() {
+            self.renderer = Some(Renderer::new(
+                &self.sim,
+                &CAMERAS,
+                CAMERA_SIZE,
+                CAMERA_SIZE,
+            )?);
+        }
+        self.update_site_visibility();
+        let r = self.renderer.as_mut().expect("BUG: set just above");
+        let mut agentview = Image::new(0, 0);
+        let mut wrist = Image::new(0, 0);
+        r.render_rotated(&mut self.sim, 0, &mut agentview)?;
+        r.render_rotated(&mut self.sim, 1, &mut wrist)?;
+        Ok(CameraImages { agentview, wrist })
+    }
+
+    /// The renderer and the simulation together, for callers that want raw frames (tests,
+    /// benches). Makes the renderer as [`LiberoEnv::camera_images`] does.
+    pub fn renderer(&mut self) -> Result<(&mut Renderer, &mut Sim)> {
+        if self.renderer.is_none() {
+            self.renderer = Some(Renderer::new(
+                &self.sim,
+                &CAMERAS,
+                CAMERA_SIZE,
+                CAMERA_SIZE,
+            )?);
+        }
+        self.update_site_visibility();
+        Ok((
+            self.renderer.as_mut().expect("BUG: set just above"),
+            &mut self.sim,
+        ))
+    }
+
+    /// Show and hide sites as LIBERO's env has them now (render-only: `site_rgba` has no effect
+    /// on physics). The sign of a site's alpha is its visibility, as robosuite toggles it.
+    fn update_site_visibility(&mut self) {
+        let states: Vec<(usize, bool)> = self
+            .vis_sites
+            .iter()
+            .map(|&(site, rule)| {
+                let show = match rule {
+                    SiteRule::Hidden => false,
+                    SiteRule::WhileAtom { atom, holds } => {
+                        self.predicates[atom].eval(&self.sim) == holds
+                    }
+                };
+                (site, show)
+            })
+            .collect();
+        let rgba = ma::site_rgba(self.sim.m_mut());
+        for (site, show) in states {
+            let a = &mut rgba[4 * site + 3];
+            *a = if show { a.abs() } else { -a.abs() };
+        }
+    }
+
     /// The observation after the last step (or reset).
     pub fn observation(&self) -> Observation {
         let sim = &self.sim;
@@ -456,4 +555,38 @@ impl LiberoEnv {
                 .collect(),
         }
     }
+}
+
+/// The sites LIBERO hides at reset or toggles with a stove's state (see [`SiteRule`]).
+fn visualisation_sites(sim: &Sim, goal: &[GoalAtom]) -> Vec<(usize, SiteRule)> {
+    let nsite = sim.m().nsite as usize;
+    (0..nsite)
+        .filter_map(|s| {
+            let name = sim.name(mjtObj::mjOBJ_SITE, s)?;
+            if name.starts_with("robot0_") || name.starts_with("gripper0_") {
+                return Some((s, SiteRule::Hidden));
+            }
+            let stove = name.strip_suffix("_burner")?;
+            let rule = goal
+                .iter()
+                .enumerate()
+                .find_map(|(i, atom)| match atom {
+                    GoalAtom::Turnon(x) if x.args.first().is_some_and(|o| o == stove) => {
+                        Some(SiteRule::WhileAtom {
+                            atom: i,
+                            holds: true,
+                        })
+                    }
+                    GoalAtom::Turnoff(x) if x.args.first().is_some_and(|o| o == stove) => {
+                        Some(SiteRule::WhileAtom {
+                            atom: i,
+                            holds: false,
+                        })
+                    }
+                    _ => None,
+                })
+                .unwrap_or(SiteRule::Hidden);
+            Some((s, rule))
+        })
+        .collect()
 }

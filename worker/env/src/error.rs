@@ -77,6 +77,9 @@ pub enum EnvError {
     /// A fault names a joint the robot does not have.
     #[error("fault on joint j{0}: the Panda has arm joints j0..j6")]
     BadFaultJoint(u8),
+    /// Offscreen rendering is unavailable or failed (the message names what to install).
+    #[error("camera rendering: {0}")]
+    Render(String),
     /// A MuJoCo step produced non-finite state.
     #[error("simulation diverged at control step {step}: MuJoCo state is not finite")]
     Diverged {

@@ -7,6 +7,7 @@
 //! - [`controller`]: robosuite's OSC_POSE controller and the Panda gripper, quirks included.
 //! - [`predicates`]: LIBERO's goal checks (On, In, Open, Close, TurnOn, TurnOff).
 //! - [`faults`]: lock, range and friction faults applied to the model, with schedules.
+//! - [`render`]: MuJoCo's offscreen renderer in a headless EGL context (the LIBERO cameras).
 //! - [`env`]: [`LiberoEnv`], which ties them together: reset to an init state, step 7-D actions,
 //!   observe, check success.
 //!
@@ -21,9 +22,11 @@ pub mod faults;
 pub mod npy;
 pub mod pack;
 pub mod predicates;
+pub mod render;
 pub mod sim;
 
-pub use env::{LiberoEnv, Observation, StepResult};
+pub use env::{CameraImages, LiberoEnv, Observation, StepResult};
 pub use error::{EnvError, Result};
 pub use pack::{ScenePack, TaskData};
+pub use render::Image;
 pub use sim::mujoco_version;

@@ -84,6 +84,11 @@ impl Sim {
         self.data.ffi()
     }
 
+    /// The raw data pointer for C calls that take `mjData*` (the renderer's `mjv_updateScene`).
+    pub(crate) fn d_mut_ptr(&mut self) -> *mut mjData {
+        self.d_mut()
+    }
+
     fn d_mut(&mut self) -> &mut mjData {
         // SAFETY: the env only writes state arrays (qpos, qvel, ctrl) within their bounds.
         unsafe { self.data.ffi_mut() }
@@ -149,6 +154,7 @@ impl Sim {
             mjtObj::mjOBJ_JOINT => "joint",
             mjtObj::mjOBJ_GEOM => "geom",
             mjtObj::mjOBJ_ACTUATOR => "actuator",
+            mjtObj::mjOBJ_CAMERA => "camera",
             _ => "object",
         };
         let unknown = || EnvError::UnknownName {
@@ -159,6 +165,19 @@ impl Sim {
         // SAFETY: valid model pointer and NUL-terminated name.
         let id = unsafe { c::mj_name2id(self.m(), kind as i32, cname.as_ptr()) };
         usize::try_from(id).map_err(|_| unknown())
+    }
+
+    /// An object's name by id (`None` for unnamed objects).
+    pub fn name(&self, kind: mjtObj, id: usize) -> Option<String> {
+        // SAFETY: valid model pointer; MuJoCo returns NULL for out-of-range ids or no name, else a
+        // NUL-terminated string inside the model's name buffer.
+        let p = unsafe { c::mj_id2name(self.m(), kind as i32, id as i32) };
+        // SAFETY: checked non-NULL; the string lives as long as the model borrowed by `self`.
+        (!p.is_null()).then(|| {
+            unsafe { std::ffi::CStr::from_ptr(p) }
+                .to_string_lossy()
+                .into_owned()
+        })
     }
 
     /// `mj_resetData`: zeros state, warm start and controls, as a fresh robosuite sim has.
@@ -287,6 +306,7 @@ pub mod model_arrays {
         actuator_forcelimited: actuator_forcelimited, bool, |m: &mjModel| m.nu as usize;
         actuator_ctrlrange: actuator_ctrlrange, f64, |m: &mjModel| 2 * m.nu as usize;
         actuator_gear: actuator_gear, f64, |m: &mjModel| 6 * m.nu as usize;
+        site_rgba: site_rgba, f32, |m: &mjModel| 4 * m.nsite as usize;
     }
 
     /// Joint qpos addresses.
