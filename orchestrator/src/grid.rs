@@ -107,7 +107,7 @@ fn plan(
         task,
         fault,
         backbone: backbone.to_owned(),
-        backbone_config: spec.backbone_config_of(backbone).to_owned(),
+        backbone_config: spec.backbone_config_of(backbone),
         calibrator: calibrator.to_owned(),
         calibrator_checkpoint: spec.calibrator_checkpoint_of(calibrator).to_owned(),
         seed: spec.seed,

@@ -82,6 +82,100 @@ pub struct SweepSpec {
     /// listed uses `"default"`.
     #[serde(default)]
     pub calibrator_checkpoint: BTreeMap<String, String>,
+    /// How each named backbone runs (`[backbone.pi05] kind = "openpi"; url = "ws://gpu:8000"`).
+    /// A backbone listed in `backbones` without a table is a built-in one of that name.
+    #[serde(default)]
+    pub backbone: BTreeMap<String, BackboneTable>,
+}
+
+/// What runs behind a backbone name.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
+#[serde(rename_all = "kebab-case")]
+pub enum BackboneKind {
+    /// An openpi WebSocket policy server (pi0, pi0.5).
+    Openpi,
+    /// An OpenVLA-OFT `deploy.py` REST server.
+    OpenvlaOft,
+    /// The built-in privileged-state expert.
+    Scripted,
+    /// A behaviour-cloning checkpoint run in the worker (`checkpoint = PATH`).
+    Bc,
+}
+
+impl BackboneKind {
+    /// The spelling in specs and on the command line.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            BackboneKind::Openpi => "openpi",
+            BackboneKind::OpenvlaOft => "openvla-oft",
+            BackboneKind::Scripted => "scripted",
+            BackboneKind::Bc => "bc",
+        }
+    }
+}
+
+/// One `[backbone.NAME]` table.
+///
+/// Only what determines outcomes goes into the cells' content address (kind, `replan_steps`,
+/// `unnorm_key`, `checkpoint`, `model`): the url, the timeout and the API key say where and how
+/// to reach the policy, so moving a server to another host keeps the recorded episodes.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct BackboneTable {
+    /// `openpi`, `openvla-oft`, `scripted` or `bc`.
+    pub kind: BackboneKind,
+    /// The policy server: `ws://HOST:PORT` (openpi), `http://HOST:PORT` (openvla-oft).
+    #[serde(default)]
+    pub url: Option<String>,
+    /// Seconds a policy query may take before the episode is an infrastructure error.
+    #[serde(default)]
+    pub timeout_s: Option<f64>,
+    /// Actions executed per query (openpi default 5, openvla-oft default and maximum 8).
+    #[serde(default)]
+    pub replan_steps: Option<u32>,
+    /// Environment variable (on the worker) holding the openpi API key.
+    #[serde(default)]
+    pub api_key_env: Option<String>,
+    /// OpenVLA-OFT's un-normalisation key, e.g. `libero_spatial_no_noops`.
+    #[serde(default)]
+    pub unnorm_key: Option<String>,
+    /// The `bc` checkpoint file.
+    #[serde(default)]
+    pub checkpoint: Option<String>,
+    /// What the server serves (e.g. `pi05_libero`, a checkpoint hash): part of the content
+    /// address, since the url alone does not say which model answered.
+    #[serde(default)]
+    pub model: Option<String>,
+}
+
+impl BackboneTable {
+    /// The configuration identity that goes into the content address (see the type's doc).
+    pub fn identity(&self) -> String {
+        let mut parts = vec![format!("kind={}", self.kind.as_str())];
+        if let Some(m) = &self.model {
+            parts.push(format!("model={m}"));
+        }
+        if let Some(r) = self.replan_steps {
+            parts.push(format!("replan_steps={r}"));
+        }
+        if let Some(k) = &self.unnorm_key {
+            parts.push(format!("unnorm_key={k}"));
+        }
+        if let Some(c) = &self.checkpoint {
+            parts.push(format!("checkpoint={c}"));
+        }
+        parts.join(";")
+    }
+
+    /// The worker's `--backbone` spelling of a remote table (`openpi:ws://…`), if it is one.
+    pub fn remote_spec(&self) -> Option<String> {
+        match self.kind {
+            BackboneKind::Openpi | BackboneKind::OpenvlaOft => {
+                Some(format!("{}:{}", self.kind.as_str(), self.url.as_deref()?))
+            }
+            _ => None,
+        }
+    }
 }
 
 /// Suites as LIBERO spells them (`libero_10`), via [`Suite::as_str`] and its `FromStr`.
@@ -401,11 +495,16 @@ impl SweepSpec {
         self.shard_size.unwrap_or(DEFAULT_SHARD_SIZE)
     }
 
-    /// The configuration identity of `backbone` that goes into its cells' content address.
-    pub fn backbone_config_of(&self, backbone: &str) -> &str {
-        self.backbone_config
+    /// The configuration identity of `backbone` that goes into its cells' content address: its
+    /// `backbone_config` entry, else its `[backbone.NAME]` table's [`BackboneTable::identity`],
+    /// else `"default"`.
+    pub fn backbone_config_of(&self, backbone: &str) -> String {
+        if let Some(c) = self.backbone_config.get(backbone) {
+            return c.clone();
+        }
+        self.backbone
             .get(backbone)
-            .map_or(DEFAULT_IDENTITY, String::as_str)
+            .map_or_else(|| DEFAULT_IDENTITY.to_owned(), BackboneTable::identity)
     }
 
     /// The checkpoint identity of `calibrator` that goes into its cells' content address.
@@ -587,6 +686,96 @@ impl SweepSpec {
             }
         }
 
+        // backbone tables
+        for (name, t) in &self.backbone {
+            let field = |f: &str| format!("backbone.{name}.{f}");
+            if !self.backbones.contains(name) {
+                bad(
+                    format!("backbone.{name}"),
+                    format!("`{name}` is not listed in backbones"),
+                );
+            }
+            let remote = matches!(t.kind, BackboneKind::Openpi | BackboneKind::OpenvlaOft);
+            let scheme = if t.kind == BackboneKind::Openpi {
+                "ws://"
+            } else {
+                "http://"
+            };
+            match (&t.url, remote) {
+                (None, true) => bad(
+                    field("url"),
+                    format!(
+                        "{} needs a url, e.g. \"{scheme}gpu-host:{}\"",
+                        t.kind.as_str(),
+                        if t.kind == BackboneKind::Openpi {
+                            8000
+                        } else {
+                            8777
+                        }
+                    ),
+                ),
+                (Some(u), true) if !u.starts_with(scheme) || u.len() == scheme.len() => bad(
+                    field("url"),
+                    format!("`{u}`: {} urls start with {scheme}", t.kind.as_str()),
+                ),
+                (Some(_), false) => bad(
+                    field("url"),
+                    format!("{} runs in the worker and takes no url", t.kind.as_str()),
+                ),
+                _ => {}
+            }
+            if let Some(x) = t.timeout_s {
+                if !remote {
+                    bad(
+                        field("timeout_s"),
+                        "only remote backbones take a timeout".into(),
+                    );
+                } else if !(x.is_finite() && x > 0.0) {
+                    bad(
+                        field("timeout_s"),
+                        format!("{x}: must be a positive number of seconds"),
+                    );
+                }
+            }
+            if let Some(r) = t.replan_steps {
+                let max = match t.kind {
+                    BackboneKind::OpenvlaOft => 8,
+                    _ => 64,
+                };
+                if r == 0 || r > max {
+                    bad(field("replan_steps"), format!("{r}: must be 1..={max}"));
+                }
+            }
+            if t.api_key_env.is_some() && t.kind != BackboneKind::Openpi {
+                bad(
+                    field("api_key_env"),
+                    "only openpi servers take an API key".into(),
+                );
+            }
+            if t.unnorm_key.is_some() && t.kind != BackboneKind::OpenvlaOft {
+                bad(
+                    field("unnorm_key"),
+                    "only openvla-oft takes an un-normalisation key".into(),
+                );
+            }
+            match (&t.checkpoint, t.kind) {
+                (None, BackboneKind::Bc) => {
+                    bad(field("checkpoint"), "bc needs checkpoint = PATH".into())
+                }
+                (Some(_), k) if k != BackboneKind::Bc => bad(
+                    field("checkpoint"),
+                    format!("{} takes no checkpoint", k.as_str()),
+                ),
+                _ => {}
+            }
+            if self.backbone_config.contains_key(name) {
+                bad(
+                    format!("backbone_config.{name}"),
+                    format!("`{name}` has a [backbone.{name}] table, which sets its identity"),
+                );
+            }
+        }
+
         // calibrators
         if self.calibrators.is_empty() {
             bad(
@@ -747,5 +936,105 @@ seed = 0
             }
         );
         assert_eq!(spec.calibrators, vec!["none"]);
+    }
+
+    const REMOTE: &str = r#"
+name = "remote"
+suites = ["libero_spatial"]
+episodes = 2
+faults = [{ kind = "none" }]
+backbones = ["scripted", "pi05", "oft"]
+
+[backbone.pi05]
+kind = "openpi"
+url = "ws://gpu-host:8000"
+model = "pi05_libero"
+replan_steps = 5
+timeout_s = 20
+api_key_env = "PI_KEY"
+
+[backbone.oft]
+kind = "openvla-oft"
+url = "http://gpu-host:8777"
+unnorm_key = "libero_spatial_no_noops"
+"#;
+
+    #[test]
+    fn backbone_tables_parse_and_set_the_identity_without_the_url() {
+        let spec = SweepSpec::from_toml_str(REMOTE).unwrap();
+        assert_eq!(spec.backbone["pi05"].kind, BackboneKind::Openpi);
+        assert_eq!(
+            spec.backbone["pi05"].remote_spec().as_deref(),
+            Some("openpi:ws://gpu-host:8000")
+        );
+        assert_eq!(
+            spec.backbone_config_of("pi05"),
+            "kind=openpi;model=pi05_libero;replan_steps=5"
+        );
+        assert_eq!(
+            spec.backbone_config_of("oft"),
+            "kind=openvla-oft;unnorm_key=libero_spatial_no_noops"
+        );
+        assert_eq!(spec.backbone_config_of("scripted"), DEFAULT_IDENTITY);
+        // Moving the server keeps the identity; changing replan_steps does not.
+        let moved =
+            SweepSpec::from_toml_str(&REMOTE.replace("gpu-host:8000", "other:9000")).unwrap();
+        assert_eq!(
+            moved.backbone_config_of("pi05"),
+            spec.backbone_config_of("pi05")
+        );
+        let replan =
+            SweepSpec::from_toml_str(&REMOTE.replace("replan_steps = 5", "replan_steps = 10"))
+                .unwrap();
+        assert_ne!(
+            replan.backbone_config_of("pi05"),
+            spec.backbone_config_of("pi05")
+        );
+        let json = serde_json::to_string(&spec).unwrap();
+        assert_eq!(SweepSpec::from_json_str(&json).unwrap(), spec);
+    }
+
+    #[test]
+    fn bad_backbone_tables_name_the_field_at_fault() {
+        let fields = |toml: &str| match SweepSpec::from_toml_str(toml) {
+            Err(SpecError::Invalid(issues)) => {
+                issues.into_iter().map(|i| i.field).collect::<Vec<_>>()
+            }
+            other => panic!("expected invalid, got {other:?}"),
+        };
+        assert_eq!(
+            fields(&REMOTE.replace("ws://gpu-host", "http://gpu-host")),
+            ["backbone.pi05.url"]
+        );
+        assert_eq!(
+            fields(&REMOTE.replace("url = \"http://gpu-host:8777\"\n", "")),
+            ["backbone.oft.url"]
+        );
+        assert_eq!(
+            fields(&REMOTE.replace("timeout_s = 20", "timeout_s = -1")),
+            ["backbone.pi05.timeout_s"]
+        );
+        assert_eq!(
+            fields(&REMOTE.replace(
+                "[backbone.oft]\nkind = \"openvla-oft\"",
+                "[backbone.oft]\nkind = \"openvla-oft\"\nreplan_steps = 9"
+            )),
+            ["backbone.oft.replan_steps"]
+        );
+        assert_eq!(
+            fields(&REMOTE.replace("\"scripted\", \"pi05\", \"oft\"", "\"scripted\", \"oft\"")),
+            ["backbone.pi05"]
+        );
+        let bc = REMOTE.replace("[backbone.oft]\nkind = \"openvla-oft\"\nurl = \"http://gpu-host:8777\"\nunnorm_key = \"libero_spatial_no_noops\"\n", "[backbone.oft]\nkind = \"bc\"\n");
+        assert_eq!(fields(&bc), ["backbone.oft.checkpoint"]);
+        let ok = SweepSpec::from_toml_str(&bc.replace(
+            "kind = \"bc\"",
+            "kind = \"bc\"\ncheckpoint = \"ckpt/bc.safetensors\"",
+        ))
+        .unwrap();
+        assert_eq!(
+            ok.backbone_config_of("oft"),
+            "kind=bc;checkpoint=ckpt/bc.safetensors"
+        );
     }
 }

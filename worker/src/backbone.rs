@@ -6,10 +6,11 @@
 //! an episode (plans, history, RNG); episodes are never shared across envs, so two episodes of the
 //! same backbone cannot leak state into each other.
 
-use faultgrid_env::{LiberoEnv, Observation, TaskData};
+use faultgrid_env::{CameraImages, LiberoEnv, Observation, TaskData};
 use serde::{Deserialize, Serialize};
 
 use crate::error::{Result, WorkerError};
+use crate::remote::RemoteConfig;
 use crate::scripted::Scripted;
 
 /// One 7-D LIBERO action: `[dx, dy, dz, droll, dpitch, dyaw, gripper]` in [−1, 1], scaled by the
@@ -87,6 +88,9 @@ pub struct Query<'a> {
     pub step: u32,
     /// Actions to return.
     pub chunk_len: usize,
+    /// Both cameras (256×256, rotated as the evaluators rotate them), only for backbones that
+    /// declare [`Backbone::uses_images`].
+    pub images: Option<&'a CameraImages>,
     /// The live env, only for backbones that declare [`Backbone::uses_privileged_state`]:
     /// object and fixture poses, contacts, joint positions. The fault is not exposed through it.
     pub env: Option<&'a LiberoEnv>,
@@ -111,6 +115,18 @@ pub trait Backbone: Send + Sync {
         false
     }
 
+    /// Whether the runner must render the cameras for every query ([`Query::images`]). Rendering
+    /// costs a GL context and milliseconds per frame, so only VLAs say yes.
+    fn uses_images(&self) -> bool {
+        false
+    }
+
+    /// The chunking this backbone's own evaluator uses, when it dictates one (openpi executes 5
+    /// of 10, OFT 8 of 8); `None` leaves it to the runner's configuration.
+    fn chunk(&self) -> Option<ChunkConfig> {
+        None
+    }
+
     /// Fresh per-episode state, called once after `reset`.
     fn start_episode(&self, start: &EpisodeStart<'_>) -> Result<Box<dyn BackboneEpisode>>;
 }
@@ -121,15 +137,54 @@ pub trait BackboneEpisode: Send {
     fn next_chunk(&mut self, query: &Query<'_>) -> Result<Vec<Action>>;
 }
 
-/// Backbone options from the command line or a sweep spec.
+/// Backbone options from the command line or a sweep spec (remote backbones only).
 #[derive(Debug, Clone, Default)]
-pub struct BackboneOptions {}
+pub struct BackboneOptions {
+    /// Per-query timeout in seconds (default [`crate::remote::DEFAULT_TIMEOUT`]).
+    pub timeout_s: Option<f64>,
+    /// Actions executed per query.
+    pub replan_steps: Option<usize>,
+    /// API key for openpi servers that check one.
+    pub api_key: Option<String>,
+    /// OFT's un-normalisation key.
+    pub unnorm_key: Option<String>,
+}
 
-/// Names of the built-in backbones.
-pub const BUILTIN: &[&str] = &[Scripted::NAME];
+/// Names of the built-in backbones; remote ones are `openpi:ws://HOST:PORT` and
+/// `openvla-oft:http://HOST:PORT`.
+pub const BUILTIN: &[&str] = &[
+    Scripted::NAME,
+    "openpi:ws://HOST:PORT",
+    "openvla-oft:http://HOST:PORT",
+];
 
-/// A built-in backbone by name.
-pub fn by_name(name: &str, _options: &BackboneOptions) -> Result<Box<dyn Backbone>> {
+/// The remote configuration `name` describes with `options` applied, if it is a remote one.
+pub fn remote_config(name: &str, options: &BackboneOptions) -> Option<Result<RemoteConfig>> {
+    let mut cfg = match RemoteConfig::parse(name)? {
+        Ok(c) => c,
+        Err(e) => return Some(Err(e)),
+    };
+    if let Some(t) = options.timeout_s {
+        if !(t.is_finite() && t > 0.0) {
+            return Some(Err(WorkerError::BadRemote(format!(
+                "timeout {t} s: must be a positive number of seconds"
+            ))));
+        }
+        cfg.timeout = std::time::Duration::from_secs_f64(t);
+    }
+    if let Some(r) = options.replan_steps {
+        cfg.replan_steps = r;
+    }
+    cfg.api_key.clone_from(&options.api_key);
+    cfg.unnorm_key.clone_from(&options.unnorm_key);
+    Some(Ok(cfg))
+}
+
+/// A backbone by name: a built-in one, or a remote one (`openpi:ws://…`, `openvla-oft:http://…`).
+pub fn by_name(name: &str, options: &BackboneOptions) -> Result<Box<dyn Backbone>> {
+    if let Some(cfg) = remote_config(name, options) {
+        return cfg?.backbone();
+    }
     match name {
         Scripted::NAME => Ok(Box::new(Scripted)),
         _ => Err(WorkerError::UnknownBackbone {

@@ -18,7 +18,8 @@ use crate::error::{Result, WorkerError};
 /// Options every episode-running command shares.
 #[derive(Args, Debug, Clone)]
 pub struct RunOptions {
-    /// Backbone (policy) to run.
+    /// Backbone (policy) to run: `scripted`, `openpi:ws://HOST:PORT` (pi0/pi0.5 server) or
+    /// `openvla-oft:http://HOST:PORT` (OFT's deploy.py).
     #[arg(long, default_value = "scripted")]
     pub backbone: String,
     /// Calibrator between backbone and robot (only `none` exists so far).
@@ -27,9 +28,20 @@ pub struct RunOptions {
     /// Actions per policy query.
     #[arg(long, default_value_t = 8)]
     pub chunk: usize,
-    /// Actions executed before the next query (1..=chunk).
-    #[arg(long, default_value_t = 8)]
-    pub replan: usize,
+    /// Actions executed before the next query (1..=chunk) [default: 8; remote backbones: their
+    /// evaluator's, openpi 5 of each chunk, OFT all 8].
+    #[arg(long)]
+    pub replan: Option<usize>,
+    /// Remote backbones: seconds to wait for each policy query before the episode becomes an
+    /// infrastructure error.
+    #[arg(long)]
+    pub timeout_s: Option<f64>,
+    /// Remote backbones: the environment variable holding the openpi API key.
+    #[arg(long)]
+    pub api_key_env: Option<String>,
+    /// Remote backbones: OFT's un-normalisation key, e.g. libero_spatial_no_noops.
+    #[arg(long)]
+    pub unnorm_key: Option<String>,
     /// Scene pack directory [default: $FAULTGRID_PACK, else ~/.cache/faultgrid/pack].
     #[arg(long, env = "FAULTGRID_PACK")]
     pub pack: Option<PathBuf>,
@@ -40,12 +52,27 @@ impl RunOptions {
         if self.calibrator != "none" {
             return Err(WorkerError::UnknownCalibrator(self.calibrator.clone()));
         }
-        let chunk = ChunkConfig::new(self.chunk, self.replan)?;
-        Ok((
-            backbone::by_name(&self.backbone, &BackboneOptions::default())?,
-            chunk,
-        ))
+        let options = BackboneOptions {
+            timeout_s: self.timeout_s,
+            replan_steps: self.replan,
+            api_key: api_key(self.api_key_env.as_deref())?,
+            unnorm_key: self.unnorm_key.clone(),
+        };
+        let backbone = backbone::by_name(&self.backbone, &options)?;
+        let chunk = match backbone.chunk() {
+            Some(c) => c,
+            None => ChunkConfig::new(self.chunk, self.replan.unwrap_or(8))?,
+        };
+        Ok((backbone, chunk))
     }
+}
+
+/// The API key read from the environment variable `var`, if one is named.
+pub fn api_key(var: Option<&str>) -> Result<Option<String>> {
+    let Some(var) = var else { return Ok(None) };
+    std::env::var(var).map(Some).map_err(|_| {
+        WorkerError::BadRemote(format!("--api-key-env {var}: the variable is not set"))
+    })
 }
 
 /// `faultgrid env run`: one episode exactly as a worker runs it.

@@ -59,7 +59,7 @@ pub enum EpisodeOutcome {
 /// Where an infrastructure error happened.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 pub struct InfraError {
-    /// `reset`, `wait`, `policy` or `step`.
+    /// `reset`, `wait`, `render`, `policy` or `step`.
     pub stage: String,
     /// Control step (wait steps excluded) at which it happened.
     pub step: u32,
@@ -107,6 +107,9 @@ pub struct EpisodeResult {
     pub policy_s: f64,
     /// Of which in `env.step`, seconds.
     pub env_s: f64,
+    /// Of which rendering camera images for the backbone, seconds.
+    #[serde(default)]
+    pub render_s: f64,
     /// MuJoCo version that simulated it.
     pub mujoco_version: String,
     /// Per-episode measurements.
@@ -178,6 +181,7 @@ pub fn run_episode(
         wall_s: 0.0,
         policy_s: 0.0,
         env_s: 0.0,
+        render_s: 0.0,
         mujoco_version: mujoco_version(),
         metrics: EpisodeMetrics::default(),
         trajectory: spec.record_trajectory.then(Trajectory::default),
@@ -212,6 +216,7 @@ fn drive(
 ) -> Staged<()> {
     env.reset(spec.init, spec.fault).map_err(at("reset"))?;
     let privileged = backbone.uses_privileged_state();
+    let images = backbone.uses_images();
     let task = env.task().clone();
     let prompt = task.meta.language.clone();
     let mut episode = backbone
@@ -235,12 +240,20 @@ fn drive(
         if queue.is_empty() {
             let observation = env.observation();
             let t0 = Instant::now();
+            let frames = if images {
+                Some(env.camera_images().map_err(at("render"))?)
+            } else {
+                None
+            };
+            r.render_s += t0.elapsed().as_secs_f64();
+            let t0 = Instant::now();
             let chunk = episode
                 .next_chunk(&Query {
                     observation: &observation,
                     prompt: &prompt,
                     step: r.steps,
                     chunk_len: spec.chunk.chunk_len,
+                    images: frames.as_ref(),
                     env: privileged.then_some(&*env),
                 })
                 .map_err(at("policy"))?;

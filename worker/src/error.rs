@@ -59,6 +59,21 @@ pub enum WorkerError {
         /// What it lacks.
         why: String,
     },
+    /// A remote policy server failed: unreachable, too slow, an error reply, or actions of the
+    /// wrong shape or not finite. Always an infrastructure error of the episode.
+    #[error("policy server {server}: {reason}")]
+    Remote {
+        /// `<kind> <url>`.
+        server: String,
+        /// What went wrong.
+        reason: String,
+    },
+    /// A remote backbone's configuration is unusable.
+    #[error("remote backbone: {0}")]
+    BadRemote(String),
+    /// A backbone needs camera images and the runner gave it none.
+    #[error("backbone `{0}` needs camera images but was queried without them")]
+    NeedsImages(String),
     /// A file could not be written or read.
     #[error("{path}: {source}")]
     Io {

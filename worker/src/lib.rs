@@ -7,6 +7,8 @@
 //!   registry of built-in backbones by name ([`backbone::by_name`]).
 //! - [`episode`]: [`run_episode`], one episode exactly as LIBERO's evaluators run it (wait steps,
 //!   step budget, chunking), returning a serialisable [`EpisodeResult`].
+//! - [`remote`]: clients for remote VLA policy servers (openpi WebSocket, OpenVLA-OFT REST) and
+//!   the evaluators' image preprocessing.
 //! - [`scripted`]: the privileged-state expert, re-planning from object poses every chunk.
 //! - [`cli`]: `faultgrid env run` and `faultgrid backbone eval` (argument structs and their
 //!   `run` functions; the binary only wires them in).
@@ -17,6 +19,7 @@ pub mod backbone;
 pub mod cli;
 pub mod episode;
 pub mod error;
+pub mod remote;
 pub mod scripted;
 pub mod service;
 

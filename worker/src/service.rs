@@ -44,8 +44,13 @@ pub struct ServiceConfig {
     pub backbones: Vec<String>,
     /// Scene pack directory (default: `ScenePack::default_path`).
     pub pack: Option<PathBuf>,
-    /// Action chunking.
+    /// Action chunking (built-in backbones; remote ones use their evaluator's).
     pub chunk: ChunkConfig,
+    /// What runs for each served backbone name: `openpi:ws://…` / `openvla-oft:http://…` for
+    /// remote ones; a name not listed is a built-in backbone of that name.
+    pub backbone_specs: std::collections::BTreeMap<String, String>,
+    /// Options for the remote backbones (timeout, API key, ...).
+    pub backbone_options: BackboneOptions,
     /// How long to wait for the orchestrator's reply to one request.
     pub rpc_timeout: Duration,
     /// Sleep between claims when there is no work.
@@ -63,6 +68,8 @@ impl ServiceConfig {
             backbones,
             pack: None,
             chunk: ChunkConfig::STUDY,
+            backbone_specs: Default::default(),
+            backbone_options: BackboneOptions::default(),
             rpc_timeout: Duration::from_secs(5),
             idle_poll: Duration::from_millis(250),
             heartbeat: Duration::from_secs(5),
@@ -133,7 +140,8 @@ pub async fn run(
         return Err(ServiceError::NoBackbone(backbone::BUILTIN.join(", ")));
     }
     for name in &cfg.backbones {
-        backbone::by_name(name, &BackboneOptions::default())
+        let spec = cfg.backbone_specs.get(name).unwrap_or(name);
+        backbone::by_name(spec, &cfg.backbone_options)
             .map_err(|e| ServiceError::NoBackbone(format!("{e}")))?;
     }
     let pack = ScenePack::open_default(cfg.pack.as_deref())?;
@@ -307,7 +315,7 @@ async fn run_job(
         };
         let report = match env {
             Ok(env) => {
-                let (env, result) = run_blocking(env, &job, episode, shared.cfg.chunk).await;
+                let (env, result) = run_blocking(env, &job, episode, &shared.cfg).await;
                 if let Some(env) = env {
                     if envs.len() >= 16 {
                         envs.clear();
@@ -353,9 +361,16 @@ async fn run_blocking(
     mut env: LiberoEnv,
     job: &JobGrant,
     episode: u32,
-    chunk: ChunkConfig,
+    cfg: &ServiceConfig,
 ) -> (Option<LiberoEnv>, Result<EpisodeResult, String>) {
     let cell = job.cell.clone();
+    let spec_name = cfg
+        .backbone_specs
+        .get(&cell.backbone)
+        .unwrap_or(&cell.backbone)
+        .clone();
+    let options = cfg.backbone_options.clone();
+    let chunk = cfg.chunk;
     let handle = tokio::task::spawn_blocking(move || {
         let result = (|| {
             if cell.calibrator != "none" {
@@ -364,12 +379,11 @@ async fn run_blocking(
                     cell.calibrator
                 ));
             }
-            let backbone = backbone::by_name(&cell.backbone, &BackboneOptions::default())
-                .map_err(|e| e.to_string())?;
+            let backbone = backbone::by_name(&spec_name, &options).map_err(|e| e.to_string())?;
             let spec = EpisodeSpec {
                 init: episode as usize,
                 fault: cell.fault,
-                chunk,
+                chunk: backbone.chunk().unwrap_or(chunk),
                 record_trajectory: false,
             };
             Ok(run_episode(&mut env, backbone.as_ref(), &spec))
@@ -495,9 +509,23 @@ pub struct WorkerArgs {
     /// Concurrent env slots [default: one per core].
     #[arg(long)]
     pub envs: Option<usize>,
-    /// Backbones to serve (repeat or comma-separate).
+    /// Backbones to serve (repeat or comma-separate): `scripted`, or `NAME=openpi:ws://HOST:PORT`
+    /// / `NAME=openvla-oft:http://HOST:PORT` where NAME is the spec's backbone name (e.g.
+    /// `pi05`); without `NAME=` the name is the kind (`openpi`, `openvla-oft`).
     #[arg(long, value_delimiter = ',', default_value = "scripted")]
     pub backbone: Vec<String>,
+    /// Remote backbones: seconds per policy query before the episode is an infrastructure error.
+    #[arg(long)]
+    pub timeout_s: Option<f64>,
+    /// Remote backbones: actions executed per query [default: the evaluator's, openpi 5, OFT 8].
+    #[arg(long)]
+    pub replan_steps: Option<usize>,
+    /// Remote backbones: the environment variable holding the openpi API key.
+    #[arg(long)]
+    pub api_key_env: Option<String>,
+    /// Remote backbones: OFT's un-normalisation key.
+    #[arg(long)]
+    pub unnorm_key: Option<String>,
     /// Worker id [default: HOSTNAME-PID].
     #[arg(long)]
     pub id: Option<String>,
@@ -524,7 +552,29 @@ impl WorkerArgs {
                 .unwrap_or_else(|_| "worker".into());
             format!("{host}-{}", std::process::id())
         });
-        let mut cfg = ServiceConfig::new(id, self.backbone.clone());
+        let mut names = Vec::new();
+        let mut specs = std::collections::BTreeMap::new();
+        for b in &self.backbone {
+            let (name, spec) = match b.split_once('=') {
+                Some((n, s)) => (n.to_owned(), s.to_owned()),
+                None => match b.split_once(':') {
+                    Some((kind, _)) => (kind.to_owned(), b.clone()),
+                    None => (b.clone(), b.clone()),
+                },
+            };
+            if spec != name {
+                specs.insert(name.clone(), spec);
+            }
+            names.push(name);
+        }
+        let mut cfg = ServiceConfig::new(id, names);
+        cfg.backbone_specs = specs;
+        cfg.backbone_options = BackboneOptions {
+            timeout_s: self.timeout_s,
+            replan_steps: self.replan_steps,
+            api_key: crate::cli::api_key(self.api_key_env.as_deref())?,
+            unnorm_key: self.unnorm_key.clone(),
+        };
         if let Some(n) = self.envs {
             cfg.envs = n.max(1);
         }
