@@ -84,7 +84,7 @@ pub struct SweepSpec {
     pub calibrator_checkpoint: BTreeMap<String, String>,
     /// How each named backbone runs (`[backbone.pi05] kind = "openpi"; url = "ws://gpu:8000"`).
     /// A backbone listed in `backbones` without a table is a built-in one of that name.
-    #[serde(default)]
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
     pub backbone: BTreeMap<String, BackboneTable>,
 }
 
