@@ -150,13 +150,11 @@ pub struct BackboneOptions {
     pub unnorm_key: Option<String>,
 }
 
-/// Names of the built-in backbones; remote ones are `openpi:ws://HOST:PORT` and
-/// `openvla-oft:http://HOST:PORT`.
-pub const BUILTIN: &[&str] = &[
-    Scripted::NAME,
-    "openpi:ws://HOST:PORT",
-    "openvla-oft:http://HOST:PORT",
-];
+/// Names of the built-in backbones (remote ones are [`REMOTE_FORMS`]).
+pub const BUILTIN: &[&str] = &[Scripted::NAME];
+
+/// How remote backbones are named.
+pub const REMOTE_FORMS: &[&str] = &["openpi:ws://HOST:PORT", "openvla-oft:http://HOST:PORT"];
 
 /// The remote configuration `name` describes with `options` applied, if it is a remote one.
 pub fn remote_config(name: &str, options: &BackboneOptions) -> Option<Result<RemoteConfig>> {
@@ -189,7 +187,12 @@ pub fn by_name(name: &str, options: &BackboneOptions) -> Result<Box<dyn Backbone
         Scripted::NAME => Ok(Box::new(Scripted)),
         _ => Err(WorkerError::UnknownBackbone {
             name: name.to_owned(),
-            known: BUILTIN.join(", "),
+            known: BUILTIN
+                .iter()
+                .chain(REMOTE_FORMS)
+                .copied()
+                .collect::<Vec<_>>()
+                .join(", "),
         }),
     }
 }
