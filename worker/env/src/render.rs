@@ -174,8 +174,12 @@ fn open_egl() -> Result<EglDisplayState> {
         ));
     };
     // SAFETY: both pointers came from eglGetProcAddress for exactly these extension functions.
-    let (query_devices, platform_display): (QueryDevices, PlatformDisplay) =
-        unsafe { (std::mem::transmute(qd), std::mem::transmute(pd)) };
+    let (query_devices, platform_display): (QueryDevices, PlatformDisplay) = unsafe {
+        (
+            std::mem::transmute::<*mut c_void, QueryDevices>(qd),
+            std::mem::transmute::<*mut c_void, PlatformDisplay>(pd),
+        )
+    };
     let mut devices = [std::ptr::null_mut(); 16];
     let mut n = 0;
     // SAFETY: the buffer holds 16 handles, as passed.
