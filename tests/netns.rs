@@ -1,7 +1,8 @@
-//! Workers on other hosts: each worker runs in its own network namespace (its own interface and
-//! address, `ip netns` + veth) and joins the orchestrator, acting as Zenoh router, over that
-//! link. Cutting one worker's link mid-job re-queues its work, which the other worker finishes:
-//! every episode recorded exactly once, none counted as a failure.
+//! A deployment across hosts: the orchestrator and two workers each run in their own network
+//! namespace (their own interface and address, `ip netns` + veth) and meet through a Zenoh
+//! router (`faultgrid router`, what `zenohd` does) on this host, under a non-default key
+//! namespace. Cutting one worker's link mid-job re-queues its work, which the other worker
+//! finishes: every episode recorded exactly once, none counted as a failure.
 //!
 //! Needs root (CAP_NET_ADMIN) for `ip netns`; CI runs as root. Elsewhere set
 //! `FAULTGRID_SKIP_NETNS=1` to skip it (it says so).
@@ -15,7 +16,7 @@ use std::time::Duration;
 use faultgrid_env::ScenePack;
 use faultgrid_orchestrator::client::Client;
 use faultgrid_schemas::sweep::SweepSpec;
-use support::{episodes, free_port, serve, wait_for, worker_with};
+use support::{episodes, free_port, router, serve_with, wait_for, worker_with};
 
 const SPEC: &str = r#"
 name = "netns"
@@ -52,6 +53,7 @@ struct Host {
     ns: String,
     link: String,
     host_addr: String,
+    addr: String,
 }
 
 impl Host {
@@ -73,6 +75,7 @@ impl Host {
             ns: ns.clone(),
             link: link.clone(),
             host_addr: host_addr.clone(),
+            addr: addr.clone(),
         };
         ip(&["link", "add", &link, "type", "veth", "peer", "name", &peer])?;
         ip(&["link", "set", &peer, "netns", &ns])?;
@@ -102,11 +105,24 @@ impl Drop for Host {
     }
 }
 
+impl Host {
+    /// `ip netns exec NS`: run a command on this host.
+    fn exec(&self) -> Vec<String> {
+        ["ip", "netns", "exec", &self.ns]
+            .map(str::to_owned)
+            .to_vec()
+    }
+}
+
+fn strs(v: &[String]) -> Vec<&str> {
+    v.iter().map(String::as_str).collect()
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn workers_in_other_namespaces_join_through_the_router_and_a_cut_worker_is_requeued() {
-    let hosts = match (Host::new(1), Host::new(2)) {
-        (Ok(a), Ok(b)) => (a, b),
-        (Err(e), _) | (_, Err(e)) => {
+async fn workers_in_other_namespaces_join_through_a_router_and_a_cut_worker_is_requeued() {
+    let hosts = match (Host::new(1), Host::new(2), Host::new(3)) {
+        (Ok(a), Ok(b), Ok(c)) => (a, b, c),
+        (Err(e), _, _) | (_, Err(e), _) | (_, _, Err(e)) => {
             if std::env::var_os("FAULTGRID_SKIP_NETNS").is_some() {
                 eprintln!("SKIPPED (FAULTGRID_SKIP_NETNS is set): {e}");
                 return;
@@ -117,18 +133,33 @@ async fn workers_in_other_namespaces_join_through_the_router_and_a_cut_worker_is
             );
         }
     };
+    let (h1, h2, h3) = (&hosts.0, &hosts.1, &hosts.2);
     let pack = ScenePack::open_default(None).unwrap_or_else(|e| panic!("{e}"));
     let hash = pack.manifest().pack_hash.clone();
     let dir = tempfile::tempdir().unwrap();
     let (http, zport) = (free_port(), free_port());
-    let api = format!("http://127.0.0.1:{http}");
-    // The orchestrator is the router, listening on every interface of this host.
-    let _orch = serve(
+    // The router listens on every interface of this host; each host reaches it at its link's
+    // far end.
+    let _router = router(&[], &format!("tcp/0.0.0.0:{zport}"));
+    let via = |h: &Host| format!("tcp/{}:{zport}", h.host_addr);
+    let ns = ["--namespace", "fgnetns"];
+    let (x1, x2, x3) = (h1.exec(), h2.exec(), h3.exec());
+    let zenoh3 = via(h3);
+    let _orch = serve_with(
+        &strs(&x3),
         &dir.path().join("netns.db"),
-        http,
-        &format!("tcp/0.0.0.0:{zport}"),
+        &format!("{}:{http}", h3.addr),
+        &[
+            "--zenoh-mode",
+            "client",
+            "--zenoh-connect",
+            &zenoh3,
+            ns[0],
+            ns[1],
+        ],
         &hash,
     );
+    let api = format!("http://{}:{http}", h3.addr);
     let client = Client::new(&api, None);
     let id = client
         .launch(&SweepSpec::from_toml_str(SPEC).unwrap())
@@ -136,20 +167,15 @@ async fn workers_in_other_namespaces_join_through_the_router_and_a_cut_worker_is
         .unwrap()
         .id;
     let total = 12;
-    let via = |h: &Host| format!("tcp/{}:{zport}", h.host_addr);
-    let netns = |h: &Host| ["ip", "netns", "exec", &h.ns].map(str::to_owned);
-    let (n1, n2) = (netns(&hosts.0), netns(&hosts.1));
-    let n1: Vec<&str> = n1.iter().map(String::as_str).collect();
-    let n2: Vec<&str> = n2.iter().map(String::as_str).collect();
 
-    // w1 joins from its namespace and starts a job (3 episodes); cut it after its first episode,
-    // mid-job. w2 joins from the other namespace and must finish everything, w1's job included.
-    let _w1 = worker_with(&n1, &via(&hosts.0), "w1", &[]);
+    // w1 joins from its host and starts a job (3 episodes); cut its link after its first
+    // episode, mid-job. w2 joins from another host and must finish everything, w1's job
+    // included.
+    let _w1 = worker_with(&strs(&x1), &via(h1), "w1", &ns);
     wait_for(&client, id, 1, Duration::from_secs(180)).await;
-    hosts.0.cut();
-    let _w2 = worker_with(&n2, &via(&hosts.1), "w2", &[]);
+    h1.cut();
+    let _w2 = worker_with(&strs(&x2), &via(h2), "w2", &ns);
     wait_for(&client, id, total, Duration::from_secs(300)).await;
-
     let status = client.status(id).await.unwrap();
     assert_eq!(status.progress.recorded, total);
     assert_eq!(

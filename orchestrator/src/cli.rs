@@ -44,6 +44,23 @@ pub enum Command {
     /// Read a sweep's results through a running orchestrator.
     #[command(subcommand)]
     Results(ResultsCommand),
+    /// Run a Zenoh router (what `zenohd` does) for deployments that span hosts.
+    ///
+    /// Orchestrators and workers on any host connect to it (`serve --zenoh-mode client
+    /// --zenoh-connect tcp/ROUTER:7447`, `worker --connect tcp/ROUTER:7447`); several deployments
+    /// share one router by using different `--namespace`s. `zenohd` itself works the same way.
+    Router(RouterArgs),
+}
+
+/// `router`.
+#[derive(Debug, Args)]
+pub struct RouterArgs {
+    /// Endpoints to listen on.
+    #[arg(long, default_value = "tcp/0.0.0.0:7447")]
+    pub listen: Vec<String>,
+    /// Other routers to connect to.
+    #[arg(long)]
+    pub connect: Vec<String>,
 }
 
 /// `serve`.
@@ -75,7 +92,8 @@ pub struct ServeArgs {
 /// Where the orchestrator meets its workers on Zenoh.
 #[derive(Debug, Clone, Args)]
 pub struct BusArgs {
-    /// Zenoh endpoint to listen on for workers (`tcp/0.0.0.0:7447` to accept other hosts).
+    /// Zenoh endpoint to listen on for workers (`tcp/0.0.0.0:7447` to accept other hosts);
+    /// ignored in `client` mode, where everything goes through the router.
     #[arg(long, default_value = "tcp/127.0.0.1:7447")]
     pub zenoh_listen: Vec<String>,
     /// Zenoh endpoints to connect to, e.g. a `zenohd` router shared by several deployments.
@@ -97,7 +115,11 @@ impl BusArgs {
     pub fn config(&self) -> faultgrid_bus::BusConfig {
         faultgrid_bus::BusConfig {
             mode: self.zenoh_mode,
-            listen: self.zenoh_listen.clone(),
+            listen: if self.zenoh_mode == faultgrid_bus::Mode::Client {
+                vec![]
+            } else {
+                self.zenoh_listen.clone()
+            },
             connect: self.zenoh_connect.clone(),
             namespace: self.namespace.clone(),
             multicast_scouting: false,
@@ -193,6 +215,7 @@ pub enum ResultsCommand {
 pub async fn run(command: Command) -> Result<()> {
     match command {
         Command::Serve(args) => serve(args).await,
+        Command::Router(args) => router(args).await,
         Command::Sweep(cmd) => sweep(cmd).await,
         Command::Results(ResultsCommand::Table {
             id,
@@ -269,20 +292,42 @@ async fn serve(args: ServeArgs) -> Result<()> {
         None
     } else {
         let bus_config = args.bus.config();
-        let session = faultgrid_bus::open(&bus_config)
-            .await
-            .map_err(|e| Error::Bus(e.to_string()))?;
-        println!(
-            "faultgrid orchestrator on zenoh {:?} (mode {:?}, namespace {})",
-            bus_config.listen, bus_config.mode, bus_config.namespace
-        );
-        let _ = std::io::stdout().flush();
-        Some(tokio::spawn(crate::bus::run(
-            scheduler.clone(),
-            session,
-            bus_config.keys(),
-            stopped(),
-        )))
+        let keys = bus_config.keys();
+        let opening = {
+            let bus_config = bus_config.clone();
+            async move { faultgrid_bus::open(&bus_config).await }
+        };
+        if bus_config.mode == faultgrid_bus::Mode::Router {
+            // Listening only: fails at once if the endpoint is taken.
+            let session = opening.await.map_err(|e| Error::Bus(e.to_string()))?;
+            println!(
+                "faultgrid orchestrator on zenoh {:?} (mode router, namespace {})",
+                bus_config.listen, bus_config.namespace
+            );
+            let _ = std::io::stdout().flush();
+            Some(tokio::spawn(crate::bus::run(
+                scheduler.clone(),
+                session,
+                keys,
+                stopped(),
+            )))
+        } else {
+            // Through a router that may not be up yet: keep serving HTTP while Zenoh connects.
+            println!(
+                "faultgrid orchestrator joining zenoh through {:?} (mode {:?}, namespace {})",
+                bus_config.connect, bus_config.mode, bus_config.namespace
+            );
+            let _ = std::io::stdout().flush();
+            let (scheduler, stop) = (scheduler.clone(), stop.clone());
+            Some(tokio::spawn(async move {
+                let session = tokio::select! {
+                    s = opening => s?,
+                    () = stop.wait() => return Ok(()),
+                };
+                tracing::info!("connected to the zenoh router");
+                crate::bus::run(scheduler, session, keys, stop.wait()).await
+            }))
+        }
     };
     tokio::spawn(async move {
         shutdown_signal().await;
@@ -295,28 +340,28 @@ async fn serve(args: ServeArgs) -> Result<()> {
     served
 }
 
-/// Resolves on Ctrl-C or SIGTERM.
-pub async fn shutdown_signal() {
-    let ctrl_c = async {
-        let _ = tokio::signal::ctrl_c().await;
+async fn router(args: RouterArgs) -> Result<()> {
+    let config = faultgrid_bus::BusConfig {
+        mode: faultgrid_bus::Mode::Router,
+        listen: args.listen,
+        connect: args.connect,
+        namespace: String::new(),
+        multicast_scouting: false,
     };
-    #[cfg(unix)]
-    let term = async {
-        match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
-            Ok(mut s) => {
-                s.recv().await;
-            }
-            Err(_) => std::future::pending::<()>().await,
-        }
-    };
-    #[cfg(not(unix))]
-    let term = std::future::pending::<()>();
-    tokio::select! {
-        () = ctrl_c => {}
-        () = term => {}
-    }
-    tracing::info!("shutting down: draining requests");
+    let session = faultgrid_bus::open(&config)
+        .await
+        .map_err(|e| Error::Bus(e.to_string()))?;
+    println!(
+        "faultgrid zenoh router listening on {:?} (connected to {:?})",
+        config.listen, config.connect
+    );
+    let _ = std::io::stdout().flush();
+    shutdown_signal().await;
+    let _ = session.close().await;
+    Ok(())
 }
+
+pub use faultgrid_bus::shutdown_signal;
 
 async fn sweep(cmd: SweepCommand) -> Result<()> {
     match cmd {

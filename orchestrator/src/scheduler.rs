@@ -61,6 +61,9 @@ pub struct Scheduler {
     pub(crate) config: Arc<SchedulerConfig>,
 }
 
+/// A job row as `claim_jobs` returns it: (id, cell_pk, first_episode, episode_count, done_mask).
+type QueuedJob = (i64, i64, u32, u32, i64);
+
 /// What a lease's report is checked against, loaded once per lease per batch.
 struct LeaseCtx {
     job_id: i64,
@@ -301,10 +304,10 @@ impl Scheduler {
 
         // 2. One queue query per group, its jobs dealt out in queue order (first_episode, id);
         //    the query takes exactly as many jobs as the group wants, so none is left unleased.
-        let mut dealt: Vec<(usize, (i64, i64, u32, u32, i64))> = Vec::new();
+        let mut dealt: Vec<(usize, QueuedJob)> = Vec::new();
         for (backbones, members) in &groups {
             let limit: u32 = members.iter().map(|&i| wants(&requests[i])).sum();
-            let mut claimed: Vec<(i64, i64, u32, u32, i64)> = sqlx::query_as(sql!("claim_jobs"))
+            let mut claimed: Vec<QueuedJob> = sqlx::query_as(sql!("claim_jobs"))
                 .bind(limit)
                 .bind(backbones)
                 .fetch_all(&mut *tx)

@@ -44,20 +44,26 @@ pub fn free_port() -> u16 {
 /// `faultgrid serve` on `db`, HTTP on `127.0.0.1:http`, Zenoh router listening on `zenoh`;
 /// returns once the API is up.
 pub fn serve(db: &Path, http: u16, zenoh: &str, pack_hash: &str) -> Proc {
-    let mut child = Command::new(FAULTGRID)
-        .args([
-            "serve",
-            "--http",
-            &format!("127.0.0.1:{http}"),
-            "--zenoh-listen",
-            zenoh,
-        ])
+    serve_with(
+        &[],
+        db,
+        &format!("127.0.0.1:{http}"),
+        &["--zenoh-listen", zenoh],
+        pack_hash,
+    )
+}
+
+/// `faultgrid serve` run through `prefix` (e.g. `ip netns exec NS`) with HTTP on `http` and the
+/// given Zenoh flags; returns once the API is up.
+pub fn serve_with(prefix: &[&str], db: &Path, http: &str, zenoh: &[&str], pack_hash: &str) -> Proc {
+    let mut cmd = command(prefix);
+    cmd.args(["serve", "--http", http])
+        .args(zenoh)
         .args(["--scene-pack", pack_hash, "--lease-ttl-ms", "4000", "--db"])
         .arg(db)
         .stdout(Stdio::piped())
-        .stderr(Stdio::null())
-        .spawn()
-        .unwrap();
+        .stderr(Stdio::null());
+    let mut child = cmd.spawn().unwrap();
     // Wait for the HTTP line: the store is open and the API is up.
     let mut out = BufReader::new(child.stdout.take().unwrap());
     let mut line = String::new();
@@ -68,17 +74,39 @@ pub fn serve(db: &Path, http: u16, zenoh: &str, pack_hash: &str) -> Proc {
     Proc(child)
 }
 
-/// `faultgrid worker` with one env slot connecting to `zenoh`, run through `prefix` (e.g.
-/// `ip netns exec NS`) when it is not empty, with `extra` flags.
-pub fn worker_with(prefix: &[&str], zenoh: &str, id: &str, extra: &[&str]) -> Proc {
-    let mut cmd = match prefix.split_first() {
+/// `faultgrid router` (a Zenoh router) listening on `listen`, through `prefix`; returns once it
+/// listens.
+pub fn router(prefix: &[&str], listen: &str) -> Proc {
+    let mut cmd = command(prefix);
+    cmd.args(["router", "--listen", listen])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::null());
+    let mut child = cmd.spawn().unwrap();
+    let mut out = BufReader::new(child.stdout.take().unwrap());
+    let mut line = String::new();
+    while out.read_line(&mut line).unwrap() > 0 && !line.contains("router listening") {
+        line.clear();
+    }
+    std::thread::spawn(move || for _ in out.lines() {});
+    Proc(child)
+}
+
+/// The `faultgrid` binary, run through `prefix` when it is not empty.
+fn command(prefix: &[&str]) -> Command {
+    match prefix.split_first() {
         Some((program, args)) => {
             let mut c = Command::new(program);
             c.args(args).arg(FAULTGRID);
             c
         }
         None => Command::new(FAULTGRID),
-    };
+    }
+}
+
+/// `faultgrid worker` with one env slot connecting to `zenoh`, run through `prefix` (e.g.
+/// `ip netns exec NS`) when it is not empty, with `extra` flags.
+pub fn worker_with(prefix: &[&str], zenoh: &str, id: &str, extra: &[&str]) -> Proc {
+    let mut cmd = command(prefix);
     cmd.args(["worker", "--connect", zenoh, "--envs", "1", "--id", id])
         .args(["--heartbeat-s", "0.5"])
         .args(extra)

@@ -396,3 +396,20 @@ impl Stop {
         }
     }
 }
+
+/// Resolves on Ctrl-C or SIGTERM: the shutdown every faultgrid process passes in and drains on.
+pub async fn shutdown_signal() {
+    let term = async {
+        match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
+            Ok(mut s) => {
+                s.recv().await;
+            }
+            Err(_) => std::future::pending::<()>().await,
+        }
+    };
+    tokio::select! {
+        _ = tokio::signal::ctrl_c() => {},
+        () = term => {},
+    }
+    tracing::info!("shutting down: draining");
+}
