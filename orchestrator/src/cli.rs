@@ -67,6 +67,17 @@ pub struct ServeArgs {
     /// Failed attempts (lapsed leases, infrastructure errors) before a job is marked failed.
     #[arg(long, default_value_t = 5)]
     pub max_attempts: u32,
+    /// A job re-queued after infrastructure errors waits this many ms × 2^(failed attempts − 1)
+    /// before it is handed out again (0: at once).
+    #[arg(long, default_value_t = 2_000)]
+    pub retry_backoff_ms: u64,
+    /// The longest such wait, in ms.
+    #[arg(long, default_value_t = 300_000)]
+    pub retry_backoff_max_ms: u64,
+    /// Pause a backbone after this many infrastructure errors in a row (no success or task
+    /// failure between them): its cells are not handed out until `sweep resume` (0: never).
+    #[arg(long, default_value_t = 10)]
+    pub pause_backbone_after: u32,
     /// Where workers meet the orchestrator on Zenoh.
     #[command(flatten)]
     pub bus: BusArgs,
@@ -144,7 +155,8 @@ pub enum SweepCommand {
         #[command(flatten)]
         api: ApiArgs,
     },
-    /// Resume a paused sweep (and retry its failed jobs).
+    /// Resume a paused sweep: retry its failed jobs, skip retry backoffs, and un-pause its
+    /// backbones that kept failing.
     Resume {
         /// Sweep id.
         id: i64,
@@ -237,6 +249,9 @@ async fn serve(args: ServeArgs) -> Result<()> {
             scene_pack: args.scene_pack,
             lease_ttl_ms: args.lease_ttl_ms,
             max_attempts: args.max_attempts,
+            retry_backoff_ms: args.retry_backoff_ms,
+            retry_backoff_max_ms: args.retry_backoff_max_ms,
+            pause_after_failures: args.pause_backbone_after,
             ..SchedulerConfig::default()
         },
     );
@@ -385,7 +400,7 @@ async fn act(api: &ApiArgs, id: i64, action: &str) -> Result<()> {
 
 fn status_line(s: &SweepStatus) -> String {
     let p = &s.progress;
-    format!(
+    let mut line = format!(
         "sweep {} `{}`: {} — {}/{} episodes recorded ({} successes, {} task failures)",
         s.id,
         s.name,
@@ -394,6 +409,40 @@ fn status_line(s: &SweepStatus) -> String {
         p.episodes_total,
         p.successes,
         p.task_failures
+    );
+    for b in &s.paused_backbones {
+        line.push_str(&format!(
+            "\n  backbone `{}` paused since {} after {} infrastructure errors in a row; last: {}\n  \
+             fix it, then `faultgrid sweep resume {}`",
+            b.backbone,
+            format_ms(b.since_ms),
+            b.consecutive_failures,
+            b.last_reason,
+            s.id
+        ));
+    }
+    line
+}
+
+/// Unix ms as `YYYY-MM-DD HH:MM:SS UTC`.
+fn format_ms(ms: i64) -> String {
+    let secs = ms.div_euclid(1000);
+    let (days, rem) = (secs.div_euclid(86_400), secs.rem_euclid(86_400));
+    // Civil date from days since 1970-01-01 (Howard Hinnant's algorithm).
+    let z = days + 719_468;
+    let era = z.div_euclid(146_097);
+    let doe = z.rem_euclid(146_097);
+    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
+    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
+    let mp = (5 * doy + 2) / 153;
+    let d = doy - (153 * mp + 2) / 5 + 1;
+    let m = if mp < 10 { mp + 3 } else { mp - 9 };
+    let y = yoe + era * 400 + i64::from(m <= 2);
+    format!(
+        "{y:04}-{m:02}-{d:02} {:02}:{:02}:{:02} UTC",
+        rem / 3600,
+        rem % 3600 / 60,
+        rem % 60
     )
 }
 
@@ -466,4 +515,16 @@ pub fn render_table(table: &ResultsTable) -> String {
         out.push('\n');
     }
     out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn unix_ms_format_as_utc() {
+        assert_eq!(format_ms(0), "1970-01-01 00:00:00 UTC");
+        assert_eq!(format_ms(1_765_526_460_000), "2025-12-12 08:01:00 UTC");
+        assert_eq!(format_ms(951_782_400_000), "2000-02-29 00:00:00 UTC");
+    }
 }

@@ -14,7 +14,7 @@ use faultgrid_schemas::messages::{
     AckStatus, CellDescription, CellId, ClaimGrant, ClaimRequest, EpisodeOutcome, EpisodeReport,
     Heartbeat, HeartbeatAck, JobGrant, LeaseRelease, ReleaseAck, ReportAck, WorkerAnnounce,
 };
-use faultgrid_schemas::sweep::SweepSpec;
+use faultgrid_schemas::sweep::{BackboneTable, SweepSpec};
 use sqlx::{Sqlite, Transaction};
 
 use crate::clock::Clock;
@@ -40,6 +40,16 @@ pub struct SchedulerConfig {
     pub max_attempts: u32,
     /// Upper bound on `max_jobs` of one claim.
     pub max_jobs_per_claim: u32,
+    /// A job re-queued after an attempt with infrastructure errors waits
+    /// `retry_backoff_ms × 2^(failed attempts − 1)` before it is handed out again (0: at once).
+    /// A lapsed lease (the worker vanished) and a released one re-queue at once.
+    pub retry_backoff_ms: u64,
+    /// The longest such wait.
+    pub retry_backoff_max_ms: u64,
+    /// A backbone with this many infrastructure errors in a row (no success or task failure in
+    /// between) is paused: its cells are not handed out until a sweep using it is resumed
+    /// (0: never pause).
+    pub pause_after_failures: u32,
 }
 
 impl Default for SchedulerConfig {
@@ -49,6 +59,9 @@ impl Default for SchedulerConfig {
             lease_ttl_ms: 60_000,
             max_attempts: 5,
             max_jobs_per_claim: 256,
+            retry_backoff_ms: 2_000,
+            retry_backoff_max_ms: 300_000,
+            pause_after_failures: 10,
         }
     }
 }
@@ -69,6 +82,8 @@ struct LeaseCtx {
     cell_pk: i64,
     first_episode: u32,
     cell_id: CellId,
+    /// The cell's backbone, whose run of infrastructure errors the report extends or ends.
+    backbone: String,
     /// Episodes of this batch that count as reported for the lease.
     reported: u64,
 }
@@ -82,12 +97,24 @@ struct JobDelta {
     infra: i64,
 }
 
+/// A backbone's reports in one batch, in order.
+#[derive(Default)]
+struct BackboneDelta {
+    /// A success or task failure ended the run of infrastructure errors.
+    reset: bool,
+    /// Infrastructure errors logged since (or in all, without a reset).
+    failures: i64,
+    /// The last one's reason.
+    last_reason: Option<String>,
+}
+
 /// The action of `POST /api/sweeps/{id}/{action}`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum SweepAction {
     /// Stop handing out the sweep's jobs.
     Pause,
-    /// Hand them out again, and retry failed jobs.
+    /// Hand them out again: retry failed jobs, skip retry backoffs, and un-pause the sweep's
+    /// backbones.
     Resume,
     /// Stop for good.
     Cancel,
@@ -214,8 +241,9 @@ impl Scheduler {
         })
     }
 
-    /// Pauses, resumes or cancels sweep `id`. Resuming also gives failed jobs a fresh set of
-    /// attempts. A cancelled sweep cannot be paused or resumed.
+    /// Pauses, resumes or cancels sweep `id`. Resuming also gives the sweep's failed and queued
+    /// jobs a fresh set of attempts with no retry backoff, and un-pauses its backbones (for every
+    /// sweep: a backbone pause is deployment-wide). A cancelled sweep cannot be paused or resumed.
     pub async fn set_sweep_state(&self, id: i64, action: SweepAction) -> Result<SweepStatus> {
         let current = self.sweep_status(id).await?;
         if current.state == SweepState::Cancelled {
@@ -237,6 +265,10 @@ impl Scheduler {
             .await?;
         if action == SweepAction::Resume {
             sqlx::query(sql!("retry_failed_jobs"))
+                .bind(id)
+                .execute(&mut *tx)
+                .await?;
+            sqlx::query(sql!("resume_sweep_backbones"))
                 .bind(id)
                 .execute(&mut *tx)
                 .await?;
@@ -307,6 +339,7 @@ impl Scheduler {
             let mut claimed: Vec<(i64, i64, u32, u32, i64)> = sqlx::query_as(sql!("claim_jobs"))
                 .bind(limit)
                 .bind(backbones)
+                .bind(now)
                 .fetch_all(&mut *tx)
                 .await?;
             // RETURNING order is unspecified.
@@ -343,18 +376,24 @@ impl Scheduler {
             }
             leases.extend(q.fetch_all(&mut *tx).await?);
         }
-        let mut cells: HashMap<i64, (CellId, CellDescription)> = HashMap::new();
+        type CellGrant = (CellId, CellDescription, Option<BackboneTable>);
+        let mut cells: HashMap<i64, CellGrant> = HashMap::new();
         if !dealt.is_empty() {
             let pks: Vec<i64> = dealt.iter().map(|(_, j)| j.1).collect();
             let list = serde_json::to_string(&pks).expect("BUG: ids serialise");
-            let rows: Vec<(i64, String, String)> = sqlx::query_as(sql!("cells_by_pk"))
-                .bind(&list)
-                .fetch_all(&mut *tx)
-                .await?;
-            for (pk, id, description) in rows {
+            let rows: Vec<(i64, String, String, Option<String>)> =
+                sqlx::query_as(sql!("cells_by_pk"))
+                    .bind(&list)
+                    .fetch_all(&mut *tx)
+                    .await?;
+            for (pk, id, description, table) in rows {
                 let description: CellDescription = serde_json::from_str(&description)
                     .map_err(|e| Error::Corrupt(format!("cell {id} description: {e}")))?;
-                cells.insert(pk, (CellId(id), description));
+                let table = table
+                    .map(|t| serde_json::from_str::<BackboneTable>(&t))
+                    .transpose()
+                    .map_err(|e| Error::Corrupt(format!("cell {id}'s backbone table: {e}")))?;
+                cells.insert(pk, (CellId(id), description, table));
             }
         }
 
@@ -362,7 +401,7 @@ impl Scheduler {
         let mut jobs: Vec<Vec<JobGrant>> = vec![Vec::new(); requests.len()];
         for (i, (job_id, cell_pk, first, count, done)) in dealt {
             let granted = full_mask(count) & !(done as u64);
-            let (cell_id, cell) = cells.get(&cell_pk).cloned().ok_or_else(|| {
+            let (cell_id, cell, backbone) = cells.get(&cell_pk).cloned().ok_or_else(|| {
                 Error::Corrupt(format!("job {job_id} names missing cell {cell_pk}"))
             })?;
             let lease_id = *leases
@@ -379,6 +418,7 @@ impl Scheduler {
                     .filter(|k| granted & (1 << k) != 0)
                     .map(|k| first + k)
                     .collect(),
+                backbone,
             });
         }
         tx.commit().await?;
@@ -545,6 +585,48 @@ impl Scheduler {
             });
             ctx.reported |= bit;
         }
+        // A backbone's run of infrastructure errors, in report order: an outcome ends it, a logged
+        // error extends it (a retransmitted one does not).
+        let mut backbones: HashMap<&str, BackboneDelta> = HashMap::new();
+        for (r, status) in reports.iter().zip(&acks) {
+            let Some(ctx) = leases.get(&r.lease_id).and_then(Option::as_ref) else {
+                continue;
+            };
+            match (&r.outcome, status) {
+                (_, Some(AckStatus::Rejected { .. }) | None) => {}
+                (EpisodeOutcome::InfraError { reason }, Some(AckStatus::Requeued)) => {
+                    let d = backbones.entry(&ctx.backbone).or_default();
+                    d.failures += 1;
+                    d.last_reason = Some(reason.clone());
+                }
+                (EpisodeOutcome::InfraError { .. }, _) => {}
+                (EpisodeOutcome::Success | EpisodeOutcome::TaskFailure, _) => {
+                    let d = backbones.entry(&ctx.backbone).or_default();
+                    *d = BackboneDelta {
+                        reset: true,
+                        ..BackboneDelta::default()
+                    };
+                }
+            }
+        }
+        for (backbone, d) in &backbones {
+            if d.failures == 0 {
+                sqlx::query(sql!("backbone_reset"))
+                    .bind(backbone)
+                    .execute(&mut *tx)
+                    .await?;
+            } else {
+                sqlx::query(sql!("backbone_failures"))
+                    .bind(backbone)
+                    .bind(d.failures)
+                    .bind(d.reset)
+                    .bind(&d.last_reason)
+                    .bind(now)
+                    .bind(self.config.pause_after_failures)
+                    .execute(&mut *tx)
+                    .await?;
+            }
+        }
         let acks: Vec<ReportAck> = reports
             .iter()
             .zip(acks)
@@ -641,6 +723,9 @@ impl Scheduler {
                     sqlx::query(sql!("job_requeue_failed_attempt"))
                         .bind(job_id)
                         .bind(self.config.max_attempts)
+                        .bind(now)
+                        .bind(ms(self.config.retry_backoff_ms))
+                        .bind(ms(self.config.retry_backoff_max_ms))
                         .execute(&mut *tx)
                         .await?;
                 }
@@ -724,9 +809,13 @@ impl Scheduler {
             .fetch_all(&mut *tx)
             .await?;
         for (_, job_id) in &rows {
+            // The worker vanished; that says nothing about the job, so no backoff.
             sqlx::query(sql!("job_requeue_failed_attempt"))
                 .bind(job_id)
                 .bind(self.config.max_attempts)
+                .bind(now_ms)
+                .bind(0i64)
+                .bind(0i64)
                 .execute(&mut *tx)
                 .await?;
         }
@@ -753,12 +842,18 @@ fn multi_row_sql(head: &str, group: &str, rows: usize, tail: &str) -> String {
     text
 }
 
+/// A configured duration as SQLite's integer.
+fn ms(v: u64) -> i64 {
+    i64::try_from(v).unwrap_or(i64::MAX)
+}
+
 fn rejected(reason: String) -> AckStatus {
     AckStatus::Rejected { reason }
 }
 
-/// `lease_context.sql`: job, worker, granted mask, state, cell pk, first episode, count, cell id.
-type LeaseRow = (i64, String, i64, String, i64, u32, u32, String);
+/// `lease_context.sql`: job, worker, granted mask, state, cell pk, first episode, count, cell id,
+/// backbone.
+type LeaseRow = (i64, String, i64, String, i64, u32, u32, String, String);
 
 async fn load_lease(tx: &mut Transaction<'_, Sqlite>, lease_id: i64) -> Result<Option<LeaseCtx>> {
     let row: Option<LeaseRow> = sqlx::query_as(sql!("lease_context"))
@@ -766,14 +861,17 @@ async fn load_lease(tx: &mut Transaction<'_, Sqlite>, lease_id: i64) -> Result<O
         .fetch_optional(&mut **tx)
         .await?;
     Ok(row.map(
-        |(job_id, worker, granted, _state, cell_pk, first_episode, _count, cell_id)| LeaseCtx {
-            job_id,
-            worker,
-            granted: granted as u64,
-            cell_pk,
-            first_episode,
-            cell_id: CellId(cell_id),
-            reported: 0,
+        |(job_id, worker, granted, _state, cell_pk, first_episode, _count, cell_id, backbone)| {
+            LeaseCtx {
+                job_id,
+                worker,
+                granted: granted as u64,
+                cell_pk,
+                first_episode,
+                cell_id: CellId(cell_id),
+                backbone,
+                reported: 0,
+            }
         },
     ))
 }

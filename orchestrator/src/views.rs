@@ -4,8 +4,8 @@
 use std::collections::BTreeMap;
 
 use faultgrid_schemas::api::{
-    Axis, EpisodePage, EpisodeRecord, Progress, ResultRow, ResultsTable, SweepList, SweepState,
-    SweepStatus, WorkerList, WorkerStatus,
+    Axis, EpisodePage, EpisodeRecord, PausedBackbone, Progress, ResultRow, ResultsTable, SweepList,
+    SweepState, SweepStatus, WorkerList, WorkerStatus,
 };
 use faultgrid_schemas::messages::{CellId, EpisodeOutcome, Provenance};
 use serde_json::Value;
@@ -114,6 +114,11 @@ impl Scheduler {
             state = SweepState::Finished;
         }
         let u = |v: i64| v.max(0) as u64;
+        let paused: Vec<(String, i64, i64, String)> =
+            sqlx::query_as(sql!("sweep_paused_backbones"))
+                .bind(id)
+                .fetch_all(&self.store.reader)
+                .await?;
         Ok(SweepStatus {
             id,
             name,
@@ -135,6 +140,17 @@ impl Scheduler {
                 jobs_done: u(done),
                 jobs_failed: u(failed),
             },
+            paused_backbones: paused
+                .into_iter()
+                .map(
+                    |(backbone, since_ms, failures, last_reason)| PausedBackbone {
+                        backbone,
+                        since_ms,
+                        consecutive_failures: u(failures),
+                        last_reason,
+                    },
+                )
+                .collect(),
         })
     }
 

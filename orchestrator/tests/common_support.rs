@@ -12,6 +12,9 @@ use faultgrid_schemas::sweep::SweepSpec;
 
 pub const TTL_MS: u64 = 10_000;
 
+/// The longest retry backoff of [`scheduler`]'s default configuration.
+pub const RETRY_MAX_MS: i64 = 300_000;
+
 /// A scheduler on a fresh SQLite file, with a manual clock.
 pub async fn scheduler(dir: &tempfile::TempDir) -> (Scheduler, Arc<ManualClock>) {
     scheduler_with(

@@ -7,9 +7,9 @@ mod support;
 
 use std::collections::HashSet;
 
-use faultgrid_orchestrator::{Error, SweepAction, grid};
+use faultgrid_orchestrator::{Error, SchedulerConfig, SweepAction, grid};
 use faultgrid_schemas::api::{Axis, SweepState};
-use faultgrid_schemas::messages::{AckStatus, EpisodeOutcome, Heartbeat, LeaseRelease};
+use faultgrid_schemas::messages::{AckStatus, EpisodeOutcome, Heartbeat, JobGrant, LeaseRelease};
 use support::*;
 
 const PAPER: &str = r#"
@@ -262,7 +262,7 @@ async fn reports_that_do_not_match_their_lease_are_rejected() {
 #[tokio::test]
 async fn infra_errors_are_retried_never_counted_and_fail_after_max_attempts() {
     let dir = tempfile::tempdir().unwrap();
-    let (s, _) = scheduler(&dir).await; // max_attempts = 3
+    let (s, clock) = scheduler(&dir).await; // max_attempts = 3
     let sweep = s.launch(&spec(SMALL)).await.unwrap().id;
     let g = s.claim(&claim("a", 1)).await.unwrap().jobs.remove(0);
     let crash = EpisodeOutcome::InfraError {
@@ -305,12 +305,15 @@ async fn infra_errors_are_retried_never_counted_and_fail_after_max_attempts() {
         (1, 1, 1)
     );
 
-    // The job is queued again with only the failed episode; it is first in line (episode 0..2).
+    // The job is queued again with only the failed episode, after its retry backoff; then it is
+    // first in line (episode 0..2).
+    clock.advance(RETRY_MAX_MS);
     let mut g = s.claim(&claim("b", 1)).await.unwrap().jobs.remove(0);
     assert_eq!(g.episodes, vec![1]);
     // Two more failed attempts use up max_attempts = 3.
     for attempt in 2..=3 {
         s.report(&report(&g, "b", 1, crash.clone())).await.unwrap();
+        clock.advance(RETRY_MAX_MS);
         let next = s.claim(&claim("b", 1)).await.unwrap().jobs;
         if attempt < 3 {
             g = next.into_iter().next().unwrap();
@@ -340,6 +343,213 @@ async fn infra_errors_are_retried_never_counted_and_fail_after_max_attempts() {
     let st = s.sweep_status(sweep).await.unwrap();
     assert_eq!(st.state, SweepState::Finished);
     assert_eq!(st.progress.recorded, 16);
+}
+
+/// One cell, three jobs of two episodes: J0 (0, 1), J1 (2, 3), J2 (4, 5).
+const ONE_CELL: &str = r#"
+name = "one-cell"
+suites = ["libero_goal"]
+tasks = [0]
+episodes = 6
+shard_size = 2
+joints = [1]
+faults = [{ kind = "none" }]
+backbones = ["scripted"]
+"#;
+
+fn infra(reason: &str) -> EpisodeOutcome {
+    EpisodeOutcome::InfraError {
+        reason: reason.into(),
+    }
+}
+
+/// Claims at most one job for `worker`; its episodes' first index, if any.
+async fn claim_one(s: &faultgrid_orchestrator::Scheduler, worker: &str) -> Option<JobGrant> {
+    s.claim(&claim(worker, 1)).await.unwrap().jobs.pop()
+}
+
+#[tokio::test]
+async fn infra_error_retries_back_off_exponentially_up_to_the_cap() {
+    let dir = tempfile::tempdir().unwrap();
+    let (s, clock) = scheduler_with(
+        &dir,
+        SchedulerConfig {
+            lease_ttl_ms: TTL_MS,
+            max_attempts: 10,
+            retry_backoff_ms: 1_000,
+            retry_backoff_max_ms: 3_000,
+            pause_after_failures: 0,
+            ..SchedulerConfig::default()
+        },
+    )
+    .await;
+    let sweep = s.launch(&spec(ONE_CELL)).await.unwrap().id;
+    let fail = |g: &JobGrant, worker: &str| {
+        g.episodes
+            .iter()
+            .map(|&e| report(g, worker, e, infra("policy server down")))
+            .collect::<Vec<_>>()
+    };
+    let j0 = claim_one(&s, "a").await.unwrap();
+    assert_eq!(j0.episodes, vec![0, 1]);
+    s.report_batch(&fail(&j0, "a")).await.unwrap();
+    // Backing off 1 s: the next claim skips J0.
+    let j1 = claim_one(&s, "a").await.unwrap();
+    assert_eq!(j1.episodes, vec![2, 3]);
+    clock.advance(999);
+    assert!(claim_one(&s, "b").await.unwrap().episodes == vec![4, 5]);
+    assert!(claim_one(&s, "b").await.is_none(), "J0 still backing off");
+    clock.advance(1);
+    let again = claim_one(&s, "b").await.expect("J0 is back after 1 s");
+    assert_eq!(again.job_id, j0.job_id);
+    // Second failed attempt: 2 s; third: 4 s and fourth: 8 s, both capped at 3 s.
+    let mut held = again;
+    for wait in [2_000, 3_000, 3_000] {
+        assert_eq!(held.job_id, j0.job_id);
+        s.report_batch(&fail(&held, "b")).await.unwrap();
+        clock.advance(wait - 1);
+        assert!(claim_one(&s, "b").await.is_none(), "waits {wait} ms");
+        clock.advance(1);
+        held = claim_one(&s, "b").await.expect("back after the wait");
+    }
+    assert_eq!(held.job_id, j0.job_id);
+    // A lapsed lease says nothing about the job: J1 and J2 are re-queued with no backoff.
+    clock.advance(TTL_MS as i64);
+    s.heartbeat(&Heartbeat {
+        worker: "b".into(),
+        leases: vec![held.lease_id],
+    })
+    .await
+    .unwrap();
+    assert_eq!(s.expire_leases(s.now_ms()).await.unwrap(), 2);
+    let after_expiry = s.claim(&claim("c", 2)).await.unwrap().jobs;
+    assert_eq!(after_expiry.len(), 2);
+    assert_eq!(after_expiry[0].job_id, j1.job_id);
+    // Resume skips a pending backoff.
+    s.report_batch(&fail(&held, "b")).await.unwrap();
+    assert!(claim_one(&s, "c").await.is_none());
+    s.set_sweep_state(sweep, SweepAction::Resume).await.unwrap();
+    assert_eq!(claim_one(&s, "c").await.unwrap().job_id, j0.job_id);
+    // Infrastructure errors never became outcomes.
+    let st = s.sweep_status(sweep).await.unwrap();
+    assert_eq!((st.progress.recorded, st.progress.jobs_failed), (0, 0));
+    assert_eq!(st.progress.infra_errors, 10);
+}
+
+/// A built-in backbone and a remote one described by its table, one task, 2 jobs each.
+const TWO_BACKBONES: &str = r#"
+name = "two-backbones"
+suites = ["libero_goal"]
+tasks = [0]
+episodes = 4
+shard_size = 2
+joints = [1]
+faults = [{ kind = "none" }]
+backbones = ["scripted", "pi05"]
+[backbone.pi05]
+kind = "openpi"
+url = "ws://gpu-host:8000"
+timeout_s = 7
+"#;
+
+fn claim_of(
+    worker: &str,
+    max_jobs: u32,
+    backbone: &str,
+) -> faultgrid_schemas::messages::ClaimRequest {
+    faultgrid_schemas::messages::ClaimRequest {
+        backbones: vec![backbone.into()],
+        ..claim(worker, max_jobs)
+    }
+}
+
+#[tokio::test]
+async fn a_backbone_that_keeps_failing_is_paused_until_resume() {
+    let dir = tempfile::tempdir().unwrap();
+    let (s, _) = scheduler_with(
+        &dir,
+        SchedulerConfig {
+            lease_ttl_ms: TTL_MS,
+            max_attempts: 100,
+            retry_backoff_ms: 0,
+            pause_after_failures: 3,
+            ..SchedulerConfig::default()
+        },
+    )
+    .await;
+    let sweep = s.launch(&spec(TWO_BACKBONES)).await.unwrap().id;
+    let jobs = s.claim(&claim_of("a", 2, "pi05")).await.unwrap().jobs;
+    let (p0, p2) = (&jobs[0], &jobs[1]);
+    // The grant carries the spec's table: the worker learns the url from it.
+    let table = p0.backbone.as_ref().expect("pi05 has a table");
+    assert_eq!(table.url.as_deref(), Some("ws://gpu-host:8000"));
+    assert_eq!(table.timeout_s, Some(7.0));
+
+    // An outcome resets the count, in report order within a batch.
+    s.report_batch(&[
+        report(p0, "a", 0, infra("r1")),
+        report(p0, "a", 1, EpisodeOutcome::TaskFailure),
+    ])
+    .await
+    .unwrap();
+    s.report_batch(&[
+        report(p2, "a", 2, infra("r2")),
+        report(p2, "a", 3, infra("r3")),
+    ])
+    .await
+    .unwrap();
+    assert!(
+        s.sweep_status(sweep)
+            .await
+            .unwrap()
+            .paused_backbones
+            .is_empty(),
+        "2 in a row"
+    );
+    let jobs = s.claim(&claim_of("a", 2, "pi05")).await.unwrap().jobs;
+    assert_eq!(jobs.len(), 2);
+    let reason = "policy at step 0: openpi ws://gpu-host:8000 unreachable: connection refused";
+    s.report(&report(&jobs[0], "a", 0, infra(reason)))
+        .await
+        .unwrap();
+    let st = s.sweep_status(sweep).await.unwrap();
+    assert_eq!(st.paused_backbones.len(), 1, "{st:?}");
+    let paused = &st.paused_backbones[0];
+    assert_eq!(paused.backbone, "pi05");
+    assert_eq!(paused.consecutive_failures, 3);
+    assert_eq!(paused.last_reason, reason);
+    assert_eq!(paused.since_ms, s.now_ms());
+    assert_eq!(st.state, SweepState::Running);
+
+    // While paused the record stays as it was, even as in-flight leases report.
+    s.report(&report(&jobs[1], "a", 2, infra("later")))
+        .await
+        .unwrap();
+    let st = s.sweep_status(sweep).await.unwrap();
+    assert_eq!(st.paused_backbones[0].consecutive_failures, 3);
+    assert_eq!(st.paused_backbones[0].last_reason, reason);
+    // Its cells are not handed out; other backbones' are.
+    assert!(
+        s.claim(&claim_of("a", 8, "pi05"))
+            .await
+            .unwrap()
+            .jobs
+            .is_empty()
+    );
+    let any = s.claim(&claim("b", 8)).await.unwrap().jobs;
+    assert_eq!(any.len(), 2);
+    assert!(
+        any.iter()
+            .all(|j| j.cell.backbone == "scripted" && j.backbone.is_none())
+    );
+    assert_eq!(s.sweep_status(sweep).await.unwrap().progress.recorded, 1);
+
+    // Resume clears it; the count starts again.
+    let st = s.set_sweep_state(sweep, SweepAction::Resume).await.unwrap();
+    assert!(st.paused_backbones.is_empty());
+    let jobs = s.claim(&claim_of("a", 8, "pi05")).await.unwrap().jobs;
+    assert!(!jobs.is_empty());
+    assert!(jobs.iter().all(|j| j.backbone.is_some()));
 }
 
 #[tokio::test]

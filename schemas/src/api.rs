@@ -121,6 +121,25 @@ pub struct SweepStatus {
     pub updated_at_ms: i64,
     /// Counts.
     pub progress: Progress,
+    /// The sweep's backbones whose cells are not handed out because they kept failing (see
+    /// [`PausedBackbone`]); `resume` clears them. Absent when there are none.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub paused_backbones: Vec<PausedBackbone>,
+}
+
+/// A backbone paused after `consecutive_failures` infrastructure errors in a row (no success or
+/// task failure in between): its cells are not handed out, in any sweep, until a sweep that uses
+/// it is resumed.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
+pub struct PausedBackbone {
+    /// The backbone name, as in the spec's `backbones`.
+    pub backbone: String,
+    /// When it was paused, Unix ms.
+    pub since_ms: i64,
+    /// Infrastructure errors in a row when it was paused.
+    pub consecutive_failures: u64,
+    /// The last error's reason, e.g. `policy server ws://gpu:8000 unreachable: ...`.
+    pub last_reason: String,
 }
 
 /// `GET /api/sweeps`.

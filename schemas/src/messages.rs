@@ -16,6 +16,7 @@ use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
 
 use crate::fault::FaultSpec;
+use crate::sweep::BackboneTable;
 use crate::task::TaskId;
 
 /// Version of this message set; bumped on an incompatible change.
@@ -150,6 +151,12 @@ pub struct JobGrant {
     pub cell: CellDescription,
     /// The episode indices to run, ascending: the job's episodes not yet recorded.
     pub episodes: Vec<u32>,
+    /// How to reach the cell's backbone: the `[backbone.NAME]` table of the newest running sweep
+    /// that contains the cell (url, timeout, ...), when its spec has one. Not part of the cell's
+    /// content address. A worker's own `--backbone NAME=KIND:URL` overrides it; absent from older
+    /// orchestrators' grants.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub backbone: Option<BackboneTable>,
 }
 
 /// How an episode ended.

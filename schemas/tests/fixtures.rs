@@ -39,6 +39,20 @@ fn claim_request() {
 }
 
 #[test]
+fn claim_grant_with_the_sweeps_backbone_table() {
+    let g: ClaimGrant = round_trip("claim_grant_backbone_table.json");
+    let job = &g.jobs[0];
+    assert_eq!(job.cell.id(), job.cell_id);
+    let table = job.backbone.as_ref().expect("the fixture ships a table");
+    assert_eq!(
+        table.remote_spec().as_deref(),
+        Some("openpi:ws://gpu-host:8000")
+    );
+    // Where the server is does not enter the cell's content address; what it serves does.
+    assert_eq!(job.cell.backbone_config, table.identity());
+}
+
+#[test]
 fn claim_grant() {
     let g: ClaimGrant = round_trip("claim_grant.json");
     let job = &g.jobs[0];
@@ -49,6 +63,7 @@ fn claim_grant() {
     );
     assert_eq!(job.cell.fault.to_string(), "lock:j2");
     assert_eq!(job.episodes, vec![0, 1, 2]);
+    assert!(job.backbone.is_none(), "grants without a table still parse");
 }
 
 #[test]
@@ -84,6 +99,10 @@ fn api_bodies() {
     assert_eq!(l.skipped[0].calibrator, "cik");
     let st: SweepStatus = round_trip("api_sweep_status.json");
     assert_eq!(st.progress.recorded, 12);
+    assert!(st.paused_backbones.is_empty());
+    let st: SweepStatus = round_trip("api_sweep_status_paused.json");
+    assert_eq!(st.paused_backbones[0].backbone, "pi05");
+    assert!(st.paused_backbones[0].last_reason.contains("unreachable"));
     let t: ResultsTable = round_trip("api_results_table.json");
     assert_eq!(t.rows.len(), 2);
 }

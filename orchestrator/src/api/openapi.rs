@@ -103,7 +103,7 @@ pub const ENDPOINTS: &[Endpoint] = &[
     Endpoint {
         method: "post",
         path: "/api/sweeps/{id}/resume",
-        summary: "Hand out the sweep's jobs again and retry failed jobs",
+        summary: "Hand out the sweep's jobs again: retry failed jobs, skip retry backoffs, un-pause its failing backbones",
         query: &[],
         request: None,
         ok: (200, Some(schema::<SweepStatus>)),
