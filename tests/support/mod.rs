@@ -44,6 +44,11 @@ pub fn free_port() -> u16 {
 /// `faultgrid serve` on `db`, HTTP on `127.0.0.1:http`, Zenoh router listening on `zenoh`;
 /// returns once the API is up.
 pub fn serve(db: &Path, http: u16, zenoh: &str, pack_hash: &str) -> Proc {
+    serve_with(db, http, zenoh, pack_hash, &[])
+}
+
+/// [`serve`] with `extra` flags (e.g. `--pause-backbone-after 4`).
+pub fn serve_with(db: &Path, http: u16, zenoh: &str, pack_hash: &str, extra: &[&str]) -> Proc {
     let mut child = Command::new(FAULTGRID)
         .args([
             "serve",
@@ -52,7 +57,9 @@ pub fn serve(db: &Path, http: u16, zenoh: &str, pack_hash: &str) -> Proc {
             "--zenoh-listen",
             zenoh,
         ])
-        .args(["--scene-pack", pack_hash, "--lease-ttl-ms", "4000", "--db"])
+        .args(["--scene-pack", pack_hash, "--lease-ttl-ms", "4000"])
+        .args(extra)
+        .arg("--db")
         .arg(db)
         .stdout(Stdio::piped())
         .stderr(Stdio::null())
@@ -90,6 +97,38 @@ pub fn worker_with(prefix: &[&str], zenoh: &str, id: &str, extra: &[&str]) -> Pr
 /// `faultgrid worker` on this host.
 pub fn worker(zenoh: &str, id: &str) -> Proc {
     worker_with(&[], zenoh, id, &[])
+}
+
+/// The repository's Python (`make setup` makes `.venv`), for the policy test servers.
+pub fn python() -> std::path::PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join(".venv/bin/python")
+}
+
+/// `worker/tests/servers/openpi_test_server.py` (openpi's real `WebsocketPolicyServer`) on
+/// `127.0.0.1:port` in `mode` (`ok`, `error`, ...), saving every request under `dump`; returns once
+/// it accepts connections.
+pub fn openpi_server(port: u16, dump: &Path, mode: &str) -> Proc {
+    let script =
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("worker/tests/servers/openpi_test_server.py");
+    let child = Command::new(python())
+        .arg(script)
+        .arg(port.to_string())
+        .arg(dump)
+        .arg(mode)
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap_or_else(|e| panic!("{}: {e} (run `make setup`)", python().display()));
+    let proc = Proc(child);
+    let deadline = Instant::now() + Duration::from_secs(60);
+    while std::net::TcpStream::connect(("127.0.0.1", port)).is_err() {
+        assert!(
+            Instant::now() < deadline,
+            "the openpi test server did not listen on {port}"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    proc
 }
 
 /// One recorded episode as the tests compare them.

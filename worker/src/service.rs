@@ -24,6 +24,7 @@ use faultgrid_schemas::messages::{
     HeartbeatAck, JobGrant, LeaseRelease, Provenance, ReleaseAck, ReportBatch, ReportBatchAck,
     WorkerAnnounce,
 };
+use faultgrid_schemas::sweep::BackboneKind;
 use tokio::sync::watch;
 use zenoh::Session;
 
@@ -47,7 +48,8 @@ pub struct ServiceConfig {
     /// Action chunking (built-in backbones; remote ones use their evaluator's).
     pub chunk: ChunkConfig,
     /// What runs for each served backbone name: `openpi:ws://…` / `openvla-oft:http://…` for
-    /// remote ones; a name not listed is a built-in backbone of that name.
+    /// remote ones, overriding the url of the sweep's `[backbone.NAME]` table that comes with
+    /// each job; a name not listed runs as that table says, or is a built-in backbone.
     pub backbone_specs: std::collections::BTreeMap<String, String>,
     /// Options for the remote backbones (timeout, API key, ...).
     pub backbone_options: BackboneOptions,
@@ -178,9 +180,18 @@ pub async fn run(
         return Err(ServiceError::NoBackbone(backbone::BUILTIN.join(", ")));
     }
     for name in &cfg.backbones {
-        let spec = cfg.backbone_specs.get(name).unwrap_or(name);
-        backbone::by_name(spec, &cfg.backbone_options)
-            .map_err(|e| ServiceError::NoBackbone(format!("{e}")))?;
+        match cfg.backbone_specs.get(name) {
+            Some(spec) => drop(
+                backbone::by_name(spec, &cfg.backbone_options)
+                    .map_err(|e| ServiceError::NoBackbone(format!("{e}")))?,
+            ),
+            None if backbone::BUILTIN.contains(&name.as_str()) => {}
+            // Not built in: the sweep's `[backbone.NAME]` table says how to reach it.
+            None => tracing::info!(
+                backbone = name,
+                "serving `{name}` as the sweep specs' [backbone.{name}] tables describe it"
+            ),
+        }
     }
     let pack = ScenePack::open_default(cfg.pack.as_deref())?;
     let session = faultgrid_bus::open(&bus).await?;
@@ -414,15 +425,11 @@ async fn run_blocking(
     cfg: &ServiceConfig,
 ) -> (Option<LiberoEnv>, Result<EpisodeResult, String>) {
     let cell = job.cell.clone();
-    let spec_name = cfg
-        .backbone_specs
-        .get(&cell.backbone)
-        .unwrap_or(&cell.backbone)
-        .clone();
-    let options = cfg.backbone_options.clone();
+    let resolved = resolve_backbone(cfg, job);
     let chunk = cfg.chunk;
     let handle = tokio::task::spawn_blocking(move || {
         let result = (|| {
+            let (spec_name, options) = resolved?;
             if cell.calibrator != "none" {
                 return Err(format!(
                     "calibrator `{}` is not available on this worker",
@@ -443,6 +450,61 @@ async fn run_blocking(
     match handle.await {
         Ok((env, result)) => (Some(env), result),
         Err(e) => (None, Err(format!("episode panicked: {e}"))),
+    }
+}
+
+/// What runs for `job`'s backbone: its `--backbone NAME=KIND:URL` spelling and options.
+///
+/// Where the policy is (url, timeout, API key) comes from the worker's flags when given, else from
+/// the sweep's `[backbone.NAME]` table shipped with the grant. What determines outcomes
+/// (`replan_steps`, `unnorm_key`) comes from the table when it says, since it is part of the cell's
+/// content address.
+fn resolve_backbone(
+    cfg: &ServiceConfig,
+    job: &JobGrant,
+) -> Result<(String, BackboneOptions), String> {
+    let name = &job.cell.backbone;
+    let table = job.backbone.as_ref();
+    let mut options = cfg.backbone_options.clone();
+    if let Some(t) = table {
+        if let Some(r) = t.replan_steps {
+            options.replan_steps = Some(r as usize);
+        }
+        if t.unnorm_key.is_some() {
+            options.unnorm_key.clone_from(&t.unnorm_key);
+        }
+        if options.timeout_s.is_none() {
+            options.timeout_s = t.timeout_s;
+        }
+        if let (None, Some(var)) = (&options.api_key, &t.api_key_env) {
+            options.api_key = Some(std::env::var(var).map_err(|_| {
+                format!(
+                    "backbone `{name}`: the spec's api_key_env `{var}` is not set on worker {}",
+                    cfg.worker_id
+                )
+            })?);
+        }
+    }
+    if let Some(spec) = cfg.backbone_specs.get(name) {
+        return Ok((spec.clone(), options));
+    }
+    match table {
+        Some(t) => match (t.remote_spec(), t.kind) {
+            (Some(spec), _) => Ok((spec, options)),
+            (None, BackboneKind::Openpi | BackboneKind::OpenvlaOft) => Err(format!(
+                "backbone `{name}`: the sweep's [backbone.{name}] table has no url and worker {} \
+                 was given none (--backbone {name}={}:URL)",
+                cfg.worker_id,
+                t.kind.as_str()
+            )),
+            (None, kind) => Ok((kind.as_str().to_owned(), options)),
+        },
+        None if backbone::BUILTIN.contains(&name.as_str()) => Ok((name.clone(), options)),
+        None => Err(format!(
+            "backbone `{name}`: the sweep has no [backbone.{name}] table and worker {} was given \
+             no --backbone {name}=KIND:URL",
+            cfg.worker_id
+        )),
     }
 }
 
@@ -559,21 +621,26 @@ pub struct WorkerArgs {
     /// Concurrent env slots [default: one per core].
     #[arg(long)]
     pub envs: Option<usize>,
-    /// Backbones to serve (repeat or comma-separate): `scripted`, or `NAME=openpi:ws://HOST:PORT`
-    /// / `NAME=openvla-oft:http://HOST:PORT` where NAME is the spec's backbone name (e.g.
-    /// `pi05`); without `NAME=` the name is the kind (`openpi`, `openvla-oft`).
+    /// Backbones to serve (repeat or comma-separate): `scripted`; a spec's backbone name alone
+    /// (e.g. `pi05`), reached at the url of the sweep's `[backbone.pi05]` table; or
+    /// `NAME=openpi:ws://HOST:PORT` / `NAME=openvla-oft:http://HOST:PORT`, whose url overrides the
+    /// spec's (without `NAME=` the name is the kind: `openpi`, `openvla-oft`).
     #[arg(long, value_delimiter = ',', default_value = "scripted")]
     pub backbone: Vec<String>,
-    /// Remote backbones: seconds per policy query before the episode is an infrastructure error.
+    /// Remote backbones: seconds per policy query before the episode is an infrastructure error
+    /// (overrides the spec's `timeout_s`).
     #[arg(long)]
     pub timeout_s: Option<f64>,
-    /// Remote backbones: actions executed per query [default: the evaluator's, openpi 5, OFT 8].
+    /// Remote backbones: actions executed per query [default: the spec's `replan_steps`, else the
+    /// evaluator's, openpi 5, OFT 8]. The spec's value wins: it is part of the cell's identity.
     #[arg(long)]
     pub replan_steps: Option<usize>,
-    /// Remote backbones: the environment variable holding the openpi API key.
+    /// Remote backbones: the environment variable holding the openpi API key (overrides the
+    /// spec's `api_key_env`).
     #[arg(long)]
     pub api_key_env: Option<String>,
-    /// Remote backbones: OFT's un-normalisation key.
+    /// Remote backbones: OFT's un-normalisation key (the spec's `unnorm_key` wins: it is part of
+    /// the cell's identity).
     #[arg(long)]
     pub unnorm_key: Option<String>,
     /// Worker id [default: HOSTNAME-PID].
@@ -688,5 +755,83 @@ pub async fn shutdown_signal() {
     tokio::select! {
         _ = tokio::signal::ctrl_c() => {},
         () = term => {},
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use faultgrid_schemas::messages::{CellDescription, SEED_RULE};
+    use faultgrid_schemas::sweep::BackboneTable;
+
+    use super::*;
+
+    fn grant(backbone: &str, table: Option<BackboneTable>) -> JobGrant {
+        let cell = CellDescription {
+            task: "libero_spatial/0".parse().unwrap(),
+            fault: "none".parse().unwrap(),
+            backbone: backbone.into(),
+            backbone_config: "default".into(),
+            calibrator: "none".into(),
+            calibrator_checkpoint: "default".into(),
+            seed: 0,
+            seed_rule: SEED_RULE.into(),
+            scene_pack: "pack".into(),
+        };
+        JobGrant {
+            job_id: 1,
+            lease_id: 1,
+            lease_expires_at_ms: 0,
+            lease_ttl_ms: 1,
+            cell_id: cell.id(),
+            cell,
+            episodes: vec![0],
+            backbone: table,
+        }
+    }
+
+    fn pi05(url: Option<&str>) -> BackboneTable {
+        BackboneTable {
+            kind: BackboneKind::Openpi,
+            url: url.map(Into::into),
+            timeout_s: Some(7.0),
+            replan_steps: Some(4),
+            api_key_env: None,
+            unnorm_key: None,
+            checkpoint: None,
+            model: None,
+        }
+    }
+
+    #[test]
+    fn the_specs_table_says_where_the_worker_flags_override() {
+        let mut cfg = ServiceConfig::new("w".into(), vec!["pi05".into()]);
+        // Names only: the spec's url, timeout and replan steps.
+        let (spec, o) =
+            resolve_backbone(&cfg, &grant("pi05", Some(pi05(Some("ws://gpu:8000"))))).unwrap();
+        assert_eq!(spec, "openpi:ws://gpu:8000");
+        assert_eq!((o.timeout_s, o.replan_steps), (Some(7.0), Some(4)));
+        // The worker's url and timeout win; the spec's replan steps (cell identity) still do.
+        cfg.backbone_specs
+            .insert("pi05".into(), "openpi:ws://tunnel:9000".into());
+        cfg.backbone_options.timeout_s = Some(30.0);
+        cfg.backbone_options.replan_steps = Some(8);
+        let (spec, o) =
+            resolve_backbone(&cfg, &grant("pi05", Some(pi05(Some("ws://gpu:8000"))))).unwrap();
+        assert_eq!(spec, "openpi:ws://tunnel:9000");
+        assert_eq!((o.timeout_s, o.replan_steps), (Some(30.0), Some(4)));
+        // An old grant without a table: the worker's flags alone, as before.
+        let (spec, _) = resolve_backbone(&cfg, &grant("pi05", None)).unwrap();
+        assert_eq!(spec, "openpi:ws://tunnel:9000");
+    }
+
+    #[test]
+    fn a_remote_backbone_with_no_url_anywhere_is_an_error_that_says_what_to_pass() {
+        let cfg = ServiceConfig::new("w".into(), vec!["pi05".into()]);
+        let e = resolve_backbone(&cfg, &grant("pi05", Some(pi05(None)))).unwrap_err();
+        assert!(e.contains("--backbone pi05=openpi:URL"), "{e}");
+        let e = resolve_backbone(&cfg, &grant("pi05", None)).unwrap_err();
+        assert!(e.contains("no [backbone.pi05] table"), "{e}");
+        let (spec, _) = resolve_backbone(&cfg, &grant("scripted", None)).unwrap();
+        assert_eq!(spec, "scripted");
     }
 }
