@@ -333,10 +333,10 @@ impl Scheduler {
 
         // 2. One queue query per group, its jobs dealt out in queue order (first_episode, id);
         //    the query takes exactly as many jobs as the group wants, so none is left unleased.
-        let mut dealt: Vec<(usize, (i64, i64, u32, u32, i64))> = Vec::new();
+        let mut dealt: Vec<(usize, ClaimedJob)> = Vec::new();
         for (backbones, members) in &groups {
             let limit: u32 = members.iter().map(|&i| wants(&requests[i])).sum();
-            let mut claimed: Vec<(i64, i64, u32, u32, i64)> = sqlx::query_as(sql!("claim_jobs"))
+            let mut claimed: Vec<ClaimedJob> = sqlx::query_as(sql!("claim_jobs"))
                 .bind(limit)
                 .bind(backbones)
                 .bind(now)
@@ -850,6 +850,9 @@ fn ms(v: u64) -> i64 {
 fn rejected(reason: String) -> AckStatus {
     AckStatus::Rejected { reason }
 }
+
+/// `claim_jobs.sql`: job id, cell pk, first episode, episode count, done mask.
+type ClaimedJob = (i64, i64, u32, u32, i64);
 
 /// `lease_context.sql`: job, worker, granted mask, state, cell pk, first episode, count, cell id,
 /// backbone.
