@@ -120,6 +120,38 @@ pub fn worker(zenoh: &str, id: &str) -> Proc {
     worker_with(&[], zenoh, id, &[])
 }
 
+/// The repository's Python (`make setup` makes `.venv`), for the policy test servers.
+pub fn python() -> std::path::PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join(".venv/bin/python")
+}
+
+/// `worker/tests/servers/openpi_test_server.py` (openpi's real `WebsocketPolicyServer`) on
+/// `127.0.0.1:port` in `mode` (`ok`, `error`, ...), saving every request under `dump`; returns once
+/// it accepts connections.
+pub fn openpi_server(port: u16, dump: &Path, mode: &str) -> Proc {
+    let script =
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("worker/tests/servers/openpi_test_server.py");
+    let child = Command::new(python())
+        .arg(script)
+        .arg(port.to_string())
+        .arg(dump)
+        .arg(mode)
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap_or_else(|e| panic!("{}: {e} (run `make setup`)", python().display()));
+    let proc = Proc(child);
+    let deadline = Instant::now() + Duration::from_secs(60);
+    while std::net::TcpStream::connect(("127.0.0.1", port)).is_err() {
+        assert!(
+            Instant::now() < deadline,
+            "the openpi test server did not listen on {port}"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    proc
+}
+
 /// One recorded episode as the tests compare them.
 #[derive(Debug, Clone, PartialEq, Eq, PartialOrd, Ord)]
 pub struct Row {
