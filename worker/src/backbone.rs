@@ -9,6 +9,9 @@
 use faultgrid_env::{LiberoEnv, Observation, TaskData};
 use serde::{Deserialize, Serialize};
 
+use std::path::Path;
+
+use crate::bc::Bc;
 use crate::error::{Result, WorkerError};
 use crate::scripted::Scripted;
 
@@ -126,15 +129,18 @@ pub trait BackboneEpisode: Send {
 pub struct BackboneOptions {}
 
 /// Names of the built-in backbones.
-pub const BUILTIN: &[&str] = &[Scripted::NAME];
+pub const BUILTIN: &[&str] = &[Scripted::NAME, Bc::NAME];
 
-/// A built-in backbone by name.
+/// A built-in backbone by name: `scripted`; `bc` (the checkpoint in
+/// [`crate::bc::default_checkpoint_dir`]) or `bc:PATH` (the checkpoint directory `PATH`).
 pub fn by_name(name: &str, _options: &BackboneOptions) -> Result<Box<dyn Backbone>> {
-    match name {
-        Scripted::NAME => Ok(Box::new(Scripted)),
+    match name.split_once(':') {
+        None if name == Scripted::NAME => Ok(Box::new(Scripted)),
+        None if name == Bc::NAME => Ok(Box::new(Bc::load(&crate::bc::default_checkpoint_dir())?)),
+        Some((Bc::NAME, path)) if !path.is_empty() => Ok(Box::new(Bc::load(Path::new(path))?)),
         _ => Err(WorkerError::UnknownBackbone {
             name: name.to_owned(),
-            known: BUILTIN.join(", "),
+            known: "scripted, bc, bc:PATH".into(),
         }),
     }
 }

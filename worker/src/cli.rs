@@ -1,5 +1,6 @@
 //! Command-line entry points of the worker crate: `faultgrid env run` (one episode, as a worker
-//! runs it) and `faultgrid backbone eval` (fault-free success of a backbone over a suite).
+//! runs it), `faultgrid backbone eval` (fault-free success of a backbone over a suite) and
+//! `faultgrid backbone train-bc` (demonstrations from `scripted`, then a `bc` checkpoint).
 
 use std::io::Write;
 use std::path::PathBuf;
@@ -11,14 +12,16 @@ use faultgrid_env::{LiberoEnv, ScenePack};
 use faultgrid_schemas::{FaultSpec, Suite, TaskId};
 use indicatif::{ProgressBar, ProgressStyle};
 
-use crate::backbone::{self, BackboneOptions, ChunkConfig};
+use crate::backbone::{self, Backbone, BackboneOptions, ChunkConfig};
+use crate::bc::train::{DemoOptions, Demos, TrainOptions, collect_demos, train};
+use crate::bc::{Bc, default_checkpoint_dir};
 use crate::episode::{EpisodeOutcome, EpisodeResult, EpisodeSpec, run_episode};
 use crate::error::{Result, WorkerError};
 
 /// Options every episode-running command shares.
 #[derive(Args, Debug, Clone)]
 pub struct RunOptions {
-    /// Backbone (policy) to run.
+    /// Backbone (policy) to run: `scripted`, `bc` (the default checkpoint) or `bc:PATH`.
     #[arg(long, default_value = "scripted")]
     pub backbone: String,
     /// Calibrator between backbone and robot (only `none` exists so far).
@@ -114,6 +117,84 @@ pub enum BackboneCommand {
     ///
     /// Example: faultgrid backbone eval --suite libero_spatial --backbone scripted --episodes 50
     Eval(EvalArgs),
+    /// Collect fault-free demonstrations from `scripted` (real episodes, as a worker runs them;
+    /// successful ones kept) and train the `bc` policy on them; writes `model.safetensors` and
+    /// `config.json`.
+    ///
+    /// Example: faultgrid backbone train-bc --suites libero_spatial,libero_object --episodes 50
+    TrainBc(TrainBcArgs),
+}
+
+/// `faultgrid backbone train-bc`.
+#[derive(Args, Debug, Clone)]
+pub struct TrainBcArgs {
+    /// Suites to train on (every exported task of each).
+    #[arg(long, value_delimiter = ',', required_unless_present_any = ["tasks", "demos"])]
+    pub suites: Vec<Suite>,
+    /// Or explicit tasks, comma-separated.
+    #[arg(long, value_delimiter = ',')]
+    pub tasks: Vec<TaskId>,
+    /// Demonstration episodes per task (cycling through --inits; passes after the first are
+    /// run with --noise).
+    #[arg(long, default_value_t = 50)]
+    pub episodes: usize,
+    /// Init states demonstrations start from, `A..B`; the default leaves 0..25 unseen for
+    /// evaluation.
+    #[arg(long, default_value = "25..50", value_parser = parse_range)]
+    pub inits: std::ops::Range<usize>,
+    /// Std of the Gaussian noise added to the executed arm actions (not the recorded labels) on
+    /// passes after the first over the init states.
+    #[arg(long, default_value_t = 0.1)]
+    pub noise: f64,
+    /// Passes over the training data.
+    #[arg(long, default_value_t = 100)]
+    pub epochs: usize,
+    /// Minibatch size.
+    #[arg(long, default_value_t = 256)]
+    pub batch: usize,
+    /// Peak AdamW learning rate (cosine-decayed to 5%).
+    #[arg(long, default_value_t = 1e-3)]
+    pub lr: f64,
+    /// AdamW weight decay.
+    #[arg(long, default_value_t = 1e-4)]
+    pub weight_decay: f64,
+    /// Hidden layer widths.
+    #[arg(long, value_delimiter = ',', default_value = "256,256,256")]
+    pub hidden: Vec<usize>,
+    /// Seed of the noise, the initialisation and the minibatch order.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Collection threads (each with its own env).
+    #[arg(long, default_value_t = 2)]
+    pub jobs: usize,
+    /// Checkpoint directory [default: $FAULTGRID_BC, else ~/.cache/faultgrid/bc/default].
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Also write the demonstrations (JSON) here, to retrain without re-collecting.
+    #[arg(long)]
+    pub save_demos: Option<PathBuf>,
+    /// Train on demonstrations written by --save-demos instead of collecting.
+    #[arg(long)]
+    pub demos: Option<PathBuf>,
+    /// Scene pack directory [default: $FAULTGRID_PACK, else ~/.cache/faultgrid/pack].
+    #[arg(long, env = "FAULTGRID_PACK")]
+    pub pack: Option<PathBuf>,
+}
+
+fn parse_range(s: &str) -> std::result::Result<std::ops::Range<usize>, String> {
+    let (a, b) = s
+        .split_once("..")
+        .ok_or_else(|| format!("`{s}`: expected A..B, e.g. 25..50"))?;
+    let num = |x: &str| {
+        x.trim()
+            .parse::<usize>()
+            .map_err(|e| format!("`{s}`: {x:?} is not an init index ({e})"))
+    };
+    let (a, b) = (num(a)?, num(b)?);
+    if a >= b {
+        return Err(format!("`{s}`: empty range"));
+    }
+    Ok(a..b)
 }
 
 /// `faultgrid backbone eval`.
@@ -149,7 +230,120 @@ pub struct EvalArgs {
 pub fn backbone_run(cmd: &BackboneCommand) -> Result<()> {
     match cmd {
         BackboneCommand::Eval(args) => eval(args).map(|_| ()),
+        BackboneCommand::TrainBc(args) => train_bc(args).map(|_| ()),
     }
+}
+
+/// The tasks of `suites` in the pack, after `tasks`.
+fn resolve_tasks(pack: &ScenePack, suites: &[Suite], tasks: &[TaskId]) -> Result<Vec<TaskId>> {
+    let mut out = tasks.to_vec();
+    for suite in suites {
+        let found: Vec<TaskId> = pack
+            .tasks()
+            .into_iter()
+            .filter(|t| t.suite == *suite)
+            .collect();
+        if found.is_empty() {
+            return Err(WorkerError::NoTasks(suite.as_str().into()));
+        }
+        out.extend(found);
+    }
+    Ok(out)
+}
+
+fn bar(len: usize, what: &str) -> ProgressBar {
+    let bar = ProgressBar::new(len as u64);
+    bar.set_style(
+        ProgressStyle::with_template(&format!(
+            "{{bar:40}} {{pos}}/{{len}} {what} {{elapsed}} (eta {{eta}}) {{msg}}"
+        ))
+        .expect("BUG: the template is valid"),
+    );
+    bar
+}
+
+/// Collect (or read) demonstrations, train, save; returns the saved backbone.
+pub fn train_bc(args: &TrainBcArgs) -> Result<Bc> {
+    let out = args.out.clone().unwrap_or_else(default_checkpoint_dir);
+    let demos = match &args.demos {
+        Some(path) => {
+            let text = std::fs::read(path).map_err(|source| WorkerError::Io {
+                path: path.clone(),
+                source,
+            })?;
+            serde_json::from_slice::<Demos>(&text).map_err(|e| WorkerError::BcCorrupt {
+                path: path.clone(),
+                why: e.to_string(),
+            })?
+        }
+        None => {
+            let pack = ScenePack::open_default(args.pack.as_deref())?;
+            let tasks = resolve_tasks(&pack, &args.suites, &args.tasks)?;
+            let opts = DemoOptions {
+                tasks,
+                inits: args.inits.clone().collect(),
+                episodes_per_task: args.episodes,
+                noise: args.noise,
+                jobs: args.jobs,
+                seed: args.seed,
+            };
+            let expert = backbone::by_name("scripted", &BackboneOptions::default())?;
+            let bar = bar(opts.tasks.len() * opts.episodes_per_task, "demo episodes");
+            let demos = collect_demos(&pack, expert.as_ref(), &opts, &bar)?;
+            bar.finish_and_clear();
+            demos
+        }
+    };
+    println!(
+        "demonstrations: {} of {} episodes successful, {} samples ({})",
+        demos.kept(),
+        demos.episodes(),
+        demos.samples.len(),
+        demos.expert
+    );
+    for (t, run, kept) in &demos.per_task {
+        println!("  {:<18} {kept}/{run}", t.to_string());
+    }
+    if let Some(path) = &args.save_demos {
+        let text = serde_json::to_vec(&demos).expect("BUG: demonstrations serialise");
+        std::fs::write(path, text).map_err(|source| WorkerError::Io {
+            path: path.clone(),
+            source,
+        })?;
+    }
+    let opts = TrainOptions {
+        hidden: args.hidden.clone(),
+        epochs: args.epochs,
+        batch_size: args.batch,
+        lr: args.lr,
+        weight_decay: args.weight_decay,
+        seed: args.seed,
+        ..TrainOptions::default()
+    };
+    let mut suites: Vec<String> = demos
+        .tasks
+        .iter()
+        .map(|t| t.suite.as_str().to_owned())
+        .collect();
+    suites.dedup();
+    let bar = bar(opts.epochs, "epochs");
+    let (mut policy, report) = train(&demos, &opts, suites, &bar)?;
+    bar.finish_and_clear();
+    policy.save(&out)?;
+    let bc = Bc::new(policy);
+    println!(
+        "trained {} epochs: loss {:.4} -> {:.4}{}; saved {} to {}",
+        opts.epochs,
+        report.initial_loss,
+        report.epoch_loss.last().copied().unwrap_or(report.initial_loss),
+        report
+            .val_loss
+            .last()
+            .map_or(String::new(), |v| format!(" (validation {v:.4})")),
+        bc.identity().version,
+        out.display()
+    );
+    Ok(bc)
 }
 
 /// Per-task tally.
@@ -169,27 +363,12 @@ pub struct TaskTally {
 pub fn eval(args: &EvalArgs) -> Result<Vec<EpisodeResult>> {
     let (backbone, chunk) = args.run.check()?;
     let pack = ScenePack::open_default(args.run.pack.as_deref())?;
-    let mut tasks = args.tasks.clone();
-    for suite in &args.suite {
-        let found: Vec<TaskId> = pack
-            .tasks()
-            .into_iter()
-            .filter(|t| t.suite == *suite)
-            .collect();
-        if found.is_empty() {
-            return Err(WorkerError::NoTasks(suite.as_str().into()));
-        }
-        tasks.extend(found);
-    }
+    let tasks = resolve_tasks(&pack, &args.suite, &args.tasks)?;
     let jobs: Vec<(TaskId, usize)> = tasks
         .iter()
         .flat_map(|t| (0..args.episodes).map(move |i| (*t, i)))
         .collect();
-    let bar = ProgressBar::new(jobs.len() as u64);
-    bar.set_style(
-        ProgressStyle::with_template("{bar:40} {pos}/{len} episodes {elapsed} (eta {eta}) {msg}")
-            .expect("BUG: the template is valid"),
-    );
+    let bar = bar(jobs.len(), "episodes");
     let next = AtomicUsize::new(0);
     let results: Mutex<Vec<Option<EpisodeResult>>> = Mutex::new(vec![None; jobs.len()]);
     let first_error: Mutex<Option<WorkerError>> = Mutex::new(None);

@@ -67,6 +67,71 @@ pub enum WorkerError {
         /// The cause.
         source: std::io::Error,
     },
+    /// No `bc` checkpoint where one was looked for.
+    #[error(
+        "no bc checkpoint at {dir} ({missing} is missing): train one with `{retrain} --out {dir}`, \
+         or name one with `--backbone bc:PATH` or FAULTGRID_BC",
+        dir = .dir.display(), retrain = crate::bc::policy::RETRAIN
+    )]
+    BcMissing {
+        /// The checkpoint directory.
+        dir: PathBuf,
+        /// The file not found there.
+        missing: String,
+    },
+    /// A checkpoint file exists but cannot be read as what it should be.
+    #[error(
+        "{path}: not a readable bc checkpoint file ({why}); retrain with `{retrain}`",
+        path = .path.display(), retrain = crate::bc::policy::RETRAIN
+    )]
+    BcCorrupt {
+        /// The file.
+        path: PathBuf,
+        /// The parser's complaint.
+        why: String,
+    },
+    /// A checkpoint's weights do not fit its config.
+    #[error(
+        "{path}: tensor {tensor}: expected {expected}, found {found}; the weights and config.json \
+         do not belong together: retrain with `{retrain}`",
+        path = .path.display(), retrain = crate::bc::policy::RETRAIN
+    )]
+    BcShape {
+        /// The weights file.
+        path: PathBuf,
+        /// The tensor (or tensors).
+        tensor: String,
+        /// What the config implies.
+        expected: String,
+        /// What the file holds.
+        found: String,
+    },
+    /// A checkpoint's config describes another observation layout or format than this code.
+    #[error(
+        "{path}: {why}; the checkpoint was made by another version of the bc code: \
+         retrain with `{retrain}`",
+        path = .path.display(), retrain = crate::bc::policy::RETRAIN
+    )]
+    BcLayout {
+        /// The config file.
+        path: PathBuf,
+        /// What differs.
+        why: String,
+    },
+    /// The `bc` checkpoint was not trained on this task (its task one-hot has no slot for it).
+    #[error(
+        "the bc checkpoint was not trained on {task} (trained on: {trained}); train one that \
+         includes it with `faultgrid backbone train-bc --tasks {task},...`"
+    )]
+    BcUntrainedTask {
+        /// The task asked for.
+        task: String,
+        /// The checkpoint's tasks.
+        trained: String,
+    },
+    /// A tensor operation failed (inference or training).
+    #[error("tensor computation failed: {0}")]
+    Tensor(#[from] candle_core::Error),
     /// The suite has no exported tasks in the pack.
     #[error("no tasks of {0} in the scene pack: export them with `make setup-all`")]
     NoTasks(String),

@@ -8,12 +8,15 @@
 //! - [`episode`]: [`run_episode`], one episode exactly as LIBERO's evaluators run it (wait steps,
 //!   step budget, chunking), returning a serialisable [`EpisodeResult`].
 //! - [`scripted`]: the privileged-state expert, re-planning from object poses every chunk.
-//! - [`cli`]: `faultgrid env run` and `faultgrid backbone eval` (argument structs and their
+//! - [`bc`]: a small MLP behaviour-cloned from `scripted` (a learned stand-in for a VLA): its
+//!   features, its safetensors checkpoint, demonstration collection and training.
+//! - [`cli`]: `faultgrid env run`, `faultgrid backbone eval` and `train-bc` (argument structs and their
 //!   `run` functions; the binary only wires them in).
 //! - [`error`]: the crate's one error type, [`WorkerError`].
 #![warn(missing_docs)]
 
 pub mod backbone;
+pub mod bc;
 pub mod cli;
 pub mod episode;
 pub mod error;
