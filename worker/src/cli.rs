@@ -335,7 +335,11 @@ pub fn train_bc(args: &TrainBcArgs) -> Result<Bc> {
         "trained {} epochs: loss {:.4} -> {:.4}{}; saved {} to {}",
         opts.epochs,
         report.initial_loss,
-        report.epoch_loss.last().copied().unwrap_or(report.initial_loss),
+        report
+            .epoch_loss
+            .last()
+            .copied()
+            .unwrap_or(report.initial_loss),
         report
             .val_loss
             .last()

@@ -65,9 +65,13 @@ fn trained() -> &'static Trained {
             val_every: 0,
             ..TrainOptions::default()
         };
-        let (mut policy, report) =
-            train(&demos, &train_opts, vec!["test".into()], &ProgressBar::hidden())
-                .unwrap_or_else(|e| panic!("{e}"));
+        let (mut policy, report) = train(
+            &demos,
+            &train_opts,
+            vec!["test".into()],
+            &ProgressBar::hidden(),
+        )
+        .unwrap_or_else(|e| panic!("{e}"));
         let keep = tempfile::tempdir().unwrap();
         let dir = keep.path().join("ckpt");
         policy.save(&dir).unwrap();
@@ -93,14 +97,20 @@ fn copy_checkpoint() -> (tempfile::TempDir, PathBuf) {
 }
 
 fn load_err(dir: &Path) -> WorkerError {
-    BcPolicy::load(dir).err().expect("the checkpoint must be refused")
+    BcPolicy::load(dir)
+        .err()
+        .expect("the checkpoint must be refused")
 }
 
 #[test]
 fn demonstrations_come_from_successful_real_episodes() {
     let t = trained();
     assert_eq!(t.demos.episodes(), 8);
-    assert!(t.demos.kept() >= 6, "scripted solves these: {:?}", t.demos.per_task);
+    assert!(
+        t.demos.kept() >= 6,
+        "scripted solves these: {:?}",
+        t.demos.per_task
+    );
     // One sample per query: an episode of ~100 steps makes ~13 queries of 8 actions.
     assert!(t.demos.samples.len() >= 6 * 8, "{}", t.demos.samples.len());
     for s in &t.demos.samples {
@@ -127,7 +137,11 @@ fn training_reduces_the_loss() {
 fn checkpoint_round_trips_to_identical_actions() {
     let t = trained();
     let a = Bc::load(&t.dir).unwrap();
-    let b = by_name(&format!("bc:{}", t.dir.display()), &BackboneOptions::default()).unwrap();
+    let b = by_name(
+        &format!("bc:{}", t.dir.display()),
+        &BackboneOptions::default(),
+    )
+    .unwrap();
     assert_eq!(a.identity(), b.identity());
     assert!(a.identity().version.starts_with("bc-v1-"));
     assert!(b.uses_privileged_state());
@@ -187,9 +201,15 @@ fn a_missing_checkpoint_says_how_to_train_one() {
     .err()
     .unwrap();
     assert!(matches!(err, WorkerError::BcMissing { .. }), "{err:?}");
-    assert!(err.to_string().contains("faultgrid backbone train-bc"), "{err}");
+    assert!(
+        err.to_string().contains("faultgrid backbone train-bc"),
+        "{err}"
+    );
     let err = by_name("bc:", &BackboneOptions::default()).err().unwrap();
-    assert!(matches!(err, WorkerError::UnknownBackbone { .. }), "{err:?}");
+    assert!(
+        matches!(err, WorkerError::UnknownBackbone { .. }),
+        "{err:?}"
+    );
 }
 
 #[test]
@@ -199,7 +219,10 @@ fn a_truncated_or_garbage_checkpoint_is_corrupt() {
     let bytes = std::fs::read(&w).unwrap();
     std::fs::write(&w, &bytes[..bytes.len() / 2]).unwrap();
     let err = load_err(&dir);
-    assert!(matches!(err, WorkerError::BcCorrupt { ref path, .. } if *path == w), "{err:?}");
+    assert!(
+        matches!(err, WorkerError::BcCorrupt { ref path, .. } if *path == w),
+        "{err:?}"
+    );
     assert!(err.to_string().contains("retrain"), "{err}");
 
     let (_tmp, dir) = copy_checkpoint();
@@ -281,5 +304,8 @@ fn a_task_outside_the_training_set_is_refused_at_episode_start() {
     );
     assert_eq!(r.outcome, EpisodeOutcome::InfraError);
     let reason = r.error.unwrap().reason;
-    assert!(reason.contains("not trained on libero_spatial/3"), "{reason}");
+    assert!(
+        reason.contains("not trained on libero_spatial/3"),
+        "{reason}"
+    );
 }

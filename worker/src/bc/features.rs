@@ -18,9 +18,9 @@
 //!   position (3) and a presence flag (1);
 //! - a one-hot of the task among the checkpoint's training tasks.
 
-use faultgrid_env::{LiberoEnv, Observation};
 use faultgrid_env::pack::GoalAtom;
 use faultgrid_env::sim::{Sim, model_arrays as ma};
+use faultgrid_env::{LiberoEnv, Observation};
 use faultgrid_schemas::TaskId;
 use mujoco_rs::mujoco_c::mjtObj;
 use nalgebra::{Isometry3, Matrix3, Point3, Quaternion, UnitQuaternion, Vector3};
@@ -187,7 +187,14 @@ impl FeatureExtractor {
         let dir = |v: Vector3<f64>| to_base.rotation.transform_vector(&v);
         let rot6 = |r: &Matrix3<f64>| {
             let r = to_base.rotation.to_rotation_matrix().matrix() * r;
-            [r[(0, 0)], r[(1, 0)], r[(2, 0)], r[(0, 1)], r[(1, 1)], r[(2, 1)]]
+            [
+                r[(0, 0)],
+                r[(1, 0)],
+                r[(2, 0)],
+                r[(0, 1)],
+                r[(1, 1)],
+                r[(2, 1)],
+            ]
         };
         let mut f = Vec::with_capacity(self.dim);
         let eef = Vector3::from(obs.eef_pos);
@@ -206,9 +213,10 @@ impl FeatureExtractor {
             .position(|h| !h)
             .unwrap_or(self.atoms.len().saturating_sub(1));
         let (target, dest) = match self.atoms.get(active) {
-            Some(&AtomIds::ToBody { object, dest }) => {
-                (body_pose(sim, object), body_pose(sim, dest).translation.vector)
-            }
+            Some(&AtomIds::ToBody { object, dest }) => (
+                body_pose(sim, object),
+                body_pose(sim, dest).translation.vector,
+            ),
             Some(&AtomIds::ToSite { object, site }) => (
                 body_pose(sim, object),
                 Vector3::from_column_slice(&sim.site_xpos()[3 * site..3 * site + 3]),

@@ -133,7 +133,11 @@ impl BcConfig {
     pub fn layer_dims(&self) -> Vec<(usize, usize)> {
         let mut dims = Vec::new();
         let mut prev = self.observation.features.len();
-        for &h in self.hidden.iter().chain([self.chunk_len * self.action_dim].iter()) {
+        for &h in self
+            .hidden
+            .iter()
+            .chain([self.chunk_len * self.action_dim].iter())
+        {
             dims.push((prev, h));
             prev = h;
         }
@@ -188,10 +192,18 @@ impl BcConfig {
             ("norm.act_std", &norm.act_std, a),
         ] {
             if v.len() != want {
-                return Err(mismatch(format!("{what} has {} values, expected {want}", v.len())));
+                return Err(mismatch(format!(
+                    "{what} has {} values, expected {want}",
+                    v.len()
+                )));
             }
         }
-        if norm.obs_std.iter().chain(&norm.act_std).any(|s| !(*s > 0.0)) {
+        if norm
+            .obs_std
+            .iter()
+            .chain(&norm.act_std)
+            .any(|s| !(*s > 0.0))
+        {
             return Err(mismatch("a normalisation std is not positive".into()));
         }
         Ok(layout)
@@ -248,20 +260,28 @@ impl BcPolicy {
                 }
                 Ok(t.clone())
             };
-            layers.push(Linear::new(get(false, &[dout, din])?, Some(get(true, &[dout])?)));
+            layers.push(Linear::new(
+                get(false, &[dout, din])?,
+                Some(get(true, &[dout])?),
+            ));
         }
         if tensors.len() != 2 * dims.len() {
             let mut extra: Vec<&String> = tensors
                 .keys()
                 .filter(|k| {
-                    !(0..dims.len()).any(|i| **k == tensor_name(i, false) || **k == tensor_name(i, true))
+                    !(0..dims.len())
+                        .any(|i| **k == tensor_name(i, false) || **k == tensor_name(i, true))
                 })
                 .collect();
             extra.sort();
             return Err(WorkerError::BcShape {
                 path: weights,
                 tensor: format!("{extra:?}"),
-                expected: format!("only the {} tensors of {} layers", 2 * dims.len(), dims.len()),
+                expected: format!(
+                    "only the {} tensors of {} layers",
+                    2 * dims.len(),
+                    dims.len()
+                ),
                 found: "extra tensors".into(),
             });
         }
@@ -300,12 +320,13 @@ impl BcPolicy {
                 path: config_path.clone(),
                 why: e.to_string(),
             })?;
-        let tensors = candle_core::safetensors::load_buffer(&weight_bytes, &Device::Cpu).map_err(
-            |e| WorkerError::BcCorrupt {
-                path: weights_path.clone(),
-                why: e.to_string(),
-            },
-        )?;
+        let tensors =
+            candle_core::safetensors::load_buffer(&weight_bytes, &Device::Cpu).map_err(|e| {
+                WorkerError::BcCorrupt {
+                    path: weights_path.clone(),
+                    why: e.to_string(),
+                }
+            })?;
         let hash = checkpoint_hash(&config_bytes, &weight_bytes);
         BcPolicy::from_parts(config, &tensors, hash, dir)
     }

@@ -386,7 +386,13 @@ fn moments(rows: &[&[f64]], dim: usize, floor: f64) -> (Vec<f64>, Vec<f64>) {
     }
     let std = var
         .into_iter()
-        .map(|v| if v.sqrt() < 1e-9 { 1.0 } else { v.sqrt().max(floor) })
+        .map(|v| {
+            if v.sqrt() < 1e-9 {
+                1.0
+            } else {
+                v.sqrt().max(floor)
+            }
+        })
         .collect();
     (mean, std)
 }
@@ -497,7 +503,10 @@ pub fn train(
         };
         let w = Var::from_tensor(&Tensor::from_vec(draw(h * prev), (h, prev), &Device::Cpu)?)?;
         let b = Var::from_tensor(&Tensor::from_vec(draw(h), h, &Device::Cpu)?)?;
-        layers.push(Linear::new(w.as_tensor().clone(), Some(b.as_tensor().clone())));
+        layers.push(Linear::new(
+            w.as_tensor().clone(),
+            Some(b.as_tensor().clone()),
+        ));
         vars.push(w);
         vars.push(b);
         prev = h;
@@ -518,7 +527,12 @@ pub fn train(
         while at < n {
             let len = 4096.min(n - at);
             let d = (forward(layers, &x.narrow(0, at, len)?)? - y.narrow(0, at, len)?)?;
-            total += f64::from(d.sqr()?.sum_all()?.to_dtype(DType::F32)?.to_scalar::<f32>()?);
+            total += f64::from(
+                d.sqr()?
+                    .sum_all()?
+                    .to_dtype(DType::F32)?
+                    .to_scalar::<f32>()?,
+            );
             at += len;
         }
         Ok(total / (n * out_dim) as f64)
@@ -592,7 +606,11 @@ pub fn train(
             lr: opts.lr,
             weight_decay: opts.weight_decay,
             initial_loss: report.initial_loss,
-            final_loss: report.epoch_loss.last().copied().unwrap_or(report.initial_loss),
+            final_loss: report
+                .epoch_loss
+                .last()
+                .copied()
+                .unwrap_or(report.initial_loss),
             val_loss: report.val_loss.last().copied(),
         },
     };
