@@ -97,9 +97,7 @@ fn copy_checkpoint() -> (tempfile::TempDir, PathBuf) {
 }
 
 fn load_err(dir: &Path) -> WorkerError {
-    BcPolicy::load(dir)
-        .err()
-        .expect("the checkpoint must be refused")
+    BcPolicy::load(dir).expect_err("the checkpoint must be refused")
 }
 
 #[test]

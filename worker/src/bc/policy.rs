@@ -202,7 +202,7 @@ impl BcConfig {
             .obs_std
             .iter()
             .chain(&norm.act_std)
-            .any(|s| !(*s > 0.0))
+            .any(|s| s.is_nan() || *s <= 0.0)
         {
             return Err(mismatch("a normalisation std is not positive".into()));
         }
