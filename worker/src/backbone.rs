@@ -9,6 +9,9 @@
 use faultgrid_env::{CameraImages, LiberoEnv, Observation, TaskData};
 use serde::{Deserialize, Serialize};
 
+use std::path::Path;
+
+use crate::bc::Bc;
 use crate::error::{Result, WorkerError};
 use crate::remote::RemoteConfig;
 use crate::scripted::Scripted;
@@ -151,10 +154,14 @@ pub struct BackboneOptions {
 }
 
 /// Names of the built-in backbones (remote ones are [`REMOTE_FORMS`]).
-pub const BUILTIN: &[&str] = &[Scripted::NAME];
+pub const BUILTIN: &[&str] = &[Scripted::NAME, Bc::NAME];
 
-/// How remote backbones are named.
-pub const REMOTE_FORMS: &[&str] = &["openpi:ws://HOST:PORT", "openvla-oft:http://HOST:PORT"];
+/// How remote backbones (and checkpoint-backed built-ins) are named.
+pub const REMOTE_FORMS: &[&str] = &[
+    "bc:PATH",
+    "openpi:ws://HOST:PORT",
+    "openvla-oft:http://HOST:PORT",
+];
 
 /// The remote configuration `name` describes with `options` applied, if it is a remote one.
 pub fn remote_config(name: &str, options: &BackboneOptions) -> Option<Result<RemoteConfig>> {
@@ -183,8 +190,10 @@ pub fn by_name(name: &str, options: &BackboneOptions) -> Result<Box<dyn Backbone
     if let Some(cfg) = remote_config(name, options) {
         return cfg?.backbone();
     }
-    match name {
-        Scripted::NAME => Ok(Box::new(Scripted)),
+    match name.split_once(':') {
+        None if name == Scripted::NAME => Ok(Box::new(Scripted)),
+        None if name == Bc::NAME => Ok(Box::new(Bc::load(&crate::bc::default_checkpoint_dir())?)),
+        Some((Bc::NAME, path)) if !path.is_empty() => Ok(Box::new(Bc::load(Path::new(path))?)),
         _ => Err(WorkerError::UnknownBackbone {
             name: name.to_owned(),
             known: BUILTIN

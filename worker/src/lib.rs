@@ -10,12 +10,15 @@
 //! - [`remote`]: clients for remote VLA policy servers (openpi WebSocket, OpenVLA-OFT REST) and
 //!   the evaluators' image preprocessing.
 //! - [`scripted`]: the privileged-state expert, re-planning from object poses every chunk.
-//! - [`cli`]: `faultgrid env run` and `faultgrid backbone eval` (argument structs and their
+//! - [`bc`]: a small MLP behaviour-cloned from `scripted` (a learned stand-in for a VLA): its
+//!   features, its safetensors checkpoint, demonstration collection and training.
+//! - [`cli`]: `faultgrid env run`, `faultgrid backbone eval` and `train-bc` (argument structs and their
 //!   `run` functions; the binary only wires them in).
 //! - [`error`]: the crate's one error type, [`WorkerError`].
 #![warn(missing_docs)]
 
 pub mod backbone;
+pub mod bc;
 pub mod cli;
 pub mod episode;
 pub mod error;
