@@ -167,13 +167,15 @@ impl BackboneTable {
         parts.join(";")
     }
 
-    /// The worker's `--backbone` spelling of a remote table (`openpi:ws://…`), if it is one.
+    /// The worker's `--backbone` spelling of a table that says where its policy is: a remote
+    /// server (`openpi:ws://…`) or a checkpoint (`bc:PATH`); `None` without a url/checkpoint.
     pub fn remote_spec(&self) -> Option<String> {
         match self.kind {
             BackboneKind::Openpi | BackboneKind::OpenvlaOft => {
                 Some(format!("{}:{}", self.kind.as_str(), self.url.as_deref()?))
             }
-            _ => None,
+            BackboneKind::Bc => Some(format!("bc:{}", self.checkpoint.as_deref()?)),
+            BackboneKind::Scripted => None,
         }
     }
 }

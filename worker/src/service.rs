@@ -820,4 +820,16 @@ mod tests {
         let (spec, _) = resolve_backbone(&cfg, &grant("scripted", None)).unwrap();
         assert_eq!(spec, "scripted");
     }
+
+    #[test]
+    fn a_bc_table_names_its_checkpoint() {
+        let cfg = ServiceConfig::new("w".into(), vec!["mine".into()]);
+        let table = BackboneTable {
+            kind: BackboneKind::Bc,
+            checkpoint: Some("/ckpt/bc-small".into()),
+            ..pi05(None)
+        };
+        let (spec, _) = resolve_backbone(&cfg, &grant("mine", Some(table))).unwrap();
+        assert_eq!(spec, "bc:/ckpt/bc-small");
+    }
 }
