@@ -20,8 +20,8 @@ const SPEC: &str = r#"
 name = "scaling"
 suites = ["libero_spatial", "libero_object"]
 tasks = [0, 1, 2]
-episodes = 6
-shard_size = 3
+episodes = 4
+shard_size = 2
 joints = [1]
 faults = [{ kind = "none" }, { kind = "lock" }]
 backbones = ["scripted"]
