@@ -45,8 +45,10 @@ pub async fn run_batched(
     let err = |e: crate::Error| e.to_string();
     let mut tasks = tokio::task::JoinSet::new();
 
-    macro_rules! rpc {
-        ($name:literal, $req:ty, |$s:ident, $r:ident| $body:expr) => {{
+    // One task per RPC key: `serve` (one request at a time) or `serve_batched` (every request
+    // waiting at the key in one handler call), the handler calling one scheduler method.
+    macro_rules! queryable {
+        ($name:literal, $serve:ident($($max:expr)?), |$s:ident, $r:ident: $req:ty| $body:expr) => {{
             let (session, key, sched, stop) = (
                 session.clone(),
                 keys.rpc($name),
@@ -54,33 +56,11 @@ pub async fn run_batched(
                 stopped(),
             );
             tasks.spawn(async move {
-                serve(
+                $serve(
                     &session,
                     &key,
+                    $($max,)?
                     move |$r: $req| {
-                        let $s = sched.clone();
-                        async move { $body.map_err(err) }
-                    },
-                    stop,
-                )
-                .await
-            });
-        }};
-    }
-    macro_rules! batched {
-        ($name:literal, $req:ty, |$s:ident, $r:ident| $body:expr) => {{
-            let (session, key, sched, stop) = (
-                session.clone(),
-                keys.rpc($name),
-                scheduler.clone(),
-                stopped(),
-            );
-            tasks.spawn(async move {
-                serve_batched(
-                    &session,
-                    &key,
-                    max_batch,
-                    move |$r: Vec<$req>| {
                         let $s = sched.clone();
                         async move { $body }
                     },
@@ -90,29 +70,50 @@ pub async fn run_batched(
             });
         }};
     }
-    rpc!("announce", WorkerAnnounce, |s, r| s.announce(&r).await);
-    batched!("claim", ClaimRequest, |s, r| match s.claim_many(&r).await {
-        Ok(grants) => grants.into_iter().map(|g| g.map_err(err)).collect(),
-        Err(e) => vec![Err(e.to_string()); r.len()],
-    });
-    batched!("report", ReportBatch, |s, r| {
-        let all: Vec<_> = r.iter().flat_map(|b| b.reports.iter().cloned()).collect();
-        match s.report_batch(&all).await {
-            Ok(acks) => {
-                let mut acks = acks.into_iter();
-                r.iter()
-                    .map(|b| {
-                        Ok(ReportBatchAck {
-                            acks: acks.by_ref().take(b.reports.len()).collect(),
-                        })
-                    })
-                    .collect()
+    queryable!("announce", serve(), |s, r: WorkerAnnounce| s
+        .announce(&r)
+        .await
+        .map_err(err));
+    queryable!(
+        "claim",
+        serve_batched(max_batch),
+        |s, r: Vec<ClaimRequest>| {
+            match s.claim_many(&r).await {
+                Ok(grants) => grants.into_iter().map(|g| g.map_err(err)).collect(),
+                Err(e) => vec![Err(e.to_string()); r.len()],
             }
-            Err(e) => vec![Err(e.to_string()); r.len()],
         }
-    });
-    rpc!("heartbeat", Heartbeat, |s, r| s.heartbeat(&r).await);
-    rpc!("release", LeaseRelease, |s, r| s.release(&r).await);
+    );
+    queryable!(
+        "report",
+        serve_batched(max_batch),
+        |s, r: Vec<ReportBatch>| {
+            let sizes: Vec<usize> = r.iter().map(|b| b.reports.len()).collect();
+            let all: Vec<_> = r.into_iter().flat_map(|b| b.reports).collect();
+            match s.report_batch(&all).await {
+                Ok(acks) => {
+                    let mut acks = acks.into_iter();
+                    sizes
+                        .iter()
+                        .map(|&n| {
+                            Ok(ReportBatchAck {
+                                acks: acks.by_ref().take(n).collect(),
+                            })
+                        })
+                        .collect()
+                }
+                Err(e) => vec![Err(e.to_string()); sizes.len()],
+            }
+        }
+    );
+    queryable!("heartbeat", serve(), |s, r: Heartbeat| s
+        .heartbeat(&r)
+        .await
+        .map_err(err));
+    queryable!("release", serve(), |s, r: LeaseRelease| s
+        .release(&r)
+        .await
+        .map_err(err));
 
     // Liveliness: a worker that vanishes gets its leases released.
     let watcher = session

@@ -28,7 +28,7 @@ use faultgrid_schemas::sweep::BackboneKind;
 use tokio::sync::watch;
 use zenoh::Session;
 
-use crate::backbone::{self, BackboneOptions, ChunkConfig};
+use crate::backbone::{self, Backbone, BackboneOptions, ChunkConfig};
 use crate::episode::{EpisodeOutcome, EpisodeResult, EpisodeSpec, run_episode};
 
 /// Wire protocol version this worker speaks.
@@ -301,8 +301,17 @@ async fn heartbeat_loop(shared: Arc<Shared>, stop: watch::Receiver<bool>) {
     }
 }
 
+/// What a slot keeps between episodes: one compiled env per task, and each backbone it has built
+/// (a `bc` checkpoint is read and hashed once, not once per episode).
+#[derive(Default)]
+struct SlotCache {
+    envs: HashMap<TaskId, LiberoEnv>,
+    /// By resolved spelling and options.
+    backbones: HashMap<String, Arc<dyn Backbone>>,
+}
+
 async fn slot_loop(shared: Arc<Shared>, slot: usize, stop: watch::Receiver<bool>) {
-    let mut envs: HashMap<TaskId, LiberoEnv> = HashMap::new();
+    let mut cache = SlotCache::default();
     let mut backoff = shared.cfg.idle_poll;
     loop {
         if *stop.borrow() {
@@ -333,7 +342,7 @@ async fn slot_loop(shared: Arc<Shared>, slot: usize, stop: watch::Receiver<bool>
             continue;
         }
         for job in grant.jobs {
-            run_job(&shared, slot, job, &mut envs, &stop).await;
+            run_job(&shared, slot, job, &mut cache, &stop).await;
         }
     }
 }
@@ -342,7 +351,7 @@ async fn run_job(
     shared: &Arc<Shared>,
     slot: usize,
     job: JobGrant,
-    envs: &mut HashMap<TaskId, LiberoEnv>,
+    cache: &mut SlotCache,
     stop: &watch::Receiver<bool>,
 ) {
     shared
@@ -364,18 +373,19 @@ async fn run_job(
             break;
         }
         let started = Instant::now();
-        let env = match envs.remove(&task) {
+        let env = match cache.envs.remove(&task) {
             Some(env) => Ok(env),
             None => shared.pack.load_task(task).and_then(LiberoEnv::new),
         };
         let report = match env {
             Ok(env) => {
-                let (env, result) = run_blocking(env, &job, episode, &shared.cfg).await;
+                let (env, result) =
+                    run_blocking(env, &job, episode, &shared.cfg, &mut cache.backbones).await;
                 if let Some(env) = env {
-                    if envs.len() >= 16 {
-                        envs.clear();
+                    if cache.envs.len() >= 16 {
+                        cache.envs.clear();
                     }
-                    envs.insert(task, env);
+                    cache.envs.insert(task, env);
                 }
                 report_from(shared, &job, episode, result)
             }
@@ -423,11 +433,18 @@ async fn run_blocking(
     job: &JobGrant,
     episode: u32,
     cfg: &ServiceConfig,
+    backbones: &mut HashMap<String, Arc<dyn Backbone>>,
 ) -> (Option<LiberoEnv>, Result<EpisodeResult, String>) {
     let cell = job.cell.clone();
     let resolved = resolve_backbone(cfg, job);
+    let key = resolved
+        .as_ref()
+        .ok()
+        .map(|(spec, options)| format!("{spec} {options:?}"));
+    let cached = key.as_ref().and_then(|k| backbones.get(k).cloned());
     let chunk = cfg.chunk;
     let handle = tokio::task::spawn_blocking(move || {
+        let mut built = None;
         let result = (|| {
             let (spec_name, options) = resolved?;
             if cell.calibrator != "none" {
@@ -436,7 +453,16 @@ async fn run_blocking(
                     cell.calibrator
                 ));
             }
-            let backbone = backbone::by_name(&spec_name, &options).map_err(|e| e.to_string())?;
+            let backbone = match cached {
+                Some(b) => b,
+                None => {
+                    let b: Arc<dyn Backbone> = backbone::by_name(&spec_name, &options)
+                        .map_err(|e| e.to_string())?
+                        .into();
+                    built = Some(b.clone());
+                    b
+                }
+            };
             let spec = EpisodeSpec {
                 init: episode as usize,
                 fault: cell.fault,
@@ -445,10 +471,15 @@ async fn run_blocking(
             };
             Ok(run_episode(&mut env, backbone.as_ref(), &spec))
         })();
-        (env, result)
+        (env, built, result)
     });
     match handle.await {
-        Ok((env, result)) => (Some(env), result),
+        Ok((env, built, result)) => {
+            if let (Some(key), Some(b)) = (key, built) {
+                backbones.insert(key, b);
+            }
+            (Some(env), result)
+        }
         Err(e) => (None, Err(format!("episode panicked: {e}"))),
     }
 }
