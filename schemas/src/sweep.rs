@@ -36,8 +36,22 @@ pub const DEFAULT_SHARD_SIZE: u32 = 10;
 /// Upper bound on `shard_size`: the store keeps a job's recorded episodes as a 64-bit mask.
 pub const MAX_SHARD_SIZE: u32 = 64;
 
-/// The calibrators a sweep may name, with what each needs.
+/// The calibrators a sweep may name; `jparc` also as `jparc:PATH` (a checkpoint directory on
+/// the workers).
 pub const CALIBRATORS: [&str; 3] = ["none", "cik", "jparc"];
+
+/// The calibrator kind of a spelling: `jparc:/ckpt/spatial` → `jparc`.
+pub fn calibrator_kind(calibrator: &str) -> &str {
+    calibrator.split_once(':').map_or(calibrator, |(k, _)| k)
+}
+
+fn calibrator_is_known(c: &str) -> bool {
+    match c.split_once(':') {
+        None => CALIBRATORS.contains(&c),
+        Some(("jparc", path)) => !path.trim().is_empty(),
+        Some(_) => false,
+    }
+}
 
 /// The value `backbone_config` and `calibrator_checkpoint` entries take when a spec does not
 /// give one: the backbone's built-in configuration, or the calibrator's only checkpoint.
@@ -401,7 +415,7 @@ impl JsonSchema for Levels {
 /// a shrunk range); friction is not a constraint it can impose, so those cells are skipped, as
 /// the paper omits CIK from its friction panel.
 pub fn calibrator_skip_reason(calibrator: &str, kind: &FaultKind) -> Option<&'static str> {
-    match (calibrator, kind) {
+    match (calibrator_kind(calibrator), kind) {
         ("cik", FaultKind::Friction { .. }) => Some(
             "cik needs an identified joint constraint (lock or range); friction is not one, so cik does not apply",
         ),
@@ -787,11 +801,12 @@ impl SweepSpec {
         }
         let mut seen = BTreeSet::new();
         for (i, c) in self.calibrators.iter().enumerate() {
-            if !CALIBRATORS.contains(&c.as_str()) {
+            if !calibrator_is_known(c) {
                 bad(
                     format!("calibrators[{i}]"),
                     format!(
-                        "unknown calibrator `{c}`: expected one of {}",
+                        "unknown calibrator `{c}`: expected one of {} or jparc:PATH (a J-PARC \
+                         checkpoint directory on the workers)",
                         CALIBRATORS.join(", ")
                     ),
                 );
@@ -1038,5 +1053,33 @@ unnorm_key = "libero_spatial_no_noops"
             ok.backbone_config_of("oft"),
             "kind=bc;checkpoint=ckpt/bc.safetensors"
         );
+    }
+
+    #[test]
+    fn jparc_checkpoints_are_named_by_path_and_bad_calibrators_by_index() {
+        let with = |cals: &str| {
+            SweepSpec::from_toml_str(&format!(
+                "name='a'\nsuites=['libero_goal']\nepisodes=1\njoints=[0]\nfaults=[{{kind='lock'}},{{kind='friction',scale=300}}]\nbackbones=['scripted']\ncalibrators={cals}"
+            ))
+        };
+        assert!(with("['none','cik','jparc:/ckpt/spatial']").is_ok());
+        let err = with("['none','jparc:','lqr']").unwrap_err();
+        let fields: Vec<String> = err.issues().iter().map(|i| i.field.clone()).collect();
+        assert_eq!(fields, ["calibrators[1]", "calibrators[2]"], "{err:?}");
+        assert_eq!(calibrator_kind("jparc:/x"), "jparc");
+        assert!(
+            calibrator_skip_reason(
+                "cik",
+                &FaultKind::Friction {
+                    scale: 300.0,
+                    damping_scale: 1.0,
+                    damping_offset: 0.0,
+                    frictionloss_offset: 0.0,
+                    forcerange_scale: 1.0
+                }
+            )
+            .is_some()
+        );
+        assert!(calibrator_skip_reason("jparc:/x", &FaultKind::Lock).is_none());
     }
 }

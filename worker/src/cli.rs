@@ -15,7 +15,8 @@ use indicatif::{ProgressBar, ProgressStyle};
 use crate::backbone::{self, Backbone, BackboneOptions, ChunkConfig};
 use crate::bc::train::{DemoOptions, Demos, TrainOptions, collect_demos, train};
 use crate::bc::{Bc, default_checkpoint_dir};
-use crate::episode::{EpisodeOutcome, EpisodeResult, EpisodeSpec, run_episode};
+use crate::calibrator::{self, Calibrator};
+use crate::episode::{EpisodeOutcome, EpisodeResult, EpisodeSpec, run_episode_with};
 use crate::error::{Result, WorkerError};
 
 /// Options every episode-running command shares.
@@ -26,7 +27,9 @@ pub struct RunOptions {
     /// deploy.py).
     #[arg(long, default_value = "scripted")]
     pub backbone: String,
-    /// Calibrator between backbone and robot (only `none` exists so far).
+    /// Calibrator between backbone and robot: `none`, `cik` (oracle constrained IK; lock and
+    /// range faults), `jparc` (the default checkpoint, $FAULTGRID_JPARC or
+    /// ~/.cache/faultgrid/jparc/default) or `jparc:PATH`.
     #[arg(long, default_value = "none")]
     pub calibrator: String,
     /// Actions per policy query.
@@ -52,10 +55,14 @@ pub struct RunOptions {
 }
 
 impl RunOptions {
-    fn check(&self) -> Result<(Box<dyn backbone::Backbone>, ChunkConfig)> {
-        if self.calibrator != "none" {
-            return Err(WorkerError::UnknownCalibrator(self.calibrator.clone()));
-        }
+    fn check(
+        &self,
+    ) -> Result<(
+        Box<dyn backbone::Backbone>,
+        Box<dyn Calibrator>,
+        ChunkConfig,
+    )> {
+        let calibrator = calibrator::by_name(&self.calibrator)?;
         let options = BackboneOptions {
             timeout_s: self.timeout_s,
             replan_steps: self.replan,
@@ -67,7 +74,7 @@ impl RunOptions {
             Some(c) => c,
             None => ChunkConfig::new(self.chunk, self.replan.unwrap_or(8))?,
         };
-        Ok((backbone, chunk))
+        Ok((backbone, calibrator, chunk))
     }
 }
 
@@ -104,12 +111,13 @@ pub struct EnvRunArgs {
 
 /// Run one episode; prints `{"success", "steps", "outcome", ...}` on stdout.
 pub fn env_run(args: &EnvRunArgs) -> Result<EpisodeResult> {
-    let (backbone, chunk) = args.run.check()?;
+    let (backbone, calibrator, chunk) = args.run.check()?;
     let pack = ScenePack::open_default(args.run.pack.as_deref())?;
     let mut env = LiberoEnv::new(pack.load_task(args.task)?)?;
-    let result = run_episode(
+    let result = run_episode_with(
         &mut env,
         backbone.as_ref(),
+        calibrator.as_ref(),
         &EpisodeSpec {
             init: args.init,
             fault: args.fault,
@@ -122,6 +130,7 @@ pub fn env_run(args: &EnvRunArgs) -> Result<EpisodeResult> {
         "init": result.init,
         "fault": result.fault,
         "backbone": result.backbone.version,
+        "calibrator": result.calibrator,
         "success": result.success,
         "steps": result.steps,
         "outcome": result.outcome,
@@ -209,7 +218,7 @@ pub struct TrainBcArgs {
     pub pack: Option<PathBuf>,
 }
 
-fn parse_range(s: &str) -> std::result::Result<std::ops::Range<usize>, String> {
+pub(crate) fn parse_range(s: &str) -> std::result::Result<std::ops::Range<usize>, String> {
     let (a, b) = s
         .split_once("..")
         .ok_or_else(|| format!("`{s}`: expected A..B, e.g. 25..50"))?;
@@ -263,7 +272,11 @@ pub fn backbone_run(cmd: &BackboneCommand) -> Result<()> {
 }
 
 /// The tasks of `suites` in the pack, after `tasks`.
-fn resolve_tasks(pack: &ScenePack, suites: &[Suite], tasks: &[TaskId]) -> Result<Vec<TaskId>> {
+pub(crate) fn resolve_tasks(
+    pack: &ScenePack,
+    suites: &[Suite],
+    tasks: &[TaskId],
+) -> Result<Vec<TaskId>> {
     let mut out = tasks.to_vec();
     for suite in suites {
         let found: Vec<TaskId> = pack
@@ -279,7 +292,7 @@ fn resolve_tasks(pack: &ScenePack, suites: &[Suite], tasks: &[TaskId]) -> Result
     Ok(out)
 }
 
-fn bar(len: usize, what: &str) -> ProgressBar {
+pub(crate) fn bar(len: usize, what: &str) -> ProgressBar {
     let bar = ProgressBar::new(len as u64);
     bar.set_style(
         ProgressStyle::with_template(&format!(
@@ -393,7 +406,7 @@ pub struct TaskTally {
 
 /// Evaluate and print the table; returns every result in (task, init) order.
 pub fn eval(args: &EvalArgs) -> Result<Vec<EpisodeResult>> {
-    let (backbone, chunk) = args.run.check()?;
+    let (backbone, calibrator, chunk) = args.run.check()?;
     let pack = ScenePack::open_default(args.run.pack.as_deref())?;
     let tasks = resolve_tasks(&pack, &args.suite, &args.tasks)?;
     let jobs: Vec<(TaskId, usize)> = tasks
@@ -427,9 +440,10 @@ pub fn eval(args: &EvalArgs) -> Result<Vec<EpisodeResult>> {
                         }
                     }
                     let (_, e) = env.as_mut().expect("BUG: loaded above");
-                    let r = run_episode(
+                    let r = run_episode_with(
                         e,
                         backbone.as_ref(),
+                        calibrator.as_ref(),
                         &EpisodeSpec {
                             init,
                             fault: args.fault,

@@ -22,6 +22,7 @@ use nalgebra::{Matrix3, Vector3};
 use serde::{Deserialize, Serialize};
 
 use crate::backbone::{Action, Backbone, BackboneIdentity, ChunkConfig, EpisodeStart, Query};
+use crate::calibrator::{Calibrator, CalibratorStart, NoCalibrator};
 use crate::error::WorkerError;
 
 /// The action LIBERO's evaluators send while objects settle.
@@ -59,7 +60,7 @@ pub enum EpisodeOutcome {
 /// Where an infrastructure error happened.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 pub struct InfraError {
-    /// `reset`, `wait`, `render`, `policy` or `step`.
+    /// `reset`, `wait`, `render`, `policy`, `calibrator` or `step`.
     pub stage: String,
     /// Control step (wait steps excluded) at which it happened.
     pub step: u32,
@@ -82,8 +83,11 @@ pub struct EpisodeResult {
     pub fault: FaultSpec,
     /// Which policy ran.
     pub backbone: BackboneIdentity,
-    /// Which calibrator ran (`none` until the calibrator issue).
+    /// Which calibrator ran: `none`, `cik`, `jparc`.
     pub calibrator: String,
+    /// The calibrator's checkpoint hash (`none` when it has none).
+    #[serde(default = "no_checkpoint")]
+    pub calibrator_checkpoint: String,
     /// Chunking used.
     pub chunk: ChunkConfig,
     /// The verdict.
@@ -110,6 +114,9 @@ pub struct EpisodeResult {
     /// Of which rendering camera images for the backbone, seconds.
     #[serde(default)]
     pub render_s: f64,
+    /// Of which in the calibrator, seconds.
+    #[serde(default)]
+    pub calibrator_s: f64,
     /// MuJoCo version that simulated it.
     pub mujoco_version: String,
     /// Per-episode measurements.
@@ -151,7 +158,12 @@ pub struct Trajectory {
     pub joint_pos: Vec<[f64; 7]>,
 }
 
-/// Runs one episode on `env` (a task's env, reused across episodes) with `backbone`.
+fn no_checkpoint() -> String {
+    "none".into()
+}
+
+/// Runs one episode on `env` (a task's env, reused across episodes) with `backbone` and no
+/// calibrator.
 ///
 /// Never fails: problems become [`EpisodeOutcome::InfraError`] so a worker can report them.
 pub fn run_episode(
@@ -159,7 +171,21 @@ pub fn run_episode(
     backbone: &dyn Backbone,
     spec: &EpisodeSpec,
 ) -> EpisodeResult {
+    run_episode_with(env, backbone, &NoCalibrator, spec)
+}
+
+/// [`run_episode`] with `calibrator` between the backbone and the env: each chunk goes through
+/// [`crate::calibrator::CalibratorEpisode::calibrate`], each action through `before_step`, and
+/// the calibrator hears what ran in `after_step`. A calibrator error is an infra error at stage
+/// `calibrator`.
+pub fn run_episode_with(
+    env: &mut LiberoEnv,
+    backbone: &dyn Backbone,
+    calibrator: &dyn Calibrator,
+    spec: &EpisodeSpec,
+) -> EpisodeResult {
     let started = Instant::now();
+    let cal_id = calibrator.identity();
     let meta = &env.task().meta;
     let (max_steps, wait_steps) = (meta.max_steps, meta.wait_steps);
     let mut result = EpisodeResult {
@@ -169,7 +195,8 @@ pub fn run_episode(
         init: spec.init,
         fault: spec.fault,
         backbone: backbone.identity(),
-        calibrator: "none".into(),
+        calibrator: cal_id.name,
+        calibrator_checkpoint: cal_id.checkpoint,
         chunk: spec.chunk,
         outcome: EpisodeOutcome::TaskFailure,
         success: false,
@@ -182,11 +209,12 @@ pub fn run_episode(
         policy_s: 0.0,
         env_s: 0.0,
         render_s: 0.0,
+        calibrator_s: 0.0,
         mujoco_version: mujoco_version(),
         metrics: EpisodeMetrics::default(),
         trajectory: spec.record_trajectory.then(Trajectory::default),
     };
-    if let Err((stage, e)) = drive(env, backbone, spec, &mut result) {
+    if let Err((stage, e)) = drive(env, backbone, calibrator, spec, &mut result) {
         result.outcome = EpisodeOutcome::InfraError;
         result.success = false;
         result.error = Some(InfraError {
@@ -211,6 +239,7 @@ fn at<E: Into<WorkerError>>(stage: &'static str) -> impl FnOnce(E) -> (&'static 
 fn drive(
     env: &mut LiberoEnv,
     backbone: &dyn Backbone,
+    calibrator: &dyn Calibrator,
     spec: &EpisodeSpec,
     r: &mut EpisodeResult,
 ) -> Staged<()> {
@@ -232,7 +261,16 @@ fn drive(
         env.step(&WAIT_ACTION).map_err(at("wait"))?;
         r.env_s += t0.elapsed().as_secs_f64();
     }
-    let mut queue: VecDeque<Action> = VecDeque::with_capacity(spec.chunk.chunk_len);
+    let mut cal = calibrator
+        .start_episode(&CalibratorStart {
+            task: &task,
+            fault: spec.fault,
+            chunk: spec.chunk,
+            env,
+        })
+        .map_err(at("calibrator"))?;
+    // (base action, action to execute) pairs.
+    let mut queue: VecDeque<(Action, Action)> = VecDeque::with_capacity(spec.chunk.chunk_len);
     let q0 = env.arm_q();
     let (mut qmin, mut qmax) = (q0, q0);
     let mut last_eef = env.eef_pos();
@@ -269,13 +307,36 @@ fn drive(
                     },
                 ));
             }
-            queue.extend(&chunk[..spec.chunk.replan_steps]);
+            let t0 = Instant::now();
+            let planned = cal
+                .calibrate(env, &chunk, spec.chunk.replan_steps)
+                .map_err(at("calibrator"))?;
+            r.calibrator_s += t0.elapsed().as_secs_f64();
+            if planned.len() != spec.chunk.replan_steps {
+                return Err((
+                    "calibrator",
+                    WorkerError::BadChunk {
+                        backbone: format!("calibrator {}", r.calibrator),
+                        got: planned.len(),
+                        expected: spec.chunk.replan_steps,
+                    },
+                ));
+            }
+            queue.extend(chunk.iter().copied().zip(planned));
         }
-        let action = queue.pop_front().expect("BUG: the queue was just refilled");
+        let (base, planned) = queue.pop_front().expect("BUG: the queue was just refilled");
+        let t0 = Instant::now();
+        let action = cal
+            .before_step(env, &base, planned)
+            .map_err(at("calibrator"))?;
+        r.calibrator_s += t0.elapsed().as_secs_f64();
         let t0 = Instant::now();
         let step = env.step(&action).map_err(at("step"))?;
         r.env_s += t0.elapsed().as_secs_f64();
         r.steps += 1;
+        let t0 = Instant::now();
+        cal.after_step(env, &base, &action);
+        r.calibrator_s += t0.elapsed().as_secs_f64();
         let q = env.arm_q();
         for j in 0..7 {
             qmin[j] = qmin[j].min(q[j]);

@@ -22,9 +22,48 @@ pub enum WorkerError {
         /// The names that exist, comma-separated.
         known: String,
     },
-    /// Only `none` exists until the calibrator issue lands.
-    #[error("unknown calibrator `{0}`: only `none` exists so far")]
-    UnknownCalibrator(String),
+    /// No calibrator of that name.
+    #[error("unknown calibrator `{name}`: calibrators are {known}")]
+    UnknownCalibrator {
+        /// The name asked for.
+        name: String,
+        /// The forms that exist, comma-separated.
+        known: String,
+    },
+    /// A calibrator that does not apply to the cell's fault (CIK under friction).
+    #[error("calibrator `{calibrator}` does not apply to fault `{fault}`: {why}")]
+    CalibratorInapplicable {
+        /// The calibrator.
+        calibrator: String,
+        /// The fault.
+        fault: String,
+        /// Why not.
+        why: String,
+    },
+    /// No J-PARC checkpoint where one was looked for.
+    #[error(
+        "no J-PARC checkpoint at {dir} ({missing} is missing): train one with \
+         `faultgrid calibrator collect`, `train-encoder` and `train --out {dir}` (worker/JPARC.md), \
+         or name one with `jparc:PATH` or FAULTGRID_JPARC",
+        dir = .dir.display()
+    )]
+    CalibratorMissing {
+        /// The checkpoint directory.
+        dir: PathBuf,
+        /// The file not found there.
+        missing: String,
+    },
+    /// A J-PARC checkpoint or dataset file exists but is not what it should be.
+    #[error("{path}: not a usable J-PARC file ({why})", path = .path.display())]
+    CalibratorCorrupt {
+        /// The file.
+        path: PathBuf,
+        /// What is wrong.
+        why: String,
+    },
+    /// A J-PARC configuration or data set-up that cannot work.
+    #[error("J-PARC: {0}")]
+    CalibratorConfig(String),
     /// Chunk length and replan steps do not fit together.
     #[error(
         "chunk length {chunk_len} with replan every {replan_steps} steps: need 1 <= replan_steps <= chunk_len \

@@ -12,6 +12,8 @@
 //! - [`scripted`]: the privileged-state expert, re-planning from object poses every chunk.
 //! - [`bc`]: a small MLP behaviour-cloned from `scripted` (a learned stand-in for a VLA): its
 //!   features, its safetensors checkpoint, demonstration collection and training.
+//! - [`calibrator`]: what sits between backbone and env: the [`calibrator::Calibrator`] trait,
+//!   `none`, the CIK baseline and J-PARC (networks, teacher, data, training).
 //! - [`cli`]: `faultgrid env run`, `faultgrid backbone eval` and `train-bc` (argument structs and their
 //!   `run` functions; the binary only wires them in).
 //! - [`error`]: the crate's one error type, [`WorkerError`].
@@ -19,6 +21,7 @@
 
 pub mod backbone;
 pub mod bc;
+pub mod calibrator;
 pub mod cli;
 pub mod episode;
 pub mod error;
@@ -27,5 +30,5 @@ pub mod scripted;
 pub mod service;
 
 pub use backbone::{Action, Backbone, BackboneEpisode, BackboneIdentity, ChunkConfig};
-pub use episode::{EpisodeOutcome, EpisodeResult, EpisodeSpec, run_episode};
+pub use episode::{EpisodeOutcome, EpisodeResult, EpisodeSpec, run_episode, run_episode_with};
 pub use error::{Result, WorkerError};

@@ -29,7 +29,8 @@ use tokio::sync::watch;
 use zenoh::Session;
 
 use crate::backbone::{self, Backbone, BackboneOptions, ChunkConfig};
-use crate::episode::{EpisodeOutcome, EpisodeResult, EpisodeSpec, run_episode};
+use crate::calibrator::{self, Calibrator};
+use crate::episode::{EpisodeOutcome, EpisodeResult, EpisodeSpec, run_episode_with};
 
 /// Wire protocol version this worker speaks.
 pub const PROTOCOL: u32 = 1;
@@ -308,6 +309,8 @@ struct SlotCache {
     envs: HashMap<TaskId, LiberoEnv>,
     /// By resolved spelling and options.
     backbones: HashMap<String, Arc<dyn Backbone>>,
+    /// By spelling (`cik`, `jparc:PATH`): a J-PARC checkpoint is loaded once per slot.
+    calibrators: HashMap<String, Arc<dyn Calibrator>>,
 }
 
 async fn slot_loop(shared: Arc<Shared>, slot: usize, stop: watch::Receiver<bool>) {
@@ -379,8 +382,15 @@ async fn run_job(
         };
         let report = match env {
             Ok(env) => {
-                let (env, result) =
-                    run_blocking(env, &job, episode, &shared.cfg, &mut cache.backbones).await;
+                let (env, result) = run_blocking(
+                    env,
+                    &job,
+                    episode,
+                    &shared.cfg,
+                    &mut cache.backbones,
+                    &mut cache.calibrators,
+                )
+                .await;
                 if let Some(env) = env {
                     if cache.envs.len() >= 16 {
                         cache.envs.clear();
@@ -434,8 +444,10 @@ async fn run_blocking(
     episode: u32,
     cfg: &ServiceConfig,
     backbones: &mut HashMap<String, Arc<dyn Backbone>>,
+    calibrators: &mut HashMap<String, Arc<dyn Calibrator>>,
 ) -> (Option<LiberoEnv>, Result<EpisodeResult, String>) {
     let cell = job.cell.clone();
+    let cached_cal = calibrators.get(&cell.calibrator).cloned();
     let resolved = resolve_backbone(cfg, job);
     let key = resolved
         .as_ref()
@@ -445,14 +457,19 @@ async fn run_blocking(
     let chunk = cfg.chunk;
     let handle = tokio::task::spawn_blocking(move || {
         let mut built = None;
+        let mut built_cal = None;
         let result = (|| {
             let (spec_name, options) = resolved?;
-            if cell.calibrator != "none" {
-                return Err(format!(
-                    "calibrator `{}` is not available on this worker",
-                    cell.calibrator
-                ));
-            }
+            let cal = match cached_cal {
+                Some(c) => c,
+                None => {
+                    let c: Arc<dyn Calibrator> = calibrator::by_name(&cell.calibrator)
+                        .map_err(|e| e.to_string())?
+                        .into();
+                    built_cal = Some(c.clone());
+                    c
+                }
+            };
             let backbone = match cached {
                 Some(b) => b,
                 None => {
@@ -469,14 +486,22 @@ async fn run_blocking(
                 chunk: backbone.chunk().unwrap_or(chunk),
                 record_trajectory: false,
             };
-            Ok(run_episode(&mut env, backbone.as_ref(), &spec))
+            Ok(run_episode_with(
+                &mut env,
+                backbone.as_ref(),
+                cal.as_ref(),
+                &spec,
+            ))
         })();
-        (env, built, result)
+        (env, built, built_cal, result)
     });
     match handle.await {
-        Ok((env, built, result)) => {
+        Ok((env, built, built_cal, result)) => {
             if let (Some(key), Some(b)) = (key, built) {
                 backbones.insert(key, b);
+            }
+            if let Some(c) = built_cal {
+                calibrators.insert(job.cell.calibrator.clone(), c);
             }
             (Some(env), result)
         }
@@ -539,13 +564,18 @@ fn resolve_backbone(
     }
 }
 
-fn provenance(shared: &Shared, backbone: String) -> Provenance {
+fn provenance(
+    shared: &Shared,
+    backbone: String,
+    calibrator: String,
+    calibrator_checkpoint: String,
+) -> Provenance {
     Provenance {
         scene_pack: shared.pack.manifest().pack_hash.clone(),
         mujoco_version: faultgrid_env::mujoco_version(),
         backbone,
-        calibrator: "none".into(),
-        calibrator_checkpoint: "none".into(),
+        calibrator,
+        calibrator_checkpoint,
     }
 }
 
@@ -558,7 +588,12 @@ fn infra_report(shared: &Shared, job: &JobGrant, episode: u32, reason: String) -
         steps: 0,
         wall_time_s: 0.0,
         worker: shared.cfg.worker_id.clone(),
-        provenance: provenance(shared, job.cell.backbone.clone()),
+        provenance: provenance(
+            shared,
+            job.cell.backbone.clone(),
+            job.cell.calibrator.clone(),
+            "none".into(),
+        ),
         metrics: serde_json::Map::new(),
     }
 }
@@ -603,6 +638,8 @@ fn report_from(
         provenance: provenance(
             shared,
             format!("{}@{}", r.backbone.name, r.backbone.version),
+            r.calibrator,
+            r.calibrator_checkpoint,
         ),
         metrics,
     }

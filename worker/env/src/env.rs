@@ -347,6 +347,56 @@ impl LiberoEnv {
         mass
     }
 
+    /// The grip site's Jacobian over the arm's joints at the current state: rows 0..3
+    /// translational (m/rad), rows 3..6 rotational (rad/rad), as the OSC controller uses it.
+    pub fn arm_jacobian(&self) -> nalgebra::SMatrix<f64, 6, 7> {
+        let nv = self.task.meta.nv;
+        let (mut jacp, mut jacr) = (vec![0.0; 3 * nv], vec![0.0; 3 * nv]);
+        self.sim.jac_site(self.ids.eef_site, &mut jacp, &mut jacr);
+        nalgebra::SMatrix::from_fn(|r, c| {
+            let k = self.ids.arm_dof[c];
+            if r < 3 {
+                jacp[r * nv + k]
+            } else {
+                jacr[(r - 3) * nv + k]
+            }
+        })
+    }
+
+    /// The arm's joint-space inertia (7×7) at the current state, as the OSC controller uses it.
+    pub fn arm_inertia(&self) -> nalgebra::SMatrix<f64, 7, 7> {
+        self.arm_mass()
+    }
+
+    /// Make this env continue exactly where `other` (an env of the same task) is now: state,
+    /// controller and gripper state, step count. The fault is *not* copied: an env reset with
+    /// `none` becomes a fault-free twin of a faulted one (the J-PARC teacher's synchronised
+    /// fault-free replan).
+    pub fn sync_from(&mut self, other: &LiberoEnv) -> Result<()> {
+        if other.task.hash != self.task.hash {
+            return Err(EnvError::Malformed {
+                path: self.task.scene.clone(),
+                why: format!(
+                    "cannot synchronise with an env of another task ({} vs {})",
+                    other.task.id, self.task.id
+                ),
+            });
+        }
+        self.sim.qpos_mut().copy_from_slice(other.sim.qpos());
+        self.sim.qvel_mut().copy_from_slice(other.sim.qvel());
+        self.sim.ctrl_mut().copy_from_slice(other.sim.ctrl());
+        self.sim
+            .qacc_warmstart_mut()
+            .copy_from_slice(other.sim.qacc_warmstart());
+        self.sim.set_time(other.sim.time());
+        self.osc = other.osc.clone();
+        self.gripper = other.gripper.clone();
+        self.use_reset_state = other.use_reset_state;
+        self.steps = other.steps;
+        self.sim.forward();
+        Ok(())
+    }
+
     /// The arm block of `mj_fullM`, the slow way (tests check [`LiberoEnv::arm_mass`] against it).
     pub fn arm_mass_dense(&self) -> [[f64; 7]; 7] {
         let nv = self.task.meta.nv;

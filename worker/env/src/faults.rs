@@ -82,6 +82,12 @@ impl JointParams {
     }
 }
 
+/// `range:jK:R`: the span `s·R` centred on `q`, clipped to the original `[lo, hi]`.
+fn range_around([lo, hi]: [f64; 2], q: f64, ratio: f64) -> [f64; 2] {
+    let half = (hi - lo) * ratio / 2.0;
+    [(q - half).clamp(lo, hi), (q + half).clamp(lo, hi)]
+}
+
 /// A fault bound to one env: knows the joint, the original parameters and whether it is on.
 #[derive(Debug, Clone)]
 pub struct FaultInjector {
@@ -143,6 +149,20 @@ impl FaultInjector {
         self.onset_q
     }
 
+    /// While a lock or range fault is active, the range it imposes on the joint (`[q, q]` for a
+    /// lock); `None` otherwise. Oracle calibrators (CIK) read the constraint here.
+    pub fn constrained_range(&self) -> Option<[f64; 2]> {
+        let (orig, q) = (self.original?, self.onset_q?);
+        if !self.active {
+            return None;
+        }
+        match self.spec.kind {
+            FaultKind::Lock => Some([q, q]),
+            FaultKind::Range { ratio } => Some(range_around(orig.range, q, ratio)),
+            FaultKind::None | FaultKind::Friction { .. } => None,
+        }
+    }
+
     /// Bring the model in line with the schedule before control step `step`.
     pub fn update(&mut self, sim: &mut Sim, step: u32) {
         let want = self.spec.is_active(step);
@@ -173,9 +193,7 @@ impl FaultInjector {
                 stiff(&mut p);
             }
             FaultKind::Range { ratio } => {
-                let [lo, hi] = orig.range;
-                let half = (hi - lo) * ratio / 2.0;
-                p.range = [(q - half).clamp(lo, hi), (q + half).clamp(lo, hi)];
+                p.range = range_around(orig.range, q, ratio);
                 stiff(&mut p);
             }
             FaultKind::Friction {

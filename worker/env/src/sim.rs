@@ -108,6 +108,9 @@ impl Sim {
         qvel, qvel_mut: qvel[|m: &mjModel| m.nv as usize];
         /// Actuator controls.
         ctrl, ctrl_mut: ctrl[|m: &mjModel| m.nu as usize];
+        /// The constraint solver's warm start (copied with the state so a synchronised copy
+        /// continues as the original would).
+        qacc_warmstart, qacc_warmstart_mut: qacc_warmstart[|m: &mjModel| m.nv as usize];
         /// Bias forces (Coriolis, centrifugal, gravity).
         qfrc_bias, qfrc_bias_mut: qfrc_bias[|m: &mjModel| m.nv as usize];
         /// Body positions, 3 per body.

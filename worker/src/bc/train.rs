@@ -370,7 +370,7 @@ pub struct TrainReport {
 }
 
 /// Mean and floored std per column.
-fn moments(rows: &[&[f64]], dim: usize, floor: f64) -> (Vec<f64>, Vec<f64>) {
+pub(crate) fn moments(rows: &[&[f64]], dim: usize, floor: f64) -> (Vec<f64>, Vec<f64>) {
     let n = rows.len().max(1) as f64;
     let mut mean = vec![0.0; dim];
     for r in rows {
