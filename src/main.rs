@@ -28,6 +28,9 @@ enum Command {
     /// Evaluate built-in backbones (policies) over suites.
     #[command(subcommand)]
     Backbone(faultgrid_worker::cli::BackboneCommand),
+    /// J-PARC's pipeline (collect, train-encoder, train) and the calibrator comparison (eval).
+    #[command(subcommand)]
+    Calibrator(faultgrid_worker::calibrator::cli::CalibratorCommand),
 }
 
 fn main() -> anyhow::Result<()> {
@@ -43,5 +46,6 @@ fn main() -> anyhow::Result<()> {
             Ok(())
         }
         Command::Backbone(cmd) => Ok(faultgrid_worker::cli::backbone_run(&cmd)?),
+        Command::Calibrator(cmd) => Ok(faultgrid_worker::calibrator::cli::calibrator_run(&cmd)?),
     }
 }

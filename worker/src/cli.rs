@@ -55,13 +55,7 @@ pub struct RunOptions {
 }
 
 impl RunOptions {
-    fn check(
-        &self,
-    ) -> Result<(
-        Box<dyn backbone::Backbone>,
-        Box<dyn Calibrator>,
-        ChunkConfig,
-    )> {
+    fn check(&self) -> Result<Resolved> {
         let calibrator = calibrator::by_name(&self.calibrator)?;
         let options = BackboneOptions {
             timeout_s: self.timeout_s,
@@ -77,6 +71,13 @@ impl RunOptions {
         Ok((backbone, calibrator, chunk))
     }
 }
+
+/// A run's backbone, calibrator and chunking, as the options name them.
+type Resolved = (
+    Box<dyn backbone::Backbone>,
+    Box<dyn Calibrator>,
+    ChunkConfig,
+);
 
 /// The API key read from the environment variable `var`, if one is named.
 pub fn api_key(var: Option<&str>) -> Result<Option<String>> {

@@ -20,6 +20,7 @@
 //! [`jparc::default_checkpoint_dir`]) and `jparc:PATH`.
 
 pub mod cik;
+pub mod cli;
 pub mod jparc;
 
 use std::path::Path;

@@ -286,7 +286,7 @@ impl ResidualNet {
     /// Build (or load) under `vb` (prefix `residual`); `d_u` is the encoder's latent width.
     pub fn new(shape: ResidualShape, d_u: usize, vb: VarBuilder) -> Result<ResidualNet> {
         let d = shape.d_model;
-        if shape.heads == 0 || d % shape.heads != 0 {
+        if shape.heads == 0 || !d.is_multiple_of(shape.heads) {
             return Err(WorkerError::CalibratorConfig(format!(
                 "d_model {d} is not a multiple of {} heads",
                 shape.heads

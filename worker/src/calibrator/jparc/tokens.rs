@@ -142,8 +142,8 @@ impl Batch {
     /// Append one context.
     pub fn push(&mut self, c: &Context, norm: &Normalisation) {
         let state = |s: &[f64; STATE_DIM], out: &mut Vec<f32>| {
-            for k in 0..STATE_DIM {
-                out.push(((s[k] - norm.state_mean[k]) / norm.state_std[k]) as f32);
+            for ((v, m), sd) in s.iter().zip(&norm.state_mean).zip(&norm.state_std) {
+                out.push(((v - m) / sd) as f32);
             }
         };
         state(&c.current, &mut self.current);

@@ -70,7 +70,7 @@ pub fn fit_normalisation(ds: &Dataset) -> Normalisation {
     }
     // Δq is centred by construction (the window starts and ends anywhere): scale only.
     let dq_std = {
-        let mut s2 = vec![0.0; JOINTS];
+        let mut s2 = [0.0; JOINTS];
         for d in &dqs {
             for j in 0..JOINTS {
                 s2[j] += d[j] * d[j];
