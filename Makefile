@@ -21,7 +21,8 @@ test: setup
 	$(CARGO) test --workspace
 
 ## Benchmarks (env step vs LIBERO's Python step vs bare mj_step; orchestrator grid).
-bench: setup
+bench:
+	@tools/setup.sh bench
 	$(CARGO) bench --workspace
 
 fmt:

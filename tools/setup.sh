@@ -77,10 +77,26 @@ if [ -z "${FAULTGRID_NO_APT:-}" ] && command -v dpkg-query >/dev/null; then
   fi
 fi
 
+# 6. Bench-only: PyTorch for the J-PARC reference bench, in its own venv (never for make test).
+if [ "$what" = bench ]; then
+  bench_hash=$(sha256sum tools/requirements-bench.txt | cut -c1-12)
+  BVENV="$CACHE/venv-bench-$bench_hash"
+  if [ ! -f "$BVENV/.complete" ]; then
+    say "creating the bench venv $BVENV (PyTorch CPU reference; PyPI's wheel brings ~4 GB of CUDA libraries)"
+    rm -rf "$BVENV"
+    python3 -m venv "$BVENV" || die "python3 -m venv failed: install python3-venv"
+    "$BVENV/bin/pip" install --quiet --disable-pip-version-check -r tools/requirements-bench.txt \
+      || die "pip install -r tools/requirements-bench.txt failed: check that PyPI is reachable, then rerun make bench"
+    touch "$BVENV/.complete"
+  fi
+  ln -sfn "$BVENV" .venv-bench
+  what=test
+fi
+
 # 3. Scene pack
 case "$what" in
   test|all) ;;
-  *) die "usage: tools/setup.sh [test|all]" ;;
+  *) die "usage: tools/setup.sh [test|all|bench]" ;;
 esac
 say "scene pack ($what tasks) at $PACK"
 "$VENV/bin/python" worker/env/exporter/export_libero.py --out "$PACK" --tasks "$what" 2> >(grep -v -E 'robosuite WARNING|^\[info\]' >&2)

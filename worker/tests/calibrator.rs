@@ -12,6 +12,7 @@ use faultgrid_schemas::{FaultKind, FaultSpec};
 use faultgrid_worker::backbone::{Backbone, BackboneOptions, by_name};
 use faultgrid_worker::calibrator::cik::Cik;
 use faultgrid_worker::calibrator::jparc::data::{CollectOptions, Dataset, collect};
+use faultgrid_worker::calibrator::jparc::infer::FastJparc;
 use faultgrid_worker::calibrator::jparc::model::{
     CONFIG_FILE, CONFIG_FORMAT, EncoderShape, JparcConfig, JparcModel, Normalisation,
     ResidualShape, WEIGHTS_FILE,
@@ -96,7 +97,7 @@ fn a_zero_residual_leaves_the_rollout_bit_identical_to_none() {
     let lock = FaultSpec::new(FaultKind::Lock, 2);
     let base = run(&mut e, &NoCalibrator, lock, 0);
     let (zero, _) = model_with(zero_head);
-    let zeroed = run(&mut e, &JParc::new(zero), lock, 0);
+    let zeroed = run(&mut e, &JParc::new(zero).unwrap(), lock, 0);
     assert_eq!(zeroed.calibrator, "jparc");
     assert_eq!(
         base.trajectory, zeroed.trajectory,
@@ -105,7 +106,7 @@ fn a_zero_residual_leaves_the_rollout_bit_identical_to_none() {
     assert_eq!(base.outcome, zeroed.outcome);
     // The hook is live: an untrained (non-zero) residual does change what runs.
     let (fresh, _) = model_with(|_| {});
-    let moved = run(&mut e, &JParc::new(fresh), lock, 0);
+    let moved = run(&mut e, &JParc::new(fresh).unwrap(), lock, 0);
     assert_ne!(
         base.trajectory.unwrap().actions,
         moved.trajectory.unwrap().actions
@@ -436,5 +437,37 @@ fn both_training_stages_lower_their_loss() {
         let a: Vec<f32> = t.flatten_all().unwrap().to_vec1().unwrap();
         let b: Vec<f32> = tensors[name].flatten_all().unwrap().to_vec1().unwrap();
         assert_eq!(a, b, "{name} changed during residual training");
+    }
+}
+
+/// The deployment path (flat buffers + gemm) computes what the candle networks compute, with
+/// and without masked history and under both ablations.
+#[test]
+fn fast_path_matches_candle() {
+    for (use_regime, use_history) in [(true, true), (false, true), (true, false)] {
+        let mut cfg = small_config();
+        let shape = cfg.residual.as_mut().unwrap();
+        shape.use_regime = use_regime;
+        shape.use_history = use_history;
+        let varmap = VarMap::new();
+        let model = JparcModel::fresh(cfg, &varmap, 5).unwrap();
+        let fast = FastJparc::new(&model).unwrap();
+        for past in [0, 3, 9] {
+            let ctx = context(past);
+            let want = predict(&model, std::slice::from_ref(&ctx))
+                .unwrap()
+                .remove(0);
+            let mut b = Batch::default();
+            b.push(&ctx, &model.config.norm);
+            let got = fast.forward(&b);
+            for (w, g) in want.iter().zip(&got) {
+                for i in 0..3 {
+                    assert!(
+                        (w[i] - f64::from(g[i])).abs() < 1e-5,
+                        "regime {use_regime} history {use_history} past {past}: {w:?} vs {g:?}"
+                    );
+                }
+            }
+        }
     }
 }

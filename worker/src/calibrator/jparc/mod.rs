@@ -15,6 +15,7 @@
 //! difference goes into the history.
 
 pub mod data;
+pub mod infer;
 pub mod model;
 pub mod teacher;
 pub mod tokens;
@@ -26,6 +27,7 @@ use std::sync::Arc;
 use candle_core::Tensor;
 use faultgrid_env::LiberoEnv;
 
+use self::infer::FastJparc;
 use self::model::{JparcModel, ResidualInputs};
 use self::tokens::{Batch, Context, HistoryStep, STATE_DIM, state_of};
 use super::{Calibrator, CalibratorEpisode, CalibratorIdentity, CalibratorStart, clip};
@@ -45,6 +47,7 @@ pub fn default_checkpoint_dir() -> PathBuf {
 #[derive(Debug, Clone)]
 pub struct JParc {
     model: Arc<JparcModel>,
+    fast: Arc<FastJparc>,
 }
 
 impl JParc {
@@ -55,14 +58,16 @@ impl JParc {
     pub fn load(dir: &Path) -> Result<JParc> {
         let model = JparcModel::load(dir)?;
         model.residual(dir)?;
-        Ok(JParc::new(model))
+        JParc::new(model)
     }
 
-    /// From a model in memory (tests, evaluation right after training).
-    pub fn new(model: JparcModel) -> JParc {
-        JParc {
+    /// From a model in memory with a residual network (tests, evaluation right after training).
+    pub fn new(model: JparcModel) -> Result<JParc> {
+        let fast = FastJparc::new(&model)?;
+        Ok(JParc {
             model: Arc::new(model),
-        }
+            fast: Arc::new(fast),
+        })
     }
 
     /// The model.
@@ -125,6 +130,7 @@ impl Calibrator for JParc {
     fn start_episode(&self, _: &CalibratorStart<'_>) -> Result<Box<dyn CalibratorEpisode>> {
         Ok(Box::new(JParcEpisode {
             model: Arc::clone(&self.model),
+            fast: Arc::clone(&self.fast),
             past: Vec::new(),
             pending: None,
         }))
@@ -133,6 +139,7 @@ impl Calibrator for JParc {
 
 struct JParcEpisode {
     model: Arc<JparcModel>,
+    fast: Arc<FastJparc>,
     past: Vec<HistoryStep>,
     pending: Option<[f64; STATE_DIM]>,
 }
@@ -158,7 +165,9 @@ impl CalibratorEpisode for JParcEpisode {
             self.model.config.encoder.window,
             shape.chunk,
         );
-        let r = predict(&self.model, std::slice::from_ref(&ctx))?.remove(0);
+        let mut batch = Batch::default();
+        batch.push(&ctx, &self.model.config.norm);
+        let r = self.fast.forward(&batch);
         Ok(base[..execute]
             .iter()
             .enumerate()
@@ -166,7 +175,7 @@ impl CalibratorEpisode for JParcEpisode {
                 let mut out = *a;
                 if let Some(r) = r.get(k) {
                     for i in 0..3 {
-                        out[i] += r[i];
+                        out[i] += f64::from(r[i]);
                     }
                 }
                 clip(out)

@@ -368,6 +368,9 @@ pub struct JparcModel {
     pub residual: Option<ResidualNet>,
     /// SHA-256 of the two files as last loaded or saved (empty before the first save).
     pub hash: String,
+    /// Every tensor by name (what [`JparcModel::save`] writes; the fast inference path reads
+    /// its weights here).
+    pub tensors: HashMap<String, Tensor>,
 }
 
 impl JparcModel {
@@ -398,6 +401,7 @@ impl JparcModel {
             encoder,
             residual,
             hash: String::new(),
+            tensors: JparcModel::tensors_of(varmap),
         })
     }
 
@@ -413,7 +417,7 @@ impl JparcModel {
             path: path.to_owned(),
             why: format!("weights do not fit config.json: {e}"),
         };
-        let vb = VarBuilder::from_tensors(tensors, DType::F32, &Device::Cpu);
+        let vb = VarBuilder::from_tensors(tensors.clone(), DType::F32, &Device::Cpu);
         let encoder =
             RegimeEncoder::new(config.encoder, vb.pp("encoder")).map_err(|e| match e {
                 WorkerError::Tensor(e) => shape_err(e),
@@ -432,6 +436,7 @@ impl JparcModel {
             encoder,
             residual,
             hash,
+            tensors,
         })
     }
 

@@ -239,6 +239,7 @@ pub fn train_encoder(
         encoder: enc,
         residual: None,
         hash: String::new(),
+        tensors: tensors.clone(),
     };
     Ok((model, tensors, report))
 }
@@ -415,6 +416,7 @@ pub fn train_residual(
         encoder: encoder.encoder.clone(),
         residual: Some(net),
         hash: String::new(),
+        tensors: tensors.clone(),
     };
     Ok((model, tensors, report))
 }
