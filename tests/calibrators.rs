@@ -1,0 +1,119 @@
+//! Calibrators through the whole system: a sweep naming `none`, `cik` and `jparc:PATH` runs on
+//! a real orchestrator and worker (real Zenoh, real SQLite, real MuJoCo), CIK's friction cells
+//! are skipped, every episode records its calibrator and checkpoint, and a J-PARC checkpoint
+//! whose residual head is zero reproduces the `none` episodes exactly.
+
+mod support;
+
+use std::collections::BTreeMap;
+use std::time::Duration;
+
+use candle_nn::VarMap;
+use faultgrid_env::ScenePack;
+use faultgrid_orchestrator::client::Client;
+use faultgrid_schemas::sweep::SweepSpec;
+use faultgrid_worker::calibrator::jparc::model::{
+    CONFIG_FORMAT, EncoderShape, JparcConfig, JparcModel, Normalisation, ResidualShape,
+};
+use support::{free_port, serve, wait_for, worker};
+
+/// A deployable checkpoint whose residual is exactly zero; returns its hash.
+fn zero_checkpoint(dir: &std::path::Path) -> String {
+    let config = JparcConfig {
+        format: CONFIG_FORMAT,
+        stage: "calibrator".into(),
+        encoder: EncoderShape::PAPER,
+        residual: Some(ResidualShape::CPU),
+        norm: Normalisation::identity(),
+        training: serde_json::Value::Null,
+    };
+    let varmap = VarMap::new();
+    let mut model = JparcModel::fresh(config, &varmap, 1).unwrap();
+    let mut tensors = JparcModel::tensors_of(&varmap);
+    for name in ["residual.head.weight", "residual.head.bias"] {
+        let z = tensors[name].zeros_like().unwrap();
+        tensors.insert(name.into(), z);
+    }
+    model.save(&tensors, dir).unwrap();
+    model.hash
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn a_sweep_compares_calibrators_and_records_which_ran() {
+    let pack = ScenePack::open_default(None).unwrap_or_else(|e| panic!("{e}"));
+    let hash = pack.manifest().pack_hash.clone();
+    let dir = tempfile::tempdir().unwrap();
+    let ckpt = dir.path().join("jparc-zero");
+    let ckpt_hash = zero_checkpoint(&ckpt);
+    let jparc = format!("jparc:{}", ckpt.display());
+    let spec = format!(
+        r#"
+name = "calibrators"
+suites = ["libero_spatial"]
+tasks = [0]
+episodes = 2
+joints = [4]
+faults = [{{ kind = "none" }}, {{ kind = "lock" }}, {{ kind = "friction", scale = [300] }}]
+backbones = ["scripted"]
+calibrators = ["none", "cik", "{jparc}"]
+"#
+    );
+    let spec = SweepSpec::from_toml_str(&spec).unwrap();
+    let db = dir.path().join("cal.db");
+    let (http, zport) = (free_port(), free_port());
+    let zenoh = format!("tcp/127.0.0.1:{zport}");
+    let api = format!("http://127.0.0.1:{http}");
+    let _orch = serve(&db, http, &zenoh, &hash);
+    let client = Client::new(&api, None);
+    let launched = client.launch(&spec).await.unwrap();
+    // 3 faults × 3 calibrators, less CIK under friction.
+    assert_eq!(launched.cells, 8, "{launched:?}");
+    assert_eq!(launched.skipped_cells, 1);
+    let _w = worker(&zenoh, "w1");
+    wait_for(&client, launched.id, 16, Duration::from_secs(300)).await;
+    let status = client.status(launched.id).await.unwrap();
+    assert_eq!(status.progress.infra_errors, 0, "{status:?}");
+
+    let body: serde_json::Value = reqwest::get(format!(
+        "{api}/api/sweeps/{}/episodes?limit=1000",
+        launched.id
+    ))
+    .await
+    .unwrap()
+    .json()
+    .await
+    .unwrap();
+    let eps = body["episodes"].as_array().unwrap();
+    assert_eq!(eps.len(), 16);
+    // (fault, episode) → (outcome, steps) per calibrator.
+    let mut by: BTreeMap<String, BTreeMap<(String, u64), (String, u64)>> = BTreeMap::new();
+    for e in eps {
+        let cal = e["calibrator"].as_str().unwrap().to_owned();
+        let prov = &e["provenance"];
+        let kind = cal.split(':').next().unwrap();
+        assert_eq!(prov["calibrator"], kind, "{e}");
+        let want = match kind {
+            "none" => "none".to_owned(),
+            "cik" => "cik-v1".to_owned(),
+            _ => ckpt_hash.clone(),
+        };
+        assert_eq!(prov["calibrator_checkpoint"], want.as_str(), "{e}");
+        by.entry(cal).or_default().insert(
+            (
+                e["fault"].as_str().unwrap().to_owned(),
+                e["episode"].as_u64().unwrap(),
+            ),
+            (
+                e["outcome"]["kind"].as_str().unwrap().to_owned(),
+                e["steps"].as_u64().unwrap(),
+            ),
+        );
+    }
+    assert_eq!(by["none"].len(), 6);
+    assert_eq!(by["cik"].len(), 4, "no friction cells for CIK");
+    assert!(by["cik"].keys().all(|(f, _)| !f.starts_with("friction")));
+    assert_eq!(
+        by[&jparc], by["none"],
+        "a zero-residual J-PARC must reproduce the base policy's episodes exactly"
+    );
+}
