@@ -85,8 +85,9 @@ calibrators = ["none", "cik", "{jparc}"]
     .unwrap();
     let eps = body["episodes"].as_array().unwrap();
     assert_eq!(eps.len(), 16);
-    // (fault, episode) → (outcome, steps) per calibrator.
-    let mut by: BTreeMap<String, BTreeMap<(String, u64), (String, u64)>> = BTreeMap::new();
+    // Per calibrator: (fault, episode) → (outcome, steps).
+    type Episodes = BTreeMap<(String, u64), (String, u64)>;
+    let mut by: BTreeMap<String, Episodes> = BTreeMap::new();
     for e in eps {
         let cal = e["calibrator"].as_str().unwrap().to_owned();
         let prov = &e["provenance"];
