@@ -12,6 +12,7 @@ use candle_nn::VarMap;
 use faultgrid_env::ScenePack;
 use faultgrid_orchestrator::client::Client;
 use faultgrid_schemas::sweep::SweepSpec;
+use faultgrid_worker::calibrator::jparc::data::{CollectOptions, Dataset, collect};
 use faultgrid_worker::calibrator::jparc::model::{
     CONFIG_FORMAT, EncoderShape, JparcConfig, JparcModel, Normalisation, ResidualShape,
 };
@@ -117,4 +118,65 @@ calibrators = ["none", "cik", "{jparc}"]
         by[&jparc], by["none"],
         "a zero-residual J-PARC must reproduce the base policy's episodes exactly"
     );
+}
+
+/// J-PARC's data collection as ordinary distributed jobs: a `jparc-teacher` sweep on a real
+/// orchestrator and worker gives, through `faultgrid calibrator collect --from-sweep`, the same
+/// dataset as collecting on this machine.
+#[tokio::test(flavor = "multi_thread")]
+async fn teacher_rollouts_collected_as_a_sweep_equal_a_local_collection() {
+    let pack = ScenePack::open_default(None).unwrap_or_else(|e| panic!("{e}"));
+    let hash = pack.manifest().pack_hash.clone();
+    let dir = tempfile::tempdir().unwrap();
+    let spec = SweepSpec::from_toml_str(
+        r#"
+name = "teacher"
+suites = ["libero_spatial"]
+tasks = [0]
+episodes = 2
+joints = [2, 4]
+faults = [{ kind = "none" }, { kind = "lock" }]
+backbones = ["scripted"]
+calibrators = ["jparc-teacher"]
+"#,
+    )
+    .unwrap();
+    let (http, zport) = (free_port(), free_port());
+    let zenoh = format!("tcp/127.0.0.1:{zport}");
+    let api = format!("http://127.0.0.1:{http}");
+    let _orch = serve(&dir.path().join("t.db"), http, &zenoh, &hash);
+    let client = Client::new(&api, None);
+    let launched = client.launch(&spec).await.unwrap();
+    assert_eq!(
+        (launched.cells, launched.skipped_cells),
+        (2, 1),
+        "{launched:?}"
+    );
+    let _w = worker(&zenoh, "w1");
+    wait_for(&client, launched.id, 4, Duration::from_secs(300)).await;
+
+    let out = dir.path().join("from-sweep");
+    let o = std::process::Command::new(support::FAULTGRID)
+        .args(["calibrator", "collect", "--from-sweep"])
+        .arg(launched.id.to_string())
+        .args(["--api", &api, "--out"])
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let remote = Dataset::load(&out).unwrap();
+
+    let mut opts = CollectOptions::study(vec!["libero_spatial/0".parse().unwrap()], vec![0, 1], 2);
+    opts.joints = vec![2, 4];
+    let scripted = faultgrid_worker::backbone::by_name("scripted", &Default::default()).unwrap();
+    let local = collect(
+        &pack,
+        scripted.as_ref(),
+        &opts,
+        &indicatif::ProgressBar::hidden(),
+    )
+    .unwrap();
+    assert_eq!(remote.meta.rollouts, local.meta.rollouts);
+    assert_eq!(remote.rows, local.rows, "rows differ bit for bit");
+    assert_eq!(remote.chunk_row, local.chunk_row);
 }

@@ -37,8 +37,8 @@ pub const DEFAULT_SHARD_SIZE: u32 = 10;
 pub const MAX_SHARD_SIZE: u32 = 64;
 
 /// The calibrators a sweep may name; `jparc` also as `jparc:PATH` (a checkpoint directory on
-/// the workers).
-pub const CALIBRATORS: [&str; 3] = ["none", "cik", "jparc"];
+/// the workers). `jparc-teacher` is J-PARC's data collection run as a sweep (lock faults only).
+pub const CALIBRATORS: [&str; 4] = ["none", "cik", "jparc", "jparc-teacher"];
 
 /// The calibrator kind of a spelling: `jparc:/ckpt/spatial` → `jparc`.
 pub fn calibrator_kind(calibrator: &str) -> &str {
@@ -418,6 +418,10 @@ pub fn calibrator_skip_reason(calibrator: &str, kind: &FaultKind) -> Option<&'st
     match (calibrator_kind(calibrator), kind) {
         ("cik", FaultKind::Friction { .. }) => Some(
             "cik needs an identified joint constraint (lock or range); friction is not one, so cik does not apply",
+        ),
+        ("jparc-teacher", FaultKind::Lock) => None,
+        ("jparc-teacher", _) => Some(
+            "jparc-teacher collects locked-joint rollouts (each episode runs its own fault-free reference)",
         ),
         _ => None,
     }

@@ -124,6 +124,10 @@ pub struct EpisodeResult {
     /// Every step, when asked for.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub trajectory: Option<Trajectory>,
+    /// Extra data a run mode attaches for later use (the J-PARC teacher's logged rollouts);
+    /// workers report each entry among the episode's metrics.
+    #[serde(default, skip_serializing_if = "std::collections::BTreeMap::is_empty")]
+    pub attachments: std::collections::BTreeMap<String, serde_json::Value>,
 }
 
 /// Measurements over one episode (control steps only; wait steps excluded).
@@ -213,6 +217,7 @@ pub fn run_episode_with(
         mujoco_version: mujoco_version(),
         metrics: EpisodeMetrics::default(),
         trajectory: spec.record_trajectory.then(Trajectory::default),
+        attachments: Default::default(),
     };
     if let Err((stage, e)) = drive(env, backbone, calibrator, spec, &mut result) {
         result.outcome = EpisodeOutcome::InfraError;

@@ -29,7 +29,9 @@ use tokio::sync::watch;
 use zenoh::Session;
 
 use crate::backbone::{self, Backbone, BackboneOptions, ChunkConfig};
-use crate::calibrator::{self, Calibrator};
+use crate::calibrator::jparc::data::{ATTACHMENT, teacher_episode};
+use crate::calibrator::jparc::teacher::TAU_DEMO;
+use crate::calibrator::{self, Calibrator, TEACHER};
 use crate::episode::{EpisodeOutcome, EpisodeResult, EpisodeSpec, run_episode_with};
 
 /// Wire protocol version this worker speaks.
@@ -311,6 +313,8 @@ struct SlotCache {
     backbones: HashMap<String, Arc<dyn Backbone>>,
     /// By spelling (`cik`, `jparc:PATH`): a J-PARC checkpoint is loaded once per slot.
     calibrators: HashMap<String, Arc<dyn Calibrator>>,
+    /// Fault-free twin envs per task, for `jparc-teacher` episodes.
+    twins: HashMap<TaskId, Arc<Mutex<LiberoEnv>>>,
 }
 
 async fn slot_loop(shared: Arc<Shared>, slot: usize, stop: watch::Receiver<bool>) {
@@ -380,10 +384,35 @@ async fn run_job(
             Some(env) => Ok(env),
             None => shared.pack.load_task(task).and_then(LiberoEnv::new),
         };
+        // The J-PARC teacher also needs a fault-free twin of the task's env.
+        let twin = if job.cell.calibrator == TEACHER {
+            match cache.twins.get(&task) {
+                Some(t) => Some(Ok(Arc::clone(t))),
+                None => Some(
+                    shared
+                        .pack
+                        .load_task(task)
+                        .and_then(LiberoEnv::new)
+                        .map(|e| {
+                            let t = Arc::new(Mutex::new(e));
+                            cache.twins.insert(task, Arc::clone(&t));
+                            t
+                        }),
+                ),
+            }
+        } else {
+            None
+        };
+        let env = match (env, twin) {
+            (Ok(e), Some(Ok(t))) => Ok((e, Some(t))),
+            (Ok(e), None) => Ok((e, None)),
+            (Err(e), _) | (_, Some(Err(e))) => Err(e),
+        };
         let report = match env {
-            Ok(env) => {
+            Ok((env, twin)) => {
                 let (env, result) = run_blocking(
                     env,
+                    twin,
                     &job,
                     episode,
                     &shared.cfg,
@@ -440,6 +469,7 @@ async fn run_job(
 /// (and the env is dropped, since its state is unknown).
 async fn run_blocking(
     mut env: LiberoEnv,
+    twin: Option<Arc<Mutex<LiberoEnv>>>,
     job: &JobGrant,
     episode: u32,
     cfg: &ServiceConfig,
@@ -447,7 +477,9 @@ async fn run_blocking(
     calibrators: &mut HashMap<String, Arc<dyn Calibrator>>,
 ) -> (Option<LiberoEnv>, Result<EpisodeResult, String>) {
     let cell = job.cell.clone();
-    let cached_cal = calibrators.get(&cell.calibrator).cloned();
+    let cached_cal = (cell.calibrator != TEACHER)
+        .then(|| calibrators.get(&cell.calibrator).cloned())
+        .flatten();
     let resolved = resolve_backbone(cfg, job);
     let key = resolved
         .as_ref()
@@ -461,13 +493,14 @@ async fn run_blocking(
         let result = (|| {
             let (spec_name, options) = resolved?;
             let cal = match cached_cal {
-                Some(c) => c,
+                Some(c) => Some(c),
+                None if cell.calibrator == TEACHER => None,
                 None => {
                     let c: Arc<dyn Calibrator> = calibrator::by_name(&cell.calibrator)
                         .map_err(|e| e.to_string())?
                         .into();
                     built_cal = Some(c.clone());
-                    c
+                    Some(c)
                 }
             };
             let backbone = match cached {
@@ -486,12 +519,33 @@ async fn run_blocking(
                 chunk: backbone.chunk().unwrap_or(chunk),
                 record_trajectory: false,
             };
-            Ok(run_episode_with(
-                &mut env,
-                backbone.as_ref(),
-                cal.as_ref(),
-                &spec,
-            ))
+            match (cal, twin) {
+                (Some(cal), _) => Ok(run_episode_with(
+                    &mut env,
+                    backbone.as_ref(),
+                    cal.as_ref(),
+                    &spec,
+                )),
+                (None, Some(twin)) => {
+                    let joint = cell
+                        .fault
+                        .joint
+                        .ok_or("jparc-teacher episodes need a locked joint")?;
+                    let (mut r, att) = teacher_episode(
+                        &mut env,
+                        &twin,
+                        backbone.as_ref(),
+                        spec.init,
+                        joint,
+                        TAU_DEMO,
+                    )
+                    .map_err(|e| e.to_string())?;
+                    r.calibrator = TEACHER.into();
+                    r.attachments.insert(ATTACHMENT.into(), att);
+                    Ok(r)
+                }
+                (None, None) => Err("BUG: a teacher episode without its twin env".to_owned()),
+            }
         })();
         (env, built, built_cal, result)
     });
@@ -627,6 +681,9 @@ fn report_from(
     metrics.insert("policy_s".into(), r.policy_s.into());
     metrics.insert("env_s".into(), r.env_s.into());
     metrics.insert("max_steps".into(), r.max_steps.into());
+    for (k, v) in r.attachments {
+        metrics.insert(k, v);
+    }
     EpisodeReport {
         lease_id: job.lease_id,
         cell_id: job.cell_id.clone(),

@@ -51,7 +51,7 @@ pub enum CalibratorCommand {
 #[derive(Args, Debug, Clone)]
 pub struct CollectArgs {
     /// Suites (every exported task of each).
-    #[arg(long, value_delimiter = ',', required_unless_present = "tasks")]
+    #[arg(long, value_delimiter = ',', required_unless_present_any = ["tasks", "from_sweep"])]
     pub suite: Vec<Suite>,
     /// Or explicit tasks, comma-separated.
     #[arg(long, value_delimiter = ',')]
@@ -74,6 +74,13 @@ pub struct CollectArgs {
     /// Dataset directory.
     #[arg(long)]
     pub out: PathBuf,
+    /// Instead of running the rollouts here, assemble the dataset from a finished sweep whose
+    /// calibrator is `jparc-teacher` (its workers ran them, anywhere): the sweep id.
+    #[arg(long, requires = "api")]
+    pub from_sweep: Option<i64>,
+    /// The orchestrator holding --from-sweep, e.g. http://127.0.0.1:8080.
+    #[arg(long, env = "FAULTGRID_API")]
+    pub api: Option<String>,
     /// Scene pack directory [default: $FAULTGRID_PACK, else ~/.cache/faultgrid/pack].
     #[arg(long, env = "FAULTGRID_PACK")]
     pub pack: Option<PathBuf>,
@@ -221,18 +228,24 @@ fn joints_or_default(j: &[u8]) -> Vec<u8> {
 }
 
 fn collect_cmd(a: &CollectArgs) -> Result<()> {
-    let pack = ScenePack::open_default(a.pack.as_deref())?;
-    let tasks = resolve_tasks(&pack, &a.suite, &a.tasks)?;
-    let backbone = backbone::by_name(&a.backbone, &BackboneOptions::default())?;
-    let mut opts = CollectOptions::study(tasks, a.inits.clone().collect(), a.jobs);
-    opts.joints = joints_or_default(&a.joints);
-    opts.tau = a.tau;
-    let bar = bar(
-        opts.tasks.len() * opts.inits.len() * (1 + opts.joints.len()),
-        "rollouts",
-    );
-    let ds = collect(&pack, backbone.as_ref(), &opts, &bar)?;
-    bar.finish_and_clear();
+    let ds = match (a.from_sweep, &a.api) {
+        (Some(id), Some(api)) => from_sweep(api, id)?,
+        _ => {
+            let pack = ScenePack::open_default(a.pack.as_deref())?;
+            let tasks = resolve_tasks(&pack, &a.suite, &a.tasks)?;
+            let backbone = backbone::by_name(&a.backbone, &BackboneOptions::default())?;
+            let mut opts = CollectOptions::study(tasks, a.inits.clone().collect(), a.jobs);
+            opts.joints = joints_or_default(&a.joints);
+            opts.tau = a.tau;
+            let bar = bar(
+                opts.tasks.len() * opts.inits.len() * (1 + opts.joints.len()),
+                "rollouts",
+            );
+            let ds = collect(&pack, backbone.as_ref(), &opts, &bar)?;
+            bar.finish_and_clear();
+            ds
+        }
+    };
     ds.save(&a.out)?;
     let refs = ds.meta.rollouts.iter().filter(|r| r.joint.is_none());
     let (nref, okref) = refs.fold((0, 0), |(n, k), r| (n + 1, k + usize::from(r.success)));
@@ -261,6 +274,65 @@ fn collect_cmd(a: &CollectArgs) -> Result<()> {
         println!("  lock:j{j}  teacher {k}/{n}");
     }
     Ok(())
+}
+
+/// The dataset of a finished `jparc-teacher` sweep, read page by page from its episodes.
+pub fn from_sweep(api: &str, id: i64) -> Result<Dataset> {
+    let api = api.trim_end_matches('/');
+    let http = |why: String| {
+        WorkerError::CalibratorConfig(format!(
+            "reading sweep {id} from {api}: {why} (is `faultgrid serve` running there?)"
+        ))
+    };
+    let mut after = 0i64;
+    let (mut episodes, mut backbone, mut pack) = (Vec::new(), String::new(), String::new());
+    loop {
+        let url = format!("{api}/api/sweeps/{id}/episodes?after={after}&limit=20");
+        let body = ureq::get(&url)
+            .call()
+            .map_err(|e| http(e.to_string()))?
+            .into_string()
+            .map_err(|e| http(e.to_string()))?;
+        let page: serde_json::Value =
+            serde_json::from_str(&body).map_err(|e| http(e.to_string()))?;
+        let list = page["episodes"]
+            .as_array()
+            .ok_or_else(|| http("no `episodes` in the reply".into()))?;
+        for e in list {
+            let Some(att) = e["metrics"].get(super::jparc::data::ATTACHMENT) else {
+                continue; // not a teacher episode (or an infra error)
+            };
+            let joint = e["fault"]
+                .as_str()
+                .and_then(|f| f.parse::<FaultSpec>().ok())
+                .and_then(|f| f.joint)
+                .ok_or_else(|| http(format!("episode {} has no locked joint", e["id"])))?;
+            backbone = e["provenance"]["backbone"]
+                .as_str()
+                .unwrap_or_default()
+                .to_owned();
+            pack = e["provenance"]["scene_pack"]
+                .as_str()
+                .unwrap_or_default()
+                .to_owned();
+            episodes.push((
+                e["task"].as_str().unwrap_or_default().to_owned(),
+                e["episode"].as_u64().unwrap_or_default() as usize,
+                joint,
+                att.clone(),
+            ));
+        }
+        match page["next_after"].as_i64() {
+            Some(n) if !list.is_empty() => after = n,
+            _ => break,
+        }
+    }
+    if episodes.is_empty() {
+        return Err(http(
+            "no jparc-teacher episodes: launch a sweep with calibrators = [\"jparc-teacher\"] and lock faults first".into(),
+        ));
+    }
+    Dataset::from_episodes(backbone, pack, episodes)
 }
 
 fn fit_options(f: &FitArgs, encoder: bool, stride: usize) -> FitOptions {

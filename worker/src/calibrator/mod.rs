@@ -127,6 +127,12 @@ pub fn clip(a: Action) -> Action {
     a.map(|v| v.clamp(-1.0, 1.0))
 }
 
+/// The J-PARC data-collection mode a sweep can name as its calibrator (`calibrators =
+/// ["jparc-teacher"]`, lock faults only): each episode runs the backbone's fault-free reference
+/// and the teacher's locked-joint rollout from the same init state and attaches both
+/// (`faultgrid calibrator collect --from-sweep`). Not a calibrator to compare.
+pub const TEACHER: &str = "jparc-teacher";
+
 /// How calibrators are named on the command line and in specs.
 pub const FORMS: &[&str] = &["none", "cik", "jparc", "jparc:PATH"];
 

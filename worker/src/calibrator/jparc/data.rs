@@ -24,7 +24,7 @@ use serde::{Deserialize, Serialize};
 use super::teacher::{Logger, StepRow, TAU_DEMO, TeacherSetup};
 use super::tokens::STATE_DIM;
 use crate::backbone::{Action, Backbone, ChunkConfig};
-use crate::episode::{EpisodeSpec, run_episode_with};
+use crate::episode::{EpisodeResult, EpisodeSpec, run_episode_with};
 use crate::error::{Result, WorkerError};
 
 /// The study's training joints (j1 and j3 excluded: near-infeasible under a lock).
@@ -173,22 +173,8 @@ pub fn collect(
     let results = results.into_inner().expect("BUG: no panics while held");
     for (job, logged) in jobs.iter().zip(results) {
         for (fault, joint, success, rows) in logged.expect("BUG: every job ran") {
-            let (r0, c0) = (ds.rows.len(), ds.chunk_row.len());
-            for (k, row) in rows.into_iter().enumerate() {
-                if row.chunk.is_some() {
-                    ds.chunk_row.push(r0 + k);
-                }
-                ds.rows.push(row);
-            }
-            ds.meta.rollouts.push(Rollout {
-                task: opts.tasks[job.task].to_string(),
-                init: job.init,
-                fault,
-                joint,
-                success,
-                rows: [r0, ds.rows.len()],
-                chunks: [c0, ds.chunk_row.len()],
-            });
+            let task = opts.tasks[job.task].to_string();
+            ds.push_rollout(task, job.init, fault, joint, success, rows);
         }
     }
     Ok(ds)
@@ -205,13 +191,80 @@ fn rollouts_for(
     bar: &ProgressBar,
     kept: &AtomicUsize,
 ) -> Result<Vec<Logged>> {
-    let spec = |fault| EpisodeSpec {
+    let (r, rows) = reference_rollout(env, backbone, init, chunk);
+    bar.inc(1);
+    if let Some(e) = r.error {
+        return Err(WorkerError::CalibratorConfig(format!(
+            "reference rollout of {} init {init} failed to run ({}: {}); fix that before collecting",
+            r.task, e.stage, e.reason
+        )));
+    }
+    let reference = waypoints(&rows, r.metrics.final_eef_pos);
+    let mut out = vec![("none".to_owned(), None, r.success, rows)];
+    if !r.success {
+        // No fault-free trajectory to follow: the teacher has nothing to teach here.
+        bar.inc(opts.joints.len() as u64);
+        return Ok(out);
+    }
+    for &j in &opts.joints {
+        let (r, rows) = teacher_rollout(env, twin, backbone, init, chunk, j, &reference, opts.tau)?;
+        bar.inc(1);
+        if r.success {
+            kept.fetch_add(1, Ordering::Relaxed);
+        }
+        bar.set_message(format!(
+            "{} successful teacher rollouts",
+            kept.load(Ordering::Relaxed)
+        ));
+        out.push((r.fault.to_string(), Some(j), r.success, rows));
+    }
+    Ok(out)
+}
+
+/// One `lock:jK` rollout from `init` driven by the teacher toward `reference` (the grip site
+/// before each step of a fault-free rollout, then after its last); its result and logged rows.
+#[allow(clippy::too_many_arguments)]
+pub fn teacher_rollout(
+    env: &mut LiberoEnv,
+    twin: &Arc<Mutex<LiberoEnv>>,
+    backbone: &dyn Backbone,
+    init: usize,
+    chunk: ChunkConfig,
+    joint: u8,
+    reference: &[[f64; 3]],
+    tau: f64,
+) -> Result<(EpisodeResult, Vec<StepRow>)> {
+    twin.lock()
+        .expect("BUG: no panics while held")
+        .reset(init, FaultSpec::NONE)?;
+    let sink = Arc::new(Mutex::new(Vec::new()));
+    let logger = Logger {
+        sink: Arc::clone(&sink),
+        teacher: Some(TeacherSetup {
+            reference: reference.to_vec(),
+            twin: Arc::clone(twin),
+            tau,
+        }),
+    };
+    let spec = EpisodeSpec {
         init,
-        fault,
+        fault: FaultSpec::new(FaultKind::Lock, joint),
         chunk,
         record_trajectory: false,
     };
-    let mut out = Vec::new();
+    let r = run_episode_with(env, backbone, &logger, &spec);
+    drop(logger);
+    let rows = std::mem::take(&mut *sink.lock().expect("BUG: no panics while held"));
+    Ok((r, rows))
+}
+
+/// A fault-free rollout from `init`, logged; its result and rows.
+pub fn reference_rollout(
+    env: &mut LiberoEnv,
+    backbone: &dyn Backbone,
+    init: usize,
+    chunk: ChunkConfig,
+) -> (EpisodeResult, Vec<StepRow>) {
     let sink = Arc::new(Mutex::new(Vec::new()));
     let r = run_episode_with(
         env,
@@ -220,54 +273,247 @@ fn rollouts_for(
             sink: Arc::clone(&sink),
             teacher: None,
         },
-        &spec(FaultSpec::NONE),
+        &EpisodeSpec {
+            init,
+            fault: FaultSpec::NONE,
+            chunk,
+            record_trajectory: false,
+        },
     );
-    bar.inc(1);
-    if let Some(e) = r.error {
+    let rows = std::mem::take(&mut *sink.lock().expect("BUG: no panics while held"));
+    (r, rows)
+}
+
+/// The reference waypoints of a fault-free rollout's rows: the grip site before each step, then
+/// where it ended.
+pub fn waypoints(rows: &[StepRow], final_eef: [f64; 3]) -> Vec<[f64; 3]> {
+    let mut w: Vec<[f64; 3]> = rows.iter().map(|r| r.eef).collect();
+    w.push(final_eef);
+    w
+}
+
+/// What a worker attaches to a `jparc-teacher` episode: the reference rollout and the teacher
+/// rollout it ran, rows encoded by [`encode_rows`].
+pub const ATTACHMENT: &str = "jparc_teacher";
+
+/// A worker's `jparc-teacher` episode: the fault-free reference from `init`, then the teacher
+/// rollout under `lock:j{joint}` toward it (not run when the reference fails: nothing to
+/// follow). Returns the episode result to report (the teacher's; the reference's when it
+/// failed) and the attachment.
+pub fn teacher_episode(
+    env: &mut LiberoEnv,
+    twin: &Arc<Mutex<LiberoEnv>>,
+    backbone: &dyn Backbone,
+    init: usize,
+    joint: u8,
+    tau: f64,
+) -> Result<(EpisodeResult, serde_json::Value)> {
+    let chunk = backbone.chunk().unwrap_or(ChunkConfig::STUDY);
+    let (rr, rows_ref) = reference_rollout(env, backbone, init, chunk);
+    let mut att = serde_json::json!({
+        "format": DATASET_FORMAT,
+        "tau": tau,
+        "chunk_len": chunk.chunk_len,
+        "reference": {"success": rr.success, "rows": encode_rows(&rows_ref)},
+    });
+    if rr.error.is_some() || !rr.success {
+        let mut r = rr;
+        r.fault = FaultSpec::new(FaultKind::Lock, joint);
+        r.outcome = if r.error.is_some() {
+            r.outcome
+        } else {
+            crate::episode::EpisodeOutcome::TaskFailure
+        };
+        r.success = false;
+        att["teacher"] = serde_json::Value::Null;
+        return Ok((r, att));
+    }
+    let reference = waypoints(&rows_ref, rr.metrics.final_eef_pos);
+    let (r, rows) = teacher_rollout(env, twin, backbone, init, chunk, joint, &reference, tau)?;
+    att["teacher"] = serde_json::json!({"success": r.success, "rows": encode_rows(&rows)});
+    Ok((r, att))
+}
+
+fn b64(v: impl Iterator<Item = f64>) -> String {
+    use base64::Engine;
+    let bytes: Vec<u8> = v.flat_map(f64::to_le_bytes).collect();
+    base64::engine::general_purpose::STANDARD.encode(bytes)
+}
+
+fn unb64(s: &str, what: &str) -> Result<Vec<f64>> {
+    use base64::Engine;
+    let bytes = base64::engine::general_purpose::STANDARD
+        .decode(s)
+        .map_err(|e| WorkerError::CalibratorConfig(format!("attachment `{what}`: {e}")))?;
+    if bytes.len() % 8 != 0 {
         return Err(WorkerError::CalibratorConfig(format!(
-            "reference rollout of {} init {init} failed to run ({}: {}); fix that before collecting",
-            r.task, e.stage, e.reason
+            "attachment `{what}`: {} bytes is not a whole number of f64",
+            bytes.len()
         )));
     }
-    let rows = std::mem::take(&mut *sink.lock().expect("BUG: no panics while held"));
-    let mut reference: Vec<[f64; 3]> = rows.iter().map(|r| r.eef).collect();
-    reference.push(r.metrics.final_eef_pos);
-    let ref_ok = r.success;
-    out.push(("none".to_owned(), None, r.success, rows));
-    if !ref_ok {
-        // No fault-free trajectory to follow: the teacher has nothing to teach here.
-        bar.inc(opts.joints.len() as u64);
-        return Ok(out);
-    }
-    for &j in &opts.joints {
-        twin.lock()
-            .expect("BUG: no panics while held")
-            .reset(init, FaultSpec::NONE)?;
-        let fault = FaultSpec::new(FaultKind::Lock, j);
-        let logger = Logger {
-            sink: Arc::clone(&sink),
-            teacher: Some(TeacherSetup {
-                reference: reference.clone(),
-                twin: Arc::clone(twin),
-                tau: opts.tau,
-            }),
-        };
-        let r = run_episode_with(env, backbone, &logger, &spec(fault));
-        bar.inc(1);
-        let rows = std::mem::take(&mut *sink.lock().expect("BUG: no panics while held"));
-        if r.success {
-            kept.fetch_add(1, Ordering::Relaxed);
+    Ok(bytes
+        .chunks(8)
+        .map(|c| f64::from_le_bytes(c.try_into().expect("BUG: 8 bytes")))
+        .collect())
+}
+
+/// Rows as compact JSON: each per-step field a base64 run of little-endian f64 (bit-exact),
+/// chunks by the row they start at.
+pub fn encode_rows(rows: &[StepRow]) -> serde_json::Value {
+    let chunk_at: Vec<usize> = (0..rows.len())
+        .filter(|&i| rows[i].chunk.is_some())
+        .collect();
+    serde_json::json!({
+        "n": rows.len(),
+        "base": b64(rows.iter().flat_map(|r| r.base)),
+        "exec": b64(rows.iter().flat_map(|r| r.exec)),
+        "state": b64(rows.iter().flat_map(|r| r.state)),
+        "eef": b64(rows.iter().flat_map(|r| r.eef)),
+        "reference": b64(rows.iter().flat_map(|r| r.reference)),
+        "chunk_at": chunk_at,
+        "chunk_len": chunk_at.first().map_or(0, |&i| rows[i].chunk.as_ref().map_or(0, Vec::len)),
+        "chunks": b64(chunk_at.iter().flat_map(|&i| rows[i].chunk.iter().flatten().flatten().copied().collect::<Vec<_>>())),
+    })
+}
+
+/// The inverse of [`encode_rows`].
+pub fn decode_rows(v: &serde_json::Value) -> Result<Vec<StepRow>> {
+    let bad = |why: &str| WorkerError::CalibratorConfig(format!("attachment rows: {why}"));
+    let n = v["n"].as_u64().ok_or_else(|| bad("no `n`"))? as usize;
+    let field = |name: &str, w: usize| -> Result<Vec<f64>> {
+        let x = unb64(v[name].as_str().ok_or_else(|| bad(name))?, name)?;
+        if x.len() != n * w {
+            return Err(bad(&format!(
+                "`{name}` holds {} values, expected {}",
+                x.len(),
+                n * w
+            )));
         }
-        bar.set_message(format!(
-            "{} successful teacher rollouts",
-            kept.load(Ordering::Relaxed)
-        ));
-        out.push((fault.to_string(), Some(j), r.success, rows));
+        Ok(x)
+    };
+    let (base, exec, state, eef, reference) = (
+        field("base", 7)?,
+        field("exec", 7)?,
+        field("state", STATE_DIM)?,
+        field("eef", 3)?,
+        field("reference", 3)?,
+    );
+    let at: Vec<usize> = v["chunk_at"]
+        .as_array()
+        .ok_or_else(|| bad("no `chunk_at`"))?
+        .iter()
+        .map(|x| {
+            x.as_u64()
+                .map(|x| x as usize)
+                .ok_or_else(|| bad("chunk_at"))
+        })
+        .collect::<Result<_>>()?;
+    let k = v["chunk_len"]
+        .as_u64()
+        .ok_or_else(|| bad("no `chunk_len`"))? as usize;
+    let chunks = unb64(v["chunks"].as_str().ok_or_else(|| bad("chunks"))?, "chunks")?;
+    if chunks.len() != at.len() * k * 7 || at.iter().any(|&i| i >= n) {
+        return Err(bad("chunks do not fit"));
     }
-    Ok(out)
+    let arr = |x: &[f64]| -> Action { x.try_into().expect("BUG: sliced to 7") };
+    let mut rows: Vec<StepRow> = (0..n)
+        .map(|i| StepRow {
+            base: arr(&base[7 * i..7 * i + 7]),
+            exec: arr(&exec[7 * i..7 * i + 7]),
+            state: state[STATE_DIM * i..STATE_DIM * (i + 1)]
+                .try_into()
+                .expect("BUG: sliced"),
+            eef: eef[3 * i..3 * i + 3].try_into().expect("BUG: sliced"),
+            reference: reference[3 * i..3 * i + 3].try_into().expect("BUG: sliced"),
+            chunk: None,
+        })
+        .collect();
+    for (c, &i) in at.iter().enumerate() {
+        let flat = &chunks[c * k * 7..(c + 1) * k * 7];
+        rows[i].chunk = Some(flat.chunks(7).map(arr).collect());
+    }
+    Ok(rows)
 }
 
 impl Dataset {
+    /// Assemble a dataset from the `jparc-teacher` episodes of a sweep: `(task, init, joint,
+    /// attachment)` for each, in any order (sorted here so the result does not depend on which
+    /// worker finished first). Each (task, init) reference is kept once.
+    pub fn from_episodes(
+        backbone: String,
+        scene_pack: String,
+        mut episodes: Vec<(String, usize, u8, serde_json::Value)>,
+    ) -> Result<Dataset> {
+        episodes.sort_by(|a, b| (&a.0, a.1, a.2).cmp(&(&b.0, b.1, b.2)));
+        let mut ds = Dataset {
+            meta: DatasetMeta {
+                format: DATASET_FORMAT,
+                backbone,
+                scene_pack,
+                tau: TAU_DEMO,
+                chunk_len: ChunkConfig::STUDY.chunk_len,
+                rollouts: Vec::new(),
+            },
+            rows: Vec::new(),
+            chunk_row: Vec::new(),
+        };
+        let mut last_ref: Option<(String, usize)> = None;
+        for (task, init, joint, att) in episodes {
+            ds.meta.tau = att["tau"].as_f64().unwrap_or(TAU_DEMO);
+            if let Some(k) = att["chunk_len"].as_u64() {
+                ds.meta.chunk_len = k as usize;
+            }
+            let push =
+                |ds: &mut Dataset, part: &serde_json::Value, fault: String, joint| -> Result<()> {
+                    let rows = decode_rows(&part["rows"])?;
+                    let success = part["success"].as_bool().unwrap_or(false);
+                    ds.push_rollout(task.clone(), init, fault, joint, success, rows);
+                    Ok(())
+                };
+            if last_ref.as_ref() != Some(&(task.clone(), init)) {
+                push(&mut ds, &att["reference"], "none".into(), None)?;
+                last_ref = Some((task.clone(), init));
+            }
+            if !att["teacher"].is_null() {
+                push(
+                    &mut ds,
+                    &att["teacher"],
+                    format!("lock:j{joint}"),
+                    Some(joint),
+                )?;
+            }
+        }
+        Ok(ds)
+    }
+
+    /// Append one rollout's rows.
+    fn push_rollout(
+        &mut self,
+        task: String,
+        init: usize,
+        fault: String,
+        joint: Option<u8>,
+        success: bool,
+        rows: Vec<StepRow>,
+    ) {
+        let (r0, c0) = (self.rows.len(), self.chunk_row.len());
+        for (k, row) in rows.into_iter().enumerate() {
+            if row.chunk.is_some() {
+                self.chunk_row.push(r0 + k);
+            }
+            self.rows.push(row);
+        }
+        self.meta.rollouts.push(Rollout {
+            task,
+            init,
+            fault,
+            joint,
+            success,
+            rows: [r0, self.rows.len()],
+            chunks: [c0, self.chunk_row.len()],
+        });
+    }
+
     /// Write `dataset.json` and `rows.safetensors` into `dir`.
     pub fn save(&self, dir: &Path) -> Result<()> {
         let io = |p: &Path| {
