@@ -4,7 +4,6 @@
 
 use std::io::Write;
 use std::path::PathBuf;
-use std::sync::Mutex;
 use std::sync::atomic::{AtomicUsize, Ordering};
 
 use clap::{Args, Subcommand};
@@ -18,6 +17,7 @@ use crate::bc::{Bc, default_checkpoint_dir};
 use crate::calibrator::{self, Calibrator};
 use crate::episode::{EpisodeOutcome, EpisodeResult, EpisodeSpec, run_episode_with};
 use crate::error::{Result, WorkerError};
+use crate::pool::run_on_env;
 
 /// Options every episode-running command shares.
 #[derive(Args, Debug, Clone)]
@@ -415,67 +415,38 @@ pub fn eval(args: &EvalArgs) -> Result<Vec<EpisodeResult>> {
         .flat_map(|t| (0..args.episodes).map(move |i| (*t, i)))
         .collect();
     let bar = bar(jobs.len(), "episodes");
-    let next = AtomicUsize::new(0);
-    let results: Mutex<Vec<Option<EpisodeResult>>> = Mutex::new(vec![None; jobs.len()]);
-    let first_error: Mutex<Option<WorkerError>> = Mutex::new(None);
     let wins = AtomicUsize::new(0);
-    std::thread::scope(|s| {
-        for _ in 0..args.jobs.max(1) {
-            s.spawn(|| {
-                let mut env: Option<(TaskId, LiberoEnv)> = None;
-                loop {
-                    let k = next.fetch_add(1, Ordering::Relaxed);
-                    let Some(&(task, init)) = jobs.get(k) else {
-                        break;
-                    };
-                    if env.as_ref().is_none_or(|(t, _)| *t != task) {
-                        match pack.load_task(task).and_then(LiberoEnv::new) {
-                            Ok(e) => env = Some((task, e)),
-                            Err(e) => {
-                                first_error
-                                    .lock()
-                                    .expect("BUG: no panics while held")
-                                    .get_or_insert(e.into());
-                                break;
-                            }
-                        }
-                    }
-                    let (_, e) = env.as_mut().expect("BUG: loaded above");
-                    let r = run_episode_with(
-                        e,
-                        backbone.as_ref(),
-                        calibrator.as_ref(),
-                        &EpisodeSpec {
-                            init,
-                            fault: args.fault,
-                            chunk,
-                            record_trajectory: false,
-                        },
-                    );
-                    if r.success {
-                        wins.fetch_add(1, Ordering::Relaxed);
-                    }
-                    results.lock().expect("BUG: no panics while held")[k] = Some(r);
-                    bar.inc(1);
-                    let done = bar.position() as usize;
-                    bar.set_message(format!(
-                        "{:.1}% success",
-                        100.0 * wins.load(Ordering::Relaxed) as f64 / done as f64
-                    ));
-                }
-            });
-        }
-    });
+    let results = run_on_env(
+        &pack,
+        &jobs,
+        |&(t, _)| t,
+        args.jobs,
+        |e, &(_, init)| {
+            let r = run_episode_with(
+                e,
+                backbone.as_ref(),
+                calibrator.as_ref(),
+                &EpisodeSpec {
+                    init,
+                    fault: args.fault,
+                    chunk,
+                    record_trajectory: false,
+                },
+            );
+            if r.success {
+                wins.fetch_add(1, Ordering::Relaxed);
+            }
+            bar.inc(1);
+            let done = bar.position() as usize;
+            bar.set_message(format!(
+                "{:.1}% success",
+                100.0 * wins.load(Ordering::Relaxed) as f64 / done as f64
+            ));
+            Ok(r)
+        },
+    );
     bar.finish_and_clear();
-    if let Some(e) = first_error.into_inner().expect("BUG: no panics while held") {
-        return Err(e);
-    }
-    let results: Vec<EpisodeResult> = results
-        .into_inner()
-        .expect("BUG: no panics while held")
-        .into_iter()
-        .map(|r| r.expect("BUG: every job ran"))
-        .collect();
+    let results = results?;
     if let Some(path) = &args.out {
         let io = |source| WorkerError::Io {
             path: path.clone(),

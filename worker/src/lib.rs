@@ -7,6 +7,7 @@
 //!   registry of built-in backbones by name ([`backbone::by_name`]).
 //! - [`episode`]: [`run_episode`], one episode exactly as LIBERO's evaluators run it (wait steps,
 //!   step budget, chunking), returning a serialisable [`EpisodeResult`].
+//! - [`pool`]: many episodes on this machine's threads, envs kept per task.
 //! - [`remote`]: clients for remote VLA policy servers (openpi WebSocket, OpenVLA-OFT REST) and
 //!   the evaluators' image preprocessing.
 //! - [`scripted`]: the privileged-state expert, re-planning from object poses every chunk.
@@ -14,6 +15,7 @@
 //!   features, its safetensors checkpoint, demonstration collection and training.
 //! - [`calibrator`]: what sits between backbone and env: the [`calibrator::Calibrator`] trait,
 //!   `none`, the CIK baseline and J-PARC (networks, teacher, data, training).
+//! - [`checkpoint`]: the `config.json` + `model.safetensors` directory `bc` and J-PARC share.
 //! - [`cli`]: `faultgrid env run`, `faultgrid backbone eval` and `train-bc` (argument structs and their
 //!   `run` functions; the binary only wires them in).
 //! - [`error`]: the crate's one error type, [`WorkerError`].
@@ -22,9 +24,11 @@
 pub mod backbone;
 pub mod bc;
 pub mod calibrator;
+pub mod checkpoint;
 pub mod cli;
 pub mod episode;
 pub mod error;
+pub mod pool;
 pub mod remote;
 pub mod scripted;
 pub mod service;

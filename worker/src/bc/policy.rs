@@ -9,7 +9,7 @@
 //! is the SHA-256 of both files, so a result names the exact weights that produced it.
 
 use std::collections::HashMap;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use candle_core::{DType, Device, Tensor};
 use candle_nn::{Linear, Module};
@@ -18,6 +18,7 @@ use sha2::{Digest, Sha256};
 
 use super::features::{OBS_LAYOUT, ObsLayout};
 use crate::backbone::Action;
+use crate::checkpoint;
 use crate::error::{Result, WorkerError};
 
 /// Version of [`BcConfig`] and of the weight naming; bumped when either changes meaning.
@@ -295,26 +296,9 @@ impl BcPolicy {
 
     /// Load and validate the checkpoint in `dir`.
     pub fn load(dir: &Path) -> Result<BcPolicy> {
-        let config_path = dir.join(CONFIG_FILE);
-        let weights_path = dir.join(WEIGHTS_FILE);
-        for p in [&config_path, &weights_path] {
-            if !p.is_file() {
-                return Err(WorkerError::BcMissing {
-                    dir: dir.to_owned(),
-                    missing: p
-                        .file_name()
-                        .map_or_else(String::new, |n| n.to_string_lossy().into_owned()),
-                });
-            }
-        }
-        let read = |p: &PathBuf| {
-            std::fs::read(p).map_err(|source| WorkerError::Io {
-                path: p.clone(),
-                source,
-            })
-        };
-        let config_bytes = read(&config_path)?;
-        let weight_bytes = read(&weights_path)?;
+        let (config_path, weights_path) = (dir.join(CONFIG_FILE), dir.join(WEIGHTS_FILE));
+        let (config_bytes, weight_bytes) =
+            checkpoint::read(dir, |dir, missing| WorkerError::BcMissing { dir, missing })?;
         let config: BcConfig =
             serde_json::from_slice(&config_bytes).map_err(|e| WorkerError::BcCorrupt {
                 path: config_path.clone(),
@@ -334,29 +318,15 @@ impl BcPolicy {
     /// Write `config.json` and `model.safetensors` into `dir` (created if needed), each through a
     /// temporary file and a rename, and set this policy's hash to the written files'.
     pub fn save(&mut self, dir: &Path) -> Result<()> {
-        let io = |path: &Path| {
-            let path = path.to_owned();
-            move |source| WorkerError::Io { path, source }
-        };
-        std::fs::create_dir_all(dir).map_err(io(dir))?;
         let mut tensors: HashMap<String, Tensor> = HashMap::new();
         for (i, l) in self.layers.iter().enumerate() {
             tensors.insert(tensor_name(i, false), l.weight().clone());
             let b = l.bias().expect("BUG: every layer is built with a bias");
             tensors.insert(tensor_name(i, true), b.clone());
         }
-        let weights = dir.join(WEIGHTS_FILE);
-        let tmp = dir.join(format!("{WEIGHTS_FILE}.tmp"));
-        candle_core::safetensors::save(&tensors, &tmp)?;
-        let weight_bytes = std::fs::read(&tmp).map_err(io(&tmp))?;
         let config_bytes =
             serde_json::to_vec_pretty(&self.config).expect("BUG: the config serialises");
-        let config = dir.join(CONFIG_FILE);
-        let ctmp = dir.join(format!("{CONFIG_FILE}.tmp"));
-        std::fs::write(&ctmp, &config_bytes).map_err(io(&ctmp))?;
-        std::fs::rename(&tmp, &weights).map_err(io(&weights))?;
-        std::fs::rename(&ctmp, &config).map_err(io(&config))?;
-        self.hash = checkpoint_hash(&config_bytes, &weight_bytes);
+        self.hash = checkpoint::write(dir, &config_bytes, &tensors)?;
         Ok(())
     }
 

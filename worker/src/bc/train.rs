@@ -19,7 +19,7 @@ use std::sync::{Arc, Mutex};
 
 use candle_core::{DType, Device, Tensor, Var};
 use candle_nn::{AdamW, Linear, Optimizer, ParamsAdamW};
-use faultgrid_env::{LiberoEnv, ScenePack};
+use faultgrid_env::ScenePack;
 use faultgrid_schemas::{FaultSpec, TaskId};
 use indicatif::ProgressBar;
 use serde::{Deserialize, Serialize};
@@ -34,6 +34,7 @@ use crate::backbone::{
 };
 use crate::episode::{EpisodeSpec, run_episode};
 use crate::error::{Result, WorkerError};
+use crate::pool::run_on_env;
 
 /// Which demonstrations to collect.
 #[derive(Debug, Clone)]
@@ -226,75 +227,51 @@ pub fn collect_demos(
     let jobs: Vec<(usize, usize)> = (0..opts.tasks.len())
         .flat_map(|t| (0..opts.episodes_per_task).map(move |k| (t, k)))
         .collect();
-    type Done = (bool, Vec<(Vec<f64>, Vec<Action>)>);
-    let results: Mutex<Vec<Option<Done>>> = Mutex::new(vec![None; jobs.len()]);
-    let first_error: Mutex<Option<WorkerError>> = Mutex::new(None);
-    let next = AtomicUsize::new(0);
     let kept = AtomicUsize::new(0);
-    std::thread::scope(|s| {
-        for _ in 0..opts.jobs.max(1) {
-            s.spawn(|| {
-                let mut env: Option<(usize, LiberoEnv)> = None;
-                loop {
-                    let i = next.fetch_add(1, Ordering::Relaxed);
-                    let Some(&(t, k)) = jobs.get(i) else { break };
-                    if env.as_ref().is_none_or(|(have, _)| *have != t) {
-                        match pack.load_task(opts.tasks[t]).and_then(LiberoEnv::new) {
-                            Ok(e) => env = Some((t, e)),
-                            Err(e) => {
-                                first_error
-                                    .lock()
-                                    .expect("BUG: no panics while held")
-                                    .get_or_insert(e.into());
-                                break;
-                            }
-                        }
-                    }
-                    let (_, e) = env.as_mut().expect("BUG: loaded above");
-                    let pass = k / opts.inits.len();
-                    let sink: Sink = Arc::default();
-                    let recorder = Recorder {
-                        expert,
-                        layout: &layout,
-                        sink: Arc::clone(&sink),
-                        noise: if pass == 0 { 0.0 } else { opts.noise },
-                        seed: opts
-                            .seed
-                            .wrapping_mul(1_000_003)
-                            .wrapping_add((t * 100_003 + k) as u64),
-                    };
-                    let r = run_episode(
-                        e,
-                        &recorder,
-                        &EpisodeSpec {
-                            init: opts.inits[k % opts.inits.len()],
-                            fault: FaultSpec::NONE,
-                            chunk: ChunkConfig::STUDY,
-                            record_trajectory: false,
-                        },
-                    );
-                    drop(recorder);
-                    let samples = Arc::try_unwrap(sink)
-                        .expect("BUG: the episode that shared the sink is over")
-                        .into_inner()
-                        .expect("BUG: no panics while held");
-                    if r.success {
-                        kept.fetch_add(1, Ordering::Relaxed);
-                    }
-                    results.lock().expect("BUG: no panics while held")[i] =
-                        Some((r.success, samples));
-                    bar.inc(1);
-                    bar.set_message(format!(
-                        "{} successful demonstrations kept",
-                        kept.load(Ordering::Relaxed)
-                    ));
-                }
-            });
-        }
-    });
-    if let Some(e) = first_error.into_inner().expect("BUG: no panics while held") {
-        return Err(e);
-    }
+    let results = run_on_env(
+        pack,
+        &jobs,
+        |&(t, _)| opts.tasks[t],
+        opts.jobs,
+        |e, &(t, k)| {
+            let pass = k / opts.inits.len();
+            let sink: Sink = Arc::default();
+            let recorder = Recorder {
+                expert,
+                layout: &layout,
+                sink: Arc::clone(&sink),
+                noise: if pass == 0 { 0.0 } else { opts.noise },
+                seed: opts
+                    .seed
+                    .wrapping_mul(1_000_003)
+                    .wrapping_add((t * 100_003 + k) as u64),
+            };
+            let r = run_episode(
+                e,
+                &recorder,
+                &EpisodeSpec {
+                    init: opts.inits[k % opts.inits.len()],
+                    fault: FaultSpec::NONE,
+                    chunk: ChunkConfig::STUDY,
+                    record_trajectory: false,
+                },
+            );
+            drop(recorder);
+            let samples = Arc::try_unwrap(sink)
+                .expect("BUG: the episode that shared the sink is over")
+                .into_inner()
+                .expect("BUG: no panics while held");
+            if r.success {
+                kept.fetch_add(1, Ordering::Relaxed);
+            }
+            bar.inc(1);
+            bar.set_message(format!(
+                "{} successful demonstrations kept",
+                kept.load(Ordering::Relaxed)
+            ));
+            Ok((r.success, samples))
+        },
+    )?;
     let id = expert.identity();
     let mut demos = Demos {
         layout: OBS_LAYOUT.into(),
@@ -307,9 +284,7 @@ pub fn collect_demos(
         per_task: opts.tasks.iter().map(|t| (*t, 0, 0)).collect(),
         samples: Vec::new(),
     };
-    let results = results.into_inner().expect("BUG: no panics while held");
-    for (i, (&(t, _), r)) in jobs.iter().zip(results).enumerate() {
-        let (success, samples) = r.expect("BUG: every job ran");
+    for (i, (&(t, _), (success, samples))) in jobs.iter().zip(results).enumerate() {
         demos.per_task[t].1 += 1;
         if success {
             demos.per_task[t].2 += 1;

@@ -3,11 +3,9 @@
 use std::collections::BTreeMap;
 use std::io::Write;
 use std::path::PathBuf;
-use std::sync::Mutex;
-use std::sync::atomic::{AtomicUsize, Ordering};
 
 use clap::{Args, Subcommand, ValueEnum};
-use faultgrid_env::{LiberoEnv, ScenePack};
+use faultgrid_env::ScenePack;
 use faultgrid_schemas::{FaultKind, FaultSpec, Suite, TaskId};
 
 use super::jparc::data::{CollectOptions, Dataset, TRAIN_JOINTS, collect};
@@ -19,6 +17,7 @@ use crate::backbone::{self, BackboneOptions, ChunkConfig};
 use crate::cli::{bar, parse_range, resolve_tasks};
 use crate::episode::{EpisodeOutcome, EpisodeResult, EpisodeSpec, run_episode_with};
 use crate::error::{Result, WorkerError};
+use crate::pool::run_on_env;
 
 /// `faultgrid calibrator …`: J-PARC's pipeline and the calibrator comparison.
 #[derive(Subcommand, Debug, Clone)]
@@ -488,58 +487,29 @@ pub fn eval_cmd(a: &CalEvalArgs) -> Result<Vec<EpisodeResult>> {
         }
     }
     let bar = bar(jobs.len(), "episodes");
-    let next = AtomicUsize::new(0);
-    let results: Mutex<Vec<Option<EpisodeResult>>> = Mutex::new(vec![None; jobs.len()]);
-    let first_error: Mutex<Option<WorkerError>> = Mutex::new(None);
-    std::thread::scope(|s| {
-        for _ in 0..a.jobs.max(1) {
-            s.spawn(|| {
-                let mut env: Option<(usize, LiberoEnv)> = None;
-                loop {
-                    let k = next.fetch_add(1, Ordering::Relaxed);
-                    let Some(&(t, init, fault, c)) = jobs.get(k) else {
-                        break;
-                    };
-                    if env.as_ref().is_none_or(|(have, _)| *have != t) {
-                        match pack.load_task(tasks[t]).and_then(LiberoEnv::new) {
-                            Ok(e) => env = Some((t, e)),
-                            Err(e) => {
-                                first_error
-                                    .lock()
-                                    .expect("BUG: no panics while held")
-                                    .get_or_insert(e.into());
-                                break;
-                            }
-                        }
-                    }
-                    let (_, e) = env.as_mut().expect("BUG: loaded above");
-                    let r = run_episode_with(
-                        e,
-                        backbone.as_ref(),
-                        cals[c].as_ref(),
-                        &EpisodeSpec {
-                            init,
-                            fault,
-                            chunk,
-                            record_trajectory: false,
-                        },
-                    );
-                    results.lock().expect("BUG: no panics while held")[k] = Some(r);
-                    bar.inc(1);
-                }
-            });
-        }
-    });
+    let results = run_on_env(
+        &pack,
+        &jobs,
+        |j| tasks[j.0],
+        a.jobs,
+        |e, &(_, init, fault, c)| {
+            let r = run_episode_with(
+                e,
+                backbone.as_ref(),
+                cals[c].as_ref(),
+                &EpisodeSpec {
+                    init,
+                    fault,
+                    chunk,
+                    record_trajectory: false,
+                },
+            );
+            bar.inc(1);
+            Ok(r)
+        },
+    );
     bar.finish_and_clear();
-    if let Some(e) = first_error.into_inner().expect("BUG: no panics while held") {
-        return Err(e);
-    }
-    let results: Vec<EpisodeResult> = results
-        .into_inner()
-        .expect("BUG: no panics while held")
-        .into_iter()
-        .map(|r| r.expect("BUG: every job ran"))
-        .collect();
+    let results = results?;
     if let Some(path) = &a.out {
         let io = |source| WorkerError::Io {
             path: path.clone(),

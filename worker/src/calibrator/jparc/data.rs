@@ -26,6 +26,7 @@ use super::tokens::STATE_DIM;
 use crate::backbone::{Action, Backbone, ChunkConfig};
 use crate::episode::{EpisodeResult, EpisodeSpec, run_episode_with};
 use crate::error::{Result, WorkerError};
+use crate::pool::run_on_envs;
 
 /// The study's training joints (j1 and j3 excluded: near-infeasible under a lock).
 pub const TRAIN_JOINTS: [u8; 5] = [0, 2, 4, 5, 6];
@@ -119,44 +120,20 @@ pub fn collect(
     let jobs: Vec<Job> = (0..opts.tasks.len())
         .flat_map(|task| opts.inits.iter().map(move |&init| Job { task, init }))
         .collect();
-    let results: Mutex<Vec<Option<Vec<Logged>>>> = Mutex::new(vec![None; jobs.len()]);
-    let first_error: Mutex<Option<WorkerError>> = Mutex::new(None);
-    let next = AtomicUsize::new(0);
     let kept = AtomicUsize::new(0);
-    std::thread::scope(|s| {
-        for _ in 0..opts.jobs.max(1) {
-            s.spawn(|| {
-                let mut envs: Option<(usize, LiberoEnv, Arc<Mutex<LiberoEnv>>)> = None;
-                loop {
-                    let i = next.fetch_add(1, Ordering::Relaxed);
-                    let Some(job) = jobs.get(i) else { break };
-                    let mut run = || -> Result<Vec<Logged>> {
-                        if envs.as_ref().is_none_or(|(t, _, _)| *t != job.task) {
-                            let task = pack.load_task(opts.tasks[job.task])?;
-                            let env = LiberoEnv::new(task.clone())?;
-                            let twin = Arc::new(Mutex::new(LiberoEnv::new(task)?));
-                            envs = Some((job.task, env, twin));
-                        }
-                        let (_, env, twin) = envs.as_mut().expect("BUG: loaded above");
-                        rollouts_for(env, &*twin, backbone, job.init, chunk, opts, bar, &kept)
-                    };
-                    match run() {
-                        Ok(r) => results.lock().expect("BUG: no panics while held")[i] = Some(r),
-                        Err(e) => {
-                            first_error
-                                .lock()
-                                .expect("BUG: no panics while held")
-                                .get_or_insert(e);
-                            break;
-                        }
-                    }
-                }
-            });
-        }
-    });
-    if let Some(e) = first_error.into_inner().expect("BUG: no panics while held") {
-        return Err(e);
-    }
+    let results = run_on_envs(
+        pack,
+        &jobs,
+        |j| opts.tasks[j.task],
+        opts.jobs,
+        |task| {
+            Ok((
+                LiberoEnv::new(task.clone())?,
+                Arc::new(Mutex::new(LiberoEnv::new(task)?)),
+            ))
+        },
+        |(env, twin), job| rollouts_for(env, twin, backbone, job.init, chunk, opts, bar, &kept),
+    )?;
     let id = backbone.identity();
     let mut ds = Dataset {
         meta: DatasetMeta {
@@ -170,9 +147,8 @@ pub fn collect(
         rows: Vec::new(),
         chunk_row: Vec::new(),
     };
-    let results = results.into_inner().expect("BUG: no panics while held");
     for (job, logged) in jobs.iter().zip(results) {
-        for (fault, joint, success, rows) in logged.expect("BUG: every job ran") {
+        for (fault, joint, success, rows) in logged {
             let task = opts.tasks[job.task].to_string();
             ds.push_rollout(task, job.init, fault, joint, success, rows);
         }

@@ -18,7 +18,7 @@
 //! (`encoder.*` and, after `train`, `residual.*`); its identity is the SHA-256 of both files.
 
 use std::collections::HashMap;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use candle_core::{D, DType, Device, Module, Tensor};
 use candle_nn::rnn::{GRU, GRUConfig, RNN};
@@ -28,14 +28,12 @@ use serde::{Deserialize, Serialize};
 use super::tokens::{ACTION_DIM, HIST_DIM, JOINTS, STATE_DIM};
 use crate::bc::policy::checkpoint_hash;
 use crate::bc::train::Rng;
+use crate::checkpoint;
 use crate::error::{Result, WorkerError};
 
 /// Bumped when the config or tensor layout changes meaning.
 pub const CONFIG_FORMAT: u32 = 1;
-/// The config file in a checkpoint directory.
-pub const CONFIG_FILE: &str = "config.json";
-/// The weights file in a checkpoint directory.
-pub const WEIGHTS_FILE: &str = "model.safetensors";
+pub use crate::checkpoint::{CONFIG_FILE, WEIGHTS_FILE};
 
 /// The regime encoder's shape (the paper's by default).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -442,26 +440,10 @@ impl JparcModel {
 
     /// Load and validate the checkpoint in `dir`.
     pub fn load(dir: &Path) -> Result<JparcModel> {
-        let config_path = dir.join(CONFIG_FILE);
-        let weights_path = dir.join(WEIGHTS_FILE);
-        for p in [&config_path, &weights_path] {
-            if !p.is_file() {
-                return Err(WorkerError::CalibratorMissing {
-                    dir: dir.to_owned(),
-                    missing: p
-                        .file_name()
-                        .map_or_else(String::new, |n| n.to_string_lossy().into_owned()),
-                });
-            }
-        }
-        let read = |p: &PathBuf| {
-            std::fs::read(p).map_err(|source| WorkerError::Io {
-                path: p.clone(),
-                source,
-            })
-        };
-        let config_bytes = read(&config_path)?;
-        let weight_bytes = read(&weights_path)?;
+        let (config_path, weights_path) = (dir.join(CONFIG_FILE), dir.join(WEIGHTS_FILE));
+        let (config_bytes, weight_bytes) = checkpoint::read(dir, |dir, missing| {
+            WorkerError::CalibratorMissing { dir, missing }
+        })?;
         let config: JparcConfig =
             serde_json::from_slice(&config_bytes).map_err(|e| WorkerError::CalibratorCorrupt {
                 path: config_path.clone(),
@@ -504,23 +486,9 @@ impl JparcModel {
     /// Write `config.json` and `model.safetensors` (the given named tensors) into `dir`, each
     /// through a temporary file and a rename; sets [`JparcModel::hash`].
     pub fn save(&mut self, tensors: &HashMap<String, Tensor>, dir: &Path) -> Result<()> {
-        let io = |path: &Path| {
-            let path = path.to_owned();
-            move |source| WorkerError::Io { path, source }
-        };
-        std::fs::create_dir_all(dir).map_err(io(dir))?;
-        let weights = dir.join(WEIGHTS_FILE);
-        let tmp = dir.join(format!("{WEIGHTS_FILE}.tmp"));
-        candle_core::safetensors::save(tensors, &tmp)?;
-        let weight_bytes = std::fs::read(&tmp).map_err(io(&tmp))?;
         let config_bytes =
             serde_json::to_vec_pretty(&self.config).expect("BUG: the config serialises");
-        let config = dir.join(CONFIG_FILE);
-        let ctmp = dir.join(format!("{CONFIG_FILE}.tmp"));
-        std::fs::write(&ctmp, &config_bytes).map_err(io(&ctmp))?;
-        std::fs::rename(&tmp, &weights).map_err(io(&weights))?;
-        std::fs::rename(&ctmp, &config).map_err(io(&config))?;
-        self.hash = checkpoint_hash(&config_bytes, &weight_bytes);
+        self.hash = checkpoint::write(dir, &config_bytes, tensors)?;
         Ok(())
     }
 
