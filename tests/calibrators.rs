@@ -13,21 +13,12 @@ use faultgrid_env::ScenePack;
 use faultgrid_orchestrator::client::Client;
 use faultgrid_schemas::sweep::SweepSpec;
 use faultgrid_worker::calibrator::jparc::data::{CollectOptions, Dataset, collect};
-use faultgrid_worker::calibrator::jparc::model::{
-    CONFIG_FORMAT, EncoderShape, JparcConfig, JparcModel, Normalisation, ResidualShape,
-};
+use faultgrid_worker::calibrator::jparc::model::{JparcConfig, JparcModel, ResidualShape};
 use support::{free_port, serve, wait_for, worker};
 
 /// A deployable checkpoint whose residual is exactly zero; returns its hash.
 fn zero_checkpoint(dir: &std::path::Path) -> String {
-    let config = JparcConfig {
-        format: CONFIG_FORMAT,
-        stage: "calibrator".into(),
-        encoder: EncoderShape::PAPER,
-        residual: Some(ResidualShape::CPU),
-        norm: Normalisation::identity(),
-        training: serde_json::Value::Null,
-    };
+    let config = JparcConfig::untrained(ResidualShape::CPU);
     let varmap = VarMap::new();
     let mut model = JparcModel::fresh(config, &varmap, 1).unwrap();
     let mut tensors = JparcModel::tensors_of(&varmap);

@@ -13,9 +13,7 @@ use std::time::Instant;
 use candle_core::Tensor;
 use candle_nn::VarMap;
 use faultgrid_worker::calibrator::jparc::infer::FastJparc;
-use faultgrid_worker::calibrator::jparc::model::{
-    CONFIG_FORMAT, EncoderShape, JparcConfig, JparcModel, Normalisation, ResidualShape,
-};
+use faultgrid_worker::calibrator::jparc::model::{JparcConfig, JparcModel, ResidualShape};
 use faultgrid_worker::calibrator::jparc::tokens::{Batch, Context, HistoryStep, STATE_DIM};
 use faultgrid_worker::calibrator::jparc::{inputs_of, predict};
 
@@ -62,14 +60,7 @@ fn main() {
     );
     let mut rows = Vec::new();
     for (name, shape) in [("paper", ResidualShape::PAPER), ("cpu", ResidualShape::CPU)] {
-        let config = JparcConfig {
-            format: CONFIG_FORMAT,
-            stage: "calibrator".into(),
-            encoder: EncoderShape::PAPER,
-            residual: Some(shape),
-            norm: Normalisation::identity(),
-            training: serde_json::Value::Null,
-        };
+        let config = JparcConfig::untrained(shape);
         let varmap = VarMap::new();
         let model = JparcModel::fresh(config.clone(), &varmap, 11).unwrap();
         let tensors = JparcModel::tensors_of(&varmap);

@@ -392,6 +392,22 @@ pub fn train_bc(args: &TrainBcArgs) -> Result<Bc> {
     Ok(bc)
 }
 
+/// Write one JSON value a line to `path`.
+pub(crate) fn write_jsonl(
+    path: &std::path::Path,
+    rows: impl Iterator<Item = serde_json::Value>,
+) -> Result<()> {
+    let io = |source| WorkerError::Io {
+        path: path.to_owned(),
+        source,
+    };
+    let mut f = std::io::BufWriter::new(std::fs::File::create(path).map_err(io)?);
+    for v in rows {
+        writeln!(f, "{v}").map_err(io)?;
+    }
+    f.flush().map_err(io)
+}
+
 /// Per-task tally.
 #[derive(Debug, Clone, Default)]
 pub struct TaskTally {
@@ -448,20 +464,12 @@ pub fn eval(args: &EvalArgs) -> Result<Vec<EpisodeResult>> {
     bar.finish_and_clear();
     let results = results?;
     if let Some(path) = &args.out {
-        let io = |source| WorkerError::Io {
-            path: path.clone(),
-            source,
-        };
-        let mut f = std::io::BufWriter::new(std::fs::File::create(path).map_err(io)?);
-        for r in &results {
-            writeln!(
-                f,
-                "{}",
-                serde_json::to_string(r).expect("BUG: results serialise")
-            )
-            .map_err(io)?;
-        }
-        f.flush().map_err(io)?;
+        write_jsonl(
+            path,
+            results
+                .iter()
+                .map(|r| serde_json::to_value(r).expect("BUG: results serialise")),
+        )?;
     }
     print_table(&results, &pack, args.markdown);
     Ok(results)

@@ -14,8 +14,7 @@ use faultgrid_worker::calibrator::cik::Cik;
 use faultgrid_worker::calibrator::jparc::data::{CollectOptions, Dataset, collect};
 use faultgrid_worker::calibrator::jparc::infer::FastJparc;
 use faultgrid_worker::calibrator::jparc::model::{
-    CONFIG_FILE, CONFIG_FORMAT, EncoderShape, JparcConfig, JparcModel, Normalisation,
-    ResidualShape, WEIGHTS_FILE,
+    CONFIG_FILE, EncoderShape, JparcConfig, JparcModel, ResidualShape, WEIGHTS_FILE,
 };
 use faultgrid_worker::calibrator::jparc::tokens::{
     Batch, Context, HIST_DIM, HistoryStep, STATE_DIM,
@@ -56,14 +55,7 @@ fn run(env: &mut LiberoEnv, cal: &dyn Calibrator, fault: FaultSpec, init: usize)
 }
 
 fn small_config() -> JparcConfig {
-    JparcConfig {
-        format: CONFIG_FORMAT,
-        stage: "calibrator".into(),
-        encoder: EncoderShape::PAPER,
-        residual: Some(ResidualShape::CPU),
-        norm: Normalisation::identity(),
-        training: serde_json::Value::Null,
-    }
+    JparcConfig::untrained(ResidualShape::CPU)
 }
 
 /// A fresh (untrained, seeded) J-PARC model and its tensors; `edit` may change tensors first.

@@ -1,7 +1,6 @@
 //! `faultgrid calibrator collect | train-encoder | train | eval`.
 
 use std::collections::BTreeMap;
-use std::io::Write;
 use std::path::PathBuf;
 
 use clap::{Args, Subcommand, ValueEnum};
@@ -14,7 +13,7 @@ use super::jparc::teacher::TAU_DEMO;
 use super::jparc::train::{FitOptions, train_encoder, train_residual};
 use super::{Calibrator, by_name};
 use crate::backbone::{self, BackboneOptions, ChunkConfig};
-use crate::cli::{bar, parse_range, resolve_tasks};
+use crate::cli::{bar, parse_range, resolve_tasks, write_jsonl};
 use crate::episode::{EpisodeOutcome, EpisodeResult, EpisodeSpec, run_episode_with};
 use crate::error::{Result, WorkerError};
 use crate::pool::run_on_env;
@@ -439,16 +438,7 @@ pub fn grid_faults(grid: Grid, joints: &[u8]) -> Vec<FaultSpec> {
         }
         for scale in [150.0, 300.0] {
             for &j in joints {
-                out.push(FaultSpec::new(
-                    FaultKind::Friction {
-                        scale,
-                        damping_scale: 1.0,
-                        damping_offset: 0.0,
-                        frictionloss_offset: 0.0,
-                        forcerange_scale: 1.0,
-                    },
-                    j,
-                ));
+                out.push(FaultSpec::new(FaultKind::friction(scale), j));
             }
         }
     }
@@ -511,17 +501,14 @@ pub fn eval_cmd(a: &CalEvalArgs) -> Result<Vec<EpisodeResult>> {
     bar.finish_and_clear();
     let results = results?;
     if let Some(path) = &a.out {
-        let io = |source| WorkerError::Io {
-            path: path.clone(),
-            source,
-        };
-        let mut f = std::io::BufWriter::new(std::fs::File::create(path).map_err(io)?);
-        for (r, (_, _, _, c)) in results.iter().zip(&jobs) {
-            let mut v = serde_json::to_value(r).expect("BUG: results serialise");
-            v["calibrator_spec"] = a.calibrators[*c].clone().into();
-            writeln!(f, "{v}").map_err(io)?;
-        }
-        f.flush().map_err(io)?;
+        write_jsonl(
+            path,
+            results.iter().zip(&jobs).map(|(r, (_, _, _, c))| {
+                let mut v = serde_json::to_value(r).expect("BUG: results serialise");
+                v["calibrator_spec"] = a.calibrators[*c].clone().into();
+                v
+            }),
+        )?;
     }
     print_comparison(&results, &jobs, &a.calibrators, &faults);
     Ok(results)

@@ -148,6 +148,21 @@ pub struct JparcConfig {
     pub training: serde_json::Value,
 }
 
+impl JparcConfig {
+    /// A deployable config of the paper's encoder and `residual`, identity normalisation and no
+    /// training record: for fresh networks in tests and benches.
+    pub fn untrained(residual: ResidualShape) -> JparcConfig {
+        JparcConfig {
+            format: CONFIG_FORMAT,
+            stage: "calibrator".into(),
+            encoder: EncoderShape::PAPER,
+            residual: Some(residual),
+            norm: Normalisation::identity(),
+            training: serde_json::Value::Null,
+        }
+    }
+}
+
 /// `g_ψ`.
 #[derive(Debug, Clone)]
 pub struct RegimeEncoder {
