@@ -120,7 +120,7 @@ fn main() {
             .flat_map(|(a, b)| (0..3).map(move |i| (a[i] - f64::from(b[i])).abs()))
             .fold(0.0, f64::max);
         println!(
-            "{name:<7} candle tensors: encoder {enc_ms:.3} ms + calibrator {res_ms:.3} ms = {candle_ms:.3} ms per chunk; fast path max |Δ| vs candle {fast_diff:.2e}"
+            "{name:<7} candle tensors: encoder {enc_ms:.3} ms, calibrator {res_ms:.3} ms (timed apart), whole chunk {candle_ms:.3} ms; fast path max |Δ| vs candle {fast_diff:.2e}"
         );
 
         let torch = py.as_ref().map(|py| {
