@@ -6,7 +6,8 @@
 #   3. the exported LIBERO scene pack (tasks: `test` for make test, `all` for make demo)
 #   4. the Python policy servers the remote-backbone tests launch (tools/requirements-servers.txt)
 #   5. Mesa's EGL vendor (Debian: libegl1 libegl-mesa0 libgl1-mesa-dri) for headless camera rendering,
-#      only when missing and only where apt-get exists
+#   6. Chromium (the dashboard test) and fonts-dejavu-core (text in PNG figures);
+#      Debian packages only when missing and only where apt-get exists
 # Environment: FAULTGRID_CACHE (default ~/.cache/faultgrid), FAULTGRID_PACK (pack dir override).
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -57,25 +58,33 @@ if [ ! -f "$LIBDIR/libmujoco.so.$MUJOCO_VERSION" ]; then
 fi
 ln -sfn "$CACHE/mujoco-$MUJOCO_VERSION" .mujoco
 
-# 5 (before the long export). Mesa EGL for offscreen rendering. libEGL is dlopened at run time, so
-# only the run-time libraries are needed: the glvnd loader, Mesa's EGL vendor and its DRI drivers
-# (llvmpipe). GPU machines use the vendor's EGL instead; skip the check there with FAULTGRID_NO_APT=1.
-egl_pkgs=(libegl1 libegl-mesa0 libgl1-mesa-dri)
-if [ -z "${FAULTGRID_NO_APT:-}" ] && command -v dpkg-query >/dev/null; then
-  missing=()
-  for p in "${egl_pkgs[@]}"; do
+# Debian packages, installed only when missing and only where apt-get exists (as root); elsewhere
+# a warning names them. GPU machines use the vendor's EGL instead; skip all of this with
+# FAULTGRID_NO_APT=1.
+apt_ensure() {
+  local why="$1"; shift
+  [ -z "${FAULTGRID_NO_APT:-}" ] && command -v dpkg-query >/dev/null || return 0
+  local missing=() p
+  for p in "$@"; do
     dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing+=("$p")
   done
-  if [ ${#missing[@]} -gt 0 ]; then
-    if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null; then
-      say "installing Mesa EGL for headless rendering: ${missing[*]}"
-      { apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends "${missing[@]}"; } >/dev/null \
-        || die "apt-get install ${missing[*]} failed: install them by hand (camera rendering needs them)"
-    else
-      say "warning: camera rendering needs the Debian packages ${missing[*]}: sudo apt-get install ${missing[*]}"
-    fi
+  [ ${#missing[@]} -gt 0 ] || return 0
+  if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null; then
+    say "installing $why: ${missing[*]}"
+    { apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends "${missing[@]}"; } >/dev/null \
+      || die "apt-get install ${missing[*]} failed: install them by hand ($why needs them)"
+  else
+    say "warning: $why needs the Debian packages ${missing[*]}: sudo apt-get install ${missing[*]}"
   fi
-fi
+}
+
+# 5 (before the long export). Mesa EGL for offscreen rendering. libEGL is dlopened at run time, so
+# only the run-time libraries are needed: the glvnd loader, Mesa's EGL vendor and its DRI drivers
+# (llvmpipe).
+apt_ensure "Mesa EGL for headless camera rendering" libegl1 libegl-mesa0 libgl1-mesa-dri
+# 6. Headless Chromium for the dashboard test (tests/dashboard.rs), and a TrueType font for the
+# text of PNG figures (`faultgrid results plot --out FILE.png` rasterises with the system fonts).
+apt_ensure "the dashboard test (headless Chromium) and PNG figures (a font)" chromium fonts-dejavu-core
 
 # 6. Bench-only: PyTorch for the J-PARC reference bench, in its own venv (never for make test).
 if [ "$what" = bench ]; then

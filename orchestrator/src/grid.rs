@@ -6,7 +6,7 @@ use std::collections::BTreeMap;
 use faultgrid_schemas::api::SkippedCells;
 use faultgrid_schemas::messages::{CellDescription, CellId, SEED_RULE};
 use faultgrid_schemas::sweep::{FaultAxis, SweepSpec, calibrator_skip_reason};
-use faultgrid_schemas::{FaultKind, FaultSpec, Suite, TaskId};
+use faultgrid_schemas::{FaultSpec, Suite, TaskId};
 
 /// One cell of a sweep's grid, with the columns results are grouped by.
 #[derive(Debug, Clone, PartialEq)]
@@ -23,12 +23,15 @@ pub struct PlannedCell {
     pub joint: Option<u8>,
     /// Fault level; `None` for none and lock.
     pub level: Option<f64>,
+    /// The step the fault is released at (schedule `@0..N`); `None` for the whole episode.
+    pub release_at: Option<u32>,
 }
 
 /// The expanded grid.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Grid {
-    /// Cells to run, in (suite, task, backbone, calibrator, fault, joint, level) order.
+    /// Cells to run, in (suite, task, backbone, calibrator, fault, level, release_at, joint)
+    /// order.
     pub cells: Vec<PlannedCell>,
     /// Cells left out, grouped by (calibrator, fault kind).
     pub skipped: Vec<SkippedCells>,
@@ -55,12 +58,16 @@ pub fn expand(spec: &SweepSpec, scene_pack: &str) -> Grid {
             for backbone in &spec.backbones {
                 for calibrator in &spec.calibrators {
                     for axis in &spec.faults {
-                        for kind in axis.kinds() {
-                            let joints: Vec<Option<u8>> = match axis {
-                                FaultAxis::None {} => vec![None],
-                                _ => spec.joints.iter().map(|&j| Some(j)).collect(),
-                            };
-                            for joint in joints {
+                        let joints: Vec<Option<u8>> = match axis {
+                            FaultAxis::None {} => vec![None],
+                            _ => spec.joints.iter().map(|&j| Some(j)).collect(),
+                        };
+                        for (kind, schedule) in axis
+                            .kinds()
+                            .into_iter()
+                            .flat_map(|k| axis.schedules().into_iter().map(move |s| (k, s)))
+                        {
+                            for &joint in &joints {
                                 if let Some(reason) = calibrator_skip_reason(calibrator, &kind) {
                                     let entry = skipped
                                         .entry((calibrator.clone(), kind.name()))
@@ -68,8 +75,15 @@ pub fn expand(spec: &SweepSpec, scene_pack: &str) -> Grid {
                                     entry.0 += 1;
                                     continue;
                                 }
+                                let fault = match joint {
+                                    Some(j) => FaultSpec {
+                                        schedule,
+                                        ..FaultSpec::new(kind, j)
+                                    },
+                                    None => FaultSpec::NONE,
+                                };
                                 cells.push(plan(
-                                    spec, scene_pack, task, backbone, calibrator, kind, joint,
+                                    spec, scene_pack, task, backbone, calibrator, fault,
                                 ));
                             }
                         }
@@ -96,13 +110,8 @@ fn plan(
     task: TaskId,
     backbone: &str,
     calibrator: &str,
-    kind: FaultKind,
-    joint: Option<u8>,
+    fault: FaultSpec,
 ) -> PlannedCell {
-    let fault = match joint {
-        Some(j) => FaultSpec::new(kind, j),
-        None => FaultSpec::NONE,
-    };
     let description = CellDescription {
         task,
         fault,
@@ -117,9 +126,10 @@ fn plan(
     PlannedCell {
         id: description.id(),
         suite: task.suite,
-        fault_kind: kind.name(),
-        joint,
+        fault_kind: fault.kind.name(),
+        joint: fault.joint,
         level: fault.level(),
+        release_at: fault.schedule.and_then(|s| s.end),
         description,
     }
 }
@@ -155,5 +165,44 @@ mod tests {
         assert_eq!(shards(50, 50, 10).count(), 0);
         assert_eq!(full_mask(3), 0b111);
         assert_eq!(full_mask(64), u64::MAX);
+    }
+
+    #[test]
+    fn release_at_makes_one_scheduled_cell_per_step_and_joint() {
+        let spec = SweepSpec::from_toml_str(
+            r#"
+            name = "acc"
+            suites = ["libero_spatial"]
+            tasks = [0]
+            episodes = 1
+            joints = [1, 4]
+            faults = [{ kind = "none" }, { kind = "lock" }, { kind = "lock", release_at = [20, 80] }]
+            backbones = ["scripted"]
+            "#,
+        )
+        .unwrap();
+        let grid = expand(&spec, "pack");
+        let cells: Vec<(String, Option<u32>)> = grid
+            .cells
+            .iter()
+            .map(|c| (c.description.fault.to_string(), c.release_at))
+            .collect();
+        let want = [
+            ("none", None),
+            ("lock:j1", None),
+            ("lock:j4", None),
+            ("lock:j1@0..20", Some(20)),
+            ("lock:j4@0..20", Some(20)),
+            ("lock:j1@0..80", Some(80)),
+            ("lock:j4@0..80", Some(80)),
+        ];
+        assert_eq!(
+            cells,
+            want.map(|(f, r)| (f.to_owned(), r)).to_vec(),
+            "{cells:?}"
+        );
+        // A scheduled lock is its own cell, not the whole-episode one.
+        let ids: std::collections::BTreeSet<_> = grid.cells.iter().map(|c| &c.id).collect();
+        assert_eq!(ids.len(), grid.cells.len());
     }
 }

@@ -185,6 +185,7 @@ impl Scheduler {
                 .bind(&cell.description.backbone)
                 .bind(&cell.description.calibrator)
                 .bind(&description)
+                .bind(cell.release_at)
                 .fetch_one(&mut *tx)
                 .await?;
             if planned == 0 {

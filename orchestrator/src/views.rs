@@ -4,10 +4,10 @@
 use std::collections::BTreeMap;
 
 use faultgrid_schemas::api::{
-    Axis, EpisodePage, EpisodeRecord, PausedBackbone, Progress, ResultRow, ResultsTable, SweepList,
-    SweepState, SweepStatus, WorkerList, WorkerStatus,
+    Axis, EpisodePage, EpisodeRecord, PausedBackbone, Progress, RATE_WINDOW_MS, ResultRow,
+    ResultsTable, RunningLease, SweepList, SweepState, SweepStatus, WorkerList, WorkerStatus,
 };
-use faultgrid_schemas::messages::{CellId, EpisodeOutcome, Provenance};
+use faultgrid_schemas::messages::{CellId, EpisodeOutcome, Provenance, WorkerAnnounce};
 use serde_json::Value;
 
 use crate::error::{Error, Result};
@@ -35,6 +35,10 @@ pub struct EpisodeFilter {
     pub cell: Option<String>,
     /// Worker.
     pub worker: Option<String>,
+    /// Fault level; `Some(None)` is the cells without one (none, lock).
+    pub level: Option<Option<f64>>,
+    /// Release step (`release_at`); `Some(None)` is the whole-episode faults.
+    pub release_at: Option<Option<u32>>,
     /// Records with id greater than this.
     pub after: i64,
     /// Page size.
@@ -74,7 +78,15 @@ fn column(axis: Axis) -> &'static str {
         Axis::Joint => "c.joint",
         Axis::Backbone => "c.backbone",
         Axis::Calibrator => "c.calibrator",
+        Axis::ReleaseAt => "c.release_at",
     }
+}
+
+/// `count` events in the last [`RATE_WINDOW_MS`], per second; `age_ms` (how long the thing
+/// counted has existed) shortens the window for something younger than it.
+fn per_second(count: i64, age_ms: i64) -> f64 {
+    let window_ms = age_ms.clamp(1_000, RATE_WINDOW_MS);
+    count.max(0) as f64 * 1000.0 / window_ms as f64
 }
 
 fn parse_state(state: &str) -> Result<SweepState> {
@@ -114,6 +126,16 @@ impl Scheduler {
             state = SweepState::Finished;
         }
         let u = |v: i64| v.max(0) as u64;
+        let now = self.now_ms();
+        let (recent,): (i64,) = sqlx::query_as(sql!("sweep_recent_episodes"))
+            .bind(id)
+            .bind(now - RATE_WINDOW_MS)
+            .fetch_one(&self.store.reader)
+            .await?;
+        let episodes_per_s = per_second(recent, now - created);
+        let remaining = (u(cells) * u64::from(episodes)).saturating_sub(u(recorded));
+        let eta_s = (remaining > 0 && episodes_per_s > 0.0 && state == SweepState::Running)
+            .then(|| remaining as f64 / episodes_per_s);
         let paused: Vec<(String, i64, i64, String)> =
             sqlx::query_as(sql!("sweep_paused_backbones"))
                 .bind(id)
@@ -151,6 +173,8 @@ impl Scheduler {
                     },
                 )
                 .collect(),
+            episodes_per_s: Some(episodes_per_s),
+            eta_s,
         })
     }
 
@@ -196,7 +220,7 @@ impl Scheduler {
                     Axis::Level => row
                         .try_get::<Option<f64>, _>(i)?
                         .map_or(Value::Null, Value::from),
-                    Axis::Joint => row
+                    Axis::Joint | Axis::ReleaseAt => row
                         .try_get::<Option<i64>, _>(i)?
                         .map_or(Value::Null, Value::from),
                     _ => Value::from(row.try_get::<String, _>(i)?),
@@ -254,6 +278,10 @@ impl Scheduler {
             .bind(&f.worker)
             .bind(f.after)
             .bind(f.limit)
+            .bind(f.level.is_some())
+            .bind(f.level.flatten())
+            .bind(f.release_at.is_some())
+            .bind(f.release_at.flatten())
             .fetch_all(&self.store.reader)
             .await?;
         let full = rows.len() as u32 == f.limit;
@@ -308,24 +336,68 @@ impl Scheduler {
         })
     }
 
-    /// Every worker seen, most recent first.
+    /// Every worker seen, most recent first, with what it runs now and its recent throughput.
     pub async fn workers(&self) -> Result<WorkerList> {
-        let rows: Vec<(String, i64, i64, i64, i64, i64)> = sqlx::query_as(sql!("workers"))
+        type WorkerRow = (String, i64, i64, i64, i64, i64, Option<String>);
+        let rows: Vec<WorkerRow> = sqlx::query_as(sql!("workers"))
             .fetch_all(&self.store.reader)
             .await?;
-        let workers = rows
+        let now = self.now_ms();
+        let recent: BTreeMap<String, i64> = sqlx::query_as(sql!("workers_recent_episodes"))
+            .bind(now - RATE_WINDOW_MS)
+            .fetch_all(&self.store.reader)
+            .await?
             .into_iter()
-            .map(
-                |(worker, first, last, active, recorded, infra)| WorkerStatus {
-                    worker,
-                    first_seen_ms: first,
-                    last_seen_ms: last,
-                    active_leases: active.max(0) as u64,
-                    episodes_recorded: recorded.max(0) as u64,
-                    infra_errors: infra.max(0) as u64,
-                },
-            )
             .collect();
+        type LeaseRow = (String, i64, String, String, String, String, i64, i64, i64);
+        let leases: Vec<LeaseRow> = sqlx::query_as(sql!("workers_active_leases"))
+            .fetch_all(&self.store.reader)
+            .await?;
+        let mut running: BTreeMap<String, Vec<RunningLease>> = BTreeMap::new();
+        for (worker, lease_id, task, fault, backbone, calibrator, granted, reported, expires) in
+            leases
+        {
+            // Masks are u64 bit sets stored as SQLite's i64.
+            let count = |mask: i64| (mask as u64).count_ones();
+            running.entry(worker).or_default().push(RunningLease {
+                lease_id,
+                task,
+                fault,
+                backbone,
+                calibrator,
+                episodes: count(granted),
+                reported: count(reported & granted),
+                expires_at_ms: expires,
+            });
+        }
+        let ttl = i64::try_from(self.config.lease_ttl_ms).unwrap_or(i64::MAX);
+        let mut workers = Vec::with_capacity(rows.len());
+        for (worker, first, last, active, recorded, infra, info) in rows {
+            let announce: Option<WorkerAnnounce> =
+                match info {
+                    Some(text) => Some(serde_json::from_str(&text).map_err(|e| {
+                        Error::Corrupt(format!("worker {worker} announce info: {e}"))
+                    })?),
+                    None => None,
+                };
+            let in_window = recent.get(&worker).copied().unwrap_or(0);
+            workers.push(WorkerStatus {
+                connected: now.saturating_sub(last) <= ttl,
+                backbones: announce
+                    .as_ref()
+                    .map(|a| a.backbones.clone())
+                    .unwrap_or_default(),
+                env_slots: announce.as_ref().map_or(0, |a| a.env_slots),
+                episodes_per_s: per_second(in_window, now - first),
+                running: running.remove(&worker).unwrap_or_default(),
+                worker,
+                first_seen_ms: first,
+                last_seen_ms: last,
+                active_leases: active.max(0) as u64,
+                episodes_recorded: recorded.max(0) as u64,
+                infra_errors: infra.max(0) as u64,
+            });
+        }
         Ok(WorkerList { workers })
     }
 

@@ -125,7 +125,20 @@ pub struct SweepStatus {
     /// [`PausedBackbone`]); `resume` clears them. Absent when there are none.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub paused_backbones: Vec<PausedBackbone>,
+    /// Episodes recorded per second over the last [`RATE_WINDOW_MS`] (orchestrator clock; the
+    /// window is shorter for a sweep launched less than that ago). Absent in answers from an
+    /// orchestrator that predates it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub episodes_per_s: Option<f64>,
+    /// Seconds until every episode is recorded at `episodes_per_s`; absent when nothing is left,
+    /// or nothing was recorded in the window (stalled, paused, no workers).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub eta_s: Option<f64>,
 }
+
+/// The window over which [`SweepStatus::episodes_per_s`] and [`WorkerStatus::episodes_per_s`]
+/// count recorded episodes.
+pub const RATE_WINDOW_MS: i64 = 60_000;
 
 /// A backbone paused after `consecutive_failures` infrastructure errors in a row (no success or
 /// task failure in between): its cells are not handed out, in any sweep, until a sweep that uses
@@ -169,11 +182,14 @@ pub enum Axis {
     Backbone,
     /// Calibrator.
     Calibrator,
+    /// Fault accumulation: the step at which the fault was released (its schedule `@0..N`, from
+    /// a spec's `release_at`); null for a fault that lasts the whole episode.
+    ReleaseAt,
 }
 
 impl Axis {
     /// Every axis, in table order.
-    pub const ALL: [Axis; 7] = [
+    pub const ALL: [Axis; 8] = [
         Axis::Suite,
         Axis::Task,
         Axis::Fault,
@@ -181,6 +197,7 @@ impl Axis {
         Axis::Joint,
         Axis::Backbone,
         Axis::Calibrator,
+        Axis::ReleaseAt,
     ];
 
     /// The axis's name in `group_by` and in result rows.
@@ -193,6 +210,7 @@ impl Axis {
             Axis::Joint => "joint",
             Axis::Backbone => "backbone",
             Axis::Calibrator => "calibrator",
+            Axis::ReleaseAt => "release_at",
         }
     }
 
@@ -218,7 +236,9 @@ impl fmt::Display for Axis {
 
 /// A `group_by` value that is not a list of axes.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
-#[error("bad group_by: {0}; axes are suite, task, fault, level, joint, backbone, calibrator")]
+#[error(
+    "bad group_by: {0}; axes are suite, task, fault, level, joint, backbone, calibrator, release_at"
+)]
 pub struct AxisError(pub String);
 
 impl FromStr for Axis {
@@ -320,6 +340,43 @@ pub struct WorkerStatus {
     pub episodes_recorded: u64,
     /// Infrastructure errors it reported.
     pub infra_errors: u64,
+    /// Seen within the lease length (every connected worker claims, reports or heartbeats far
+    /// more often than that, idle or not).
+    #[serde(default)]
+    pub connected: bool,
+    /// Backbones it said it runs (empty: any, or it never announced).
+    #[serde(default)]
+    pub backbones: Vec<String>,
+    /// Environment slots it said it has (0: never announced).
+    #[serde(default)]
+    pub env_slots: u32,
+    /// Episodes it recorded per second over the last [`RATE_WINDOW_MS`].
+    #[serde(default)]
+    pub episodes_per_s: f64,
+    /// What it runs now: one entry per active lease.
+    #[serde(default)]
+    pub running: Vec<RunningLease>,
+}
+
+/// One active lease: a worker running episodes of one cell.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
+pub struct RunningLease {
+    /// The lease.
+    pub lease_id: i64,
+    /// Task.
+    pub task: String,
+    /// Fault string.
+    pub fault: String,
+    /// Backbone.
+    pub backbone: String,
+    /// Calibrator.
+    pub calibrator: String,
+    /// Episodes granted under the lease.
+    pub episodes: u32,
+    /// Of which reported.
+    pub reported: u32,
+    /// When the lease lapses unless renewed, Unix ms.
+    pub expires_at_ms: i64,
 }
 
 /// `GET /api/workers`.
@@ -354,4 +411,120 @@ pub struct ApiErrorBody {
     /// For `invalid_spec`: each broken rule.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub issues: Vec<SpecIssue>,
+}
+
+/// `GET /api/sweeps/{id}/sensitivity`: usage-weighted end-effector sensitivity per joint (the
+/// study's appendix B) next to the success of a whole-episode lock of that joint.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct SensitivityReport {
+    /// The sweep.
+    pub sweep_id: i64,
+    /// One per (backbone, calibrator) of the sweep with a fault-free cell; the study's is the
+    /// base policy's (`calibrator = "none"`).
+    pub groups: Vec<SensitivityGroup>,
+}
+
+/// The sensitivity of one policy (backbone + calibrator).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct SensitivityGroup {
+    /// Backbone.
+    pub backbone: String,
+    /// Calibrator.
+    pub calibrator: String,
+    /// Successful fault-free episodes the averages are over (|D|).
+    pub episodes: u64,
+    /// Successful fault-free episodes left out because their worker did not record the
+    /// sensitivity metrics (`joint_span`, `probe_jacobian_norm`): recorded by an older worker.
+    pub episodes_without_metrics: u64,
+    /// Joints 0..=6.
+    pub joints: Vec<JointSensitivity>,
+}
+
+/// One joint's sensitivity and lock success.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct JointSensitivity {
+    /// 0-based arm joint.
+    pub joint: u8,
+    /// ū_j: mean over episodes of the joint's range used divided by its limit span.
+    pub usage: f64,
+    /// κ̄_j: mean over episodes of the per-step maximum, over the gripper probe sites, of the
+    /// translational Jacobian column norm ‖J_s[:, j]‖ (m/rad).
+    pub kappa: f64,
+    /// S(j) = ū_j κ̄_j.
+    pub sensitivity: f64,
+    /// S(j) / max_k S(k); 0 when every S is 0.
+    pub normalised: f64,
+    /// Success of the cells that lock this joint for the whole episode, for this policy; absent
+    /// when the sweep has none.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub lock: Option<RateSummary>,
+}
+
+/// A success rate with its count and Wilson 95% interval.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct RateSummary {
+    /// Recorded episodes.
+    pub n: u64,
+    /// Successes.
+    pub successes: u64,
+    /// `successes / n`; null when `n = 0`.
+    pub rate: Option<f64>,
+    /// Lower end of the Wilson 95% interval; null when `n = 0`.
+    pub ci95_low: Option<f64>,
+    /// Upper end of the Wilson 95% interval; null when `n = 0`.
+    pub ci95_high: Option<f64>,
+}
+
+/// A figure of `GET /api/sweeps/{id}/figures/{kind}` and `faultgrid results plot --kind`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
+#[serde(rename_all = "kebab-case")]
+pub enum FigureKind {
+    /// Success rate per joint × fault level, one panel per backbone and calibrator.
+    Heatmap,
+    /// Success rate against friction scale, one line per joint (and policy), fault-free at 1.
+    FrictionCurve,
+    /// Success rate against the step a lock was released at (`release_at`), fault-free at 0.
+    Accumulation,
+    /// Normalised usage-weighted sensitivity per joint beside lock success per joint.
+    Sensitivity,
+}
+
+impl FigureKind {
+    /// Every kind.
+    pub const ALL: [FigureKind; 4] = [
+        FigureKind::Heatmap,
+        FigureKind::FrictionCurve,
+        FigureKind::Accumulation,
+        FigureKind::Sensitivity,
+    ];
+
+    /// The kind's name in URLs and on the command line.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            FigureKind::Heatmap => "heatmap",
+            FigureKind::FrictionCurve => "friction-curve",
+            FigureKind::Accumulation => "accumulation",
+            FigureKind::Sensitivity => "sensitivity",
+        }
+    }
+}
+
+impl fmt::Display for FigureKind {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+impl FromStr for FigureKind {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        FigureKind::ALL
+            .into_iter()
+            .find(|k| k.as_str() == s)
+            .ok_or_else(|| {
+                format!(
+                    "unknown figure `{s}`: expected heatmap, friction-curve, accumulation or sensitivity"
+                )
+            })
+    }
 }

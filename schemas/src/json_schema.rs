@@ -95,6 +95,10 @@ pub fn documents() -> Vec<(&'static str, Schema)> {
         ("api_results_table.json", schema_of::<api::ResultsTable>()),
         ("api_episode_page.json", schema_of::<api::EpisodePage>()),
         ("api_worker_list.json", schema_of::<api::WorkerList>()),
+        (
+            "api_sensitivity_report.json",
+            schema_of::<api::SensitivityReport>(),
+        ),
         ("api_health.json", schema_of::<api::Health>()),
         ("api_error.json", schema_of::<api::ApiError>()),
     ]

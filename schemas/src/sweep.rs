@@ -14,6 +14,10 @@
 //! seed = 0
 //! ```
 //!
+//! Fault accumulation (the study's Sec. 2.2): `{ kind = "lock", release_at = [20, 40, 80] }` locks
+//! each joint for the first N steps and then releases it (the fault `lock:jK@0..N`); it may sit
+//! beside a plain `{ kind = "lock" }` entry, which locks for the whole episode.
+//!
 //! Parsing ([`SweepSpec::from_toml_str`], [`SweepSpec::from_json_str`]) reports the JSON path of a
 //! shape error (`faults[1].ratio: ...`); [`SweepSpec::validate`] then checks every rule and reports
 //! each broken one as a [`SpecIssue`] naming the field and the reason.
@@ -24,11 +28,15 @@ use std::fmt;
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
-use crate::fault::{ARM_JOINTS, FaultKind};
+use crate::fault::{ARM_JOINTS, FaultKind, Schedule};
 use crate::task::Suite;
 
 /// LIBERO ships this many init states per task; episode `i` uses init state `i`.
 pub const MAX_EPISODES: u32 = 50;
+
+/// The latest step a `release_at` may name: longer than any LIBERO episode (at most 520 control
+/// steps plus the wait steps), so a larger value could only mean a typo.
+pub const MAX_RELEASE_AT: u32 = 1000;
 
 /// Episodes per job when a spec does not say (`shard_size`).
 pub const DEFAULT_SHARD_SIZE: u32 = 10;
@@ -317,16 +325,26 @@ pub enum FaultAxis {
     // internally tagged enum, and `{ kind = "lock", ratio = 0.5 }` must be an error.
     None {},
     /// The joint holds its onset position.
-    Lock {},
+    Lock {
+        /// See [`FaultAxis::release_at`].
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        release_at: Option<Vec<u32>>,
+    },
     /// The joint's range shrinks to `ratio` of its span.
     Range {
         /// One ratio or a list, each in (0, 1].
         ratio: Levels,
+        /// See [`FaultAxis::release_at`].
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        release_at: Option<Vec<u32>>,
     },
     /// The joint's dry friction is multiplied by `scale`.
     Friction {
         /// One scale or a list, each finite and >= 0.
         scale: Levels,
+        /// See [`FaultAxis::release_at`].
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        release_at: Option<Vec<u32>>,
     },
 }
 
@@ -335,7 +353,7 @@ impl FaultAxis {
     pub fn name(&self) -> &'static str {
         match self {
             FaultAxis::None {} => "none",
-            FaultAxis::Lock {} => "lock",
+            FaultAxis::Lock { .. } => "lock",
             FaultAxis::Range { .. } => "range",
             FaultAxis::Friction { .. } => "friction",
         }
@@ -345,15 +363,44 @@ impl FaultAxis {
     pub fn kinds(&self) -> Vec<FaultKind> {
         match self {
             FaultAxis::None {} => vec![FaultKind::None],
-            FaultAxis::Lock {} => vec![FaultKind::Lock],
-            FaultAxis::Range { ratio } => ratio
+            FaultAxis::Lock { .. } => vec![FaultKind::Lock],
+            FaultAxis::Range { ratio, .. } => ratio
                 .0
                 .iter()
                 .map(|&ratio| FaultKind::Range { ratio })
                 .collect(),
-            FaultAxis::Friction { scale } => {
+            FaultAxis::Friction { scale, .. } => {
                 scale.0.iter().map(|&s| FaultKind::friction(s)).collect()
             }
+        }
+    }
+
+    /// Fault accumulation: each N listed makes cells whose fault is active for the first N steps
+    /// only (schedule `@0..N`, steps counted as [`Schedule`] counts them) and then released, so
+    /// success can be measured against how long the fault lasted. `None` (the default): the
+    /// fault lasts the whole episode.
+    pub fn release_at(&self) -> Option<&[u32]> {
+        match self {
+            FaultAxis::None {} => None,
+            FaultAxis::Lock { release_at }
+            | FaultAxis::Range { release_at, .. }
+            | FaultAxis::Friction { release_at, .. } => release_at.as_deref(),
+        }
+    }
+
+    /// The schedules this axis expands to: one per `release_at` entry, or only the whole episode.
+    pub fn schedules(&self) -> Vec<Option<Schedule>> {
+        match self.release_at() {
+            None => vec![None],
+            Some(steps) => steps
+                .iter()
+                .map(|&n| {
+                    Some(Schedule {
+                        start: 0,
+                        end: Some(n),
+                    })
+                })
+                .collect(),
         }
     }
 }
@@ -612,26 +659,53 @@ impl SweepSpec {
                 "must list at least one fault axis, e.g. { kind = \"none\" }".into(),
             );
         }
+        // A kind may be listed twice only as a whole-episode entry and a `release_at` one.
         let mut kinds_seen = BTreeMap::new();
         for (i, axis) in self.faults.iter().enumerate() {
-            if let Some(first) = kinds_seen.insert(axis.name(), i) {
+            let released = axis.release_at().is_some();
+            if let Some(first) = kinds_seen.insert((axis.name(), released), i) {
+                let which = if released { " with release_at" } else { "" };
                 bad(
                     format!("faults[{i}]"),
                     format!(
-                        "kind `{}` is already listed at faults[{first}]; put all its levels in one entry",
+                        "kind `{}`{which} is already listed at faults[{first}]; put all its levels in one entry",
                         axis.name()
                     ),
                 );
             }
+            if let Some(steps) = axis.release_at() {
+                if steps.is_empty() {
+                    bad(
+                        format!("faults[{i}].release_at"),
+                        "must list at least one step count, or be left out for a fault that lasts the whole episode".into(),
+                    );
+                }
+                let mut seen = BTreeSet::new();
+                for (k, &n) in steps.iter().enumerate() {
+                    let field = format!("faults[{i}].release_at[{k}]");
+                    if n == 0 {
+                        bad(field, "0 steps: the fault would never be active; list the fault-free cell with { kind = \"none\" } instead".into());
+                    } else if n > MAX_RELEASE_AT {
+                        bad(
+                            field,
+                            format!(
+                                "{n} steps is longer than any LIBERO episode: at most {MAX_RELEASE_AT}; leave release_at out for a fault that lasts the whole episode"
+                            ),
+                        );
+                    } else if !seen.insert(n) {
+                        bad(field, format!("lists {n} twice"));
+                    }
+                }
+            }
             let (field, levels, valid, rule): (&str, &Levels, fn(f64) -> bool, &str) = match axis {
-                FaultAxis::None {} | FaultAxis::Lock {} => continue,
-                FaultAxis::Range { ratio } => (
+                FaultAxis::None {} | FaultAxis::Lock { .. } => continue,
+                FaultAxis::Range { ratio, .. } => (
                     "ratio",
                     ratio,
                     |v| v > 0.0 && v <= 1.0,
                     "a range ratio must be in (0, 1]",
                 ),
-                FaultAxis::Friction { scale } => (
+                FaultAxis::Friction { scale, .. } => (
                     "scale",
                     scale,
                     |v| v.is_finite() && v >= 0.0,
@@ -929,13 +1003,15 @@ seed = 0
         assert_eq!(
             spec.faults[1],
             FaultAxis::Range {
-                ratio: Levels(vec![0.05, 0.03])
+                ratio: Levels(vec![0.05, 0.03]),
+                release_at: None,
             }
         );
         assert_eq!(
             spec.faults[3],
             FaultAxis::Friction {
-                scale: Levels(vec![150.0, 200.0, 300.0])
+                scale: Levels(vec![150.0, 200.0, 300.0]),
+                release_at: None,
             }
         );
         assert_eq!(spec.shard_size(), DEFAULT_SHARD_SIZE);
@@ -953,7 +1029,8 @@ seed = 0
         assert_eq!(
             spec.faults[0],
             FaultAxis::Range {
-                ratio: Levels(vec![0.5])
+                ratio: Levels(vec![0.5]),
+                release_at: None,
             }
         );
         assert_eq!(spec.calibrators, vec!["none"]);
@@ -1085,5 +1162,76 @@ unnorm_key = "libero_spatial_no_noops"
             .is_some()
         );
         assert!(calibrator_skip_reason("jparc:/x", &FaultKind::Lock).is_none());
+    }
+
+    const ACCUMULATION: &str = r#"
+name = "accumulation"
+suites = ["libero_spatial"]
+tasks = [0]
+episodes = 2
+joints = [1]
+faults = [{ kind = "none" }, { kind = "lock" }, { kind = "lock", release_at = [20, 80] }]
+backbones = ["scripted"]
+"#;
+
+    #[test]
+    fn release_at_expands_to_lock_then_release_schedules() {
+        let spec = SweepSpec::from_toml_str(ACCUMULATION).unwrap();
+        assert_eq!(spec.faults[1].schedules(), vec![None]);
+        let released: Vec<String> = spec.faults[2]
+            .schedules()
+            .into_iter()
+            .map(|s| {
+                let mut f = crate::FaultSpec::new(FaultKind::Lock, 1);
+                f.schedule = s;
+                f.to_string()
+            })
+            .collect();
+        assert_eq!(released, ["lock:j1@0..20", "lock:j1@0..80"]);
+        let json = serde_json::to_string(&spec).unwrap();
+        assert!(json.contains(r#""release_at":[20,80]"#), "{json}");
+        assert_eq!(SweepSpec::from_json_str(&json).unwrap(), spec);
+    }
+
+    #[test]
+    fn bad_release_at_names_the_field_at_fault() {
+        let issues = |toml: &str| match SweepSpec::from_toml_str(toml) {
+            Err(SpecError::Invalid(issues)) => issues
+                .into_iter()
+                .map(|i| (i.field, i.reason))
+                .collect::<Vec<_>>(),
+            other => panic!("expected invalid, got {other:?}"),
+        };
+        let got = issues(&ACCUMULATION.replace("[20, 80]", "[0, 20, 20, 5000]"));
+        let fields: Vec<&str> = got.iter().map(|(f, _)| f.as_str()).collect();
+        assert_eq!(
+            fields,
+            [
+                "faults[2].release_at[0]",
+                "faults[2].release_at[2]",
+                "faults[2].release_at[3]"
+            ],
+            "{got:?}"
+        );
+        assert!(got[0].1.contains("never be active"), "{got:?}");
+        assert!(got[2].1.contains("at most 1000"), "{got:?}");
+        let got = issues(&ACCUMULATION.replace("[20, 80]", "[]"));
+        assert_eq!(got[0].0, "faults[2].release_at");
+        // Two release_at entries of one kind would make the same cells twice.
+        let got = issues(&ACCUMULATION.replace(
+            r#"{ kind = "lock" }"#,
+            r#"{ kind = "lock", release_at = [10] }"#,
+        ));
+        assert_eq!(got[0].0, "faults[2]", "{got:?}");
+        assert!(got[0].1.contains("with release_at"), "{got:?}");
+        // A negative count is a shape error at its entry (serde buffers a tagged enum's fields,
+        // so the path stops at the entry; the reason names the value).
+        match SweepSpec::from_toml_str(&ACCUMULATION.replace("[20, 80]", "[20, -1]")) {
+            Err(SpecError::Parse { issue, .. }) => {
+                assert_eq!(issue.field, "faults[2]");
+                assert!(issue.reason.contains("-1"), "{issue:?}");
+            }
+            other => panic!("expected a parse error, got {other:?}"),
+        }
     }
 }

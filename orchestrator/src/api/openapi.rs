@@ -53,13 +53,21 @@ const EPISODE_FILTERS: &[(&str, &str)] = &[
     ("calibrator", "calibrator"),
     ("cell", "cell id"),
     ("worker", "worker name"),
+    (
+        "level",
+        "fault level (range ratio, friction scale), or `none` for the cells without one",
+    ),
+    (
+        "release_at",
+        "the step a fault is released at, or `none` for faults that last the whole episode",
+    ),
     ("after", "cursor: next_after of the previous page"),
     ("limit", "page size 1..=1000 (default 100)"),
 ];
 
 const GROUP_BY: &[(&str, &str)] = &[(
     "group_by",
-    "comma-separated subset of suite, task, fault, level, joint, backbone, calibrator",
+    "comma-separated subset of suite, task, fault, level, joint, backbone, calibrator, release_at",
 )];
 
 /// Every endpoint the router serves.

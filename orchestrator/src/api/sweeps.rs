@@ -230,9 +230,25 @@ struct EpisodesQuery {
     calibrator: Option<String>,
     cell: Option<String>,
     worker: Option<String>,
+    /// A number, or `none` for the cells without a level (none, lock).
+    level: Option<String>,
+    /// A step, or `none` for faults that last the whole episode.
+    release_at: Option<String>,
     #[serde(default)]
     after: i64,
     limit: Option<u32>,
+}
+
+/// `none` is `None`; anything else must parse as `T`.
+fn none_or<T: std::str::FromStr>(v: &str, name: &str, what: &str) -> Result<Option<T>, Error> {
+    if v == "none" {
+        return Ok(None);
+    }
+    v.parse().map(Some).map_err(|_| {
+        Error::BadRequest(format!(
+            "bad {name} `{v}`: expected {what}, or `none` for the cells without one"
+        ))
+    })
 }
 
 async fn episodes(
@@ -253,6 +269,16 @@ async fn episodes(
     if limit == 0 || limit > MAX_PAGE {
         return Err(Error::BadRequest(format!("limit must be 1..={MAX_PAGE}")));
     }
+    let level = q
+        .level
+        .as_deref()
+        .map(|v| none_or(v, "level", "a number"))
+        .transpose()?;
+    let release_at = q
+        .release_at
+        .as_deref()
+        .map(|v| none_or(v, "release_at", "a step count"))
+        .transpose()?;
     let filter = EpisodeFilter {
         outcome: q.outcome,
         suite: q.suite,
@@ -263,6 +289,8 @@ async fn episodes(
         calibrator: q.calibrator,
         cell: q.cell,
         worker: q.worker,
+        level,
+        release_at,
         after: q.after,
         limit,
     };
