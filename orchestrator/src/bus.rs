@@ -136,8 +136,7 @@ pub async fn run_batched(
             match sample.kind() {
                 SampleKind::Put => tracing::info!(worker, "worker joined"),
                 SampleKind::Delete => {
-                    let release = LeaseRelease { worker: worker.clone(), leases: vec![] };
-                    match sched.release(&release).await {
+                    match sched.worker_left(&worker).await {
                         Ok(ack) => tracing::info!(worker, released = ?ack.released, "worker left; leases re-queued"),
                         Err(e) => tracing::warn!(worker, error = %e, "worker left; releasing its leases failed"),
                     }

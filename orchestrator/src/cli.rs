@@ -11,7 +11,7 @@ use std::sync::Arc;
 use std::time::Duration;
 
 use clap::{Args, Parser, Subcommand};
-use faultgrid_schemas::api::{Axis, ResultsTable, SweepState, SweepStatus};
+use faultgrid_schemas::api::{Axis, FigureKind, ResultsTable, SweepState, SweepStatus};
 use faultgrid_schemas::sweep::SweepSpec;
 
 use crate::client::Client;
@@ -211,7 +211,8 @@ pub enum ResultsCommand {
     Table {
         /// Sweep id.
         id: i64,
-        /// Comma-separated axes: suite, task, fault, level, joint, backbone, calibrator.
+        /// Comma-separated axes: suite, task, fault, level, joint, backbone, calibrator,
+        /// release_at.
         #[arg(long, default_value = "fault,joint")]
         group_by: String,
         /// Print CSV instead of an aligned table.
@@ -221,6 +222,33 @@ pub enum ResultsCommand {
         #[command(flatten)]
         api: ApiArgs,
     },
+    /// Draw a figure of a sweep's results as SVG or PNG (the dashboard shows the same ones).
+    ///
+    /// Kinds: `heatmap` (success per joint × fault level, one panel per backbone and
+    /// calibrator); `friction-curve` (success against friction scale per joint, fault-free at
+    /// 1); `accumulation` (success against the step a fault is released at, from a spec entry
+    /// like `{ kind = "lock", release_at = [20, 40, 80] }`, fault-free at 0, the whole-episode
+    /// lock dotted); `sensitivity` (the study's usage-weighted end-effector sensitivity per
+    /// joint from successful fault-free episodes, beside lock success). Success rates carry
+    /// Wilson 95% intervals; every mark's numbers are in its `data-*` attributes.
+    #[command(verbatim_doc_comment)]
+    Plot {
+        /// Sweep id.
+        id: i64,
+        /// heatmap, friction-curve, accumulation or sensitivity.
+        #[arg(long, value_parser = parse_figure_kind)]
+        kind: FigureKind,
+        /// Where to write it; the extension (.svg or .png) picks the format.
+        #[arg(long)]
+        out: PathBuf,
+        /// API.
+        #[command(flatten)]
+        api: ApiArgs,
+    },
+}
+
+fn parse_figure_kind(s: &str) -> std::result::Result<FigureKind, String> {
+    s.parse()
 }
 
 /// Runs a command on the current tokio runtime.
@@ -242,6 +270,20 @@ pub async fn run(command: Command) -> Result<()> {
             } else {
                 print!("{}", render_table(&table));
             }
+            Ok(())
+        }
+        Command::Results(ResultsCommand::Plot { id, kind, out, api }) => {
+            let format = crate::plot::Format::of_path(&out)?;
+            let bytes = client(&api).figure(id, kind, format).await?;
+            std::fs::write(&out, &bytes).map_err(|source| Error::Io {
+                path: out.display().to_string(),
+                source,
+            })?;
+            println!(
+                "wrote {} ({kind} of sweep {id}, {:.1} kB)",
+                out.display(),
+                bytes.len() as f64 / 1000.0
+            );
             Ok(())
         }
     }

@@ -1,11 +1,15 @@
 //! The HTTP client the CLI uses to talk to a running orchestrator.
 
-use faultgrid_schemas::api::{ApiError, LaunchResponse, ResultsTable, SweepList, SweepStatus};
+use faultgrid_schemas::api::{
+    ApiError, FigureKind, LaunchResponse, ResultsTable, SensitivityReport, SweepList, SweepStatus,
+    WorkerList,
+};
 use faultgrid_schemas::sweep::SweepSpec;
 use reqwest::{Method, RequestBuilder};
 use serde::de::DeserializeOwned;
 
 use crate::error::{Error, Result};
+use crate::plot::Format;
 
 /// A client for one orchestrator.
 #[derive(Debug, Clone)]
@@ -87,6 +91,32 @@ impl Client {
     pub async fn act(&self, id: i64, action: &str) -> Result<SweepStatus> {
         self.json(self.request(Method::POST, &format!("/api/sweeps/{id}/{action}")))
             .await
+    }
+
+    /// `GET /api/sweeps/{id}/figures/{kind}?format=...`: the figure's bytes.
+    pub async fn figure(&self, id: i64, kind: FigureKind, format: Format) -> Result<Vec<u8>> {
+        let url = self.base.clone();
+        let r = self
+            .request(Method::GET, &format!("/api/sweeps/{id}/figures/{kind}"))
+            .query(&[("format", format.as_str())]);
+        let bytes = self
+            .send(r)
+            .await?
+            .bytes()
+            .await
+            .map_err(|source| Error::Unreachable { url, source })?;
+        Ok(bytes.to_vec())
+    }
+
+    /// `GET /api/sweeps/{id}/sensitivity`.
+    pub async fn sensitivity(&self, id: i64) -> Result<SensitivityReport> {
+        self.json(self.request(Method::GET, &format!("/api/sweeps/{id}/sensitivity")))
+            .await
+    }
+
+    /// `GET /api/workers`.
+    pub async fn workers(&self) -> Result<WorkerList> {
+        self.json(self.request(Method::GET, "/api/workers")).await
     }
 
     /// `GET /api/sweeps/{id}/results?group_by=...`.

@@ -25,6 +25,13 @@ pub enum Error {
     /// A request was malformed (bad query parameter, bad body).
     #[error("{0}")]
     BadRequest(String),
+    /// A figure or analysis needs cells the sweep does not have (the message says which spec
+    /// entry adds them).
+    #[error("{0}")]
+    NoData(String),
+    /// A figure could not be rendered on this machine (the message says what to install).
+    #[error("{0}")]
+    Render(String),
     /// A mutating request lacked the bearer token.
     #[error(
         "this endpoint needs `Authorization: Bearer <token>` (the token `serve --token` was started with)"

@@ -10,7 +10,11 @@
 //!   and the worker protocol `claim`, `report_batch`, `heartbeat`, `release`, `expire_leases`.
 //! - [`views`]: the read side (status and progress, grouped results, episode pages, workers).
 //! - [`stats`]: Wilson intervals.
-//! - [`api`]: the axum router: one module per resource, one error type for the edge.
+//! - [`analysis`]: the study's analyses (usage-weighted end-effector sensitivity per joint).
+//! - [`plot`]: the figures (heatmap, friction curve, fault accumulation, sensitivity) as SVG
+//!   with their numbers in `data-*` attributes, and PNG.
+//! - [`api`]: the axum router: one module per resource, one error type for the edge; it also
+//!   serves the web dashboard (`dashboards/`, compiled in).
 //! - [`server`]: [`server::run`] serves the API on a listener until a shutdown future resolves,
 //!   with the lease reaper beside it, then drains.
 //! - [`cli`]: clap types and `run` for `serve`, `sweep ...` and `results ...`; [`client`] is the
@@ -18,6 +22,7 @@
 //! - [`clock`]: injectable time, so lease expiry is tested without sleeping.
 #![warn(missing_docs)]
 
+pub mod analysis;
 pub mod api;
 pub mod bus;
 pub mod cli;
@@ -25,6 +30,7 @@ pub mod client;
 pub mod clock;
 pub mod error;
 pub mod grid;
+pub mod plot;
 pub mod scheduler;
 pub mod server;
 pub mod stats;

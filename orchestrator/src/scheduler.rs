@@ -781,8 +781,29 @@ impl Scheduler {
     /// Ends the worker's named (or all) active leases and re-queues their jobs at once, without
     /// counting a failed attempt: a draining worker hands work back.
     pub async fn release(&self, release: &LeaseRelease) -> Result<ReleaseAck> {
+        self.end_leases(release, None).await
+    }
+
+    /// A worker's liveliness token disappeared: release all its leases (as [`Scheduler::release`])
+    /// and record when it left, so it is shown disconnected until it is seen again.
+    pub async fn worker_left(&self, worker: &str) -> Result<ReleaseAck> {
+        let release = LeaseRelease {
+            worker: worker.to_owned(),
+            leases: vec![],
+        };
+        self.end_leases(&release, Some(self.now_ms())).await
+    }
+
+    async fn end_leases(&self, release: &LeaseRelease, left_at: Option<i64>) -> Result<ReleaseAck> {
         let list = serde_json::to_string(&release.leases).expect("BUG: ids serialise");
         let mut tx = self.store.writer.begin().await?;
+        if let Some(at) = left_at {
+            sqlx::query(sql!("worker_left"))
+                .bind(&release.worker)
+                .bind(at)
+                .execute(&mut *tx)
+                .await?;
+        }
         let rows: Vec<(i64, i64)> = sqlx::query_as(sql!("release_leases"))
             .bind(&release.worker)
             .bind(&list)

@@ -338,7 +338,7 @@ impl Scheduler {
 
     /// Every worker seen, most recent first, with what it runs now and its recent throughput.
     pub async fn workers(&self) -> Result<WorkerList> {
-        type WorkerRow = (String, i64, i64, i64, i64, i64, Option<String>);
+        type WorkerRow = (String, i64, i64, i64, i64, i64, Option<String>, Option<i64>);
         let rows: Vec<WorkerRow> = sqlx::query_as(sql!("workers"))
             .fetch_all(&self.store.reader)
             .await?;
@@ -372,7 +372,7 @@ impl Scheduler {
         }
         let ttl = i64::try_from(self.config.lease_ttl_ms).unwrap_or(i64::MAX);
         let mut workers = Vec::with_capacity(rows.len());
-        for (worker, first, last, active, recorded, infra, info) in rows {
+        for (worker, first, last, active, recorded, infra, info, left_at) in rows {
             let announce: Option<WorkerAnnounce> =
                 match info {
                     Some(text) => Some(serde_json::from_str(&text).map_err(|e| {
@@ -382,7 +382,7 @@ impl Scheduler {
                 };
             let in_window = recent.get(&worker).copied().unwrap_or(0);
             workers.push(WorkerStatus {
-                connected: now.saturating_sub(last) <= ttl,
+                connected: now.saturating_sub(last) <= ttl && left_at.is_none_or(|t| t < last),
                 backbones: announce
                     .as_ref()
                     .map(|a| a.backbones.clone())

@@ -100,6 +100,21 @@ async fn workers_show_what_they_run_and_whether_they_are_connected() {
         w.episodes_per_s
     );
 
+    // Its liveliness token goes: disconnected at once, its lease released.
+    let ack = s.worker_left("w1").await.unwrap();
+    assert_eq!(ack.released, [job.lease_id]);
+    let w = &s.workers().await.unwrap().workers[0];
+    assert!(!w.connected);
+    assert!(w.running.is_empty());
+    // Seen again (it reconnected and claims): connected.
+    clock.advance(1);
+    let again = s.claim(&claim("w1", 1)).await.unwrap();
+    assert!(s.workers().await.unwrap().workers[0].connected);
+    assert_eq!(
+        s.workers().await.unwrap().workers[0].running.len(),
+        again.jobs.len()
+    );
+
     // Silent for longer than a lease: not connected any more (and its lease lapses).
     clock.advance(TTL_MS as i64 + 1);
     s.expire_leases(s.now_ms()).await.unwrap();
@@ -187,4 +202,99 @@ async fn release_at_is_an_axis_and_episodes_filter_by_level_and_release() {
     })
     .await;
     assert_eq!(no_level, ["none", "none", "lock:j1", "lock:j1"]);
+}
+
+/// The real server on 127.0.0.1:0 over `s`; the returned sender stops it.
+async fn serve(
+    s: &faultgrid_orchestrator::Scheduler,
+) -> (String, tokio::sync::oneshot::Sender<()>) {
+    use faultgrid_orchestrator::server::{self, ServeConfig};
+    let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+    let base = format!("http://{}", listener.local_addr().unwrap());
+    let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
+    tokio::spawn(server::run(
+        listener,
+        s.clone(),
+        ServeConfig::default(),
+        async move {
+            let _ = stopped.await;
+        },
+    ));
+    (base, stop)
+}
+
+#[tokio::test]
+async fn the_dashboard_is_served_from_the_binary() {
+    let dir = tempfile::tempdir().unwrap();
+    let (s, _) = scheduler(&dir).await;
+    let (base, _stop) = serve(&s).await;
+    let http = reqwest::Client::builder()
+        .redirect(reqwest::redirect::Policy::none())
+        .build()
+        .unwrap();
+    let r = http.get(format!("{base}/")).send().await.unwrap();
+    assert_eq!(r.status(), 303);
+    assert_eq!(r.headers()["location"], "/dashboard/");
+    // Every page is the one index; it loads only assets the orchestrator itself serves.
+    for page in ["/dashboard/", "/dashboard/sweeps/7", "/dashboard/workers"] {
+        let r = http.get(format!("{base}{page}")).send().await.unwrap();
+        assert_eq!(r.status(), 200, "{page}");
+        assert!(r.headers()["content-type"].to_str().unwrap().starts_with("text/html"));
+        let html = r.text().await.unwrap();
+        assert!(!html.contains("http://") && !html.contains("https://"), "{page} loads something from elsewhere");
+        for asset in ["/dashboard/assets/app.js", "/dashboard/assets/style.css"] {
+            assert!(html.contains(asset), "{page} does not load {asset}");
+        }
+    }
+    for (asset, kind) in [
+        ("/dashboard/assets/app.js", "text/javascript"),
+        ("/dashboard/assets/style.css", "text/css"),
+    ] {
+        let r = http.get(format!("{base}{asset}")).send().await.unwrap();
+        assert_eq!(r.status(), 200);
+        assert!(r.headers()["content-type"].to_str().unwrap().starts_with(kind));
+        let text = r.text().await.unwrap();
+        assert!(!text.contains("https://"), "{asset} reaches out: it must work offline");
+    }
+}
+
+#[tokio::test]
+async fn the_grafana_dashboard_covers_every_metrics_series() {
+    let dir = tempfile::tempdir().unwrap();
+    let (s, _) = scheduler(&dir).await;
+    let (base, _stop) = serve(&s).await;
+    let text = reqwest::get(format!("{base}/metrics"))
+        .await
+        .unwrap()
+        .text()
+        .await
+        .unwrap();
+    let families: std::collections::BTreeSet<String> = text
+        .lines()
+        .filter_map(|l| l.strip_prefix("# TYPE "))
+        .map(|l| l.split(' ').next().unwrap().to_owned())
+        .collect();
+    assert!(families.len() >= 10, "{families:?}");
+    let grafana: serde_json::Value =
+        serde_json::from_str(include_str!("../../dashboards/grafana/faultgrid.json")).unwrap();
+    let mut used = std::collections::BTreeSet::new();
+    let mut ids = std::collections::BTreeSet::new();
+    for p in grafana["panels"].as_array().unwrap() {
+        assert!(ids.insert(p["id"].as_u64().unwrap()), "duplicate panel id");
+        assert_eq!(p["datasource"]["uid"], "${datasource}", "{}", p["title"]);
+        for t in p["targets"].as_array().unwrap() {
+            let expr = t["expr"].as_str().unwrap();
+            let names: Vec<&str> = expr
+                .split(|c: char| !(c.is_ascii_alphanumeric() || c == '_'))
+                .filter(|w| w.starts_with("faultgrid_"))
+                .collect();
+            assert!(!names.is_empty(), "{expr}");
+            for n in names {
+                assert!(families.contains(n), "{expr}: `{n}` is not a /metrics series");
+                used.insert(n.to_owned());
+            }
+        }
+    }
+    let unused: Vec<_> = families.difference(&used).collect();
+    assert!(unused.is_empty(), "/metrics series with no panel: {unused:?}");
 }

@@ -341,7 +341,8 @@ pub struct WorkerStatus {
     /// Infrastructure errors it reported.
     pub infra_errors: u64,
     /// Seen within the lease length (every connected worker claims, reports or heartbeats far
-    /// more often than that, idle or not).
+    /// more often than that, idle or not), and its Zenoh liveliness token has not disappeared
+    /// since.
     #[serde(default)]
     pub connected: bool,
     /// Backbones it said it runs (empty: any, or it never announced).
@@ -404,7 +405,9 @@ pub struct ApiError {
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
 pub struct ApiErrorBody {
     /// Stable machine-readable code: `bad_request`, `invalid_spec`, `unauthorized`, `not_found`,
-    /// `method_not_allowed`, `conflict`, `payload_too_large`, `unsupported_media_type`, `internal`.
+    /// `method_not_allowed`, `conflict`, `payload_too_large`, `unsupported_media_type`, `no_data`
+    /// (a figure or analysis needs cells the sweep lacks), `unavailable` (a figure cannot be
+    /// rendered on this host), `internal`.
     pub code: String,
     /// What went wrong and what to do next.
     pub message: String,
@@ -473,6 +476,18 @@ pub struct RateSummary {
     pub ci95_low: Option<f64>,
     /// Upper end of the Wilson 95% interval; null when `n = 0`.
     pub ci95_high: Option<f64>,
+}
+
+impl From<&ResultRow> for RateSummary {
+    fn from(r: &ResultRow) -> Self {
+        RateSummary {
+            n: r.n,
+            successes: r.successes,
+            rate: r.rate,
+            ci95_low: r.ci95_low,
+            ci95_high: r.ci95_high,
+        }
+    }
 }
 
 /// A figure of `GET /api/sweeps/{id}/figures/{kind}` and `faultgrid results plot --kind`.

@@ -24,6 +24,7 @@ use serde::{Deserialize, Serialize};
 use crate::backbone::{Action, Backbone, BackboneIdentity, ChunkConfig, EpisodeStart, Query};
 use crate::calibrator::{Calibrator, CalibratorStart, NoCalibrator};
 use crate::error::WorkerError;
+use crate::probe::JacobianProbe;
 
 /// The action LIBERO's evaluators send while objects settle.
 pub const WAIT_ACTION: Action = [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -1.0];
@@ -149,6 +150,14 @@ pub struct EpisodeMetrics {
     pub eef_path_m: f64,
     /// Grip-site position at the end.
     pub final_eef_pos: [f64; 3],
+    /// `q_max − q_min` of each arm joint's limits on the healthy robot (rad): what
+    /// `joint_range_used` is a fraction of in the study's joint usage.
+    #[serde(default)]
+    pub joint_span: [f64; 7],
+    /// Per arm joint, the mean over control steps of the largest translational Jacobian column
+    /// norm over the gripper's probe sites (m/rad; see [`crate::probe`]).
+    #[serde(default)]
+    pub probe_jacobian_norm: [f64; 7],
 }
 
 /// The episode step by step (after the wait steps).
@@ -278,6 +287,8 @@ fn drive(
     let mut queue: VecDeque<(Action, Action)> = VecDeque::with_capacity(spec.chunk.chunk_len);
     let q0 = env.arm_q();
     let (mut qmin, mut qmax) = (q0, q0);
+    let mut probe = JacobianProbe::new(env);
+    r.metrics.joint_span = env.arm_joint_limits().map(|[lo, hi]| hi - lo);
     let mut last_eef = env.eef_pos();
     while r.steps < r.max_steps {
         if queue.is_empty() {
@@ -347,6 +358,7 @@ fn drive(
             qmin[j] = qmin[j].min(q[j]);
             qmax[j] = qmax[j].max(q[j]);
         }
+        probe.sample(env);
         let eef = env.eef_pos();
         r.metrics.eef_path_m += dist(eef, last_eef);
         last_eef = eef;
@@ -364,6 +376,7 @@ fn drive(
     r.metrics.joint_min = qmin;
     r.metrics.joint_max = qmax;
     r.metrics.joint_range_used = std::array::from_fn(|j| qmax[j] - qmin[j]);
+    r.metrics.probe_jacobian_norm = probe.mean();
     Ok(())
 }
 

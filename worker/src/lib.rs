@@ -18,6 +18,8 @@
 //! - [`checkpoint`]: the `config.json` + `model.safetensors` directory `bc` and J-PARC share.
 //! - [`cli`]: `faultgrid env run`, `faultgrid backbone eval` and `train-bc` (argument structs and their
 //!   `run` functions; the binary only wires them in).
+//! - [`probe`]: the per-episode Jacobian measurement behind the study's end-effector
+//!   sensitivity (gripper probe sites, column norms per arm joint).
 //! - [`error`]: the crate's one error type, [`WorkerError`].
 #![warn(missing_docs)]
 
@@ -29,6 +31,7 @@ pub mod cli;
 pub mod episode;
 pub mod error;
 pub mod pool;
+pub mod probe;
 pub mod remote;
 pub mod scripted;
 pub mod service;

@@ -17,7 +17,8 @@ impl Error {
         match self {
             Error::Spec(SpecError::Parse { .. }) | Error::BadRequest(_) => StatusCode::BAD_REQUEST,
             Error::Spec(SpecError::Invalid(_)) => StatusCode::UNPROCESSABLE_ENTITY,
-            Error::SweepNotFound(_) => StatusCode::NOT_FOUND,
+            Error::SweepNotFound(_) | Error::NoData(_) => StatusCode::NOT_FOUND,
+            Error::Render(_) => StatusCode::SERVICE_UNAVAILABLE,
             Error::Conflict(_) => StatusCode::CONFLICT,
             Error::Unauthorized => StatusCode::UNAUTHORIZED,
             Error::Api { status, .. } => {
@@ -39,6 +40,8 @@ impl Error {
             Error::SweepNotFound(_) => "not_found",
             Error::Conflict(_) => "conflict",
             Error::Unauthorized => "unauthorized",
+            Error::NoData(_) => "no_data",
+            Error::Render(_) => "unavailable",
             _ => "internal",
         }
     }
@@ -94,7 +97,8 @@ impl From<Error> for HttpError {
 impl IntoResponse for Error {
     fn into_response(self) -> Response {
         let status = self.status_code();
-        if status.is_server_error() {
+        // A render error says what to install on this host: not an internal detail.
+        if status.is_server_error() && !matches!(self, Error::Render(_)) {
             // Internal details go to the log, not to the client.
             tracing::error!(error = %self, "request failed");
             return (

@@ -5,10 +5,14 @@
 //! - [`worker`]: `/api/worker/...`, the worker protocol over HTTP (the same [`Scheduler`] calls a
 //!   Zenoh adapter makes).
 //! - [`meta`]: `/api/workers`, `/api/openapi.json`, `/metrics`, `/healthz`.
+//! - [`figures`]: `/api/sweeps/{id}/sensitivity` and `/api/sweeps/{id}/figures/{kind}`.
+//! - [`dashboard`]: `/` and `/dashboard/...`, the web dashboard (HTML, not API).
 //! - [`openapi`]: the OpenAPI 3.1 document, assembled from the `schemas` types' JSON Schemas.
 //! - [`error`]: status codes and the stable error body; JSON extractors that use it.
 
+pub mod dashboard;
 pub mod error;
+pub mod figures;
 pub mod meta;
 pub mod openapi;
 pub mod sweeps;
@@ -69,6 +73,8 @@ pub fn router(ctx: ApiContext) -> Router {
         .merge(sweeps::router())
         .merge(worker::router())
         .merge(meta::router())
+        .merge(figures::router())
+        .merge(dashboard::router())
         .fallback(no_route)
         .method_not_allowed_fallback(method_not_allowed)
         .layer(middleware::from_fn_with_state(ctx.clone(), require_token))

@@ -4,7 +4,8 @@
 //! router serves is in the table and vice versa.
 
 use faultgrid_schemas::api::{
-    ApiError, EpisodePage, Health, LaunchResponse, ResultsTable, SweepList, SweepStatus, WorkerList,
+    ApiError, EpisodePage, Health, LaunchResponse, ResultsTable, SensitivityReport, SweepList,
+    SweepStatus, WorkerList,
 };
 use faultgrid_schemas::messages::{
     ClaimGrant, ClaimRequest, EpisodeReport, Heartbeat, HeartbeatAck, LeaseRelease, ReleaseAck,
@@ -155,6 +156,24 @@ pub const ENDPOINTS: &[Endpoint] = &[
     },
     Endpoint {
         method: "get",
+        path: "/api/sweeps/{id}/sensitivity",
+        summary: "Usage-weighted end-effector sensitivity per joint (from successful fault-free episodes) beside lock success per joint",
+        query: &[],
+        request: None,
+        ok: (200, Some(schema::<SensitivityReport>)),
+        content: "",
+    },
+    Endpoint {
+        method: "get",
+        path: "/api/sweeps/{id}/figures/{kind}",
+        summary: "A figure: heatmap, friction-curve, accumulation or sensitivity; every mark's numbers in data-* attributes",
+        query: &[("format", "svg (default) or png")],
+        request: None,
+        ok: (200, None),
+        content: "image/svg+xml",
+    },
+    Endpoint {
+        method: "get",
         path: "/api/workers",
         summary: "Workers seen, most recent first",
         query: &[],
@@ -269,6 +288,12 @@ pub fn document() -> Value {
                 json!({ "name": "id", "in": "path", "required": true, "description": "sweep id", "schema": { "type": "integer" } }),
             );
         }
+        if e.path.contains("{kind}") {
+            params.insert(
+                1,
+                json!({ "name": "kind", "in": "path", "required": true, "description": "heatmap, friction-curve, accumulation or sensitivity", "schema": { "type": "string", "enum": ["heatmap", "friction-curve", "accumulation", "sensitivity"] } }),
+            );
+        }
         if !params.is_empty() {
             op.insert("parameters".into(), Value::Array(params));
         }
@@ -307,6 +332,16 @@ pub fn document() -> Value {
         }
         if e.path.contains("{id}") {
             responses.insert("404".into(), err("no such sweep"));
+        }
+        if e.path.contains("/figures/") {
+            responses.insert(
+                "404".into(),
+                err("no such sweep, or it lacks the cells the figure needs (`no_data`)"),
+            );
+            responses.insert(
+                "503".into(),
+                err("PNG asked for and this host has no fonts (`unavailable`)"),
+            );
         }
         if e.path.ends_with("/pause") || e.path.ends_with("/resume") || e.path.ends_with("/cancel")
         {

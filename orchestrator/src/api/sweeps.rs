@@ -69,7 +69,7 @@ impl<S: Send + Sync> FromRequest<S> for SpecBody {
     }
 }
 
-fn sweep_id(path: Result<Path<i64>, PathRejection>) -> Result<i64, Error> {
+pub(super) fn sweep_id(path: Result<Path<i64>, PathRejection>) -> Result<i64, Error> {
     path.map(|Path(id)| id).map_err(|e| {
         Error::BadRequest(format!(
             "bad sweep id: {} (ids are integers)",

@@ -24,6 +24,9 @@ struct RobotIds {
     grip_act: [usize; 2],
     eef_site: usize,
     hand_body: usize,
+    /// The arm joints' limits `[min, max]` as compiled (the healthy robot: a range fault edits
+    /// the model later, at reset).
+    arm_limits: [[f64; 2]; 7],
 }
 
 /// What a policy sees (robosuite's observation keys), plus privileged object state for the
@@ -165,6 +168,7 @@ impl LiberoEnv {
             grip_act: [0; 2],
             eef_site: sim.id(mjtObj::mjOBJ_SITE, &r.eef_site)?,
             hand_body: sim.id(mjtObj::mjOBJ_BODY, &r.hand_body)?,
+            arm_limits: [[0.0; 2]; 7],
         };
         if r.arm_joints.len() != 7 || r.gripper_joints.len() != 2 {
             return Err(EnvError::Malformed {
@@ -177,6 +181,8 @@ impl LiberoEnv {
             ids.arm_qpos[i] = ma::jnt_qposadr(sim.m())[j] as usize;
             ids.arm_dof[i] = ma::jnt_dofadr(sim.m())[j] as usize;
             ids.arm_act[i] = sim.id(mjtObj::mjOBJ_ACTUATOR, &r.arm_actuators[i])?;
+            let range = ma::jnt_range(sim.m_mut());
+            ids.arm_limits[i] = [range[2 * j], range[2 * j + 1]];
         }
         let mut grip_range = [[0.0; 2]; 2];
         for i in 0..2 {
@@ -488,6 +494,16 @@ impl LiberoEnv {
     /// Full qvel.
     pub fn qvel(&self) -> &[f64] {
         self.sim.qvel()
+    }
+
+    /// The arm joints' dof indices (columns of a Jacobian, entries of qvel).
+    pub fn arm_dofs(&self) -> [usize; 7] {
+        self.ids.arm_dof
+    }
+
+    /// The arm joints' limits `[min, max]` (rad) of the healthy robot, whatever fault is active.
+    pub fn arm_joint_limits(&self) -> [[f64; 2]; 7] {
+        self.ids.arm_limits
     }
 
     /// Arm joint positions.
