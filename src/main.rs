@@ -4,6 +4,7 @@
 mod env_cmd;
 
 use clap::{Parser, Subcommand};
+use faultgrid_worker::calibrator::cli::{CalibratorCommand, calibrator_run, embed_cmd};
 
 /// Measure how robot policies break when the robot's body breaks.
 ///
@@ -30,7 +31,7 @@ enum Command {
     Backbone(faultgrid_worker::cli::BackboneCommand),
     /// J-PARC's pipeline (collect, train-encoder, train) and the calibrator comparison (eval).
     #[command(subcommand)]
-    Calibrator(faultgrid_worker::calibrator::cli::CalibratorCommand),
+    Calibrator(CalibratorCommand),
 }
 
 fn main() -> anyhow::Result<()> {
@@ -46,6 +47,36 @@ fn main() -> anyhow::Result<()> {
             Ok(())
         }
         Command::Backbone(cmd) => Ok(faultgrid_worker::cli::backbone_run(&cmd)?),
-        Command::Calibrator(cmd) => Ok(faultgrid_worker::calibrator::cli::calibrator_run(&cmd)?),
+        Command::Calibrator(CalibratorCommand::Embed(a)) => embed(&a),
+        Command::Calibrator(cmd) => Ok(calibrator_run(&cmd)?),
     }
+}
+
+/// `calibrator embed`: the worker computes the projected latents, the orchestrator's figure code
+/// draws them.
+fn embed(a: &faultgrid_worker::calibrator::cli::EmbedArgs) -> anyhow::Result<()> {
+    use faultgrid_orchestrator::plot;
+    let format = plot::Format::of_path(&a.out)?;
+    let report = embed_cmd(a)?;
+    let svg = plot::embedding(&report)?;
+    let bytes = match format {
+        plot::Format::Svg => svg.into_bytes(),
+        plot::Format::Png => plot::to_png(&svg)?,
+    };
+    std::fs::write(&a.out, &bytes)
+        .map_err(|e| anyhow::anyhow!("cannot write {}: {e}", a.out.display()))?;
+    println!(
+        "wrote {} ({} latents of {} rollouts; PC1 {:.0}%, PC2 {:.0}% of variance)",
+        a.out.display(),
+        report.points.len(),
+        report
+            .points
+            .iter()
+            .map(|p| (&p.task, p.init, &p.fault))
+            .collect::<std::collections::BTreeSet<_>>()
+            .len(),
+        report.explained[0] * 100.0,
+        report.explained[1] * 100.0
+    );
+    Ok(())
 }

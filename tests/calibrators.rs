@@ -171,3 +171,123 @@ calibrators = ["jparc-teacher"]
     assert_eq!(remote.rows, local.rows, "rows differ bit for bit");
     assert_eq!(remote.chunk_row, local.chunk_row);
 }
+
+/// `faultgrid calibrator embed`: the latents of every rollout, projected, and the figure that
+/// shows them (one panel per fault kind, fault-free in grey in each, points coloured by joint)
+/// holding exactly the JSON's numbers.
+#[test]
+fn embedding_figure_shows_every_latent_of_every_rollout() {
+    use faultgrid_schemas::api::EmbeddingReport;
+    let dir = tempfile::tempdir().unwrap();
+    let ckpt = dir.path().join("ckpt");
+    let hash = zero_checkpoint(&ckpt);
+    let (svg_path, json_path) = (dir.path().join("e.svg"), dir.path().join("e.json"));
+    let o = std::process::Command::new(support::FAULTGRID)
+        .args(["calibrator", "embed", "--checkpoint"])
+        .arg(&ckpt)
+        .args([
+            "--tasks",
+            "libero_spatial/0",
+            "--backbone",
+            "scripted",
+            "--inits",
+            "0..2",
+            "--joints",
+            "1,4",
+            "--out",
+        ])
+        .arg(&svg_path)
+        .arg("--points")
+        .arg(&json_path)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let report: EmbeddingReport =
+        serde_json::from_slice(&std::fs::read(&json_path).unwrap()).unwrap();
+    assert_eq!(report.encoder, hash);
+    assert_eq!(report.latent_dim, 128);
+    assert!(report.explained[0] >= report.explained[1] && report.explained[0] > 0.0);
+    assert!(report.explained[0] + report.explained[1] <= 1.0 + 1e-9);
+
+    // Every requested rollout (none + lock + friction on j1 and j4, inits 0 and 1) gave
+    // latents, at chunk boundaries with a full window behind them, in step order.
+    let mut by_rollout: BTreeMap<(String, usize), Vec<usize>> = BTreeMap::new();
+    for p in &report.points {
+        assert_eq!(p.task, "libero_spatial/0");
+        assert_eq!(p.joint.is_some(), p.kind != "none", "{p:?}");
+        by_rollout
+            .entry((p.fault.clone(), p.init))
+            .or_default()
+            .push(p.step);
+    }
+    let mut want: Vec<(String, usize)> = Vec::new();
+    for f in [
+        "none",
+        "lock:j1",
+        "lock:j4",
+        "friction:j1:300",
+        "friction:j4:300",
+    ] {
+        for init in 0..2 {
+            want.push((f.to_string(), init));
+        }
+    }
+    want.sort();
+    assert_eq!(by_rollout.keys().cloned().collect::<Vec<_>>(), want);
+    for (k, steps) in &by_rollout {
+        assert!(steps.len() >= 3, "{k:?}: {steps:?}");
+        assert!(steps.windows(2).all(|w| w[0] < w[1]), "{k:?}: {steps:?}");
+        assert!(
+            steps.iter().all(|s| *s >= 6 && s % 8 == 0),
+            "{k:?}: {steps:?}"
+        );
+    }
+
+    // The figure: a panel per fault kind holding that kind's points and every fault-free one,
+    // each with the JSON's exact coordinates.
+    let text = std::fs::read_to_string(&svg_path).unwrap();
+    let doc = roxmltree::Document::parse(&text).unwrap();
+    let panels: Vec<_> = doc
+        .descendants()
+        .filter(|n| n.attribute("class") == Some("panel"))
+        .collect();
+    let kinds: Vec<&str> = panels
+        .iter()
+        .filter_map(|p| p.attribute("data-kind"))
+        .collect();
+    assert_eq!(kinds, ["lock", "friction"]);
+    for panel in &panels {
+        let kind = panel.attribute("data-kind").unwrap();
+        let mut shown: Vec<(String, u64, u64, u64, u64)> = panel
+            .descendants()
+            .filter(|n| n.attribute("class") == Some("point"))
+            .map(|n| {
+                let a = |k: &str| n.attribute(k).unwrap().to_string();
+                (
+                    a("data-fault"),
+                    a("data-init").parse().unwrap(),
+                    a("data-step").parse().unwrap(),
+                    a("data-x").parse::<f64>().unwrap().to_bits(),
+                    a("data-y").parse::<f64>().unwrap().to_bits(),
+                )
+            })
+            .collect();
+        let mut expected: Vec<(String, u64, u64, u64, u64)> = report
+            .points
+            .iter()
+            .filter(|p| p.kind == kind || p.kind == "none")
+            .map(|p| {
+                (
+                    p.fault.clone(),
+                    p.init as u64,
+                    p.step as u64,
+                    p.x.to_bits(),
+                    p.y.to_bits(),
+                )
+            })
+            .collect();
+        shown.sort();
+        expected.sort();
+        assert_eq!(shown, expected, "panel {kind}");
+    }
+}

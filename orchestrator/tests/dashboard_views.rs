@@ -239,9 +239,17 @@ async fn the_dashboard_is_served_from_the_binary() {
     for page in ["/dashboard/", "/dashboard/sweeps/7", "/dashboard/workers"] {
         let r = http.get(format!("{base}{page}")).send().await.unwrap();
         assert_eq!(r.status(), 200, "{page}");
-        assert!(r.headers()["content-type"].to_str().unwrap().starts_with("text/html"));
+        assert!(
+            r.headers()["content-type"]
+                .to_str()
+                .unwrap()
+                .starts_with("text/html")
+        );
         let html = r.text().await.unwrap();
-        assert!(!html.contains("http://") && !html.contains("https://"), "{page} loads something from elsewhere");
+        assert!(
+            !html.contains("http://") && !html.contains("https://"),
+            "{page} loads something from elsewhere"
+        );
         for asset in ["/dashboard/assets/app.js", "/dashboard/assets/style.css"] {
             assert!(html.contains(asset), "{page} does not load {asset}");
         }
@@ -252,9 +260,17 @@ async fn the_dashboard_is_served_from_the_binary() {
     ] {
         let r = http.get(format!("{base}{asset}")).send().await.unwrap();
         assert_eq!(r.status(), 200);
-        assert!(r.headers()["content-type"].to_str().unwrap().starts_with(kind));
+        assert!(
+            r.headers()["content-type"]
+                .to_str()
+                .unwrap()
+                .starts_with(kind)
+        );
         let text = r.text().await.unwrap();
-        assert!(!text.contains("https://"), "{asset} reaches out: it must work offline");
+        assert!(
+            !text.contains("https://"),
+            "{asset} reaches out: it must work offline"
+        );
     }
 }
 
@@ -290,11 +306,17 @@ async fn the_grafana_dashboard_covers_every_metrics_series() {
                 .collect();
             assert!(!names.is_empty(), "{expr}");
             for n in names {
-                assert!(families.contains(n), "{expr}: `{n}` is not a /metrics series");
+                assert!(
+                    families.contains(n),
+                    "{expr}: `{n}` is not a /metrics series"
+                );
                 used.insert(n.to_owned());
             }
         }
     }
     let unused: Vec<_> = families.difference(&used).collect();
-    assert!(unused.is_empty(), "/metrics series with no panel: {unused:?}");
+    assert!(
+        unused.is_empty(),
+        "/metrics series with no panel: {unused:?}"
+    );
 }

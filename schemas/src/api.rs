@@ -416,6 +416,43 @@ pub struct ApiErrorBody {
     pub issues: Vec<SpecIssue>,
 }
 
+/// `faultgrid calibrator embed`: the regime encoder's latents `u` on rollouts under each fault,
+/// projected onto their first two principal components (the study's embedding figure).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct EmbeddingReport {
+    /// Hash of the checkpoint whose encoder made the latents.
+    pub encoder: String,
+    /// Backbone identity that drove the rollouts (no calibrator).
+    pub backbone: String,
+    /// Latent dimension d_u.
+    pub latent_dim: usize,
+    /// Share of the latents' variance along each of the two components.
+    pub explained: [f64; 2],
+    /// One per chunk boundary of every rollout.
+    pub points: Vec<EmbeddingPoint>,
+}
+
+/// One latent, projected.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct EmbeddingPoint {
+    /// The rollout's fault, e.g. `lock:j2`, `friction:j4:300`, `none`.
+    pub fault: String,
+    /// The fault's kind: `none`, `lock`, `range`, `friction`.
+    pub kind: String,
+    /// The faulted joint (`None` fault-free).
+    pub joint: Option<u8>,
+    /// Task.
+    pub task: String,
+    /// Init state.
+    pub init: usize,
+    /// Control step (from the first action) at which the latent was taken.
+    pub step: usize,
+    /// First principal component.
+    pub x: f64,
+    /// Second principal component.
+    pub y: f64,
+}
+
 /// `GET /api/sweeps/{id}/sensitivity`: usage-weighted end-effector sensitivity per joint (the
 /// study's appendix B) next to the success of a whole-episode lock of that joint.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]

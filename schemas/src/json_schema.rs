@@ -99,6 +99,7 @@ pub fn documents() -> Vec<(&'static str, Schema)> {
             "api_sensitivity_report.json",
             schema_of::<api::SensitivityReport>(),
         ),
+        ("embedding_report.json", schema_of::<api::EmbeddingReport>()),
         ("api_health.json", schema_of::<api::Health>()),
         ("api_error.json", schema_of::<api::ApiError>()),
     ]

@@ -9,6 +9,8 @@
 //!   policy, Wilson 95% intervals as whiskers.
 //! - [`FigureKind::Sensitivity`] (`bars.rs`): normalised usage-weighted sensitivity per joint
 //!   beside the success of locking that joint ([`crate::analysis`]).
+//! - [`embedding`] (`scatter.rs`): not of a sweep: the regime encoder's latents projected to
+//!   2-D, coloured by faulted joint, one panel per fault kind (`faultgrid calibrator embed`).
 //!
 //! The SVG is written by hand ([`svg`]) rather than by a plotting crate so that every mark
 //! carries the numbers it shows: each heatmap cell is a `g.cell`, each curve a `g.series` of
@@ -20,7 +22,10 @@
 mod bars;
 mod curves;
 mod heatmap;
+mod scatter;
 pub mod svg;
+
+pub use scatter::embedding;
 
 use std::path::Path;
 

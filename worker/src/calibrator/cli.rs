@@ -8,6 +8,7 @@ use faultgrid_env::ScenePack;
 use faultgrid_schemas::{FaultKind, FaultSpec, Suite, TaskId};
 
 use super::jparc::data::{CollectOptions, Dataset, TRAIN_JOINTS, collect};
+use super::jparc::embed::{EmbedOptions, embed};
 use super::jparc::model::{EncoderShape, JparcModel, ResidualShape};
 use super::jparc::teacher::TAU_DEMO;
 use super::jparc::train::{FitOptions, train_encoder, train_residual};
@@ -43,6 +44,13 @@ pub enum CalibratorCommand {
     ///
     /// Example: faultgrid calibrator eval --suite libero_spatial --backbone bc --inits 0..10 --calibrators none,cik,jparc:ckpt/spatial --grid study
     Eval(CalEvalArgs),
+    /// Show what the regime encoder sees: its latents at every chunk boundary of rollouts under
+    /// each fault (no calibrator), projected onto their first two principal components and
+    /// coloured by faulted joint, one panel per fault kind. Writes the figure (.svg or .png)
+    /// and, with --points, every projected latent as JSON.
+    ///
+    /// Example: faultgrid calibrator embed --checkpoint ckpt/spatial --suite libero_spatial --inits 0..3 --out embedding.svg
+    Embed(EmbedArgs),
 }
 
 /// `collect`.
@@ -207,6 +215,101 @@ pub struct CalEvalArgs {
     pub pack: Option<PathBuf>,
 }
 
+/// `embed`.
+#[derive(Args, Debug, Clone)]
+pub struct EmbedArgs {
+    /// A J-PARC checkpoint (from `train`) or an encoder checkpoint (from `train-encoder`).
+    #[arg(long)]
+    pub checkpoint: PathBuf,
+    /// Suites (every exported task of each).
+    #[arg(long, value_delimiter = ',', required_unless_present = "tasks")]
+    pub suite: Vec<Suite>,
+    /// Or explicit tasks, comma-separated.
+    #[arg(long, value_delimiter = ',')]
+    pub tasks: Vec<TaskId>,
+    /// Backbone driving the rollouts.
+    #[arg(long, default_value = "bc")]
+    pub backbone: String,
+    /// Init states, `A..B`.
+    #[arg(long, default_value = "0..3", value_parser = parse_range)]
+    pub inits: std::ops::Range<usize>,
+    /// Faulted joints [default: 0..=6, all seven: the encoder was trained on locks of
+    /// 0,2,4,5,6, so j1 and j3 show what it makes of joints it never saw].
+    #[arg(long, value_delimiter = ',')]
+    pub joints: Vec<u8>,
+    /// Friction scale of the friction panel (0: no friction panel).
+    #[arg(long, default_value_t = 300.0)]
+    pub friction: f64,
+    /// Explicit faults instead of none + lock + friction on each of --joints.
+    #[arg(long, value_delimiter = ',')]
+    pub faults: Vec<FaultSpec>,
+    /// Threads, each with its own env.
+    #[arg(long, default_value_t = 2)]
+    pub jobs: usize,
+    /// The figure: FILE.svg or FILE.png (the binary draws it; see `faultgrid calibrator embed`).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Also write every projected latent here (JSON, `schemas/json/embedding_report.json`).
+    #[arg(long)]
+    pub points: Option<PathBuf>,
+    /// Scene pack directory [default: $FAULTGRID_PACK, else ~/.cache/faultgrid/pack].
+    #[arg(long, env = "FAULTGRID_PACK")]
+    pub pack: Option<PathBuf>,
+}
+
+/// The faults `embed` runs: `--faults`, else none + lock (+ friction) on each joint.
+pub fn embed_faults(a: &EmbedArgs) -> Vec<FaultSpec> {
+    if !a.faults.is_empty() {
+        return a.faults.clone();
+    }
+    let joints = if a.joints.is_empty() {
+        (0..7).collect()
+    } else {
+        a.joints.clone()
+    };
+    let mut out = vec![FaultSpec::NONE];
+    out.extend(joints.iter().map(|&j| FaultSpec::new(FaultKind::Lock, j)));
+    if a.friction > 0.0 {
+        out.extend(
+            joints
+                .iter()
+                .map(|&j| FaultSpec::new(FaultKind::friction(a.friction), j)),
+        );
+    }
+    out
+}
+
+/// `embed`'s computation: the rollouts, the latents and their projection (written to
+/// `--points` when given). Drawing is the binary's: the figure code lives with the other
+/// figures in the orchestrator crate.
+pub fn embed_cmd(a: &EmbedArgs) -> Result<faultgrid_schemas::api::EmbeddingReport> {
+    let pack = ScenePack::open_default(a.pack.as_deref())?;
+    let tasks = resolve_tasks(&pack, &a.suite, &a.tasks)?;
+    let model = JparcModel::load(&a.checkpoint)?;
+    let backbone = backbone::by_name(&a.backbone, &BackboneOptions::default())?;
+    let opts = EmbedOptions {
+        tasks,
+        inits: a.inits.clone().collect(),
+        faults: embed_faults(a),
+        chunk: backbone.chunk().unwrap_or(ChunkConfig::STUDY),
+        jobs: a.jobs,
+    };
+    let bar = bar(
+        opts.tasks.len() * opts.inits.len() * opts.faults.len(),
+        "rollouts",
+    );
+    let report = embed(&pack, &model, backbone.as_ref(), &opts, &bar)?;
+    bar.finish_and_clear();
+    if let Some(path) = &a.points {
+        let json = serde_json::to_vec_pretty(&report).expect("BUG: reports serialise");
+        std::fs::write(path, json).map_err(|source| WorkerError::Io {
+            path: path.clone(),
+            source,
+        })?;
+    }
+    Ok(report)
+}
+
 /// Run a `faultgrid calibrator` command.
 pub fn calibrator_run(cmd: &CalibratorCommand) -> Result<()> {
     match cmd {
@@ -214,6 +317,9 @@ pub fn calibrator_run(cmd: &CalibratorCommand) -> Result<()> {
         CalibratorCommand::TrainEncoder(a) => train_encoder_cmd(a),
         CalibratorCommand::Train(a) => train_cmd(a),
         CalibratorCommand::Eval(a) => eval_cmd(a).map(|_| ()),
+        CalibratorCommand::Embed(_) => Err(WorkerError::CalibratorConfig(
+            "BUG: `calibrator embed` draws its figure in the binary; call embed_cmd".into(),
+        )),
     }
 }
 

@@ -6,6 +6,7 @@
 //! - [`tokens`]: the state, history and action tokens, built identically in training and here;
 //! - [`teacher`]: the thresholded teacher that makes the residual targets, and the step logger;
 //! - [`data`]: paired reference / teacher rollouts and the dataset files;
+//! - [`embed`]: the encoder's latents along rollouts, projected to 2-D (the embedding figure);
 //! - [`train`]: `train-encoder` (BCE + joint CE) and `train` (masked MSE on the residuals,
 //!   encoder frozen).
 //!
@@ -15,6 +16,7 @@
 //! difference goes into the history.
 
 pub mod data;
+pub mod embed;
 pub mod infer;
 pub mod model;
 pub mod teacher;
