@@ -35,5 +35,9 @@ fn env_run_prints_the_outcome_and_writes_the_result() {
         .output()
         .unwrap();
     assert!(!bad.status.success());
-    assert!(String::from_utf8_lossy(&bad.stderr).contains("only `none`"));
+    let err = String::from_utf8_lossy(&bad.stderr);
+    assert!(
+        err.contains("unknown calibrator `magic`") && err.contains("none, cik, jparc, jparc:PATH"),
+        "{err}"
+    );
 }

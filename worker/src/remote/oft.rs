@@ -8,6 +8,12 @@
 //! actions (each a json_numpy array of shape (7,) or a plain list), or the JSON string `"error"`
 //! with HTTP 200 when the server failed. The server returns raw actions; the client does the
 //! evaluator's gripper post-processing: g → 2g − 1, sign, then invert (−1 open, +1 close).
+//!
+//! `unnorm_key` decides how the server un-normalises actions, but deploy.py takes it from its own
+//! launch config (`--unnorm_key`, asserted to be in the model's `norm_stats`) and ignores the
+//! request's copy. The client still sends it (it costs nothing and a server that reads it gets
+//! it), and it is part of the backbone's identity so cells name what they asked for; the server
+//! must be started with the same key.
 
 use base64::Engine;
 use serde_json::{Value, json};
