@@ -290,4 +290,16 @@ fn embedding_figure_shows_every_latent_of_every_rollout() {
         expected.sort();
         assert_eq!(shown, expected, "panel {kind}");
     }
+
+    // --replot draws the same figure from the JSON alone.
+    let again = dir.path().join("again.svg");
+    let o = std::process::Command::new(support::FAULTGRID)
+        .args(["calibrator", "embed", "--replot"])
+        .arg(&json_path)
+        .arg("--out")
+        .arg(&again)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert_eq!(std::fs::read_to_string(&again).unwrap(), text);
 }

@@ -9,7 +9,7 @@ use crate::error::{Error, Result};
 
 const LEFT: f64 = 70.0;
 const PANEL_W: f64 = 330.0;
-const GAP: f64 = 40.0;
+const GAP: f64 = 90.0;
 const TOP: f64 = 64.0;
 const PLOT_H: f64 = 300.0;
 const FAULT_FREE: &str = "#9aa3ad";
@@ -45,7 +45,7 @@ pub fn embedding(report: &EmbeddingReport) -> Result<String> {
         15.0,
         "start",
         &format!(
-            "Regime-encoder latents u (d = {}), first two principal components · encoder {}",
+            "Regime-encoder latents u (d = {}), first two principal components · checkpoint {}",
             report.latent_dim,
             &report.encoder[..12.min(report.encoder.len())]
         ),

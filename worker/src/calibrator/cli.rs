@@ -219,10 +219,10 @@ pub struct CalEvalArgs {
 #[derive(Args, Debug, Clone)]
 pub struct EmbedArgs {
     /// A J-PARC checkpoint (from `train`) or an encoder checkpoint (from `train-encoder`).
-    #[arg(long)]
-    pub checkpoint: PathBuf,
+    #[arg(long, required_unless_present = "replot")]
+    pub checkpoint: Option<PathBuf>,
     /// Suites (every exported task of each).
-    #[arg(long, value_delimiter = ',', required_unless_present = "tasks")]
+    #[arg(long, value_delimiter = ',', required_unless_present_any = ["tasks", "replot"])]
     pub suite: Vec<Suite>,
     /// Or explicit tasks, comma-separated.
     #[arg(long, value_delimiter = ',')]
@@ -252,6 +252,9 @@ pub struct EmbedArgs {
     /// Also write every projected latent here (JSON, `schemas/json/embedding_report.json`).
     #[arg(long)]
     pub points: Option<PathBuf>,
+    /// Redraw the figure from an earlier run's --points file instead of running rollouts.
+    #[arg(long, conflicts_with_all = ["checkpoint", "points"])]
+    pub replot: Option<PathBuf>,
     /// Scene pack directory [default: $FAULTGRID_PACK, else ~/.cache/faultgrid/pack].
     #[arg(long, env = "FAULTGRID_PACK")]
     pub pack: Option<PathBuf>,
@@ -283,9 +286,25 @@ pub fn embed_faults(a: &EmbedArgs) -> Vec<FaultSpec> {
 /// `--points` when given). Drawing is the binary's: the figure code lives with the other
 /// figures in the orchestrator crate.
 pub fn embed_cmd(a: &EmbedArgs) -> Result<faultgrid_schemas::api::EmbeddingReport> {
+    if let Some(path) = &a.replot {
+        let bytes = std::fs::read(path).map_err(|source| WorkerError::Io {
+            path: path.clone(),
+            source,
+        })?;
+        return serde_json::from_slice(&bytes).map_err(|e| {
+            WorkerError::CalibratorConfig(format!(
+                "{}: not a `calibrator embed --points` file: {e}",
+                path.display()
+            ))
+        });
+    }
     let pack = ScenePack::open_default(a.pack.as_deref())?;
     let tasks = resolve_tasks(&pack, &a.suite, &a.tasks)?;
-    let model = JparcModel::load(&a.checkpoint)?;
+    let checkpoint = a
+        .checkpoint
+        .as_ref()
+        .expect("BUG: clap requires --checkpoint without --replot");
+    let model = JparcModel::load(checkpoint)?;
     let backbone = backbone::by_name(&a.backbone, &BackboneOptions::default())?;
     let opts = EmbedOptions {
         tasks,
