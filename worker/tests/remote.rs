@@ -350,11 +350,37 @@ fn oft_server_gets_deploy_py_request_and_the_gripper_is_post_processed() {
     let (mut env, state) = first_query_state();
     assert_eq!(meta["instruction"][1], env.task().meta.language.as_str());
     assert_eq!(npz_f64(&npz, "state"), state.to_vec());
-    // OFT resizes with TensorFlow (JPEG q95 round trip, lanczos3 with antialias); PIL's JPEG +
-    // LANCZOS is the closest stand-in here: close, not bit-equal.
+    // OFT preprocesses with TensorFlow (JPEG q95 round trip decoded with the fast IDCT, lanczos3
+    // with antialias; worker/REMOTE.md has the comparison with TensorFlow itself). Here: the
+    // server received exactly our preprocessing, our JPEG's scan data is what libjpeg-turbo
+    // (Pillow's, as TensorFlow's) writes, and PIL's JPEG + LANCZOS is close.
     let frames = env.camera_images().unwrap();
     let ours = preprocess::oft_resize(&frames.agentview, 224);
     assert_eq!(ours.rgb.len(), 224 * 224 * 3);
+    let got: Vec<f64> = npz_f64(&npz, "full_image");
+    let want: Vec<f64> = ours.rgb.iter().map(|&v| f64::from(v)).collect();
+    assert!(got == want, "the server got our preprocessing");
+    let scan = |jpeg: &[u8]| {
+        let sos = jpeg.windows(2).position(|w| w == [0xff, 0xda]).unwrap();
+        jpeg[sos..].to_vec()
+    };
+    let pil = {
+        let dir = tempfile::tempdir().unwrap();
+        let (raw, jpg) = (dir.path().join("frame.rgb"), dir.path().join("pil.jpg"));
+        std::fs::write(&raw, &frames.agentview.rgb).unwrap();
+        let o = Command::new(python())
+            .args(["-c", "import sys, numpy as np\nfrom PIL import Image\nImage.fromarray(np.frombuffer(open(sys.argv[1], 'rb').read(), np.uint8).reshape(256, 256, 3)).save(sys.argv[2], format='JPEG', quality=95, subsampling='4:2:0')"])
+            .arg(&raw)
+            .arg(&jpg)
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        std::fs::read(&jpg).unwrap()
+    };
+    assert!(
+        scan(&preprocess::jpeg_encode(&frames.agentview)) == scan(&pil),
+        "our JPEG's scan data differs from libjpeg-turbo's"
+    );
     let d = python_diff(
         &npz,
         "full_image",

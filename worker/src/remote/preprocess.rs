@@ -41,21 +41,58 @@ pub fn openpi_resize_with_pad(img: &Image, size: usize) -> Image {
 
 /// OpenVLA-OFT's `resize_image_for_policy`: a JPEG round trip (as the RLDS training images were
 /// stored), then a Lanczos3 resize to `size × size`, rounded and clipped to uint8.
+///
+/// The evaluator does it in TensorFlow: `tf.image.encode_jpeg` (libjpeg-turbo, quality 95,
+/// 4:2:0, accurate integer DCT), `tf.io.decode_image` (which decodes with libjpeg's *fast*
+/// integer IDCT and fancy upsampling), `tf.image.resize(..., "lanczos3", antialias=True)`. The
+/// round trip here is the same libjpeg code ([`jpeg_round_trip`]); the resize is `image`'s
+/// Lanczos3, which widens its kernel when downscaling as TF's antialiased one does. Measured
+/// against TensorFlow 2.21 on LIBERO frames (`worker/REMOTE.md`): the round trip is
+/// bit-identical, the whole pipeline within ±1 on a few pixels.
 pub fn oft_resize(img: &Image, size: usize) -> Image {
-    let mut jpeg = Vec::new();
-    let encoder = image::codecs::jpeg::JpegEncoder::new_with_quality(&mut jpeg, 95);
-    to_rgb(img)
-        .write_with_encoder(encoder)
-        .expect("BUG: encoding an in-memory RGB image to JPEG cannot fail");
-    let decoded = image::load_from_memory_with_format(&jpeg, image::ImageFormat::Jpeg)
-        .expect("BUG: decoding the JPEG we just encoded")
-        .to_rgb8();
+    let decoded = jpeg_round_trip(img);
     from_rgb(image::imageops::resize(
-        &decoded,
+        &to_rgb(&decoded),
         size as u32,
         size as u32,
         FilterType::Lanczos3,
     ))
+}
+
+/// `tf.io.decode_image(tf.image.encode_jpeg(img))`: [`jpeg_encode`], then [`jpeg_decode_fast`].
+pub fn jpeg_round_trip(img: &Image) -> Image {
+    jpeg_decode_fast(&jpeg_encode(img))
+}
+
+/// `tf.image.encode_jpeg(img)`: libjpeg-turbo's encoder at quality 95 with 4:2:0 chroma (the same
+/// scan data as TensorFlow's and Pillow's `quality=95`).
+pub fn jpeg_encode(img: &Image) -> Vec<u8> {
+    let mut c = mozjpeg::Compress::new(mozjpeg::ColorSpace::JCS_RGB);
+    c.set_fastest_defaults(); // libjpeg-turbo's settings: no trellis, Annex K tables
+    c.set_size(img.width, img.height);
+    c.set_quality(95.0);
+    c.set_chroma_sampling_pixel_sizes((2, 2), (2, 2));
+    let mut started = c
+        .start_compress(Vec::new())
+        .expect("BUG: compressing to memory cannot fail");
+    started
+        .write_scanlines(&img.rgb)
+        .expect("BUG: an RGB buffer of the declared size");
+    started
+        .finish()
+        .expect("BUG: compressing to memory cannot fail")
+}
+
+/// `tf.io.decode_image(jpeg)`: libjpeg's fast integer IDCT and fancy upsampling, to RGB.
+pub fn jpeg_decode_fast(jpeg: &[u8]) -> Image {
+    let mut d = mozjpeg::Decompress::new_mem(jpeg).expect("BUG: a JPEG we made");
+    d.dct_method(mozjpeg::DctMethod::IntegerFast);
+    d.do_fancy_upsampling(true);
+    let (width, height) = d.size();
+    let mut started = d.rgb().expect("BUG: a JPEG we made");
+    let rgb: Vec<u8> = started.read_scanlines().expect("BUG: a JPEG we made");
+    started.finish().expect("BUG: a JPEG we made");
+    Image { width, height, rgb }
 }
 
 #[cfg(test)]
