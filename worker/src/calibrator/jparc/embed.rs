@@ -14,7 +14,7 @@ use faultgrid_schemas::{FaultSpec, TaskId};
 use indicatif::ProgressBar;
 
 use super::model::JparcModel;
-use super::tokens::{Batch, Context, HistoryStep, JOINTS, STATE_DIM, state_of};
+use super::tokens::{Batch, Context, ExecutionLog, JOINTS, state_of};
 use crate::backbone::{Action, Backbone, ChunkConfig};
 use crate::calibrator::{Calibrator, CalibratorEpisode, CalibratorIdentity, CalibratorStart};
 use crate::episode::{EpisodeOutcome, EpisodeSpec, run_episode_with};
@@ -240,8 +240,7 @@ impl Calibrator for Recorder {
             window: self.window,
             norm: self.norm.clone(),
             out: Arc::clone(&self.out),
-            past: Vec::new(),
-            pending: None,
+            log: ExecutionLog::default(),
         }))
     }
 }
@@ -250,8 +249,7 @@ struct RecorderEpisode {
     window: usize,
     norm: super::model::Normalisation,
     out: Arc<Mutex<Windows>>,
-    past: Vec<HistoryStep>,
-    pending: Option<[f64; STATE_DIM]>,
+    log: ExecutionLog,
 }
 
 impl CalibratorEpisode for RecorderEpisode {
@@ -261,26 +259,25 @@ impl CalibratorEpisode for RecorderEpisode {
         base: &[Action],
         execute: usize,
     ) -> Result<Vec<Action>> {
-        if self.past.len() >= self.window {
-            let ctx = Context::build(&self.past, state_of(env), base, 0, self.window, 1);
+        if self.log.steps().len() >= self.window {
+            let ctx = Context::build(self.log.steps(), state_of(env), base, 0, self.window, 1);
             let mut b = Batch::default();
             b.push(&ctx, &self.norm);
             self.out
                 .lock()
                 .expect("BUG: no panics while held")
-                .push((self.past.len(), b.dq));
+                .push((self.log.steps().len(), b.dq));
         }
         Ok(base[..execute].to_vec())
     }
 
     fn before_step(&mut self, env: &LiberoEnv, _: &Action, planned: Action) -> Result<Action> {
-        self.pending = Some(state_of(env));
+        self.log.before_step(env);
         Ok(planned)
     }
 
     fn after_step(&mut self, _: &LiberoEnv, base: &Action, executed: &Action) {
-        let state = self.pending.take().expect("BUG: before_step ran");
-        self.past.push(HistoryStep::new(*base, executed, state));
+        self.log.after_step(base, executed);
     }
 }
 

@@ -31,7 +31,7 @@ use faultgrid_env::LiberoEnv;
 
 use self::infer::FastJparc;
 use self::model::{JparcModel, ResidualInputs};
-use self::tokens::{Batch, Context, HistoryStep, STATE_DIM, state_of};
+use self::tokens::{Batch, Context, ExecutionLog, state_of};
 use super::{Calibrator, CalibratorEpisode, CalibratorIdentity, CalibratorStart, clip};
 use crate::backbone::Action;
 use crate::error::Result;
@@ -133,8 +133,7 @@ impl Calibrator for JParc {
         Ok(Box::new(JParcEpisode {
             model: Arc::clone(&self.model),
             fast: Arc::clone(&self.fast),
-            past: Vec::new(),
-            pending: None,
+            log: ExecutionLog::default(),
         }))
     }
 }
@@ -142,8 +141,7 @@ impl Calibrator for JParc {
 struct JParcEpisode {
     model: Arc<JparcModel>,
     fast: Arc<FastJparc>,
-    past: Vec<HistoryStep>,
-    pending: Option<[f64; STATE_DIM]>,
+    log: ExecutionLog,
 }
 
 impl CalibratorEpisode for JParcEpisode {
@@ -160,7 +158,7 @@ impl CalibratorEpisode for JParcEpisode {
             .expect("BUG: JParc::load checked for a residual network")
             .shape();
         let ctx = Context::build(
-            &self.past,
+            self.log.steps(),
             state_of(env),
             base,
             shape.history,
@@ -186,12 +184,11 @@ impl CalibratorEpisode for JParcEpisode {
     }
 
     fn before_step(&mut self, env: &LiberoEnv, _: &Action, planned: Action) -> Result<Action> {
-        self.pending = Some(state_of(env));
+        self.log.before_step(env);
         Ok(planned)
     }
 
     fn after_step(&mut self, _: &LiberoEnv, base: &Action, executed: &Action) {
-        let state = self.pending.take().expect("BUG: before_step ran");
-        self.past.push(HistoryStep::new(*base, executed, state));
+        self.log.after_step(base, executed);
     }
 }

@@ -61,6 +61,33 @@ impl HistoryStep {
     }
 }
 
+/// An episode's execution history as a calibrator keeps it: the state token before each step
+/// (taken in `before_step`) paired with the base and the executed action (`after_step`). Deployment
+/// and the `embed` recorder both keep it, so both see the history exactly as training does.
+#[derive(Debug, Default)]
+pub struct ExecutionLog {
+    past: Vec<HistoryStep>,
+    pending: Option<[f64; STATE_DIM]>,
+}
+
+impl ExecutionLog {
+    /// The executed steps, oldest first.
+    pub fn steps(&self) -> &[HistoryStep] {
+        &self.past
+    }
+
+    /// Before a step: remember the state the step starts from.
+    pub fn before_step(&mut self, env: &LiberoEnv) {
+        self.pending = Some(state_of(env));
+    }
+
+    /// After a step: record it with the state `before_step` saw.
+    pub fn after_step(&mut self, base: &Action, executed: &Action) {
+        let state = self.pending.take().expect("BUG: before_step ran");
+        self.past.push(HistoryStep::new(*base, executed, state));
+    }
+}
+
 /// One calibrator query in raw units: everything the networks see at a chunk boundary.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Context {
