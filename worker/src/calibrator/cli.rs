@@ -37,7 +37,7 @@ pub enum CalibratorCommand {
     /// tokens) on the successful teacher rollouts, g_ψ frozen; writes a deployable checkpoint
     /// (`--calibrator jparc:DIR`).
     ///
-    /// Example: faultgrid calibrator train --data data/spatial --encoder ckpt/spatial-encoder --out ckpt/spatial
+    /// Example: faultgrid calibrator train --data data/spatial --encoder ckpt/spatial-encoder --preset cpu --out ckpt/spatial
     Train(TrainArgs),
     /// Compare calibrators on a backbone over a fault grid: success per (fault, calibrator),
     /// base vs CIK vs J-PARC side by side.
@@ -119,8 +119,9 @@ pub struct FitArgs {
     /// Seed of the initialisation and the minibatch order.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
-    /// Model size.
-    #[arg(long, value_enum, default_value = "cpu")]
+    /// Model size: the paper's, or the smaller `cpu` preset for CPU-only training (the
+    /// transformer at d 64, 2 layers; ≈ 12× fewer multiply-adds; worker/JPARC.md).
+    #[arg(long, value_enum, default_value = "paper")]
     pub preset: Preset,
 }
 
