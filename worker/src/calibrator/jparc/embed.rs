@@ -259,14 +259,15 @@ impl CalibratorEpisode for RecorderEpisode {
         base: &[Action],
         execute: usize,
     ) -> Result<Vec<Action>> {
-        if self.log.steps().len() >= self.window {
-            let ctx = Context::build(self.log.steps(), state_of(env), base, 0, self.window, 1);
+        let past = self.log.steps();
+        if past.len() >= self.window {
+            let ctx = Context::build(past, state_of(env), base, 0, self.window, 1);
             let mut b = Batch::default();
             b.push(&ctx, &self.norm);
             self.out
                 .lock()
                 .expect("BUG: no panics while held")
-                .push((self.log.steps().len(), b.dq));
+                .push((past.len(), b.dq));
         }
         Ok(base[..execute].to_vec())
     }
