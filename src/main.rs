@@ -1,10 +1,9 @@
-//! `faultgrid`: the one user-facing binary. Parses the command line, sets up logging and hands
-//! off to the library crates; no logic lives here beyond argument plumbing.
+//! `faultgrid`: the one user-facing binary. It parses the command line, sets up logging and hands
+//! each command to a library function; the command groups are one file each under `cmd/`.
 
-mod env_cmd;
+mod cmd;
 
 use clap::{Parser, Subcommand};
-use faultgrid_worker::calibrator::cli::{CalibratorCommand, calibrator_run, embed_cmd};
 
 /// Measure how robot policies break when the robot's body breaks.
 ///
@@ -21,17 +20,18 @@ struct Cli {
 enum Command {
     /// Run, replay and inspect single LIBERO episodes in the native env.
     #[command(subcommand)]
-    Env(env_cmd::EnvCommand),
+    Env(cmd::env::EnvCommand),
     #[command(flatten)]
     Orchestrator(faultgrid_orchestrator::cli::Command),
     /// Join a deployment over Zenoh: claim jobs, run their episodes, report every result.
     Worker(faultgrid_worker::service::WorkerArgs),
-    /// Evaluate built-in backbones (policies) over suites.
+    /// Evaluate built-in backbones (policies) over suites; train `bc`.
     #[command(subcommand)]
-    Backbone(faultgrid_worker::cli::BackboneCommand),
-    /// J-PARC's pipeline (collect, train-encoder, train) and the calibrator comparison (eval).
+    Backbone(faultgrid_research::cli::BackboneCommand),
+    /// J-PARC's pipeline (collect, train-encoder, train), the calibrator comparison (eval) and
+    /// the encoder's embedding figure (embed).
     #[command(subcommand)]
-    Calibrator(CalibratorCommand),
+    Calibrator(faultgrid_research::calibrator_cli::CalibratorCommand),
 }
 
 fn main() -> anyhow::Result<()> {
@@ -40,43 +40,10 @@ fn main() -> anyhow::Result<()> {
         .with_writer(std::io::stderr)
         .init();
     match Cli::parse().command {
-        Command::Env(cmd) => env_cmd::run(cmd),
-        Command::Orchestrator(cmd) => Ok(faultgrid_orchestrator::cli::run_blocking(cmd)?),
-        Command::Worker(args) => {
-            faultgrid_worker::service::run_cli(&args).map_err(|e| anyhow::anyhow!(e))?;
-            Ok(())
-        }
-        Command::Backbone(cmd) => Ok(faultgrid_worker::cli::backbone_run(&cmd)?),
-        Command::Calibrator(CalibratorCommand::Embed(a)) => embed(&a),
-        Command::Calibrator(cmd) => Ok(calibrator_run(&cmd)?),
+        Command::Env(c) => cmd::env::run(c),
+        Command::Orchestrator(c) => Ok(faultgrid_orchestrator::cli::run_blocking(c)?),
+        Command::Worker(a) => cmd::worker::run(&a),
+        Command::Backbone(c) => cmd::backbone::run(&c),
+        Command::Calibrator(c) => cmd::calibrator::run(&c),
     }
-}
-
-/// `calibrator embed`: the worker computes the projected latents, the orchestrator's figure code
-/// draws them.
-fn embed(a: &faultgrid_worker::calibrator::cli::EmbedArgs) -> anyhow::Result<()> {
-    use faultgrid_orchestrator::plot;
-    let format = plot::Format::of_path(&a.out)?;
-    let report = embed_cmd(a)?;
-    let svg = plot::embedding(&report)?;
-    let bytes = match format {
-        plot::Format::Svg => svg.into_bytes(),
-        plot::Format::Png => plot::to_png(&svg)?,
-    };
-    std::fs::write(&a.out, &bytes)
-        .map_err(|e| anyhow::anyhow!("cannot write {}: {e}", a.out.display()))?;
-    println!(
-        "wrote {} ({} latents of {} rollouts; PC1 {:.0}%, PC2 {:.0}% of variance)",
-        a.out.display(),
-        report.points.len(),
-        report
-            .points
-            .iter()
-            .map(|p| (&p.task, p.init, &p.fault))
-            .collect::<std::collections::BTreeSet<_>>()
-            .len(),
-        report.explained[0] * 100.0,
-        report.explained[1] * 100.0
-    );
-    Ok(())
 }

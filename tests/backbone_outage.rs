@@ -1,6 +1,6 @@
 //! A policy server outage with real processes: `faultgrid serve`, a `faultgrid worker` that names
 //! the backbone only (`--backbone pi05`, the url comes from the sweep's `[backbone.pi05]` table),
-//! and, later, openpi's real `WebsocketPolicyServer` (`worker/tests/servers/openpi_test_server.py`)
+//! and, later, openpi's real `WebsocketPolicyServer` (`worker/policy/tests/servers/openpi_test_server.py`)
 //! on the port the spec names.
 //!
 //! While nothing listens there, every episode is an infrastructure error with the reason (never a

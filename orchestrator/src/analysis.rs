@@ -10,7 +10,7 @@
 //! S(j)   = ū_j κ̄_j,        S̃(j) = S(j) / max_k S(k)
 //! ```
 //!
-//! Workers record the per-episode pieces in the episode's metrics (`faultgrid_worker::probe`):
+//! Workers record the per-episode pieces in the episode's metrics (`faultgrid_policy::probe`):
 //! `joint_range_used` (max − min), `joint_span` (the healthy limits' q^max − q^min) and
 //! `probe_jacobian_norm` ((1/T) Σ_t max_s ‖J_s[:, j]‖). [`sensitivity`] is the arithmetic;
 //! [`Scheduler::sensitivity`] reads a sweep's episodes and puts lock success beside it.

@@ -4,6 +4,8 @@
 //! # Layout
 //! - [`fault`]: [`FaultSpec`], the joint fault injected into the robot body (`lock:j2`,
 //!   `range:j0:0.05`, `friction:j1:300@0..40`), parsed from and printed as a string.
+//! - [`component`]: [`BackboneSpec`] and [`CalibratorSpec`], what runs in a cell besides the
+//!   env, parsed from and printed as a string (`bc:/ckpt`, `jparc:/ckpt`).
 //! - [`task`]: [`TaskId`], a LIBERO task as `<suite>/<benchmark task index>`, and [`Suite`].
 //! - [`sweep`]: [`SweepSpec`], the grid a sweep runs (TOML file or JSON body), and its rules.
 //! - [`messages`]: worker ⇄ orchestrator messages ([`CellDescription`], claims, grants, episode
@@ -16,12 +18,14 @@
 #![warn(missing_docs)]
 
 pub mod api;
+pub mod component;
 pub mod fault;
 pub mod json_schema;
 pub mod messages;
 pub mod sweep;
 pub mod task;
 
+pub use component::{BackboneSpec, CalibratorSpec, ComponentError};
 pub use fault::{FaultKind, FaultSpec, FaultSpecError, Schedule};
 pub use messages::{CellDescription, CellId, EpisodeOutcome, EpisodeReport};
 pub use sweep::{SpecError, SpecIssue, SweepSpec};

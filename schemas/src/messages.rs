@@ -176,6 +176,16 @@ pub enum EpisodeOutcome {
 }
 
 impl EpisodeOutcome {
+    /// Whether the task was solved.
+    pub fn is_success(&self) -> bool {
+        matches!(self, EpisodeOutcome::Success)
+    }
+
+    /// Whether the episode could not be run to a verdict (not a measurement).
+    pub fn is_infra_error(&self) -> bool {
+        matches!(self, EpisodeOutcome::InfraError { .. })
+    }
+
     /// `success`, `task_failure` or `infra_error`, as stored and filtered on.
     pub fn name(&self) -> &'static str {
         match self {

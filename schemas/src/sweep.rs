@@ -28,6 +28,7 @@ use std::fmt;
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
+use crate::component::{BackboneSpec, CalibratorSpec, ComponentError};
 use crate::fault::{ARM_JOINTS, FaultKind, Schedule};
 use crate::task::Suite;
 
@@ -44,9 +45,9 @@ pub const DEFAULT_SHARD_SIZE: u32 = 10;
 /// Upper bound on `shard_size`: the store keeps a job's recorded episodes as a 64-bit mask.
 pub const MAX_SHARD_SIZE: u32 = 64;
 
-/// The calibrators a sweep may name; `jparc` also as `jparc:PATH` (a checkpoint directory on
-/// the workers). `jparc-teacher` is J-PARC's data collection run as a sweep (lock faults only).
-pub const CALIBRATORS: [&str; 4] = ["none", "cik", "jparc", "jparc-teacher"];
+/// The calibrators a sweep may name ([`CalibratorSpec::KINDS`]); `jparc` also as `jparc:PATH`
+/// (a checkpoint directory on the workers).
+pub const CALIBRATORS: [&str; 4] = CalibratorSpec::KINDS;
 
 /// The calibrator kind of a spelling: `jparc:/ckpt/spatial` → `jparc`.
 pub fn calibrator_kind(calibrator: &str) -> &str {
@@ -54,11 +55,7 @@ pub fn calibrator_kind(calibrator: &str) -> &str {
 }
 
 fn calibrator_is_known(c: &str) -> bool {
-    match c.split_once(':') {
-        None => CALIBRATORS.contains(&c),
-        Some(("jparc", path)) => !path.trim().is_empty(),
-        Some(_) => false,
-    }
+    c.parse::<CalibratorSpec>().is_ok()
 }
 
 /// The value `backbone_config` and `calibrator_checkpoint` entries take when a spec does not
@@ -189,15 +186,17 @@ impl BackboneTable {
         parts.join(";")
     }
 
-    /// The worker's `--backbone` spelling of a table that says where its policy is: a remote
-    /// server (`openpi:ws://…`) or a checkpoint (`bc:PATH`); `None` without a url/checkpoint.
-    pub fn remote_spec(&self) -> Option<String> {
+    /// What runs behind this table: a remote server at its url (`None` without one), a `bc`
+    /// checkpoint (the default one without `checkpoint`), or the scripted expert.
+    pub fn spec(&self) -> Option<Result<BackboneSpec, ComponentError>> {
         match self.kind {
             BackboneKind::Openpi | BackboneKind::OpenvlaOft => {
-                Some(format!("{}:{}", self.kind.as_str(), self.url.as_deref()?))
+                BackboneSpec::remote(self.kind.as_str(), self.url.as_deref()?)
             }
-            BackboneKind::Bc => Some(format!("bc:{}", self.checkpoint.as_deref()?)),
-            BackboneKind::Scripted => None,
+            BackboneKind::Bc => Some(Ok(BackboneSpec::Bc {
+                checkpoint: self.checkpoint.clone(),
+            })),
+            BackboneKind::Scripted => Some(Ok(BackboneSpec::Scripted)),
         }
     }
 }
@@ -456,22 +455,10 @@ impl JsonSchema for Levels {
     }
 }
 
-/// Why a calibrator does not apply to a fault kind, or `None` when it does.
-///
-/// CIK corrects toward the target pose under an *identified joint constraint* (a locked joint or
-/// a shrunk range); friction is not a constraint it can impose, so those cells are skipped, as
-/// the paper omits CIK from its friction panel.
+/// Why a calibrator does not apply to a fault kind ([`CalibratorSpec::skip_reason`]); `None`
+/// when it does or when the spelling names no calibrator (validation reports that).
 pub fn calibrator_skip_reason(calibrator: &str, kind: &FaultKind) -> Option<&'static str> {
-    match (calibrator_kind(calibrator), kind) {
-        ("cik", FaultKind::Friction { .. }) => Some(
-            "cik needs an identified joint constraint (lock or range); friction is not one, so cik does not apply",
-        ),
-        ("jparc-teacher", FaultKind::Lock) => None,
-        ("jparc-teacher", _) => Some(
-            "jparc-teacher collects locked-joint rollouts (each episode runs its own fault-free reference)",
-        ),
-        _ => None,
-    }
+    calibrator.parse::<CalibratorSpec>().ok()?.skip_reason(kind)
 }
 
 /// One broken rule: the field (a JSON path such as `faults[1].ratio`) and why.
@@ -1062,8 +1049,10 @@ unnorm_key = "libero_spatial_no_noops"
         let spec = SweepSpec::from_toml_str(REMOTE).unwrap();
         assert_eq!(spec.backbone["pi05"].kind, BackboneKind::Openpi);
         assert_eq!(
-            spec.backbone["pi05"].remote_spec().as_deref(),
-            Some("openpi:ws://gpu-host:8000")
+            spec.backbone["pi05"].spec(),
+            Some(Ok(BackboneSpec::Openpi {
+                url: "ws://gpu-host:8000".into()
+            }))
         );
         assert_eq!(
             spec.backbone_config_of("pi05"),

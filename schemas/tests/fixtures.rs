@@ -45,7 +45,7 @@ fn claim_grant_with_the_sweeps_backbone_table() {
     assert_eq!(job.cell.id(), job.cell_id);
     let table = job.backbone.as_ref().expect("the fixture ships a table");
     assert_eq!(
-        table.remote_spec().as_deref(),
+        table.spec().map(|s| s.unwrap().to_string()).as_deref(),
         Some("openpi:ws://gpu-host:8000")
     );
     // Where the server is does not enter the cell's content address; what it serves does.

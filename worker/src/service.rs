@@ -20,19 +20,18 @@ use faultgrid_bus::{BusConfig, BusError, Keys, call};
 use faultgrid_env::{LiberoEnv, ScenePack};
 use faultgrid_schemas::TaskId;
 use faultgrid_schemas::messages::{
-    ClaimGrant, ClaimRequest, EpisodeOutcome as WireOutcome, EpisodeReport, Heartbeat,
+    ClaimGrant, ClaimRequest, EpisodeOutcome, EpisodeReport, Heartbeat,
     HeartbeatAck, JobGrant, LeaseRelease, Provenance, ReleaseAck, ReportBatch, ReportBatchAck,
     WorkerAnnounce,
 };
-use faultgrid_schemas::sweep::BackboneKind;
+use faultgrid_schemas::{BackboneSpec, CalibratorSpec, ComponentError};
 use tokio::sync::watch;
 use zenoh::Session;
 
-use crate::backbone::{self, Backbone, BackboneOptions, ChunkConfig};
-use crate::calibrator::jparc::data::{ATTACHMENT, teacher_episode};
-use crate::calibrator::jparc::teacher::TAU_DEMO;
-use crate::calibrator::{self, Calibrator, TEACHER};
-use crate::episode::{EpisodeOutcome, EpisodeResult, EpisodeSpec, run_episode_with};
+use faultgrid_policy::backbone::{Backbone, ChunkConfig};
+use faultgrid_policy::calibrator::Calibrator;
+use faultgrid_policy::episode::{EpisodeResult, EpisodeSpec, run_episode_with};
+use faultgrid_policy::registry::{self, BackboneOptions};
 
 /// Wire protocol version this worker speaks.
 pub const PROTOCOL: u32 = 1;
@@ -53,7 +52,7 @@ pub struct ServiceConfig {
     /// What runs for each served backbone name: `openpi:ws://…` / `openvla-oft:http://…` for
     /// remote ones, overriding the url of the sweep's `[backbone.NAME]` table that comes with
     /// each job; a name not listed runs as that table says, or is a built-in backbone.
-    pub backbone_specs: std::collections::BTreeMap<String, String>,
+    pub backbone_specs: std::collections::BTreeMap<String, BackboneSpec>,
     /// Options for the remote backbones (timeout, API key, ...).
     pub backbone_options: BackboneOptions,
     /// How long to wait for the orchestrator's reply to one request.
@@ -180,15 +179,15 @@ pub async fn run(
     shutdown: impl Future<Output = ()> + Send + 'static,
 ) -> Result<ServiceStats, ServiceError> {
     if cfg.backbones.is_empty() {
-        return Err(ServiceError::NoBackbone(backbone::BUILTIN.join(", ")));
+        return Err(ServiceError::NoBackbone(registry::BUILTIN.join(", ")));
     }
     for name in &cfg.backbones {
         match cfg.backbone_specs.get(name) {
             Some(spec) => drop(
-                backbone::by_name(spec, &cfg.backbone_options)
+                registry::backbone(spec, &cfg.backbone_options)
                     .map_err(|e| ServiceError::NoBackbone(format!("{e}")))?,
             ),
-            None if backbone::BUILTIN.contains(&name.as_str()) => {}
+            None if registry::BUILTIN.contains(&name.as_str()) => {}
             // Not built in: the sweep's `[backbone.NAME]` table says how to reach it.
             None => tracing::info!(
                 backbone = name,
@@ -304,17 +303,14 @@ async fn heartbeat_loop(shared: Arc<Shared>, stop: watch::Receiver<bool>) {
     }
 }
 
-/// What a slot keeps between episodes: one compiled env per task, and each backbone it has built
-/// (a `bc` checkpoint is read and hashed once, not once per episode).
+/// What a slot keeps between episodes: one compiled env per task, and each backbone and
+/// calibrator it has built (a `bc` or J-PARC checkpoint is read and hashed once, not once per
+/// episode; the J-PARC teacher keeps its fault-free twin envs).
 #[derive(Default)]
 struct SlotCache {
     envs: HashMap<TaskId, LiberoEnv>,
-    /// By resolved spelling and options.
-    backbones: HashMap<String, Arc<dyn Backbone>>,
-    /// By spelling (`cik`, `jparc:PATH`): a J-PARC checkpoint is loaded once per slot.
-    calibrators: HashMap<String, Arc<dyn Calibrator>>,
-    /// Fault-free twin envs per task, for `jparc-teacher` episodes.
-    twins: HashMap<TaskId, Arc<Mutex<LiberoEnv>>>,
+    backbones: HashMap<(BackboneSpec, BackboneOptions), Arc<dyn Backbone>>,
+    calibrators: HashMap<CalibratorSpec, Arc<dyn Calibrator>>,
 }
 
 async fn slot_loop(shared: Arc<Shared>, slot: usize, stop: watch::Receiver<bool>) {
@@ -384,40 +380,14 @@ async fn run_job(
             Some(env) => Ok(env),
             None => shared.pack.load_task(task).and_then(LiberoEnv::new),
         };
-        // The J-PARC teacher also needs a fault-free twin of the task's env.
-        let twin = if job.cell.calibrator == TEACHER {
-            match cache.twins.get(&task) {
-                Some(t) => Some(Ok(Arc::clone(t))),
-                None => Some(
-                    shared
-                        .pack
-                        .load_task(task)
-                        .and_then(LiberoEnv::new)
-                        .map(|e| {
-                            let t = Arc::new(Mutex::new(e));
-                            cache.twins.insert(task, Arc::clone(&t));
-                            t
-                        }),
-                ),
-            }
-        } else {
-            None
-        };
-        let env = match (env, twin) {
-            (Ok(e), Some(Ok(t))) => Ok((e, Some(t))),
-            (Ok(e), None) => Ok((e, None)),
-            (Err(e), _) | (_, Some(Err(e))) => Err(e),
-        };
         let report = match env {
-            Ok((env, twin)) => {
+            Ok(env) => {
                 let (env, result) = run_blocking(
                     env,
-                    twin,
                     &job,
                     episode,
                     &shared.cfg,
-                    &mut cache.backbones,
-                    &mut cache.calibrators,
+                    cache,
                 )
                 .await;
                 if let Some(env) = env {
@@ -431,7 +401,7 @@ async fn run_job(
             Err(e) => infra_report(shared, &job, episode, format!("loading {task}: {e}")),
         };
         shared.spent(Spent::Episode, started);
-        let infra = matches!(report.outcome, WireOutcome::InfraError { .. });
+        let infra = matches!(report.outcome, EpisodeOutcome::InfraError { .. });
         let sending = Instant::now();
         let acked = send_report(shared, report, stop).await;
         shared.spent(Spent::Orchestrator, sending);
@@ -469,44 +439,46 @@ async fn run_job(
 /// (and the env is dropped, since its state is unknown).
 async fn run_blocking(
     mut env: LiberoEnv,
-    twin: Option<Arc<Mutex<LiberoEnv>>>,
     job: &JobGrant,
     episode: u32,
     cfg: &ServiceConfig,
-    backbones: &mut HashMap<String, Arc<dyn Backbone>>,
-    calibrators: &mut HashMap<String, Arc<dyn Calibrator>>,
+    cache: &mut SlotCache,
 ) -> (Option<LiberoEnv>, Result<EpisodeResult, String>) {
     let cell = job.cell.clone();
-    let cached_cal = (cell.calibrator != TEACHER)
-        .then(|| calibrators.get(&cell.calibrator).cloned())
-        .flatten();
-    let resolved = resolve_backbone(cfg, job);
-    let key = resolved
+    let calibrator = cell
+        .calibrator
+        .parse::<CalibratorSpec>()
+        .map_err(|e| e.to_string());
+    let cached_cal = calibrator
         .as_ref()
         .ok()
-        .map(|(spec, options)| format!("{spec} {options:?}"));
-    let cached = key.as_ref().and_then(|k| backbones.get(k).cloned());
+        .and_then(|c| cache.calibrators.get(c).cloned());
+    let resolved = resolve_backbone(cfg, job);
+    let cached = resolved
+        .as_ref()
+        .ok()
+        .and_then(|key| cache.backbones.get(key).cloned());
     let chunk = cfg.chunk;
+    let (key, cal_key) = (resolved.clone().ok(), calibrator.clone().ok());
     let handle = tokio::task::spawn_blocking(move || {
         let mut built = None;
         let mut built_cal = None;
         let result = (|| {
-            let (spec_name, options) = resolved?;
+            let (spec, options) = resolved?;
             let cal = match cached_cal {
-                Some(c) => Some(c),
-                None if cell.calibrator == TEACHER => None,
+                Some(c) => c,
                 None => {
-                    let c: Arc<dyn Calibrator> = calibrator::by_name(&cell.calibrator)
+                    let c: Arc<dyn Calibrator> = registry::calibrator(&calibrator?)
                         .map_err(|e| e.to_string())?
                         .into();
                     built_cal = Some(c.clone());
-                    Some(c)
+                    c
                 }
             };
             let backbone = match cached {
                 Some(b) => b,
                 None => {
-                    let b: Arc<dyn Backbone> = backbone::by_name(&spec_name, &options)
+                    let b: Arc<dyn Backbone> = registry::backbone(&spec, &options)
                         .map_err(|e| e.to_string())?
                         .into();
                     built = Some(b.clone());
@@ -519,43 +491,22 @@ async fn run_blocking(
                 chunk: backbone.chunk().unwrap_or(chunk),
                 record_trajectory: false,
             };
-            match (cal, twin) {
-                (Some(cal), _) => Ok(run_episode_with(
-                    &mut env,
-                    backbone.as_ref(),
-                    cal.as_ref(),
-                    &spec,
-                )),
-                (None, Some(twin)) => {
-                    let joint = cell
-                        .fault
-                        .joint
-                        .ok_or("jparc-teacher episodes need a locked joint")?;
-                    let (mut r, att) = teacher_episode(
-                        &mut env,
-                        &twin,
-                        backbone.as_ref(),
-                        spec.init,
-                        joint,
-                        TAU_DEMO,
-                    )
-                    .map_err(|e| e.to_string())?;
-                    r.calibrator = TEACHER.into();
-                    r.attachments.insert(ATTACHMENT.into(), att);
-                    Ok(r)
-                }
-                (None, None) => Err("BUG: a teacher episode without its twin env".to_owned()),
-            }
+            Ok(run_episode_with(
+                &mut env,
+                backbone.as_ref(),
+                cal.as_ref(),
+                &spec,
+            ))
         })();
         (env, built, built_cal, result)
     });
     match handle.await {
         Ok((env, built, built_cal, result)) => {
             if let (Some(key), Some(b)) = (key, built) {
-                backbones.insert(key, b);
+                cache.backbones.insert(key, b);
             }
-            if let Some(c) = built_cal {
-                calibrators.insert(job.cell.calibrator.clone(), c);
+            if let (Some(key), Some(c)) = (cal_key, built_cal) {
+                cache.calibrators.insert(key, c);
             }
             (Some(env), result)
         }
@@ -572,7 +523,7 @@ async fn run_blocking(
 fn resolve_backbone(
     cfg: &ServiceConfig,
     job: &JobGrant,
-) -> Result<(String, BackboneOptions), String> {
+) -> Result<(BackboneSpec, BackboneOptions), String> {
     let name = &job.cell.backbone;
     let table = job.backbone.as_ref();
     let mut options = cfg.backbone_options.clone();
@@ -599,17 +550,18 @@ fn resolve_backbone(
         return Ok((spec.clone(), options));
     }
     match table {
-        Some(t) => match (t.remote_spec(), t.kind) {
-            (Some(spec), _) => Ok((spec, options)),
-            (None, BackboneKind::Openpi | BackboneKind::OpenvlaOft) => Err(format!(
+        Some(t) => match t.spec() {
+            Some(spec) => Ok((spec.map_err(|e| e.to_string())?, options)),
+            None => Err(format!(
                 "backbone `{name}`: the sweep's [backbone.{name}] table has no url and worker {} \
                  was given none (--backbone {name}={}:URL)",
                 cfg.worker_id,
                 t.kind.as_str()
             )),
-            (None, kind) => Ok((kind.as_str().to_owned(), options)),
         },
-        None if backbone::BUILTIN.contains(&name.as_str()) => Ok((name.clone(), options)),
+        None if registry::BUILTIN.contains(&name.as_str()) => {
+            Ok((name.parse().map_err(|e: ComponentError| e.to_string())?, options))
+        }
         None => Err(format!(
             "backbone `{name}`: the sweep has no [backbone.{name}] table and worker {} was given \
              no --backbone {name}=KIND:URL",
@@ -638,7 +590,7 @@ fn infra_report(shared: &Shared, job: &JobGrant, episode: u32, reason: String) -
         lease_id: job.lease_id,
         cell_id: job.cell_id.clone(),
         episode,
-        outcome: WireOutcome::InfraError { reason },
+        outcome: EpisodeOutcome::InfraError { reason },
         steps: 0,
         wall_time_s: 0.0,
         worker: shared.cfg.worker_id.clone(),
@@ -662,16 +614,7 @@ fn report_from(
         Ok(r) => r,
         Err(reason) => return infra_report(shared, job, episode, reason),
     };
-    let outcome = match r.outcome {
-        EpisodeOutcome::Success => WireOutcome::Success,
-        EpisodeOutcome::TaskFailure => WireOutcome::TaskFailure,
-        EpisodeOutcome::InfraError => WireOutcome::InfraError {
-            reason: r.error.as_ref().map_or_else(
-                || "unknown".into(),
-                |e| format!("{} at step {}: {}", e.stage, e.step, e.reason),
-            ),
-        },
-    };
+    let outcome = r.outcome.clone();
     let mut metrics = match serde_json::to_value(&r.metrics) {
         Ok(serde_json::Value::Object(m)) => m,
         _ => serde_json::Map::new(),
@@ -791,7 +734,7 @@ pub struct WorkerArgs {
 
 impl WorkerArgs {
     /// The service and bus configuration these flags describe.
-    pub fn configs(&self) -> Result<(ServiceConfig, BusConfig), crate::error::WorkerError> {
+    pub fn configs(&self) -> Result<(ServiceConfig, BusConfig), faultgrid_policy::error::WorkerError> {
         let id = self.id.clone().unwrap_or_else(|| {
             let host = std::fs::read_to_string("/etc/hostname")
                 .map(|h| h.trim().to_owned())
@@ -802,14 +745,14 @@ impl WorkerArgs {
         let mut specs = std::collections::BTreeMap::new();
         for b in &self.backbone {
             let (name, spec) = match b.split_once('=') {
-                Some((n, s)) => (n.to_owned(), s.to_owned()),
+                Some((n, s)) => (n.to_owned(), Some(s)),
                 None => match b.split_once(':') {
-                    Some((kind, _)) => (kind.to_owned(), b.clone()),
-                    None => (b.clone(), b.clone()),
+                    Some((kind, _)) => (kind.to_owned(), Some(b.as_str())),
+                    None => (b.clone(), None),
                 },
             };
-            if spec != name {
-                specs.insert(name.clone(), spec);
+            if let Some(spec) = spec {
+                specs.insert(name.clone(), spec.parse::<BackboneSpec>()?);
             }
             names.push(name);
         }
@@ -818,7 +761,7 @@ impl WorkerArgs {
         cfg.backbone_options = BackboneOptions {
             timeout_s: self.timeout_s,
             replan_steps: self.replan_steps,
-            api_key: crate::cli::api_key(self.api_key_env.as_deref())?,
+            api_key: faultgrid_policy::registry::api_key(self.api_key_env.as_deref())?,
             unnorm_key: self.unnorm_key.clone(),
         };
         if let Some(n) = self.envs {
@@ -872,7 +815,7 @@ pub use faultgrid_bus::shutdown_signal;
 #[cfg(test)]
 mod tests {
     use faultgrid_schemas::messages::{CellDescription, SEED_RULE};
-    use faultgrid_schemas::sweep::BackboneTable;
+    use faultgrid_schemas::sweep::{BackboneKind, BackboneTable};
 
     use super::*;
 
@@ -919,20 +862,20 @@ mod tests {
         // Names only: the spec's url, timeout and replan steps.
         let (spec, o) =
             resolve_backbone(&cfg, &grant("pi05", Some(pi05(Some("ws://gpu:8000"))))).unwrap();
-        assert_eq!(spec, "openpi:ws://gpu:8000");
+        assert_eq!(spec.to_string(), "openpi:ws://gpu:8000");
         assert_eq!((o.timeout_s, o.replan_steps), (Some(7.0), Some(4)));
         // The worker's url and timeout win; the spec's replan steps (cell identity) still do.
         cfg.backbone_specs
-            .insert("pi05".into(), "openpi:ws://tunnel:9000".into());
+            .insert("pi05".into(), "openpi:ws://tunnel:9000".parse().unwrap());
         cfg.backbone_options.timeout_s = Some(30.0);
         cfg.backbone_options.replan_steps = Some(8);
         let (spec, o) =
             resolve_backbone(&cfg, &grant("pi05", Some(pi05(Some("ws://gpu:8000"))))).unwrap();
-        assert_eq!(spec, "openpi:ws://tunnel:9000");
+        assert_eq!(spec.to_string(), "openpi:ws://tunnel:9000");
         assert_eq!((o.timeout_s, o.replan_steps), (Some(30.0), Some(4)));
         // An old grant without a table: the worker's flags alone, as before.
         let (spec, _) = resolve_backbone(&cfg, &grant("pi05", None)).unwrap();
-        assert_eq!(spec, "openpi:ws://tunnel:9000");
+        assert_eq!(spec.to_string(), "openpi:ws://tunnel:9000");
     }
 
     #[test]
@@ -943,7 +886,7 @@ mod tests {
         let e = resolve_backbone(&cfg, &grant("pi05", None)).unwrap_err();
         assert!(e.contains("no [backbone.pi05] table"), "{e}");
         let (spec, _) = resolve_backbone(&cfg, &grant("scripted", None)).unwrap();
-        assert_eq!(spec, "scripted");
+        assert_eq!(spec, BackboneSpec::Scripted);
     }
 
     #[test]
@@ -955,6 +898,6 @@ mod tests {
             ..pi05(None)
         };
         let (spec, _) = resolve_backbone(&cfg, &grant("mine", Some(table))).unwrap();
-        assert_eq!(spec, "bc:/ckpt/bc-small");
+        assert_eq!(spec.to_string(), "bc:/ckpt/bc-small");
     }
 }

@@ -80,6 +80,14 @@ pub enum EnvError {
     /// Offscreen rendering is unavailable or failed (the message names what to install).
     #[error("camera rendering: {0}")]
     Render(String),
+    /// A replayed action sequence failed at one of its actions.
+    #[error("action {step}: {reason}")]
+    Replay {
+        /// Index of the action.
+        step: usize,
+        /// What went wrong.
+        reason: String,
+    },
     /// A MuJoCo step produced non-finite state.
     #[error("simulation diverged at control step {step}: MuJoCo state is not finite")]
     Diverged {

@@ -8,6 +8,7 @@
 //! - [`predicates`]: LIBERO's goal checks (On, In, Open, Close, TurnOn, TurnOff).
 //! - [`faults`]: lock, range and friction faults applied to the model, with schedules.
 //! - [`render`]: MuJoCo's offscreen renderer in a headless EGL context (the LIBERO cameras).
+//! - [`replay`]: recorded actions applied open loop: `env replay` and `env compare`.
 //! - [`env`]: [`LiberoEnv`], which ties them together: reset to an init state, step 7-D actions,
 //!   observe, check success.
 //!
@@ -23,6 +24,7 @@ pub mod npy;
 pub mod pack;
 pub mod predicates;
 pub mod render;
+pub mod replay;
 pub mod sim;
 
 pub use env::{CameraImages, LiberoEnv, Observation, StepResult};

@@ -1,0 +1,321 @@
+//! What runs in a cell besides the env: the backbone (policy) and the calibrator, as typed specs
+//! with one string form each (`scripted`, `bc:/ckpt`, `openpi:ws://gpu:8000`; `none`, `cik`,
+//! `jparc:/ckpt`, `jparc-teacher`).
+//!
+//! Like [`crate::FaultSpec`], each is a closed enum whose `FromStr` and `Display` round-trip, so a
+//! spec is parsed once where it enters (a sweep spec, a grant, a command line) and travels typed
+//! from there; nothing downstream re-parses a string. The string forms are the ones cell content
+//! addresses were made from, so they must never change.
+
+use std::fmt;
+use std::str::FromStr;
+
+use crate::fault::FaultKind;
+
+/// A backbone: how a worker builds the policy of a cell.
+#[derive(Debug, Clone, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub enum BackboneSpec {
+    /// The built-in privileged-state expert.
+    Scripted,
+    /// The behaviour-cloned MLP: `bc` (the default checkpoint) or `bc:PATH`.
+    Bc {
+        /// The checkpoint directory; `None` for the default one.
+        checkpoint: Option<String>,
+    },
+    /// An openpi WebSocket policy server, `openpi:ws://HOST:PORT`.
+    Openpi {
+        /// `ws://HOST:PORT`.
+        url: String,
+    },
+    /// An OpenVLA-OFT `deploy.py` server, `openvla-oft:http://HOST:PORT`.
+    OpenvlaOft {
+        /// `http://HOST:PORT`.
+        url: String,
+    },
+}
+
+/// A calibrator: what sits between the backbone and the robot.
+#[derive(Debug, Clone, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub enum CalibratorSpec {
+    /// The base policy's actions, untouched.
+    None,
+    /// Constrained IK with oracle fault identification (lock and range faults).
+    Cik,
+    /// J-PARC: `jparc` (the default checkpoint) or `jparc:PATH`.
+    Jparc {
+        /// The checkpoint directory; `None` for the default one.
+        checkpoint: Option<String>,
+    },
+    /// J-PARC's data collection run as a sweep (lock faults only): each episode runs the
+    /// backbone's fault-free reference and the teacher's locked rollout and attaches both.
+    JparcTeacher,
+}
+
+/// A backbone or calibrator string that names nothing, or names it wrongly.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum ComponentError {
+    /// No backbone of that name.
+    #[error("unknown backbone `{name}`: built-in backbones are {known}")]
+    UnknownBackbone {
+        /// The name asked for.
+        name: String,
+        /// The forms that exist, comma-separated.
+        known: String,
+    },
+    /// A remote backbone whose url does not fit its protocol.
+    #[error(
+        "`{spec}`: {kind} needs a {scheme}HOST:PORT url, e.g. `{kind}:{scheme}gpu-host:{port}`"
+    )]
+    BadUrl {
+        /// The whole spelling.
+        spec: String,
+        /// `openpi` or `openvla-oft`.
+        kind: &'static str,
+        /// The scheme it needs.
+        scheme: &'static str,
+        /// The protocol's usual port, for the example.
+        port: u16,
+    },
+    /// No calibrator of that name.
+    #[error("unknown calibrator `{name}`: calibrators are {known}")]
+    UnknownCalibrator {
+        /// The name asked for.
+        name: String,
+        /// The forms that exist, comma-separated.
+        known: String,
+    },
+}
+
+impl BackboneSpec {
+    /// The built-in backbones' names.
+    pub const BUILTIN: [&'static str; 2] = ["scripted", "bc"];
+    /// Every form a backbone spec takes.
+    pub const FORMS: [&'static str; 5] = [
+        "scripted",
+        "bc",
+        "bc:PATH",
+        "openpi:ws://HOST:PORT",
+        "openvla-oft:http://HOST:PORT",
+    ];
+
+    /// `scripted`, `bc`, `openpi` or `openvla-oft`.
+    pub fn kind(&self) -> &'static str {
+        match self {
+            BackboneSpec::Scripted => "scripted",
+            BackboneSpec::Bc { .. } => "bc",
+            BackboneSpec::Openpi { .. } => "openpi",
+            BackboneSpec::OpenvlaOft { .. } => "openvla-oft",
+        }
+    }
+
+    /// Whether the policy runs on a server the worker reaches over the network.
+    pub fn is_remote(&self) -> bool {
+        matches!(
+            self,
+            BackboneSpec::Openpi { .. } | BackboneSpec::OpenvlaOft { .. }
+        )
+    }
+}
+
+impl BackboneSpec {
+    /// A remote backbone of `kind` (`openpi` or `openvla-oft`) at `url`, checked: openpi speaks
+    /// `ws://HOST:PORT`, OFT `http://HOST:PORT`. `None` for another kind.
+    pub fn remote(kind: &str, url: &str) -> Option<Result<BackboneSpec, ComponentError>> {
+        let (kind, scheme, port): (&'static str, &'static str, u16) = match kind {
+            "openpi" => ("openpi", "ws://", 8000),
+            "openvla-oft" => ("openvla-oft", "http://", 8777),
+            _ => return None,
+        };
+        if !url.starts_with(scheme) || url.len() == scheme.len() {
+            return Some(Err(ComponentError::BadUrl {
+                spec: format!("{kind}:{url}"),
+                kind,
+                scheme,
+                port,
+            }));
+        }
+        let url = url.to_owned();
+        Some(Ok(if kind == "openpi" {
+            BackboneSpec::Openpi { url }
+        } else {
+            BackboneSpec::OpenvlaOft { url }
+        }))
+    }
+}
+
+impl FromStr for BackboneSpec {
+    type Err = ComponentError;
+
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        if let Some((kind, url)) = s.split_once(':')
+            && let Some(remote) = BackboneSpec::remote(kind, url)
+        {
+            return remote;
+        }
+        match s.split_once(':') {
+            None if s == "scripted" => Ok(BackboneSpec::Scripted),
+            None if s == "bc" => Ok(BackboneSpec::Bc { checkpoint: None }),
+            Some(("bc", path)) if !path.is_empty() => Ok(BackboneSpec::Bc {
+                checkpoint: Some(path.to_owned()),
+            }),
+            _ => Err(ComponentError::UnknownBackbone {
+                name: s.to_owned(),
+                known: Self::FORMS.join(", "),
+            }),
+        }
+    }
+}
+
+impl fmt::Display for BackboneSpec {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            BackboneSpec::Scripted | BackboneSpec::Bc { checkpoint: None } => {
+                f.write_str(self.kind())
+            }
+            BackboneSpec::Bc {
+                checkpoint: Some(p),
+            } => write!(f, "bc:{p}"),
+            BackboneSpec::Openpi { url } | BackboneSpec::OpenvlaOft { url } => {
+                write!(f, "{}:{url}", self.kind())
+            }
+        }
+    }
+}
+
+impl CalibratorSpec {
+    /// The calibrator kinds a sweep may name (`jparc` also as `jparc:PATH`).
+    pub const KINDS: [&'static str; 4] = ["none", "cik", "jparc", "jparc-teacher"];
+    /// Every form a calibrator spec takes.
+    pub const FORMS: [&'static str; 5] = ["none", "cik", "jparc", "jparc:PATH", "jparc-teacher"];
+
+    /// `none`, `cik`, `jparc` or `jparc-teacher`: the spelling without its checkpoint.
+    pub fn kind(&self) -> &'static str {
+        match self {
+            CalibratorSpec::None => "none",
+            CalibratorSpec::Cik => "cik",
+            CalibratorSpec::Jparc { .. } => "jparc",
+            CalibratorSpec::JparcTeacher => "jparc-teacher",
+        }
+    }
+
+    /// Why this calibrator does not apply to a fault kind, or `None` when it does.
+    ///
+    /// CIK corrects toward the target pose under an *identified joint constraint* (a locked joint
+    /// or a shrunk range); friction is not a constraint it can impose, so those cells are
+    /// skipped, as the paper omits CIK from its friction panel. The teacher collects lock
+    /// rollouts only.
+    pub fn skip_reason(&self, kind: &FaultKind) -> Option<&'static str> {
+        match (self, kind) {
+            (CalibratorSpec::Cik, FaultKind::Friction { .. }) => Some(
+                "cik needs an identified joint constraint (lock or range); friction is not one, so cik does not apply",
+            ),
+            (CalibratorSpec::JparcTeacher, FaultKind::Lock) => None,
+            (CalibratorSpec::JparcTeacher, _) => Some(
+                "jparc-teacher collects locked-joint rollouts (each episode runs its own fault-free reference)",
+            ),
+            _ => None,
+        }
+    }
+}
+
+impl FromStr for CalibratorSpec {
+    type Err = ComponentError;
+
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        match s.split_once(':') {
+            None if s == "none" => Ok(CalibratorSpec::None),
+            None if s == "cik" => Ok(CalibratorSpec::Cik),
+            None if s == "jparc" => Ok(CalibratorSpec::Jparc { checkpoint: None }),
+            None if s == "jparc-teacher" => Ok(CalibratorSpec::JparcTeacher),
+            Some(("jparc", path)) if !path.trim().is_empty() => Ok(CalibratorSpec::Jparc {
+                checkpoint: Some(path.to_owned()),
+            }),
+            _ => Err(ComponentError::UnknownCalibrator {
+                name: s.to_owned(),
+                known: Self::FORMS.join(", "),
+            }),
+        }
+    }
+}
+
+impl fmt::Display for CalibratorSpec {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            CalibratorSpec::Jparc {
+                checkpoint: Some(p),
+            } => write!(f, "jparc:{p}"),
+            _ => f.write_str(self.kind()),
+        }
+    }
+}
+
+macro_rules! string_serde {
+    ($t:ty) => {
+        impl serde::Serialize for $t {
+            fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+                s.collect_str(self)
+            }
+        }
+
+        impl<'de> serde::Deserialize<'de> for $t {
+            fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+                let s = String::deserialize(d)?;
+                s.parse().map_err(serde::de::Error::custom)
+            }
+        }
+    };
+}
+string_serde!(BackboneSpec);
+string_serde!(CalibratorSpec);
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn canonical_strings_round_trip() {
+        for s in [
+            "scripted",
+            "bc",
+            "bc:/ckpt/bc-v1",
+            "openpi:ws://gpu:8000",
+            "openvla-oft:http://gpu:8777",
+        ] {
+            let b: BackboneSpec = s.parse().unwrap();
+            assert_eq!(b.to_string(), s);
+            let json = serde_json::to_string(&b).unwrap();
+            assert_eq!(serde_json::from_str::<BackboneSpec>(&json).unwrap(), b);
+        }
+        for s in ["none", "cik", "jparc", "jparc:/ckpt/j", "jparc-teacher"] {
+            let c: CalibratorSpec = s.parse().unwrap();
+            assert_eq!(c.to_string(), s);
+            assert_eq!(
+                serde_json::to_string(&c).unwrap(),
+                format!("\"{s}\""),
+                "the wire form is the string"
+            );
+        }
+    }
+
+    #[test]
+    fn bad_spellings_say_what_exists() {
+        let e = "gpt".parse::<BackboneSpec>().unwrap_err().to_string();
+        assert!(e.contains("scripted") && e.contains("openpi:ws://HOST:PORT"), "{e}");
+        let e = "openpi:http://x:1".parse::<BackboneSpec>().unwrap_err();
+        assert!(e.to_string().contains("ws://HOST:PORT"), "{e}");
+        assert!("bc:".parse::<BackboneSpec>().is_err());
+        let e = "jparc:".parse::<CalibratorSpec>().unwrap_err().to_string();
+        assert!(e.contains("jparc:PATH") && e.contains("cik"), "{e}");
+        assert!("CIK".parse::<CalibratorSpec>().is_err());
+    }
+
+    #[test]
+    fn skip_reasons_follow_the_fault_kind() {
+        let friction: FaultKind = "friction:j1:300".parse::<crate::FaultSpec>().unwrap().kind;
+        assert!(CalibratorSpec::Cik.skip_reason(&friction).is_some());
+        assert!(CalibratorSpec::Cik.skip_reason(&FaultKind::Lock).is_none());
+        assert!(CalibratorSpec::JparcTeacher.skip_reason(&FaultKind::Lock).is_none());
+        assert!(CalibratorSpec::JparcTeacher.skip_reason(&friction).is_some());
+        assert!(CalibratorSpec::None.skip_reason(&friction).is_none());
+    }
+}

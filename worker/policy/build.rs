@@ -1,0 +1,2 @@
+// The MuJoCo rpath build script, shared with worker/env (see there).
+include!("../env/build.rs");

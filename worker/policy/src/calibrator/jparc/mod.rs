@@ -1,0 +1,191 @@
+//! J-PARC, the study's calibrator: infer the fault regime from recent joint motion, add a
+//! residual to the translational part of each action.
+//!
+//! - [`model`]: the regime encoder `g_ψ` and the residual transformer `f_θ` (candle), and the
+//!   checkpoint format;
+//! - [`tokens`]: the state, history and action tokens, built identically in training and here;
+//! - [`teacher`]: the thresholded teacher that makes the residual targets, and the step logger;
+//! - [`infer`]: the deployment forward on flat buffers.
+//!
+//! The rollouts collection is made of are [`crate::collect`]; datasets, training and the
+//! embedding figure are in `faultgrid-research`.
+//!
+//! Deployment ([`JParc`]): at each chunk boundary the networks see the current state, the last
+//! `H` executed steps and the base chunk, and return `K × 3` residuals; each action's xyz gets
+//! its residual, rotation and gripper stay, the result is clipped to [−1, 1], and the applied
+//! difference goes into the history.
+
+pub mod infer;
+pub mod model;
+pub mod teacher;
+pub mod tokens;
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+use candle_core::Tensor;
+use faultgrid_env::LiberoEnv;
+
+use self::infer::FastJparc;
+use self::model::{JparcModel, ResidualInputs};
+use self::tokens::{Batch, Context, ExecutionLog, state_of};
+use super::{Calibrator, CalibratorEpisode, CalibratorIdentity, CalibratorStart, clip};
+use crate::backbone::Action;
+use crate::error::Result;
+
+/// Where `jparc` (no path) looks: `$FAULTGRID_JPARC`, else `~/.cache/faultgrid/jparc/default`.
+pub fn default_checkpoint_dir() -> PathBuf {
+    if let Some(p) = std::env::var_os("FAULTGRID_JPARC") {
+        return PathBuf::from(p);
+    }
+    let home = std::env::var_os("HOME").map_or_else(|| PathBuf::from("."), PathBuf::from);
+    home.join(".cache/faultgrid/jparc/default")
+}
+
+/// A deployable J-PARC checkpoint.
+#[derive(Debug, Clone)]
+pub struct JParc {
+    model: Arc<JparcModel>,
+    fast: Arc<FastJparc>,
+}
+
+impl JParc {
+    /// Its name.
+    pub const NAME: &'static str = "jparc";
+
+    /// Load the checkpoint in `dir` (it must hold a trained calibrator, not only an encoder).
+    pub fn load(dir: &Path) -> Result<JParc> {
+        let model = JparcModel::load(dir)?;
+        model.residual(dir)?;
+        JParc::new(model)
+    }
+
+    /// From a model in memory with a residual network (tests, evaluation right after training).
+    pub fn new(model: JparcModel) -> Result<JParc> {
+        let fast = FastJparc::new(&model)?;
+        Ok(JParc {
+            model: Arc::new(model),
+            fast: Arc::new(fast),
+        })
+    }
+
+    /// The model.
+    pub fn model(&self) -> &JparcModel {
+        &self.model
+    }
+}
+
+/// Residuals `[K][3]` for each context, in raw action units.
+pub fn predict(model: &JparcModel, contexts: &[Context]) -> Result<Vec<Vec<[f64; 3]>>> {
+    let net = model
+        .residual
+        .as_ref()
+        .expect("BUG: JParc::load checked for a residual network");
+    let shape = net.shape();
+    let window = model.config.encoder.window;
+    let mut batch = Batch::default();
+    for c in contexts {
+        batch.push(c, &model.config.norm);
+    }
+    let inputs = inputs_of(model, &batch, shape.history, window, shape.chunk)?;
+    let r: Vec<Vec<Vec<f32>>> = net.forward(&inputs)?.to_vec3()?;
+    Ok(r.into_iter()
+        .map(|chunk| {
+            chunk
+                .into_iter()
+                .map(|v| [f64::from(v[0]), f64::from(v[1]), f64::from(v[2])])
+                .collect()
+        })
+        .collect())
+}
+
+/// The networks' inputs for a batch, the regime latent from the (frozen) encoder.
+pub fn inputs_of(
+    model: &JparcModel,
+    batch: &Batch,
+    history: usize,
+    window: usize,
+    chunk: usize,
+) -> Result<ResidualInputs> {
+    let (current, hist, history_mask, actions, dq) = batch.tensors(history, window, chunk)?;
+    let regime: Tensor = model.encoder.encode(&dq)?;
+    Ok(ResidualInputs {
+        current,
+        history: hist,
+        history_mask,
+        actions,
+        regime,
+    })
+}
+
+impl Calibrator for JParc {
+    fn identity(&self) -> CalibratorIdentity {
+        CalibratorIdentity {
+            name: Self::NAME.into(),
+            checkpoint: self.model.hash.clone(),
+        }
+    }
+
+    fn start_episode(&self, _: &CalibratorStart<'_>) -> Result<Box<dyn CalibratorEpisode>> {
+        Ok(Box::new(JParcEpisode {
+            model: Arc::clone(&self.model),
+            fast: Arc::clone(&self.fast),
+            log: ExecutionLog::default(),
+        }))
+    }
+}
+
+struct JParcEpisode {
+    model: Arc<JparcModel>,
+    fast: Arc<FastJparc>,
+    log: ExecutionLog,
+}
+
+impl CalibratorEpisode for JParcEpisode {
+    fn calibrate(
+        &mut self,
+        env: &LiberoEnv,
+        base: &[Action],
+        execute: usize,
+    ) -> Result<Vec<Action>> {
+        let shape = self
+            .model
+            .residual
+            .as_ref()
+            .expect("BUG: JParc::load checked for a residual network")
+            .shape();
+        let ctx = Context::build(
+            self.log.steps(),
+            state_of(env),
+            base,
+            shape.history,
+            self.model.config.encoder.window,
+            shape.chunk,
+        );
+        let mut batch = Batch::default();
+        batch.push(&ctx, &self.model.config.norm);
+        let r = self.fast.forward(&batch);
+        Ok(base[..execute]
+            .iter()
+            .enumerate()
+            .map(|(k, a)| {
+                let mut out = *a;
+                if let Some(r) = r.get(k) {
+                    for i in 0..3 {
+                        out[i] += f64::from(r[i]);
+                    }
+                }
+                clip(out)
+            })
+            .collect())
+    }
+
+    fn before_step(&mut self, env: &LiberoEnv, _: &Action, planned: Action) -> Result<Action> {
+        self.log.before_step(env);
+        Ok(planned)
+    }
+
+    fn after_step(&mut self, _: &LiberoEnv, base: &Action, executed: &Action) {
+        self.log.after_step(base, executed);
+    }
+}

@@ -1,0 +1,189 @@
+//! The episode runner and the scripted expert on real LIBERO scenes, real episodes.
+//!
+//! Kept to a handful of episodes: each is a few hundred control steps of real MuJoCo. Only
+//! tasks in the exporter's TEST_TASKS (what `make test` exports) are used.
+
+use faultgrid_env::{LiberoEnv, ScenePack};
+use faultgrid_schemas::FaultSpec;
+use faultgrid_policy::backbone::{
+    Action, Backbone, BackboneEpisode, BackboneIdentity, EpisodeStart, Query,
+};
+use faultgrid_policy::registry;
+use faultgrid_policy::episode::{EpisodeResult, EpisodeSpec, run_episode};
+use faultgrid_schemas::EpisodeOutcome;
+use faultgrid_policy::{ChunkConfig, Result};
+
+fn env(task: &str) -> LiberoEnv {
+    let pack = ScenePack::open_default(None).unwrap_or_else(|e| panic!("{e}"));
+    LiberoEnv::new(
+        pack.load_task(task.parse().unwrap())
+            .unwrap_or_else(|e| panic!("{e}")),
+    )
+    .unwrap()
+}
+
+fn spec(init: usize, fault: &str) -> EpisodeSpec {
+    EpisodeSpec {
+        init,
+        fault: fault.parse().unwrap(),
+        chunk: ChunkConfig::STUDY,
+        record_trajectory: true,
+    }
+}
+
+fn scripted(env: &mut LiberoEnv, init: usize, fault: &str) -> EpisodeResult {
+    let backbone = registry::backbone(&faultgrid_schemas::BackboneSpec::Scripted, &Default::default()).unwrap();
+    run_episode(env, backbone.as_ref(), &spec(init, fault))
+}
+
+/// A policy that always returns the same action (and counts nothing: the runner does).
+struct Constant(Action);
+
+struct ConstantEpisode(Action);
+
+impl Backbone for Constant {
+    fn identity(&self) -> BackboneIdentity {
+        BackboneIdentity {
+            name: "constant".into(),
+            version: "test".into(),
+        }
+    }
+    fn start_episode(&self, start: &EpisodeStart<'_>) -> Result<Box<dyn BackboneEpisode>> {
+        assert!(start.env.is_none(), "no privileged state unless asked for");
+        Ok(Box::new(ConstantEpisode(self.0)))
+    }
+}
+
+impl BackboneEpisode for ConstantEpisode {
+    fn next_chunk(&mut self, query: &Query<'_>) -> Result<Vec<Action>> {
+        assert!(query.env.is_none());
+        Ok(vec![self.0; query.chunk_len])
+    }
+}
+
+/// Returns one action too few.
+struct Short;
+
+impl Backbone for Short {
+    fn identity(&self) -> BackboneIdentity {
+        BackboneIdentity {
+            name: "short".into(),
+            version: "test".into(),
+        }
+    }
+    fn start_episode(&self, _: &EpisodeStart<'_>) -> Result<Box<dyn BackboneEpisode>> {
+        Ok(Box::new(ShortEpisode))
+    }
+}
+
+struct ShortEpisode;
+
+impl BackboneEpisode for ShortEpisode {
+    fn next_chunk(&mut self, query: &Query<'_>) -> Result<Vec<Action>> {
+        Ok(vec![[0.0; 7]; query.chunk_len - 1])
+    }
+}
+
+#[test]
+fn scripted_solves_fixed_episodes_fault_free() {
+    // Only tasks `make test` exports (TEST_TASKS in the exporter).
+    for (task, init) in [
+        ("libero_spatial/0", 0),
+        ("libero_spatial/3", 3),
+        ("libero_object/0", 0),
+        ("libero_object/4", 1),
+        ("libero_goal/1", 2),
+    ] {
+        let mut env = env(task);
+        let r = scripted(&mut env, init, "none");
+        assert_eq!(
+            r.outcome,
+            EpisodeOutcome::Success,
+            "{task} init {init}: {r:?}"
+        );
+        assert!(r.success && r.steps < r.max_steps);
+        assert!(env.success(), "the env agrees at the end");
+        assert_eq!(r.metrics.atoms, vec![true]);
+        assert_eq!(r.backbone.name, "scripted");
+        // It re-plans every chunk: one query per 8 executed actions (the last may be partial).
+        assert_eq!(r.replans, r.steps.div_ceil(8));
+    }
+}
+
+#[test]
+fn locked_shoulder_breaks_a_task_that_needs_vertical_motion() {
+    // j1 (the shoulder pitch) carries most of the reach down to the bowl and back up.
+    let mut env = env("libero_spatial/0");
+    let healthy = scripted(&mut env, 0, "none");
+    assert!(healthy.success);
+    let locked = scripted(&mut env, 0, "lock:j1");
+    assert_eq!(locked.outcome, EpisodeOutcome::TaskFailure, "{locked:?}");
+    assert_eq!(locked.steps, locked.max_steps, "it keeps trying to the end");
+    let m = &locked.metrics;
+    assert!(
+        m.joint_range_used[1] < 0.01,
+        "the lock held: {:?}",
+        m.joint_range_used
+    );
+    assert!(healthy.metrics.joint_range_used[1] > 0.1);
+    // The bowl never reached the plate.
+    assert!(m.goal_residual[0] > 0.03, "{:?}", m.goal_residual);
+}
+
+#[test]
+fn runner_accounts_wait_steps_budget_and_chunks() {
+    let mut env = env("libero_spatial/0");
+    let hold = Constant([0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -1.0]);
+    let spec = EpisodeSpec {
+        chunk: ChunkConfig::new(8, 5).unwrap(),
+        ..spec(0, "none")
+    };
+    let r = run_episode(&mut env, &hold, &spec);
+    assert_eq!(r.outcome, EpisodeOutcome::TaskFailure);
+    assert!(!r.success);
+    assert_eq!((r.steps, r.max_steps, r.wait_steps), (220, 220, 10));
+    // Wait steps are env steps (the fault schedule counts them) but not budget steps.
+    assert_eq!(env.steps(), 230);
+    assert_eq!(r.replans, 220u32.div_ceil(5));
+    let t = r.trajectory.as_ref().unwrap();
+    assert_eq!(t.actions.len(), 220);
+    assert!(r.metrics.joint_range_used.iter().all(|&d| d < 0.05));
+}
+
+#[test]
+fn env_and_policy_errors_are_infra_outcomes() {
+    let mut env = env("libero_spatial/0");
+    let nan = Constant([f64::NAN, 0.0, 0.0, 0.0, 0.0, 0.0, -1.0]);
+    let r = run_episode(&mut env, &nan, &spec(0, "none"));
+    assert!(r.outcome.is_infra_error(), \"{:?}\", r.outcome);
+    assert!(!r.success);
+    let e = r.error.as_ref().unwrap();
+    assert_eq!((e.stage.as_str(), e.step), ("step", 0));
+    assert!(e.reason.contains("bad action"), "{}", e.reason);
+
+    let r = run_episode(&mut env, &Short, &spec(0, "none"));
+    assert!(r.outcome.is_infra_error(), \"{:?}\", r.outcome);
+    assert!(r.error.unwrap().reason.contains("returned 7 actions"));
+
+    let r = run_episode(&mut env, &Short, &spec(99, "none"));
+    let e = r.error.unwrap();
+    assert_eq!(e.stage, "reset");
+    assert!(e.reason.contains("out of range"), "{}", e.reason);
+}
+
+#[test]
+fn episodes_are_deterministic_and_results_round_trip() {
+    let mut env = env("libero_object/0");
+    let a = scripted(&mut env, 3, "friction:j3:300");
+    let b = scripted(&mut env, 3, "friction:j3:300");
+    assert_eq!(a.trajectory, b.trajectory);
+    assert_eq!(
+        (a.outcome, a.steps, a.replans),
+        (b.outcome, b.steps, b.replans)
+    );
+    assert_eq!(a.metrics, b.metrics);
+    let json = serde_json::to_string(&a).unwrap();
+    let back: EpisodeResult = serde_json::from_str(&json).unwrap();
+    assert_eq!(back, a);
+    assert_eq!(back.fault, "friction:j3:300".parse::<FaultSpec>().unwrap());
+}

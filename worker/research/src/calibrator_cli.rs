@@ -1,0 +1,682 @@
+//! `faultgrid calibrator collect | train-encoder | train | eval`.
+
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+
+use clap::{Args, Subcommand, ValueEnum};
+use faultgrid_env::ScenePack;
+use faultgrid_schemas::{BackboneSpec, CalibratorSpec, FaultKind, FaultSpec, Suite, TaskId};
+
+use crate::jparc::data::{CollectOptions, Dataset, TRAIN_JOINTS, collect};
+use crate::jparc::embed::{EmbedOptions, embed};
+use faultgrid_policy::calibrator::jparc::model::{EncoderShape, JparcModel, ResidualShape};
+use faultgrid_policy::calibrator::jparc::teacher::TAU_DEMO;
+use crate::jparc::train::{FitOptions, train_encoder, train_residual};
+use faultgrid_policy::calibrator::Calibrator;
+use faultgrid_policy::backbone::{self, ChunkConfig};
+use faultgrid_policy::registry::{self, BackboneOptions};
+use crate::cli::{bar, parse_range, resolve_tasks, write_jsonl};
+use faultgrid_policy::episode::{EpisodeResult, EpisodeSpec, run_episode_with};
+use faultgrid_policy::error::{Result, WorkerError};
+use faultgrid_policy::pool::run_on_env;
+
+/// `faultgrid calibrator …`: J-PARC's pipeline and the calibrator comparison.
+#[derive(Subcommand, Debug, Clone)]
+pub enum CalibratorCommand {
+    /// Collect J-PARC training data: per task and init state a fault-free reference rollout of
+    /// the backbone, then per training joint a locked-joint rollout driven by the thresholded
+    /// teacher (τ = 0.02 m). Writes dataset.json + rows.safetensors.
+    ///
+    /// Example: faultgrid calibrator collect --suite libero_spatial --backbone bc --inits 25..45 --out data/spatial
+    Collect(CollectArgs),
+    /// Train the regime encoder g_ψ (MLP + GRU over joint-displacement windows; BCE on
+    /// faulted-or-not + CE on which joint) and fit the input normalisation.
+    ///
+    /// Example: faultgrid calibrator train-encoder --data data/spatial --out ckpt/spatial-encoder
+    TrainEncoder(TrainEncoderArgs),
+    /// Train the residual calibrator f_θ (transformer over state, history, action and regime
+    /// tokens) on the successful teacher rollouts, g_ψ frozen; writes a deployable checkpoint
+    /// (`--calibrator jparc:DIR`).
+    ///
+    /// Example: faultgrid calibrator train --data data/spatial --encoder ckpt/spatial-encoder --preset cpu --out ckpt/spatial
+    Train(TrainArgs),
+    /// Compare calibrators on a backbone over a fault grid: success per (fault, calibrator),
+    /// base vs CIK vs J-PARC side by side.
+    ///
+    /// Example: faultgrid calibrator eval --suite libero_spatial --backbone bc --inits 0..10 --calibrators none,cik,jparc:ckpt/spatial --grid study
+    Eval(CalEvalArgs),
+    /// Show what the regime encoder sees: its latents at every chunk boundary of rollouts under
+    /// each fault (no calibrator), projected onto their first two principal components and
+    /// coloured by faulted joint, one panel per fault kind. Writes the figure (.svg or .png)
+    /// and, with --points, every projected latent as JSON.
+    ///
+    /// Example: faultgrid calibrator embed --checkpoint ckpt/spatial --suite libero_spatial --inits 0..3 --out embedding.svg
+    Embed(EmbedArgs),
+}
+
+/// `collect`.
+#[derive(Args, Debug, Clone)]
+pub struct CollectArgs {
+    /// Suites (every exported task of each).
+    #[arg(long, value_delimiter = ',', required_unless_present_any = ["tasks", "from_sweep"])]
+    pub suite: Vec<Suite>,
+    /// Or explicit tasks, comma-separated.
+    #[arg(long, value_delimiter = ',')]
+    pub tasks: Vec<TaskId>,
+    /// Backbone whose base actions are calibrated (`bc`, `scripted`, `bc:PATH`, a remote one).
+    #[arg(long, default_value = "bc")]
+    pub backbone: BackboneSpec,
+    /// Init states, `A..B` (keep evaluation init states out of it).
+    #[arg(long, default_value = "25..50", value_parser = parse_range)]
+    pub inits: std::ops::Range<usize>,
+    /// Locked joints [default: the study's training joints 0,2,4,5,6].
+    #[arg(long, value_delimiter = ',')]
+    pub joints: Vec<u8>,
+    /// Demonstration tube radius τ_demo (m).
+    #[arg(long, default_value_t = TAU_DEMO)]
+    pub tau: f64,
+    /// Threads, each with its own env.
+    #[arg(long, default_value_t = 2)]
+    pub jobs: usize,
+    /// Dataset directory.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Instead of running the rollouts here, assemble the dataset from a finished sweep whose
+    /// calibrator is `jparc-teacher` (its workers ran them, anywhere): the sweep id.
+    #[arg(long, requires = "api")]
+    pub from_sweep: Option<i64>,
+    /// The orchestrator holding --from-sweep, e.g. http://127.0.0.1:8080.
+    #[arg(long, env = "FAULTGRID_API")]
+    pub api: Option<String>,
+    /// Scene pack directory [default: $FAULTGRID_PACK, else ~/.cache/faultgrid/pack].
+    #[arg(long, env = "FAULTGRID_PACK")]
+    pub pack: Option<PathBuf>,
+}
+
+/// Model size presets.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum Preset {
+    /// The paper's: d 256, 4 layers, 8 heads, feed-forward 512.
+    Paper,
+    /// For CPU-only training: d 64, 2 layers, 4 heads, feed-forward 128 (worker/JPARC.md).
+    Cpu,
+}
+
+/// Options both training stages share.
+#[derive(Args, Debug, Clone)]
+pub struct FitArgs {
+    /// Passes over the data [default: encoder 100 (paper) / 20 (cpu); calibrator 40 / 40].
+    #[arg(long)]
+    pub epochs: Option<usize>,
+    /// Minibatch size [default: encoder 128; calibrator 16 (paper) / 64 (cpu)].
+    #[arg(long)]
+    pub batch: Option<usize>,
+    /// Peak AdamW learning rate (cosine-decayed to 5%).
+    #[arg(long, default_value_t = 1e-3)]
+    pub lr: f64,
+    /// AdamW weight decay.
+    #[arg(long, default_value_t = 1e-4)]
+    pub weight_decay: f64,
+    /// Seed of the initialisation and the minibatch order.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Model size: the paper's, or the smaller `cpu` preset for CPU-only training (the
+    /// transformer at d 64, 2 layers; ≈ 12× fewer multiply-adds; worker/JPARC.md).
+    #[arg(long, value_enum, default_value = "paper")]
+    pub preset: Preset,
+}
+
+/// `train-encoder`.
+#[derive(Args, Debug, Clone)]
+pub struct TrainEncoderArgs {
+    /// Dataset directory from `collect`.
+    #[arg(long)]
+    pub data: PathBuf,
+    /// Use every N-th step of each rollout as a window.
+    #[arg(long, default_value_t = 2)]
+    pub stride: usize,
+    /// Encoder checkpoint directory.
+    #[arg(long)]
+    pub out: PathBuf,
+    #[command(flatten)]
+    #[allow(missing_docs)]
+    pub fit: FitArgs,
+}
+
+/// `train`.
+#[derive(Args, Debug, Clone)]
+pub struct TrainArgs {
+    /// Dataset directory from `collect`.
+    #[arg(long)]
+    pub data: PathBuf,
+    /// Encoder checkpoint from `train-encoder` (frozen).
+    #[arg(long)]
+    pub encoder: PathBuf,
+    /// Also train on the successful fault-free reference rollouts (zero targets). The study
+    /// trains on locked-joint rollouts only.
+    #[arg(long)]
+    pub with_fault_free: bool,
+    /// Ablation: leave the regime token out.
+    #[arg(long)]
+    pub no_regime: bool,
+    /// Ablation: leave the history tokens out.
+    #[arg(long)]
+    pub no_history: bool,
+    /// Checkpoint directory [default: $FAULTGRID_JPARC, else ~/.cache/faultgrid/jparc/default].
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    #[command(flatten)]
+    #[allow(missing_docs)]
+    pub fit: FitArgs,
+}
+
+/// Named fault grids.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum Grid {
+    /// none; lock, range 0.05 and 0.03, friction 150 and 300 on each of --joints.
+    Study,
+    /// none and lock on each of --joints.
+    Lock,
+}
+
+/// `eval`.
+#[derive(Args, Debug, Clone)]
+pub struct CalEvalArgs {
+    /// Suites (every exported task of each).
+    #[arg(long, value_delimiter = ',', required_unless_present = "tasks")]
+    pub suite: Vec<Suite>,
+    /// Or explicit tasks, comma-separated.
+    #[arg(long, value_delimiter = ',')]
+    pub tasks: Vec<TaskId>,
+    /// Backbone.
+    #[arg(long, default_value = "bc")]
+    pub backbone: BackboneSpec,
+    /// Calibrators, comma-separated: none, cik, jparc, jparc:PATH.
+    #[arg(long, value_delimiter = ',', default_value = "none,cik,jparc")]
+    pub calibrators: Vec<CalibratorSpec>,
+    /// Init states, `A..B`.
+    #[arg(long, default_value = "0..10", value_parser = parse_range)]
+    pub inits: std::ops::Range<usize>,
+    /// Fault grid (or give --faults).
+    #[arg(long, value_enum, default_value = "study")]
+    pub grid: Grid,
+    /// Explicit faults instead of --grid, comma-separated (lock:j0,friction:j2:300,...).
+    #[arg(long, value_delimiter = ',')]
+    pub faults: Vec<FaultSpec>,
+    /// Joints of the grid [default: 0,2,4,5,6].
+    #[arg(long, value_delimiter = ',')]
+    pub joints: Vec<u8>,
+    /// Threads, each with its own env.
+    #[arg(long, default_value_t = 2)]
+    pub jobs: usize,
+    /// Write every episode result here, one JSON object a line.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Scene pack directory [default: $FAULTGRID_PACK, else ~/.cache/faultgrid/pack].
+    #[arg(long, env = "FAULTGRID_PACK")]
+    pub pack: Option<PathBuf>,
+}
+
+/// `embed`.
+#[derive(Args, Debug, Clone)]
+pub struct EmbedArgs {
+    /// A J-PARC checkpoint (from `train`) or an encoder checkpoint (from `train-encoder`).
+    #[arg(long, required_unless_present = "replot")]
+    pub checkpoint: Option<PathBuf>,
+    /// Suites (every exported task of each).
+    #[arg(long, value_delimiter = ',', required_unless_present_any = ["tasks", "replot"])]
+    pub suite: Vec<Suite>,
+    /// Or explicit tasks, comma-separated.
+    #[arg(long, value_delimiter = ',')]
+    pub tasks: Vec<TaskId>,
+    /// Backbone driving the rollouts.
+    #[arg(long, default_value = "bc")]
+    pub backbone: BackboneSpec,
+    /// Init states, `A..B`.
+    #[arg(long, default_value = "0..3", value_parser = parse_range)]
+    pub inits: std::ops::Range<usize>,
+    /// Faulted joints [default: 0..=6, all seven: the encoder was trained on locks of
+    /// 0,2,4,5,6, so j1 and j3 show what it makes of joints it never saw].
+    #[arg(long, value_delimiter = ',')]
+    pub joints: Vec<u8>,
+    /// Friction scale of the friction panel (0: no friction panel).
+    #[arg(long, default_value_t = 300.0)]
+    pub friction: f64,
+    /// Explicit faults instead of none + lock + friction on each of --joints.
+    #[arg(long, value_delimiter = ',')]
+    pub faults: Vec<FaultSpec>,
+    /// Threads, each with its own env.
+    #[arg(long, default_value_t = 2)]
+    pub jobs: usize,
+    /// The figure: FILE.svg or FILE.png (the binary draws it; see `faultgrid calibrator embed`).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Also write every projected latent here (JSON, `schemas/json/embedding_report.json`).
+    #[arg(long)]
+    pub points: Option<PathBuf>,
+    /// Redraw the figure from an earlier run's --points file instead of running rollouts.
+    #[arg(long, conflicts_with_all = ["checkpoint", "points"])]
+    pub replot: Option<PathBuf>,
+    /// Scene pack directory [default: $FAULTGRID_PACK, else ~/.cache/faultgrid/pack].
+    #[arg(long, env = "FAULTGRID_PACK")]
+    pub pack: Option<PathBuf>,
+}
+
+/// The faults `embed` runs: `--faults`, else none + lock (+ friction) on each joint.
+pub fn embed_faults(a: &EmbedArgs) -> Vec<FaultSpec> {
+    if !a.faults.is_empty() {
+        return a.faults.clone();
+    }
+    let joints = if a.joints.is_empty() {
+        (0..7).collect()
+    } else {
+        a.joints.clone()
+    };
+    let mut out = vec![FaultSpec::NONE];
+    out.extend(joints.iter().map(|&j| FaultSpec::new(FaultKind::Lock, j)));
+    if a.friction > 0.0 {
+        out.extend(
+            joints
+                .iter()
+                .map(|&j| FaultSpec::new(FaultKind::friction(a.friction), j)),
+        );
+    }
+    out
+}
+
+/// `embed`'s computation: the rollouts, the latents and their projection (written to
+/// `--points` when given). Drawing is the binary's: the figure code lives with the other
+/// figures in the orchestrator crate.
+pub fn embed_cmd(a: &EmbedArgs) -> Result<faultgrid_schemas::api::EmbeddingReport> {
+    if let Some(path) = &a.replot {
+        let bytes = std::fs::read(path).map_err(|source| WorkerError::Io {
+            path: path.clone(),
+            source,
+        })?;
+        return serde_json::from_slice(&bytes).map_err(|e| {
+            WorkerError::CalibratorConfig(format!(
+                "{}: not a `calibrator embed --points` file: {e}",
+                path.display()
+            ))
+        });
+    }
+    let pack = ScenePack::open_default(a.pack.as_deref())?;
+    let tasks = resolve_tasks(&pack, &a.suite, &a.tasks)?;
+    let checkpoint = a
+        .checkpoint
+        .as_ref()
+        .expect("BUG: clap requires --checkpoint without --replot");
+    let model = JparcModel::load(checkpoint)?;
+    let backbone = registry::backbone(&a.backbone, &BackboneOptions::default())?;
+    let opts = EmbedOptions {
+        tasks,
+        inits: a.inits.clone().collect(),
+        faults: embed_faults(a),
+        chunk: backbone.chunk().unwrap_or(ChunkConfig::STUDY),
+        jobs: a.jobs,
+    };
+    let bar = bar(
+        opts.tasks.len() * opts.inits.len() * opts.faults.len(),
+        "rollouts",
+    );
+    let report = embed(&pack, &model, backbone.as_ref(), &opts, &bar)?;
+    bar.finish_and_clear();
+    if let Some(path) = &a.points {
+        let json = serde_json::to_vec_pretty(&report).expect("BUG: reports serialise");
+        std::fs::write(path, json).map_err(|source| WorkerError::Io {
+            path: path.clone(),
+            source,
+        })?;
+    }
+    Ok(report)
+}
+
+fn joints_or_default(j: &[u8]) -> Vec<u8> {
+    if j.is_empty() {
+        TRAIN_JOINTS.to_vec()
+    } else {
+        j.to_vec()
+    }
+}
+
+pub fn collect_cmd(a: &CollectArgs) -> Result<()> {
+    let ds = match (a.from_sweep, &a.api) {
+        (Some(id), Some(api)) => from_sweep(api, id)?,
+        _ => {
+            let pack = ScenePack::open_default(a.pack.as_deref())?;
+            let tasks = resolve_tasks(&pack, &a.suite, &a.tasks)?;
+            let backbone = registry::backbone(&a.backbone, &BackboneOptions::default())?;
+            let mut opts = CollectOptions::study(tasks, a.inits.clone().collect(), a.jobs);
+            opts.joints = joints_or_default(&a.joints);
+            opts.tau = a.tau;
+            let bar = bar(
+                opts.tasks.len() * opts.inits.len() * (1 + opts.joints.len()),
+                "rollouts",
+            );
+            let ds = collect(&pack, backbone.as_ref(), &opts, &bar)?;
+            bar.finish_and_clear();
+            ds
+        }
+    };
+    ds.save(&a.out)?;
+    let refs = ds.meta.rollouts.iter().filter(|r| r.joint.is_none());
+    let (nref, okref) = refs.fold((0, 0), |(n, k), r| (n + 1, k + usize::from(r.success)));
+    let teach: Vec<_> = ds
+        .meta
+        .rollouts
+        .iter()
+        .filter(|r| r.joint.is_some())
+        .collect();
+    println!(
+        "{} rows; reference rollouts {okref}/{nref} successful; teacher rollouts {}/{} successful (kept); saved {}",
+        ds.rows.len(),
+        teach.iter().filter(|r| r.success).count(),
+        teach.len(),
+        a.out.display()
+    );
+    let mut by_joint: BTreeMap<u8, (usize, usize)> = BTreeMap::new();
+    for r in &teach {
+        let e = by_joint
+            .entry(r.joint.expect("BUG: teacher rollouts have a joint"))
+            .or_default();
+        e.0 += 1;
+        e.1 += usize::from(r.success);
+    }
+    for (j, (n, k)) in by_joint {
+        println!("  lock:j{j}  teacher {k}/{n}");
+    }
+    Ok(())
+}
+
+/// The dataset of a finished `jparc-teacher` sweep, read page by page from its episodes.
+pub fn from_sweep(api: &str, id: i64) -> Result<Dataset> {
+    let api = api.trim_end_matches('/');
+    let http = |why: String| {
+        WorkerError::CalibratorConfig(format!(
+            "reading sweep {id} from {api}: {why} (is `faultgrid serve` running there?)"
+        ))
+    };
+    let mut after = 0i64;
+    let (mut episodes, mut backbone, mut pack) = (Vec::new(), String::new(), String::new());
+    loop {
+        let url = format!("{api}/api/sweeps/{id}/episodes?after={after}&limit=20");
+        let body = ureq::get(&url)
+            .call()
+            .map_err(|e| http(e.to_string()))?
+            .into_string()
+            .map_err(|e| http(e.to_string()))?;
+        let page: serde_json::Value =
+            serde_json::from_str(&body).map_err(|e| http(e.to_string()))?;
+        let list = page["episodes"]
+            .as_array()
+            .ok_or_else(|| http("no `episodes` in the reply".into()))?;
+        for e in list {
+            let Some(att) = e["metrics"].get(faultgrid_policy::collect::ATTACHMENT) else {
+                continue; // not a teacher episode (or an infra error)
+            };
+            let joint = e["fault"]
+                .as_str()
+                .and_then(|f| f.parse::<FaultSpec>().ok())
+                .and_then(|f| f.joint)
+                .ok_or_else(|| http(format!("episode {} has no locked joint", e["id"])))?;
+            backbone = e["provenance"]["backbone"]
+                .as_str()
+                .unwrap_or_default()
+                .to_owned();
+            pack = e["provenance"]["scene_pack"]
+                .as_str()
+                .unwrap_or_default()
+                .to_owned();
+            episodes.push((
+                e["task"].as_str().unwrap_or_default().to_owned(),
+                e["episode"].as_u64().unwrap_or_default() as usize,
+                joint,
+                att.clone(),
+            ));
+        }
+        match page["next_after"].as_i64() {
+            Some(n) if !list.is_empty() => after = n,
+            _ => break,
+        }
+    }
+    if episodes.is_empty() {
+        return Err(http(
+            "no jparc-teacher episodes: launch a sweep with calibrators = [\"jparc-teacher\"] and lock faults first".into(),
+        ));
+    }
+    Dataset::from_episodes(backbone, pack, episodes)
+}
+
+fn fit_options(f: &FitArgs, encoder: bool, stride: usize) -> FitOptions {
+    let paper = f.preset == Preset::Paper;
+    FitOptions {
+        epochs: f.epochs.unwrap_or(match (encoder, paper) {
+            (true, true) => 100,
+            (true, false) => 20,
+            (false, _) => 40,
+        }),
+        batch_size: f.batch.unwrap_or(match (encoder, paper) {
+            (true, _) => 128,
+            (false, true) => 16,
+            (false, false) => 64,
+        }),
+        lr: f.lr,
+        weight_decay: f.weight_decay,
+        seed: f.seed,
+        stride,
+    }
+}
+
+pub fn train_encoder_cmd(a: &TrainEncoderArgs) -> Result<()> {
+    let ds = Dataset::load(&a.data)?;
+    let opts = fit_options(&a.fit, true, a.stride);
+    let bar = bar(opts.epochs, "encoder epochs");
+    let (mut model, tensors, report) = train_encoder(&ds, EncoderShape::PAPER, &opts, &bar)?;
+    bar.finish_and_clear();
+    model.save(&tensors, &a.out)?;
+    let (det, joint) = report.accuracy.unwrap_or_default();
+    println!(
+        "encoder: {} windows, loss {:.4} -> {:.4}; fault detection {:.1}%, faulted joint {:.1}% (training windows); saved {} to {}",
+        report.samples,
+        report.initial_loss,
+        report
+            .epoch_loss
+            .last()
+            .copied()
+            .unwrap_or(report.initial_loss),
+        100.0 * det,
+        100.0 * joint,
+        &model.hash[..16.min(model.hash.len())],
+        a.out.display()
+    );
+    Ok(())
+}
+
+pub fn train_cmd(a: &TrainArgs) -> Result<()> {
+    let ds = Dataset::load(&a.data)?;
+    let encoder = JparcModel::load(&a.encoder)?;
+    let tensors = candle_core::safetensors::load(
+        a.encoder.join(faultgrid_policy::calibrator::jparc::model::WEIGHTS_FILE),
+        &candle_core::Device::Cpu,
+    )?;
+    let mut shape = match a.fit.preset {
+        Preset::Paper => ResidualShape::PAPER,
+        Preset::Cpu => ResidualShape::CPU,
+    };
+    shape.use_regime = !a.no_regime;
+    shape.use_history = !a.no_history;
+    let opts = fit_options(&a.fit, false, 1);
+    let bar = bar(opts.epochs, "calibrator epochs");
+    let (mut model, all, report) = train_residual(
+        &ds,
+        &encoder,
+        &tensors,
+        shape,
+        a.with_fault_free,
+        &opts,
+        &bar,
+    )?;
+    bar.finish_and_clear();
+    let out = a
+        .out
+        .clone()
+        .unwrap_or_else(faultgrid_policy::calibrator::jparc::default_checkpoint_dir);
+    model.save(&all, &out)?;
+    println!(
+        "calibrator: {} chunks, residual MSE {:.5} -> {:.5}; saved jparc {} to {} (use --calibrator jparc:{})",
+        report.samples,
+        report.initial_loss,
+        report
+            .epoch_loss
+            .last()
+            .copied()
+            .unwrap_or(report.initial_loss),
+        &model.hash[..16.min(model.hash.len())],
+        out.display(),
+        out.display()
+    );
+    Ok(())
+}
+
+/// The faults of an eval grid.
+pub fn grid_faults(grid: Grid, joints: &[u8]) -> Vec<FaultSpec> {
+    let mut out = vec![FaultSpec::NONE];
+    for &j in joints {
+        out.push(FaultSpec::new(FaultKind::Lock, j));
+    }
+    if grid == Grid::Study {
+        for ratio in [0.05, 0.03] {
+            for &j in joints {
+                out.push(FaultSpec::new(FaultKind::Range { ratio }, j));
+            }
+        }
+        for scale in [150.0, 300.0] {
+            for &j in joints {
+                out.push(FaultSpec::new(FaultKind::friction(scale), j));
+            }
+        }
+    }
+    out
+}
+
+/// Run the comparison and print the table; returns every result.
+pub fn eval_cmd(a: &CalEvalArgs) -> Result<Vec<EpisodeResult>> {
+    let pack = ScenePack::open_default(a.pack.as_deref())?;
+    let tasks = resolve_tasks(&pack, &a.suite, &a.tasks)?;
+    let backbone = registry::backbone(&a.backbone, &BackboneOptions::default())?;
+    let chunk = backbone.chunk().unwrap_or(ChunkConfig::STUDY);
+    let cals: Vec<Box<dyn Calibrator>> = a
+        .calibrators
+        .iter()
+        .map(|c| registry::calibrator(c))
+        .collect::<Result<_>>()?;
+    let faults = if a.faults.is_empty() {
+        grid_faults(a.grid, &joints_or_default(&a.joints))
+    } else {
+        a.faults.clone()
+    };
+    // (task, init, fault, calibrator); CIK skips friction as sweeps do.
+    let mut jobs = Vec::new();
+    for (t, task) in tasks.iter().enumerate() {
+        let _ = task;
+        for f in &faults {
+            for (c, name) in a.calibrators.iter().enumerate() {
+                if name.skip_reason(&f.kind).is_some() {
+                    continue;
+                }
+                for init in a.inits.clone() {
+                    jobs.push((t, init, *f, c));
+                }
+            }
+        }
+    }
+    let bar = bar(jobs.len(), "episodes");
+    let results = run_on_env(
+        &pack,
+        &jobs,
+        |j| tasks[j.0],
+        a.jobs,
+        |e, &(_, init, fault, c)| {
+            let r = run_episode_with(
+                e,
+                backbone.as_ref(),
+                cals[c].as_ref(),
+                &EpisodeSpec {
+                    init,
+                    fault,
+                    chunk,
+                    record_trajectory: false,
+                },
+            );
+            bar.inc(1);
+            Ok(r)
+        },
+    );
+    bar.finish_and_clear();
+    let results = results?;
+    if let Some(path) = &a.out {
+        write_jsonl(
+            path,
+            results.iter().zip(&jobs).map(|(r, (_, _, _, c))| {
+                let mut v = serde_json::to_value(r).expect("BUG: results serialise");
+                v["calibrator_spec"] = a.calibrators[*c].to_string().into();
+                v
+            }),
+        )?;
+    }
+    print_comparison(&results, &jobs, &a.calibrators, &faults);
+    Ok(results)
+}
+
+/// Markdown table: one row per fault, one column per calibrator (success % over tasks × inits,
+/// n, infra errors), best in bold.
+fn print_comparison(
+    results: &[EpisodeResult],
+    jobs: &[(usize, usize, FaultSpec, usize)],
+    cals: &[CalibratorSpec],
+    faults: &[FaultSpec],
+) {
+    let mut cell: BTreeMap<(String, usize), (usize, usize, usize)> = BTreeMap::new();
+    for (r, (_, _, f, c)) in results.iter().zip(jobs) {
+        let e = cell.entry((f.to_string(), *c)).or_default();
+        if r.outcome.is_infra_error() {
+            e.2 += 1;
+        } else {
+            e.0 += 1;
+            e.1 += usize::from(r.success);
+        }
+    }
+    let names: Vec<String> = cals.iter().map(ToString::to_string).collect();
+    println!("| fault | {} |", names.join(" | "));
+    println!("|---|{}", "---|".repeat(cals.len()));
+    let rate = |n: usize, k: usize| 100.0 * k as f64 / n.max(1) as f64;
+    for f in faults {
+        let key = f.to_string();
+        let rates: Vec<Option<f64>> = (0..cals.len())
+            .map(|c| cell.get(&(key.clone(), c)).map(|&(n, k, _)| rate(n, k)))
+            .collect();
+        let best = rates.iter().flatten().copied().fold(f64::NAN, f64::max);
+        let cols: Vec<String> = (0..cals.len())
+            .map(|c| match cell.get(&(key.clone(), c)) {
+                None => "n/a".into(),
+                Some(&(n, k, infra)) => {
+                    let r = rate(n, k);
+                    let txt = format!(
+                        "{r:.1}% ({k}/{n}{})",
+                        if infra > 0 {
+                            format!(", {infra} infra")
+                        } else {
+                            String::new()
+                        }
+                    );
+                    if (r - best).abs() < 1e-9 && cals.len() > 1 {
+                        format!("**{txt}**")
+                    } else {
+                        txt
+                    }
+                }
+            })
+            .collect();
+        println!("| {key} | {} |", cols.join(" | "));
+    }
+}

@@ -1,0 +1,439 @@
+//! J-PARC training data: paired reference and teacher rollouts, and the dataset file.
+//!
+//! For each task, init state and training joint: one fault-free reference rollout of the
+//! backbone (shared by the joints) and one `lock:jK` rollout from the same init state driven by
+//! the thresholded teacher ([`faultgrid_policy::calibrator::jparc::teacher`]). Every step is logged ([`StepRow`]). The
+//! residual calibrator trains on the successful teacher rollouts; the regime encoder on all of
+//! them, reference rollouts labelled fault-free.
+//!
+//! A dataset is a directory: `dataset.json` ([`DatasetMeta`]: the rollouts and where their rows
+//! are) and `rows.safetensors` (per-step arrays `base`, `exec`, `state`, `eef`, `reference`
+//! of shape `[N, ·]`, and `chunk_base [C, K, 7]` with `chunk_row [C]`).
+
+use std::collections::HashMap;
+use std::path::Path;
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::{Arc, Mutex};
+
+use candle_core::{DType, Device, Tensor};
+use faultgrid_env::{LiberoEnv, ScenePack};
+use faultgrid_schemas::{FaultKind, FaultSpec, TaskId};
+use indicatif::ProgressBar;
+use serde::{Deserialize, Serialize};
+
+use faultgrid_policy::calibrator::jparc::teacher::{Logger, StepRow, TAU_DEMO, TeacherSetup};
+use faultgrid_policy::calibrator::jparc::tokens::STATE_DIM;
+use faultgrid_policy::backbone::{Action, Backbone, ChunkConfig};
+use faultgrid_policy::episode::{EpisodeResult, EpisodeSpec, run_episode_with};
+use faultgrid_policy::error::{Result, WorkerError};
+use faultgrid_policy::pool::run_on_envs;
+
+/// The study's training joints (j1 and j3 excluded: near-infeasible under a lock).
+pub const TRAIN_JOINTS: [u8; 5] = [0, 2, 4, 5, 6];
+
+/// What to collect.
+#[derive(Debug, Clone)]
+pub struct CollectOptions {
+    /// Tasks.
+    pub tasks: Vec<TaskId>,
+    /// Init states.
+    pub inits: Vec<usize>,
+    /// Locked joints.
+    pub joints: Vec<u8>,
+    /// `τ_demo` (m).
+    pub tau: f64,
+    /// Worker threads, one env each.
+    pub jobs: usize,
+}
+
+/// One logged rollout.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Rollout {
+    /// Task.
+    pub task: String,
+    /// Init state.
+    pub init: usize,
+    /// `none` (reference) or `lock:jK` (teacher).
+    pub fault: String,
+    /// The locked joint, for teacher rollouts.
+    pub joint: Option<u8>,
+    /// Whether the task was solved.
+    pub success: bool,
+    /// Rows `[start, end)` in the row arrays.
+    pub rows: [usize; 2],
+    /// Chunks `[start, end)` in `chunk_base`.
+    pub chunks: [usize; 2],
+}
+
+/// `dataset.json`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct DatasetMeta {
+    /// Format version.
+    pub format: u32,
+    /// `name@version` of the backbone that produced the base actions.
+    pub backbone: String,
+    /// Scene pack content hash.
+    pub scene_pack: String,
+    /// `τ_demo` used.
+    pub tau: f64,
+    /// Chunk length `K` of every stored base chunk.
+    pub chunk_len: usize,
+    /// Every rollout, in collection order.
+    pub rollouts: Vec<Rollout>,
+}
+
+/// A dataset in memory.
+#[derive(Debug, Clone)]
+pub struct Dataset {
+    /// Its description.
+    pub meta: DatasetMeta,
+    /// Every row.
+    pub rows: Vec<StepRow>,
+    /// Row index of each chunk's first step.
+    pub chunk_row: Vec<usize>,
+}
+
+const META_FILE: &str = "dataset.json";
+const ROWS_FILE: &str = "rows.safetensors";
+
+struct Job {
+    task: usize,
+    init: usize,
+}
+
+type Logged = (String, Option<u8>, bool, Vec<StepRow>);
+
+/// Collect the paired rollouts on `opts.jobs` threads. `bar` advances once per rollout.
+pub fn collect(
+    pack: &ScenePack,
+    backbone: &dyn Backbone,
+    opts: &CollectOptions,
+    bar: &ProgressBar,
+) -> Result<Dataset> {
+    if opts.tasks.is_empty() || opts.inits.is_empty() || opts.joints.is_empty() {
+        return Err(WorkerError::CalibratorConfig(
+            "collect needs at least one task, init state and joint".into(),
+        ));
+    }
+    let chunk = backbone.chunk().unwrap_or(ChunkConfig::STUDY);
+    let jobs: Vec<Job> = (0..opts.tasks.len())
+        .flat_map(|task| opts.inits.iter().map(move |&init| Job { task, init }))
+        .collect();
+    let kept = AtomicUsize::new(0);
+    let results = run_on_envs(
+        pack,
+        &jobs,
+        |j| opts.tasks[j.task],
+        opts.jobs,
+        |task| {
+            Ok((
+                LiberoEnv::new(task.clone())?,
+                Arc::new(Mutex::new(LiberoEnv::new(task)?)),
+            ))
+        },
+        |(env, twin), job| rollouts_for(env, twin, backbone, job.init, chunk, opts, bar, &kept),
+    )?;
+    let id = backbone.identity();
+    let mut ds = Dataset {
+        meta: DatasetMeta {
+            format: DATASET_FORMAT,
+            backbone: format!("{}@{}", id.name, id.version),
+            scene_pack: pack.manifest().pack_hash.clone(),
+            tau: opts.tau,
+            chunk_len: chunk.chunk_len,
+            rollouts: Vec::new(),
+        },
+        rows: Vec::new(),
+        chunk_row: Vec::new(),
+    };
+    for (job, logged) in jobs.iter().zip(results) {
+        for (fault, joint, success, rows) in logged {
+            let task = opts.tasks[job.task].to_string();
+            ds.push_rollout(task, job.init, fault, joint, success, rows);
+        }
+    }
+    Ok(ds)
+}
+
+#[allow(clippy::too_many_arguments)]
+fn rollouts_for(
+    env: &mut LiberoEnv,
+    twin: &Arc<Mutex<LiberoEnv>>,
+    backbone: &dyn Backbone,
+    init: usize,
+    chunk: ChunkConfig,
+    opts: &CollectOptions,
+    bar: &ProgressBar,
+    kept: &AtomicUsize,
+) -> Result<Vec<Logged>> {
+    let (r, rows) = reference_rollout(env, backbone, init, chunk);
+    bar.inc(1);
+    if let Some(e) = r.error {
+        return Err(WorkerError::CalibratorConfig(format!(
+            "reference rollout of {} init {init} failed to run ({}: {}); fix that before collecting",
+            r.task, e.stage, e.reason
+        )));
+    }
+    let reference = waypoints(&rows, r.metrics.final_eef_pos);
+    let mut out = vec![("none".to_owned(), None, r.success, rows)];
+    if !r.success {
+        // No fault-free trajectory to follow: the teacher has nothing to teach here.
+        bar.inc(opts.joints.len() as u64);
+        return Ok(out);
+    }
+    for &j in &opts.joints {
+        let (r, rows) = teacher_rollout(env, twin, backbone, init, chunk, j, &reference, opts.tau)?;
+        bar.inc(1);
+        if r.success {
+            kept.fetch_add(1, Ordering::Relaxed);
+        }
+        bar.set_message(format!(
+            "{} successful teacher rollouts",
+            kept.load(Ordering::Relaxed)
+        ));
+        out.push((r.fault.to_string(), Some(j), r.success, rows));
+    }
+    Ok(out)
+}
+
+impl Dataset {
+    /// Assemble a dataset from the `jparc-teacher` episodes of a sweep: `(task, init, joint,
+    /// attachment)` for each, in any order (sorted here so the result does not depend on which
+    /// worker finished first). Each (task, init) reference is kept once.
+    pub fn from_episodes(
+        backbone: String,
+        scene_pack: String,
+        mut episodes: Vec<(String, usize, u8, serde_json::Value)>,
+    ) -> Result<Dataset> {
+        episodes.sort_by(|a, b| (&a.0, a.1, a.2).cmp(&(&b.0, b.1, b.2)));
+        let mut ds = Dataset {
+            meta: DatasetMeta {
+                format: DATASET_FORMAT,
+                backbone,
+                scene_pack,
+                tau: TAU_DEMO,
+                chunk_len: ChunkConfig::STUDY.chunk_len,
+                rollouts: Vec::new(),
+            },
+            rows: Vec::new(),
+            chunk_row: Vec::new(),
+        };
+        let mut last_ref: Option<(String, usize)> = None;
+        for (task, init, joint, att) in episodes {
+            ds.meta.tau = att["tau"].as_f64().unwrap_or(TAU_DEMO);
+            if let Some(k) = att["chunk_len"].as_u64() {
+                ds.meta.chunk_len = k as usize;
+            }
+            let push =
+                |ds: &mut Dataset, part: &serde_json::Value, fault: String, joint| -> Result<()> {
+                    let rows = decode_rows(&part["rows"])?;
+                    let success = part["success"].as_bool().unwrap_or(false);
+                    ds.push_rollout(task.clone(), init, fault, joint, success, rows);
+                    Ok(())
+                };
+            if last_ref.as_ref() != Some(&(task.clone(), init)) {
+                push(&mut ds, &att["reference"], "none".into(), None)?;
+                last_ref = Some((task.clone(), init));
+            }
+            if !att["teacher"].is_null() {
+                push(
+                    &mut ds,
+                    &att["teacher"],
+                    format!("lock:j{joint}"),
+                    Some(joint),
+                )?;
+            }
+        }
+        Ok(ds)
+    }
+
+    /// Append one rollout's rows.
+    fn push_rollout(
+        &mut self,
+        task: String,
+        init: usize,
+        fault: String,
+        joint: Option<u8>,
+        success: bool,
+        rows: Vec<StepRow>,
+    ) {
+        let (r0, c0) = (self.rows.len(), self.chunk_row.len());
+        for (k, row) in rows.into_iter().enumerate() {
+            if row.chunk.is_some() {
+                self.chunk_row.push(r0 + k);
+            }
+            self.rows.push(row);
+        }
+        self.meta.rollouts.push(Rollout {
+            task,
+            init,
+            fault,
+            joint,
+            success,
+            rows: [r0, self.rows.len()],
+            chunks: [c0, self.chunk_row.len()],
+        });
+    }
+
+    /// Write `dataset.json` and `rows.safetensors` into `dir`.
+    pub fn save(&self, dir: &Path) -> Result<()> {
+        let io = |p: &Path| {
+            let p = p.to_owned();
+            move |source| WorkerError::Io { path: p, source }
+        };
+        std::fs::create_dir_all(dir).map_err(io(dir))?;
+        let n = self.rows.len();
+        let cpu = &Device::Cpu;
+        let flat = |f: &dyn Fn(&StepRow) -> Vec<f64>, w: usize| -> Result<Tensor> {
+            let v: Vec<f64> = self.rows.iter().flat_map(f).collect();
+            Ok(Tensor::from_vec(v, (n, w), cpu)?)
+        };
+        let k = self.meta.chunk_len;
+        let mut chunk_base = Vec::with_capacity(self.chunk_row.len() * k * 7);
+        for &r in &self.chunk_row {
+            let c = self.rows[r]
+                .chunk
+                .as_ref()
+                .expect("BUG: chunk rows hold a chunk");
+            for i in 0..k {
+                chunk_base.extend_from_slice(c.get(i).unwrap_or(c.last().expect("BUG: non-empty")));
+            }
+        }
+        let mut t: HashMap<String, Tensor> = HashMap::new();
+        t.insert("base".into(), flat(&|r| r.base.to_vec(), 7)?);
+        t.insert("exec".into(), flat(&|r| r.exec.to_vec(), 7)?);
+        t.insert("state".into(), flat(&|r| r.state.to_vec(), STATE_DIM)?);
+        t.insert("eef".into(), flat(&|r| r.eef.to_vec(), 3)?);
+        t.insert("reference".into(), flat(&|r| r.reference.to_vec(), 3)?);
+        t.insert(
+            "chunk_base".into(),
+            Tensor::from_vec(chunk_base, (self.chunk_row.len(), k, 7), cpu)?,
+        );
+        t.insert(
+            "chunk_row".into(),
+            Tensor::from_vec(
+                self.chunk_row.iter().map(|&r| r as u32).collect::<Vec<_>>(),
+                self.chunk_row.len(),
+                cpu,
+            )?,
+        );
+        let rows = dir.join(ROWS_FILE);
+        candle_core::safetensors::save(&t, &rows)?;
+        let meta = dir.join(META_FILE);
+        std::fs::write(
+            &meta,
+            serde_json::to_vec_pretty(&self.meta).expect("BUG: serialisable"),
+        )
+        .map_err(io(&meta))?;
+        Ok(())
+    }
+
+    /// Read a dataset written by [`Dataset::save`].
+    pub fn load(dir: &Path) -> Result<Dataset> {
+        let meta_path = dir.join(META_FILE);
+        let rows_path = dir.join(ROWS_FILE);
+        let missing = |p: &Path| {
+            WorkerError::CalibratorConfig(format!(
+                "no J-PARC dataset at {} ({} missing): collect one with `faultgrid calibrator collect --out {}`",
+                dir.display(),
+                p.display(),
+                dir.display()
+            ))
+        };
+        let bytes = std::fs::read(&meta_path).map_err(|_| missing(&meta_path))?;
+        let meta: DatasetMeta =
+            serde_json::from_slice(&bytes).map_err(|e| WorkerError::CalibratorCorrupt {
+                path: meta_path.clone(),
+                why: e.to_string(),
+            })?;
+        if !rows_path.is_file() {
+            return Err(missing(&rows_path));
+        }
+        let corrupt = |why: String| WorkerError::CalibratorCorrupt {
+            path: rows_path.clone(),
+            why,
+        };
+        let t = candle_core::safetensors::load(&rows_path, &Device::Cpu)
+            .map_err(|e| corrupt(e.to_string()))?;
+        let get = |name: &str, w: usize| -> Result<Vec<Vec<f64>>> {
+            let x = t
+                .get(name)
+                .ok_or_else(|| corrupt(format!("tensor `{name}` missing")))?;
+            if x.dims().len() != 2 || x.dims()[1] != w {
+                return Err(corrupt(format!("tensor `{name}` has shape {:?}", x.dims())));
+            }
+            Ok(x.to_dtype(DType::F64)?.to_vec2()?)
+        };
+        let (base, exec, state, eef, reference) = (
+            get("base", 7)?,
+            get("exec", 7)?,
+            get("state", STATE_DIM)?,
+            get("eef", 3)?,
+            get("reference", 3)?,
+        );
+        let chunk_row: Vec<usize> = t
+            .get("chunk_row")
+            .ok_or_else(|| corrupt("tensor `chunk_row` missing".into()))?
+            .to_vec1::<u32>()?
+            .into_iter()
+            .map(|r| r as usize)
+            .collect();
+        let chunk_base: Vec<Vec<Vec<f64>>> = t
+            .get("chunk_base")
+            .ok_or_else(|| corrupt("tensor `chunk_base` missing".into()))?
+            .to_dtype(DType::F64)?
+            .to_vec3()?;
+        let n = base.len();
+        if [exec.len(), state.len(), eef.len(), reference.len()]
+            .iter()
+            .any(|&m| m != n)
+            || chunk_base.len() != chunk_row.len()
+            || chunk_row.iter().any(|&r| r >= n)
+        {
+            return Err(corrupt("row arrays disagree in length".into()));
+        }
+        let arr = |v: &[f64]| -> Action { v.try_into().expect("BUG: checked width") };
+        let mut rows: Vec<StepRow> = (0..n)
+            .map(|i| StepRow {
+                base: arr(&base[i]),
+                exec: arr(&exec[i]),
+                state: state[i].as_slice().try_into().expect("BUG: checked width"),
+                eef: eef[i].as_slice().try_into().expect("BUG: checked width"),
+                reference: reference[i]
+                    .as_slice()
+                    .try_into()
+                    .expect("BUG: checked width"),
+                chunk: None,
+            })
+            .collect();
+        for (c, &r) in chunk_row.iter().enumerate() {
+            rows[r].chunk = Some(chunk_base[c].iter().map(|a| arr(a)).collect());
+        }
+        Ok(Dataset {
+            meta,
+            rows,
+            chunk_row,
+        })
+    }
+
+    /// Successful teacher rollouts.
+    pub fn kept_teacher(&self) -> impl Iterator<Item = &Rollout> {
+        self.meta
+            .rollouts
+            .iter()
+            .filter(|r| r.joint.is_some() && r.success)
+    }
+}
+
+impl CollectOptions {
+    /// The study's defaults on `tasks` and `inits`.
+    pub fn study(tasks: Vec<TaskId>, inits: Vec<usize>, jobs: usize) -> CollectOptions {
+        CollectOptions {
+            tasks,
+            inits,
+            joints: TRAIN_JOINTS.to_vec(),
+            tau: TAU_DEMO,
+            jobs,
+        }
+    }
+}

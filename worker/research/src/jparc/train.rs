@@ -1,0 +1,422 @@
+//! Training J-PARC's two stages on a collected [`Dataset`].
+//!
+//! 1. [`train_encoder`]: `g_ψ` on the joint-displacement windows of every rollout (reference
+//!    rollouts labelled fault-free, teacher rollouts labelled with their locked joint):
+//!    `BCE(faulted) + CE(joint | faulted)`. It also fits the input normalisation both stages use.
+//! 2. [`train_residual`]: `f_θ` on every chunk of the successful teacher rollouts, the encoder
+//!    frozen: masked MSE between the predicted residuals and `r* = a_exec,xyz − a_base,xyz`.
+//!
+//! Both are seeded ([`faultgrid_policy::rng::Rng`] for initialisation and shuffling) and report the
+//! loss per epoch through the progress bar.
+
+use std::collections::HashMap;
+
+use candle_core::{D, DType, Device, Tensor};
+use candle_nn::{AdamW, Optimizer, ParamsAdamW, VarBuilder, VarMap};
+use indicatif::ProgressBar;
+use serde::Serialize;
+
+use super::data::Dataset;
+use faultgrid_policy::calibrator::jparc::inputs_of;
+use faultgrid_policy::calibrator::jparc::model::{
+    CONFIG_FORMAT, EncoderShape, JparcConfig, JparcModel, Normalisation, RegimeEncoder,
+    ResidualInputs, ResidualNet, ResidualShape, masked_mse, seed_vars,
+};
+use faultgrid_policy::calibrator::jparc::tokens::{Batch, Context, HistoryStep, JOINTS, STATE_DIM, q_of};
+use faultgrid_policy::rng::{Rng, moments};
+use faultgrid_policy::error::{Result, WorkerError};
+
+/// How to fit one stage.
+#[derive(Debug, Clone, Copy, Serialize)]
+pub struct FitOptions {
+    /// Passes over the data.
+    pub epochs: usize,
+    /// Samples per step.
+    pub batch_size: usize,
+    /// AdamW learning rate (cosine-decayed to 5%).
+    pub lr: f64,
+    /// AdamW weight decay.
+    pub weight_decay: f64,
+    /// Initialisation and shuffling seed.
+    pub seed: u64,
+    /// Use every `stride`-th step as an encoder window (1 = all).
+    pub stride: usize,
+}
+
+/// Losses per epoch.
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct FitReport {
+    /// Samples trained on.
+    pub samples: usize,
+    /// Loss before the first step.
+    pub initial_loss: f64,
+    /// Loss after each epoch (on the training samples).
+    pub epoch_loss: Vec<f64>,
+    /// For the encoder: fault-detection accuracy and faulted-joint accuracy after training.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub accuracy: Option<(f64, f64)>,
+}
+
+/// The normalisation of `ds`: state token moments over every row, and one step's `Δq` scale.
+pub fn fit_normalisation(ds: &Dataset) -> Normalisation {
+    let states: Vec<&[f64]> = ds.rows.iter().map(|r| &r.state[..]).collect();
+    let (state_mean, state_std) = moments(&states, STATE_DIM, 1e-3);
+    let mut dqs = Vec::new();
+    for ro in &ds.meta.rollouts {
+        for i in ro.rows[0] + 1..ro.rows[1] {
+            let (a, b) = (q_of(&ds.rows[i - 1].state), q_of(&ds.rows[i].state));
+            dqs.push((0..JOINTS).map(|j| b[j] - a[j]).collect::<Vec<_>>());
+        }
+    }
+    // Δq is centred by construction (the window starts and ends anywhere): scale only.
+    let dq_std = {
+        let mut s2 = [0.0; JOINTS];
+        for d in &dqs {
+            for j in 0..JOINTS {
+                s2[j] += d[j] * d[j];
+            }
+        }
+        let n = dqs.len().max(1) as f64;
+        s2.iter().map(|v| (v / n).sqrt().max(1e-5)).collect()
+    };
+    Normalisation {
+        state_mean,
+        state_std,
+        dq_std,
+    }
+}
+
+fn history_of(ds: &Dataset, start: usize, t: usize) -> Vec<HistoryStep> {
+    ds.rows[start..t]
+        .iter()
+        .map(|r| HistoryStep::new(r.base, &r.exec, r.state))
+        .collect()
+}
+
+fn cosine_lr(base: f64, epoch: usize, epochs: usize) -> f64 {
+    let p = epoch as f64 / epochs.max(1) as f64;
+    base * (0.05 + 0.95 * 0.5 * (1.0 + (std::f64::consts::PI * p).cos()))
+}
+
+/// Stage 1: the regime encoder (and the normalisation). Returns an encoder-only checkpoint's
+/// model (save it with its tensors) and the report.
+pub fn train_encoder(
+    ds: &Dataset,
+    shape: EncoderShape,
+    opts: &FitOptions,
+    bar: &ProgressBar,
+) -> Result<(JparcModel, HashMap<String, Tensor>, FitReport)> {
+    let norm = fit_normalisation(ds);
+    // Windows: every stride-th step of every rollout.
+    let mut batch = Batch::default();
+    let (mut faulted, mut joint) = (Vec::new(), Vec::new());
+    for ro in &ds.meta.rollouts {
+        let [a, b] = ro.rows;
+        for t in (a..b).step_by(opts.stride.max(1)) {
+            let past = history_of(ds, a, t);
+            let ctx = Context::build(
+                &past,
+                ds.rows[t].state,
+                &[ds.rows[t].base],
+                0,
+                shape.window,
+                1,
+            );
+            batch.push(&ctx, &norm);
+            faulted.push(if ro.joint.is_some() { 1.0f32 } else { 0.0 });
+            joint.push(u32::from(ro.joint.unwrap_or(0)));
+        }
+    }
+    let n = batch.len;
+    if n == 0 || !faulted.contains(&1.0) || !faulted.contains(&0.0) {
+        return Err(WorkerError::CalibratorConfig(
+            "the encoder needs both fault-free and locked-joint rollouts in the dataset".into(),
+        ));
+    }
+    let cpu = &Device::Cpu;
+    let dq = Tensor::from_slice(&batch.dq, (n, shape.window, JOINTS), cpu)?;
+    let y_fault = Tensor::from_slice(&faulted, n, cpu)?;
+    let y_joint = Tensor::from_slice(&joint, n, cpu)?;
+
+    let varmap = VarMap::new();
+    let vb = VarBuilder::from_varmap(&varmap, DType::F32, cpu);
+    let enc = RegimeEncoder::new(shape, vb.pp("encoder"))?;
+    seed_vars(&varmap, opts.seed)?;
+    let loss_of = |x: &Tensor, yf: &Tensor, yj: &Tensor| -> Result<Tensor> {
+        let u = enc.encode(x)?;
+        let (fl, jl) = enc.heads(&u)?;
+        let bce = candle_nn::loss::binary_cross_entropy_with_logit(&fl, yf)?;
+        // CE on the faulted samples only.
+        let logp = candle_nn::ops::log_softmax(&jl, D::Minus1)?;
+        let picked = logp.gather(&yj.unsqueeze(1)?, 1)?.squeeze(1)?;
+        let count = yf.sum_all()?.clamp(1.0, f64::INFINITY)?;
+        let ce = (picked * yf)?.sum_all()?.neg()?.broadcast_div(&count)?;
+        Ok((bce + ce)?)
+    };
+    let scalar = |t: &Tensor| -> Result<f64> { Ok(f64::from(t.to_scalar::<f32>()?)) };
+    let full_loss = || -> Result<f64> {
+        let mut total = 0.0;
+        let mut at = 0;
+        while at < n {
+            let len = 8192.min(n - at);
+            let l = loss_of(
+                &dq.narrow(0, at, len)?,
+                &y_fault.narrow(0, at, len)?,
+                &y_joint.narrow(0, at, len)?,
+            )?;
+            total += scalar(&l)? * len as f64;
+            at += len;
+        }
+        Ok(total / n as f64)
+    };
+    let mut report = FitReport {
+        samples: n,
+        initial_loss: full_loss()?,
+        ..FitReport::default()
+    };
+    let mut opt = AdamW::new(
+        varmap.all_vars(),
+        ParamsAdamW {
+            lr: opts.lr,
+            weight_decay: opts.weight_decay,
+            ..ParamsAdamW::default()
+        },
+    )?;
+    let mut rng = Rng::new(opts.seed ^ 0xE1C0);
+    let mut order: Vec<u32> = (0..n as u32).collect();
+    for epoch in 0..opts.epochs {
+        opt.set_learning_rate(cosine_lr(opts.lr, epoch, opts.epochs));
+        rng.shuffle(&mut order);
+        for idx in order.chunks(opts.batch_size.clamp(1, n)) {
+            let idx = Tensor::from_slice(idx, idx.len(), cpu)?;
+            let l = loss_of(
+                &dq.index_select(&idx, 0)?,
+                &y_fault.index_select(&idx, 0)?,
+                &y_joint.index_select(&idx, 0)?,
+            )?;
+            opt.backward_step(&l)?;
+        }
+        let l = full_loss()?;
+        report.epoch_loss.push(l);
+        bar.set_message(format!("loss {l:.4} (start {:.4})", report.initial_loss));
+        bar.inc(1);
+    }
+    // Accuracy on the training windows.
+    let u = enc.encode(&dq)?;
+    let (fl, jl) = enc.heads(&u)?;
+    let pf: Vec<f32> = fl.to_vec1()?;
+    let pj: Vec<u32> = jl.argmax(D::Minus1)?.to_vec1()?;
+    let det = pf
+        .iter()
+        .zip(&faulted)
+        .filter(|(p, y)| (**p > 0.0) == (**y > 0.5))
+        .count() as f64
+        / n as f64;
+    let (mut hit, mut tot) = (0usize, 0usize);
+    for i in 0..n {
+        if faulted[i] > 0.5 {
+            tot += 1;
+            hit += usize::from(pj[i] == joint[i]);
+        }
+    }
+    report.accuracy = Some((det, hit as f64 / tot.max(1) as f64));
+    let tensors = JparcModel::tensors_of(&varmap);
+    let config = JparcConfig {
+        format: CONFIG_FORMAT,
+        stage: "encoder".into(),
+        encoder: shape,
+        residual: None,
+        norm,
+        training: serde_json::json!({
+            "dataset_backbone": ds.meta.backbone,
+            "scene_pack": ds.meta.scene_pack,
+            "rollouts": ds.meta.rollouts.len(),
+            "encoder": {"options": opts, "report": report},
+        }),
+    };
+    let model = JparcModel {
+        config,
+        encoder: enc,
+        residual: None,
+        hash: String::new(),
+        tensors: tensors.clone(),
+    };
+    Ok((model, tensors, report))
+}
+
+/// One residual training sample.
+struct Sample {
+    ctx: Context,
+    target: Vec<[f32; 3]>,
+    mask: Vec<f32>,
+}
+
+/// Stage 2: the residual calibrator on the successful teacher rollouts (plus, with
+/// `with_fault_free`, the successful reference rollouts, whose targets are zero), `encoder`'s
+/// tensors frozen. Returns the deployable model and all its tensors.
+pub fn train_residual(
+    ds: &Dataset,
+    encoder: &JparcModel,
+    encoder_tensors: &HashMap<String, Tensor>,
+    shape: ResidualShape,
+    with_fault_free: bool,
+    opts: &FitOptions,
+    bar: &ProgressBar,
+) -> Result<(JparcModel, HashMap<String, Tensor>, FitReport)> {
+    let norm = encoder.config.norm.clone();
+    let window = encoder.config.encoder.window;
+    let (h, k) = (shape.history, shape.chunk);
+    let mut samples = Vec::new();
+    for ro in ds
+        .meta
+        .rollouts
+        .iter()
+        .filter(|r| r.success && (r.joint.is_some() || with_fault_free))
+    {
+        let [a, b] = ro.rows;
+        let [c0, c1] = ro.chunks;
+        for c in c0..c1 {
+            let t = ds.chunk_row[c];
+            let end = if c + 1 < c1 { ds.chunk_row[c + 1] } else { b };
+            let base = ds.rows[t]
+                .chunk
+                .as_ref()
+                .expect("BUG: chunk rows hold a chunk");
+            let past = history_of(ds, a, t);
+            let ctx = Context::build(&past, ds.rows[t].state, base, h, window, k);
+            let mut target = vec![[0.0f32; 3]; k];
+            let mut mask = vec![0.0f32; k];
+            for (kk, i) in (t..end).enumerate().take(k) {
+                let r = &ds.rows[i];
+                target[kk] = std::array::from_fn(|x| (r.exec[x] - r.base[x]) as f32);
+                mask[kk] = 1.0;
+            }
+            samples.push(Sample { ctx, target, mask });
+        }
+    }
+    if samples.is_empty() {
+        return Err(WorkerError::CalibratorConfig(
+            "no successful teacher rollout in the dataset: collect on more init states or tasks"
+                .into(),
+        ));
+    }
+    let n = samples.len();
+    let cpu = &Device::Cpu;
+    // The frozen encoder's latents, once.
+    let mut all = Batch::default();
+    for s in &samples {
+        all.push(&s.ctx, &norm);
+    }
+    let inputs = inputs_of(encoder, &all, h, window, k)?;
+    let regime = inputs.regime.detach();
+    let target = Tensor::from_vec(
+        samples
+            .iter()
+            .flat_map(|s| s.target.iter().flatten().copied())
+            .collect::<Vec<f32>>(),
+        (n, k, 3),
+        cpu,
+    )?;
+    let mask = Tensor::from_vec(
+        samples
+            .iter()
+            .flat_map(|s| s.mask.iter().copied())
+            .collect::<Vec<f32>>(),
+        (n, k),
+        cpu,
+    )?;
+
+    let varmap = VarMap::new();
+    let vb = VarBuilder::from_varmap(&varmap, DType::F32, cpu);
+    let net = ResidualNet::new(shape, encoder.config.encoder.gru_hidden, vb.pp("residual"))?;
+    seed_vars(&varmap, opts.seed)?;
+    let pick = |idx: &Tensor| -> Result<(ResidualInputs, Tensor, Tensor)> {
+        Ok((
+            ResidualInputs {
+                current: inputs.current.index_select(idx, 0)?,
+                history: inputs.history.index_select(idx, 0)?,
+                history_mask: inputs.history_mask.index_select(idx, 0)?,
+                actions: inputs.actions.index_select(idx, 0)?,
+                regime: regime.index_select(idx, 0)?,
+            },
+            target.index_select(idx, 0)?,
+            mask.index_select(idx, 0)?,
+        ))
+    };
+    let full_loss = || -> Result<f64> {
+        let (mut total, mut weight) = (0.0, 0.0);
+        let mut at = 0;
+        while at < n {
+            let len = 2048.min(n - at);
+            let idx = Tensor::arange(at as u32, (at + len) as u32, cpu)?;
+            let (x, y, m) = pick(&idx)?;
+            let w = f64::from(m.sum_all()?.to_scalar::<f32>()?);
+            let l = masked_mse(&net.forward(&x)?, &y, &m)?;
+            total += f64::from(l.to_scalar::<f32>()?) * w;
+            weight += w;
+            at += len;
+        }
+        Ok(total / weight.max(1.0))
+    };
+    let mut report = FitReport {
+        samples: n,
+        initial_loss: full_loss()?,
+        ..FitReport::default()
+    };
+    let mut opt = AdamW::new(
+        varmap.all_vars(),
+        ParamsAdamW {
+            lr: opts.lr,
+            weight_decay: opts.weight_decay,
+            ..ParamsAdamW::default()
+        },
+    )?;
+    let mut rng = Rng::new(opts.seed ^ 0x4E51);
+    let mut order: Vec<u32> = (0..n as u32).collect();
+    for epoch in 0..opts.epochs {
+        opt.set_learning_rate(cosine_lr(opts.lr, epoch, opts.epochs));
+        rng.shuffle(&mut order);
+        for idx in order.chunks(opts.batch_size.clamp(1, n)) {
+            let idx = Tensor::from_slice(idx, idx.len(), cpu)?;
+            let (x, y, m) = pick(&idx)?;
+            let l = masked_mse(&net.forward(&x)?, &y, &m)?;
+            opt.backward_step(&l)?;
+        }
+        let l = full_loss()?;
+        report.epoch_loss.push(l);
+        bar.set_message(format!("loss {l:.5} (start {:.5})", report.initial_loss));
+        bar.inc(1);
+    }
+    let mut tensors = JparcModel::tensors_of(&varmap);
+    tensors.extend(
+        encoder_tensors
+            .iter()
+            .filter(|(n, _)| n.starts_with("encoder."))
+            .map(|(n, t)| (n.clone(), t.clone())),
+    );
+    let mut training = encoder.config.training.clone();
+    training["residual"] = serde_json::json!({
+        "options": opts,
+        "report": report,
+        "with_fault_free": with_fault_free,
+        "encoder_checkpoint": encoder.hash,
+        "teacher_rollouts_kept": ds.kept_teacher().count(),
+        "tau": ds.meta.tau,
+    });
+    let config = JparcConfig {
+        format: CONFIG_FORMAT,
+        stage: "calibrator".into(),
+        encoder: encoder.config.encoder,
+        residual: Some(shape),
+        norm,
+        training,
+    };
+    let model = JparcModel {
+        config,
+        encoder: encoder.encoder.clone(),
+        residual: Some(net),
+        hash: String::new(),
+        tensors: tensors.clone(),
+    };
+    Ok((model, tensors, report))
+}

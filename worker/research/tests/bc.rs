@@ -1,0 +1,319 @@
+//! The `bc` backbone on real LIBERO scenes: demonstrations from real `scripted` episodes,
+//! training that reduces the loss, checkpoints that round-trip to identical actions, and the
+//! specific error for each broken checkpoint.
+//!
+//! One small checkpoint (4 episodes of two `make test` tasks, a few epochs) is trained once per
+//! test binary and shared; each test that breaks it works on its own copy.
+
+use std::path::{Path, PathBuf};
+use std::sync::OnceLock;
+
+use faultgrid_env::{LiberoEnv, ScenePack};
+use faultgrid_schemas::{BackboneSpec, ComponentError, TaskId};
+use faultgrid_policy::backbone::Backbone;
+use faultgrid_policy::registry::{self, BackboneOptions};
+use faultgrid_policy::bc::policy::{BcConfig, BcPolicy, CONFIG_FILE, WEIGHTS_FILE};
+use faultgrid_research::bc::{DemoOptions, Demos, TrainOptions, collect_demos, train};
+use faultgrid_policy::bc::{Bc, features::FeatureExtractor};
+use faultgrid_policy::episode::{EpisodeSpec, run_episode};
+use faultgrid_policy::{ChunkConfig, WorkerError};
+use indicatif::ProgressBar;
+
+const TASKS: [&str; 2] = ["libero_spatial/0", "libero_object/0"];
+
+fn pack() -> ScenePack {
+    ScenePack::open_default(None).unwrap_or_else(|e| panic!("{e}"))
+}
+
+fn env(task: &str) -> LiberoEnv {
+    LiberoEnv::new(
+        pack()
+            .load_task(task.parse().unwrap())
+            .unwrap_or_else(|e| panic!("{e}")),
+    )
+    .unwrap()
+}
+
+struct Trained {
+    demos: Demos,
+    /// The policy as training left it in memory (saved, not reloaded).
+    policy: Bc,
+    initial_loss: f64,
+    epoch_loss: Vec<f64>,
+    dir: PathBuf,
+    _keep: tempfile::TempDir,
+}
+
+/// Demonstrations (2 init states × 2 passes, the second with noise, per task) and a checkpoint
+/// trained on them, once per test binary.
+fn trained() -> &'static Trained {
+    static T: OnceLock<Trained> = OnceLock::new();
+    T.get_or_init(|| {
+        let expert = registry::backbone(&faultgrid_schemas::BackboneSpec::Scripted, &BackboneOptions::default()).unwrap();
+        let opts = DemoOptions {
+            tasks: TASKS.iter().map(|t| t.parse().unwrap()).collect(),
+            inits: vec![0, 1],
+            episodes_per_task: 4,
+            noise: 0.1,
+            jobs: 2,
+            seed: 7,
+        };
+        let demos = collect_demos(&pack(), expert.as_ref(), &opts, &ProgressBar::hidden())
+            .unwrap_or_else(|e| panic!("{e}"));
+        let train_opts = TrainOptions {
+            hidden: vec![64, 64],
+            epochs: 30,
+            batch_size: 32,
+            lr: 3e-3,
+            val_every: 0,
+            ..TrainOptions::default()
+        };
+        let (mut policy, report) = train(
+            &demos,
+            &train_opts,
+            vec!["test".into()],
+            &ProgressBar::hidden(),
+        )
+        .unwrap_or_else(|e| panic!("{e}"));
+        let keep = tempfile::tempdir().unwrap();
+        let dir = keep.path().join("ckpt");
+        policy.save(&dir).unwrap();
+        Trained {
+            demos,
+            policy: Bc::new(policy),
+            initial_loss: report.initial_loss,
+            epoch_loss: report.epoch_loss,
+            dir,
+            _keep: keep,
+        }
+    })
+}
+
+/// A private copy of the shared checkpoint.
+fn copy_checkpoint() -> (tempfile::TempDir, PathBuf) {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("ckpt");
+    std::fs::create_dir(&dir).unwrap();
+    for f in [CONFIG_FILE, WEIGHTS_FILE] {
+        std::fs::copy(trained().dir.join(f), dir.join(f)).unwrap();
+    }
+    (tmp, dir)
+}
+
+fn load_err(dir: &Path) -> WorkerError {
+    BcPolicy::load(dir).expect_err("the checkpoint must be refused")
+}
+
+#[test]
+fn demonstrations_come_from_successful_real_episodes() {
+    let t = trained();
+    assert_eq!(t.demos.episodes(), 8);
+    assert!(
+        t.demos.kept() >= 6,
+        "scripted solves these: {:?}",
+        t.demos.per_task
+    );
+    // One sample per query: an episode of ~100 steps makes ~13 queries of 8 actions.
+    assert!(t.demos.samples.len() >= 6 * 8, "{}", t.demos.samples.len());
+    for s in &t.demos.samples {
+        assert_eq!(s.chunk.len(), 8);
+        assert!(s.features.iter().all(|v| v.is_finite()));
+    }
+    assert_eq!(t.demos.expert, "scripted@scripted-v1");
+}
+
+#[test]
+fn training_reduces_the_loss() {
+    let t = trained();
+    let last = *t.epoch_loss.last().unwrap();
+    eprintln!("loss {:.4} -> {last:.4}", t.initial_loss);
+    assert_eq!(t.epoch_loss.len(), 30);
+    assert!(
+        last < 0.5 * t.initial_loss,
+        "loss {} -> {last}",
+        t.initial_loss
+    );
+}
+
+#[test]
+fn checkpoint_round_trips_to_identical_actions() {
+    let t = trained();
+    // The policy training produced, against what a reload from disk gives.
+    let a = &t.policy;
+    let b = registry::backbone(
+        &format!("bc:{}", t.dir.display()).parse().unwrap(),
+        &BackboneOptions::default(),
+    )
+    .unwrap();
+    assert_eq!(a.identity(), b.identity());
+    assert!(a.identity().version.starts_with("bc-v1-"));
+    assert!(b.uses_privileged_state());
+    // The same features give bit-identical chunks, on every recorded observation.
+    let again = BcPolicy::load(&t.dir).unwrap();
+    assert_eq!(a.policy().hash(), again.hash());
+    let mut compared = 0;
+    for s in t.demos.samples.iter().step_by(5) {
+        let x = a.policy().act(&s.features).unwrap();
+        let y = again.act(&s.features).unwrap();
+        compared += 1;
+        assert_eq!(x.len(), 8);
+        for (p, q) in x.iter().zip(&y) {
+            assert_eq!(p.map(f64::to_bits), q.map(f64::to_bits));
+            assert!(p.iter().all(|v| (-1.0..=1.0).contains(v)));
+            assert!([-1.0, 0.0, 1.0].contains(&p[6]), "gripper {}", p[6]);
+        }
+    }
+    assert!(compared >= 10, "only {compared} observations compared");
+    // Whole episodes through the runner are bit-identical too.
+    let mut env = env(TASKS[0]);
+    let spec = EpisodeSpec {
+        init: 0,
+        fault: "none".parse().unwrap(),
+        chunk: ChunkConfig::STUDY,
+        record_trajectory: true,
+    };
+    let ra = run_episode(&mut env, a, &spec);
+    let rb = run_episode(&mut env, b.as_ref(), &spec);
+    assert!(!ra.outcome.is_infra_error(), "{:?}", ra.error);
+    assert_eq!(ra.trajectory, rb.trajectory);
+    assert_eq!(ra.backbone, rb.backbone);
+}
+
+#[test]
+fn features_are_the_layout_the_config_names() {
+    let t = trained();
+    let bc = Bc::load(&t.dir).unwrap();
+    let cfg = bc.policy().config();
+    assert_eq!(cfg.observation.tasks, TASKS);
+    assert_eq!(cfg.observation.features, bc.policy().layout().names());
+    let mut env = env(TASKS[1]);
+    env.reset(0, "none".parse().unwrap()).unwrap();
+    let fx = FeatureExtractor::new(bc.policy().layout(), &env).unwrap();
+    let f = fx.features(&env.observation(), &env);
+    assert_eq!(f.len(), cfg.observation.features.len());
+    // The task one-hot marks libero_object/0.
+    assert_eq!(&f[f.len() - 2..], &[0.0, 1.0]);
+    // Positions are in the robot base frame: the grip site starts in front of the base.
+    assert!(f[0] > 0.2 && f[0] < 0.8, "eef x in base {}", f[0]);
+}
+
+#[test]
+fn a_missing_checkpoint_says_how_to_train_one() {
+    let tmp = tempfile::tempdir().unwrap();
+    let err = registry::backbone(
+        &format!("bc:{}", tmp.path().join("nope").display())
+            .parse()
+            .unwrap(),
+        &BackboneOptions::default(),
+    )
+    .err()
+    .unwrap();
+    assert!(matches!(err, WorkerError::BcMissing { .. }), "{err:?}");
+    assert!(
+        err.to_string().contains("faultgrid backbone train-bc"),
+        "{err}"
+    );
+    let err = "bc:".parse::<BackboneSpec>().unwrap_err();
+    assert!(
+        matches!(err, ComponentError::UnknownBackbone { .. }),
+        "{err:?}"
+    );
+}
+
+#[test]
+fn a_truncated_or_garbage_checkpoint_is_corrupt() {
+    let (_tmp, dir) = copy_checkpoint();
+    let w = dir.join(WEIGHTS_FILE);
+    let bytes = std::fs::read(&w).unwrap();
+    std::fs::write(&w, &bytes[..bytes.len() / 2]).unwrap();
+    let err = load_err(&dir);
+    assert!(
+        matches!(err, WorkerError::BcCorrupt { ref path, .. } if *path == w),
+        "{err:?}"
+    );
+    assert!(err.to_string().contains("retrain"), "{err}");
+
+    let (_tmp, dir) = copy_checkpoint();
+    std::fs::write(dir.join(CONFIG_FILE), "{\"format\": 1,").unwrap();
+    assert!(matches!(load_err(&dir), WorkerError::BcCorrupt { .. }));
+}
+
+fn edit_config(dir: &Path, edit: impl FnOnce(&mut BcConfig)) {
+    let p = dir.join(CONFIG_FILE);
+    let mut c: BcConfig = serde_json::from_slice(&std::fs::read(&p).unwrap()).unwrap();
+    edit(&mut c);
+    std::fs::write(&p, serde_json::to_vec(&c).unwrap()).unwrap();
+}
+
+#[test]
+fn weights_that_do_not_fit_the_config_are_refused() {
+    // The config claims wider hidden layers than the weights have.
+    let (_tmp, dir) = copy_checkpoint();
+    edit_config(&dir, |c| c.hidden[0] = 65);
+    let err = load_err(&dir);
+    assert!(
+        matches!(err, WorkerError::BcShape { ref tensor, .. } if tensor == "layers.0.weight"),
+        "{err:?}"
+    );
+    // A tensor replaced by one of another shape.
+    let (_tmp, dir) = copy_checkpoint();
+    let w = dir.join(WEIGHTS_FILE);
+    let mut tensors = candle_core::safetensors::load(&w, &candle_core::Device::Cpu).unwrap();
+    tensors.insert(
+        "layers.1.bias".into(),
+        candle_core::Tensor::zeros(3, candle_core::DType::F32, &candle_core::Device::Cpu).unwrap(),
+    );
+    candle_core::safetensors::save(&tensors, &w).unwrap();
+    let err = load_err(&dir);
+    assert!(
+        matches!(err, WorkerError::BcShape { ref tensor, .. } if tensor == "layers.1.bias"),
+        "{err:?}"
+    );
+    assert!(err.to_string().contains("[64]"), "{err}");
+}
+
+#[test]
+fn a_config_from_another_observation_layout_is_refused() {
+    let (_tmp, dir) = copy_checkpoint();
+    edit_config(&dir, |c| c.observation.layout = "bc-obs-v0".into());
+    let err = load_err(&dir);
+    assert!(matches!(err, WorkerError::BcLayout { .. }), "{err:?}");
+    assert!(err.to_string().contains("bc-obs-v0"), "{err}");
+
+    let (_tmp, dir) = copy_checkpoint();
+    edit_config(&dir, |c| c.observation.features.swap(0, 1));
+    let err = load_err(&dir);
+    assert!(matches!(err, WorkerError::BcLayout { .. }), "{err:?}");
+    assert!(err.to_string().contains("feature 0"), "{err}");
+
+    let (_tmp, dir) = copy_checkpoint();
+    edit_config(&dir, |c| c.norm.obs_std.pop().map(|_| ()).unwrap());
+    assert!(matches!(load_err(&dir), WorkerError::BcLayout { .. }));
+
+    let (_tmp, dir) = copy_checkpoint();
+    edit_config(&dir, |c| c.format = 99);
+    assert!(matches!(load_err(&dir), WorkerError::BcLayout { .. }));
+}
+
+#[test]
+fn a_task_outside_the_training_set_is_refused_at_episode_start() {
+    let bc = Bc::load(&trained().dir).unwrap();
+    let task: TaskId = "libero_spatial/3".parse().unwrap();
+    let mut env = env(&task.to_string());
+    let r = run_episode(
+        &mut env,
+        &bc,
+        &EpisodeSpec {
+            init: 0,
+            fault: "none".parse().unwrap(),
+            chunk: ChunkConfig::STUDY,
+            record_trajectory: false,
+        },
+    );
+    assert!(r.outcome.is_infra_error(), \"{:?}\", r.outcome);
+    let reason = r.error.unwrap().reason;
+    assert!(
+        reason.contains("not trained on libero_spatial/3"),
+        "{reason}"
+    );
+}

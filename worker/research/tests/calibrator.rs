@@ -1,0 +1,471 @@
+//! Calibrators on real LIBERO scenes: the runner hook (a zero residual changes nothing, bit for
+//! bit), CIK's behaviour under a lock, J-PARC's checkpoint round trip, masking and training, the
+//! teacher's data collection and the fault-free twin it replans with.
+
+use std::collections::HashMap;
+use std::sync::OnceLock;
+
+use candle_core::Tensor;
+use candle_nn::VarMap;
+use faultgrid_env::{LiberoEnv, ScenePack};
+use faultgrid_schemas::{FaultKind, FaultSpec};
+use faultgrid_policy::backbone::Backbone;
+use faultgrid_policy::registry::{self, BackboneOptions};
+use faultgrid_policy::calibrator::cik::Cik;
+use faultgrid_research::jparc::data::{CollectOptions, Dataset, collect};
+use faultgrid_policy::calibrator::jparc::infer::FastJparc;
+use faultgrid_policy::calibrator::jparc::model::{
+    CONFIG_FILE, EncoderShape, JparcConfig, JparcModel, ResidualShape, WEIGHTS_FILE,
+};
+use faultgrid_policy::calibrator::jparc::tokens::{
+    Batch, Context, HIST_DIM, HistoryStep, STATE_DIM,
+};
+use faultgrid_research::jparc::train::{FitOptions, train_encoder, train_residual};
+use faultgrid_policy::calibrator::jparc::{JParc, inputs_of, predict};
+use faultgrid_policy::calibrator::{Calibrator, CalibratorStart, NoCalibrator};
+use faultgrid_policy::episode::{EpisodeResult, EpisodeSpec, run_episode_with};
+use faultgrid_policy::{ChunkConfig, WorkerError};
+use indicatif::ProgressBar;
+
+const TASK: &str = "libero_spatial/0";
+
+fn pack() -> ScenePack {
+    ScenePack::open_default(None).unwrap_or_else(|e| panic!("{e}"))
+}
+
+fn env() -> LiberoEnv {
+    LiberoEnv::new(pack().load_task(TASK.parse().unwrap()).unwrap()).unwrap()
+}
+
+fn scripted() -> Box<dyn Backbone> {
+    registry::backbone(&faultgrid_schemas::BackboneSpec::Scripted, &BackboneOptions::default()).unwrap()
+}
+
+fn run(env: &mut LiberoEnv, cal: &dyn Calibrator, fault: FaultSpec, init: usize) -> EpisodeResult {
+    run_episode_with(
+        env,
+        scripted().as_ref(),
+        cal,
+        &EpisodeSpec {
+            init,
+            fault,
+            chunk: ChunkConfig::STUDY,
+            record_trajectory: true,
+        },
+    )
+}
+
+fn small_config() -> JparcConfig {
+    JparcConfig::untrained(ResidualShape::CPU)
+}
+
+/// A fresh (untrained, seeded) J-PARC model and its tensors; `edit` may change tensors first.
+fn model_with(
+    edit: impl FnOnce(&mut HashMap<String, Tensor>),
+) -> (JparcModel, HashMap<String, Tensor>) {
+    let varmap = VarMap::new();
+    JparcModel::fresh(small_config(), &varmap, 3).unwrap();
+    let mut tensors = JparcModel::tensors_of(&varmap);
+    edit(&mut tensors);
+    let model = JparcModel::from_tensors(
+        small_config(),
+        tensors.clone(),
+        "test".into(),
+        "mem".as_ref(),
+    )
+    .unwrap();
+    (model, tensors)
+}
+
+fn zero_head(t: &mut HashMap<String, Tensor>) {
+    for name in ["residual.head.weight", "residual.head.bias"] {
+        let z = t[name].zeros_like().unwrap();
+        t.insert(name.into(), z);
+    }
+}
+
+#[test]
+fn a_zero_residual_leaves_the_rollout_bit_identical_to_none() {
+    let mut e = env();
+    let lock = FaultSpec::new(FaultKind::Lock, 2);
+    let base = run(&mut e, &NoCalibrator, lock, 0);
+    let (zero, _) = model_with(zero_head);
+    let zeroed = run(&mut e, &JParc::new(zero).unwrap(), lock, 0);
+    assert_eq!(zeroed.calibrator, "jparc");
+    assert_eq!(
+        base.trajectory, zeroed.trajectory,
+        "a zero residual changed the rollout"
+    );
+    assert_eq!(base.outcome, zeroed.outcome);
+    // The hook is live: an untrained (non-zero) residual does change what runs.
+    let (fresh, _) = model_with(|_| {});
+    let moved = run(&mut e, &JParc::new(fresh).unwrap(), lock, 0);
+    assert_ne!(
+        base.trajectory.unwrap().actions,
+        moved.trajectory.unwrap().actions
+    );
+}
+
+#[test]
+fn checkpoints_round_trip_to_identical_outputs_and_broken_ones_say_so() {
+    let dir = tempfile::tempdir().unwrap();
+    let (mut model, tensors) = model_with(|_| {});
+    model.save(&tensors, dir.path()).unwrap();
+    let loaded = JparcModel::load(dir.path()).unwrap();
+    assert_eq!(loaded.hash, model.hash);
+    assert_eq!(loaded.hash.len(), 64);
+    let ctx = context(3);
+    assert_eq!(
+        predict(&model, std::slice::from_ref(&ctx)).unwrap(),
+        predict(&loaded, std::slice::from_ref(&ctx)).unwrap()
+    );
+    let jparc = JParc::load(dir.path()).unwrap();
+    assert_eq!(jparc.identity().checkpoint, model.hash);
+
+    // Missing files name the pipeline that makes them.
+    let empty = tempfile::tempdir().unwrap();
+    let err = JParc::load(empty.path()).unwrap_err();
+    assert!(
+        matches!(err, WorkerError::CalibratorMissing { .. }),
+        "{err}"
+    );
+    assert!(
+        err.to_string().contains("faultgrid calibrator collect"),
+        "{err}"
+    );
+    // Truncated weights.
+    let broken = tempfile::tempdir().unwrap();
+    std::fs::copy(
+        dir.path().join(CONFIG_FILE),
+        broken.path().join(CONFIG_FILE),
+    )
+    .unwrap();
+    let w = std::fs::read(dir.path().join(WEIGHTS_FILE)).unwrap();
+    std::fs::write(broken.path().join(WEIGHTS_FILE), &w[..w.len() / 2]).unwrap();
+    assert!(matches!(
+        JParc::load(broken.path()).unwrap_err(),
+        WorkerError::CalibratorCorrupt { .. }
+    ));
+    // Weights that do not fit the config (a wider model claimed).
+    let mut cfg: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(dir.path().join(CONFIG_FILE)).unwrap()).unwrap();
+    cfg["residual"]["d_model"] = 128.into();
+    std::fs::write(broken.path().join(CONFIG_FILE), cfg.to_string()).unwrap();
+    std::fs::write(broken.path().join(WEIGHTS_FILE), &w).unwrap();
+    let err = JParc::load(broken.path()).unwrap_err();
+    assert!(err.to_string().contains("do not fit"), "{err}");
+    // An encoder-only checkpoint is not deployable.
+    let mut cfg = small_config();
+    cfg.residual = None;
+    cfg.stage = "encoder".into();
+    let varmap = VarMap::new();
+    let mut enc = JparcModel::fresh(cfg, &varmap, 1).unwrap();
+    let enc_dir = tempfile::tempdir().unwrap();
+    enc.save(&JparcModel::tensors_of(&varmap), enc_dir.path())
+        .unwrap();
+    let err = JParc::load(enc_dir.path()).unwrap_err();
+    assert!(err.to_string().contains("encoder-only"), "{err}");
+}
+
+fn context(past_steps: usize) -> Context {
+    let state =
+        |k: f64| -> [f64; STATE_DIM] { std::array::from_fn(|i| (i as f64 * 0.1 + k).sin()) };
+    let past: Vec<HistoryStep> = (0..past_steps)
+        .map(|i| HistoryStep::new([0.1 * i as f64; 7], &[0.2; 7], state(i as f64)))
+        .collect();
+    Context::build(
+        &past,
+        state(9.0),
+        &[[0.3, -0.2, 0.1, 0.0, 0.0, 0.0, -1.0]; 8],
+        6,
+        6,
+        8,
+    )
+}
+
+#[test]
+fn masked_history_is_ignored_and_shapes_are_k_by_3() {
+    let (model, _) = model_with(|_| {});
+    let net = model.residual.as_ref().unwrap();
+    let ctx = context(2); // 4 of 6 history slots before the episode's start: masked
+    assert_eq!(ctx.history.iter().filter(|h| h.is_none()).count(), 4);
+    let mut batch = Batch::default();
+    batch.push(&ctx, &model.config.norm);
+    let out = |b: &Batch| -> Vec<Vec<Vec<f32>>> {
+        let x = inputs_of(&model, b, 6, 6, 8).unwrap();
+        net.forward(&x).unwrap().to_vec3().unwrap()
+    };
+    let clean = out(&batch);
+    assert_eq!((clean.len(), clean[0].len(), clean[0][0].len()), (1, 8, 3));
+    // Garbage behind the mask does not reach the output...
+    let mut poked = batch.clone();
+    for v in &mut poked.history[..4 * HIST_DIM] {
+        *v = 1e3;
+    }
+    assert_eq!(out(&poked), clean);
+    // ...but the same garbage in a slot that is not masked does.
+    poked.history_mask[0] = 1.0;
+    assert_ne!(out(&poked), clean);
+    // Batched and one-by-one give the same residuals.
+    let other = context(6);
+    let one = predict(&model, std::slice::from_ref(&other)).unwrap();
+    let both = predict(&model, &[ctx.clone(), other]).unwrap();
+    assert_eq!(both[1].len(), 8);
+    for k in 0..8 {
+        for i in 0..3 {
+            assert!((both[1][k][i] - one[0][k][i]).abs() < 1e-5);
+        }
+    }
+}
+
+#[test]
+fn cik_changes_nothing_on_a_healthy_robot_and_refuses_friction() {
+    let mut e = env();
+    let base = run(&mut e, &NoCalibrator, FaultSpec::NONE, 1);
+    let cik = run(&mut e, &Cik::default(), FaultSpec::NONE, 1);
+    assert_eq!(base.trajectory, cik.trajectory);
+    assert_eq!(cik.calibrator, "cik");
+    let friction = FaultSpec::new(
+        FaultKind::Friction {
+            scale: 300.0,
+            damping_scale: 1.0,
+            damping_offset: 0.0,
+            frictionloss_offset: 0.0,
+            forcerange_scale: 1.0,
+        },
+        1,
+    );
+    let r = run(&mut e, &Cik::default(), friction, 1);
+    assert!(r.outcome.is_infra_error(), \"{:?}\", r.outcome);
+    let err = r.error.unwrap();
+    assert_eq!(err.stage, "calibrator");
+    assert!(err.reason.contains("friction"), "{}", err.reason);
+}
+
+/// With j0 locked, a sideways command moves the grip site off its commanded direction; CIK's
+/// corrected command moves it closer to that direction.
+#[test]
+fn cik_brings_the_locked_arm_closer_to_the_commanded_motion() {
+    let lock = FaultSpec::new(FaultKind::Lock, 0);
+    let command = [0.0, 0.6, 0.0, 0.0, 0.0, 0.0, -1.0];
+    let cos = |use_cik: bool| -> f64 {
+        let mut e = env();
+        e.reset(0, lock).unwrap();
+        let mut cal = Cik::default()
+            .start_episode(&CalibratorStart {
+                task: &e.task().clone(),
+                init: 0,
+                fault: lock,
+                chunk: ChunkConfig::STUDY,
+                env: &e,
+                backbone: &faultgrid_policy::scripted::Scripted,
+            })
+            .unwrap();
+        let x0 = e.eef_pos();
+        for _ in 0..5 {
+            let a = if use_cik {
+                cal.before_step(&e, &command, command).unwrap()
+            } else {
+                command
+            };
+            e.step(&a).unwrap();
+        }
+        let x1 = e.eef_pos();
+        let d = [x1[0] - x0[0], x1[1] - x0[1], x1[2] - x0[2]];
+        let n = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
+        d[1] / n
+    };
+    let (plain, corrected) = (cos(false), cos(true));
+    assert!(
+        corrected > plain,
+        "CIK did not improve the direction: cos {corrected:.4} vs {plain:.4} without it"
+    );
+}
+
+#[test]
+fn a_synchronised_twin_continues_exactly_as_the_original() {
+    let mut a = env();
+    let mut b = env();
+    a.reset(3, FaultSpec::NONE).unwrap();
+    b.reset(5, FaultSpec::NONE).unwrap();
+    let act = |i: usize| {
+        [
+            0.3 * (i as f64).sin(),
+            0.2,
+            -0.1,
+            0.0,
+            0.05,
+            0.0,
+            if i > 6 { 1.0 } else { -1.0 },
+        ]
+    };
+    for i in 0..10 {
+        a.step(&act(i)).unwrap();
+    }
+    b.sync_from(&a).unwrap();
+    for i in 10..20 {
+        a.step(&act(i)).unwrap();
+        b.step(&act(i)).unwrap();
+        assert_eq!(a.qpos(), b.qpos(), "diverged at step {i}");
+        assert_eq!(a.qvel(), b.qvel());
+    }
+}
+
+/// A small dataset (scripted, one task, two inits, two locked joints), collected once.
+fn dataset() -> &'static Dataset {
+    static D: OnceLock<Dataset> = OnceLock::new();
+    D.get_or_init(|| {
+        let mut opts = CollectOptions::study(vec![TASK.parse().unwrap()], vec![0, 1], 2);
+        opts.joints = vec![2, 4]; // scripted + teacher solves lock:j4 here, not lock:j2
+        collect(&pack(), scripted().as_ref(), &opts, &ProgressBar::hidden())
+            .unwrap_or_else(|e| panic!("{e}"))
+    })
+}
+
+#[test]
+fn collection_pairs_reference_and_teacher_rollouts_and_round_trips() {
+    let ds = dataset();
+    // Per init: a reference, then one teacher rollout per joint (if the reference succeeded).
+    let refs: Vec<_> = ds
+        .meta
+        .rollouts
+        .iter()
+        .filter(|r| r.joint.is_none())
+        .collect();
+    assert_eq!(refs.len(), 2);
+    for r in &refs {
+        assert!(
+            r.success,
+            "scripted solves {TASK} fault-free from init {}",
+            r.init
+        );
+    }
+    let teach: Vec<_> = ds
+        .meta
+        .rollouts
+        .iter()
+        .filter(|r| r.joint.is_some())
+        .collect();
+    assert_eq!(teach.len(), 4);
+    // Reference rows execute the base action; teacher rows deviate where the tube was left.
+    for r in &refs {
+        for row in &ds.rows[r.rows[0]..r.rows[1]] {
+            assert_eq!(row.base, row.exec);
+        }
+    }
+    let redirected = teach
+        .iter()
+        .flat_map(|r| &ds.rows[r.rows[0]..r.rows[1]])
+        .filter(|row| row.base[..3] != row.exec[..3])
+        .count();
+    assert!(
+        redirected > 0,
+        "the teacher never left the base action under a lock"
+    );
+    for r in &teach {
+        for row in &ds.rows[r.rows[0]..r.rows[1]] {
+            assert_eq!(
+                row.base[3..],
+                row.exec[3..],
+                "rotation and gripper are the base's"
+            );
+        }
+    }
+    // Chunk starts carry the whole chunk.
+    assert!(
+        ds.chunk_row
+            .iter()
+            .all(|&r| ds.rows[r].chunk.as_ref().is_some_and(|c| c.len() == 8))
+    );
+    let dir = tempfile::tempdir().unwrap();
+    ds.save(dir.path()).unwrap();
+    let back = Dataset::load(dir.path()).unwrap();
+    assert_eq!(back.meta, ds.meta);
+    assert_eq!(back.chunk_row, ds.chunk_row);
+    assert_eq!(back.rows, ds.rows);
+}
+
+#[test]
+fn both_training_stages_lower_their_loss() {
+    let ds = dataset();
+    let opts = FitOptions {
+        epochs: 4,
+        batch_size: 64,
+        lr: 1e-3,
+        weight_decay: 0.0,
+        seed: 0,
+        stride: 3,
+    };
+    let (enc, enc_tensors, r) =
+        train_encoder(ds, EncoderShape::PAPER, &opts, &ProgressBar::hidden()).unwrap();
+    assert!(
+        r.epoch_loss.last().unwrap() < &r.initial_loss,
+        "encoder loss {} -> {:?}",
+        r.initial_loss,
+        r.epoch_loss
+    );
+    let (model, tensors, r) = train_residual(
+        ds,
+        &enc,
+        &enc_tensors,
+        ResidualShape::CPU,
+        false,
+        &FitOptions {
+            epochs: 6,
+            batch_size: 16,
+            ..opts
+        },
+        &ProgressBar::hidden(),
+    )
+    .unwrap();
+    assert!(
+        r.epoch_loss.last().unwrap() < &r.initial_loss,
+        "residual loss {} -> {:?}",
+        r.initial_loss,
+        r.epoch_loss
+    );
+    assert_eq!(model.config.stage, "calibrator");
+    assert!(tensors.keys().any(|k| k.starts_with("encoder.")));
+    assert!(tensors.keys().any(|k| k.starts_with("residual.")));
+    // The encoder stayed frozen: its tensors are the pre-trained ones.
+    for (name, t) in &enc_tensors {
+        let a: Vec<f32> = t.flatten_all().unwrap().to_vec1().unwrap();
+        let b: Vec<f32> = tensors[name].flatten_all().unwrap().to_vec1().unwrap();
+        assert_eq!(a, b, "{name} changed during residual training");
+    }
+}
+
+/// The deployment path (flat buffers + gemm) computes what the candle networks compute, with
+/// and without masked history and under both ablations.
+#[test]
+fn fast_path_matches_candle() {
+    for (use_regime, use_history) in [(true, true), (false, true), (true, false)] {
+        let mut cfg = small_config();
+        let shape = cfg.residual.as_mut().unwrap();
+        shape.use_regime = use_regime;
+        shape.use_history = use_history;
+        let varmap = VarMap::new();
+        let model = JparcModel::fresh(cfg, &varmap, 5).unwrap();
+        let fast = FastJparc::new(&model).unwrap();
+        for past in [0, 3, 9] {
+            let ctx = context(past);
+            let want = predict(&model, std::slice::from_ref(&ctx))
+                .unwrap()
+                .remove(0);
+            let mut b = Batch::default();
+            b.push(&ctx, &model.config.norm);
+            let got = fast.forward(&b);
+            let k = model.config.residual.as_ref().unwrap().chunk;
+            assert_eq!(want.len(), k, "candle gives one residual per chunk action");
+            assert_eq!(got.len(), k, "the fast path gives one residual per chunk action");
+            for (w, g) in want.iter().zip(&got) {
+                for i in 0..3 {
+                    assert!(
+                        (w[i] - f64::from(g[i])).abs() < 1e-5,
+                        "regime {use_regime} history {use_history} past {past}: {w:?} vs {g:?}"
+                    );
+                }
+            }
+        }
+    }
+}
