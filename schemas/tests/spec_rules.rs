@@ -315,3 +315,42 @@ proptest! {
         }
     }
 }
+
+/// The issues come in a fixed order (by field, then by position within it), which tools and
+/// users compare; a spec that breaks a rule of every field family pins it.
+#[test]
+fn issues_come_in_field_order() {
+    let toml = r#"
+name = ""
+suites = ["libero_spatial", "libero_spatial"]
+tasks = [0, 0, 99]
+episodes = 0
+joints = [9, 1, 1]
+faults = [{ kind = "range", ratio = [2.0], release_at = [0] }, { kind = "range", ratio = [0.5], release_at = [5] }]
+backbones = ["scripted", "scripted"]
+calibrators = ["none", "what"]
+shard_size = 0
+calibrator_checkpoint = { jparc = "" }
+"#;
+    let fields: Vec<String> = issues(toml).into_iter().map(|(f, _)| f).collect();
+    assert_eq!(
+        fields,
+        [
+            "name",
+            "suites[1]",
+            "tasks[1]",
+            "tasks[2]",
+            "episodes",
+            "faults[0].release_at[0]",
+            "faults[0].ratio[0]",
+            "faults[1]",
+            "joints[0]",
+            "joints[2]",
+            "backbones[1]",
+            "calibrators[1]",
+            "shard_size",
+            "calibrator_checkpoint.jparc",
+            "calibrator_checkpoint.jparc",
+        ]
+    );
+}
