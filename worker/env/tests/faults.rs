@@ -2,6 +2,7 @@
 
 use faultgrid_env::{EnvError, LiberoEnv, ScenePack};
 use faultgrid_schemas::{FaultSpec, TaskId};
+use mujoco_rs::prelude::MjModel;
 
 const TASK: &str = "libero_spatial/0";
 
@@ -133,6 +134,137 @@ fn none_and_inactive_faults_change_nothing_and_faults_are_undone() {
     assert_ne!(faulted, baseline);
     run(&mut env, "range:j2:0.03", 10);
     assert_eq!(run(&mut env, "none", 25), baseline);
+    // And after a lock.
+    assert_ne!(run(&mut env, "lock:j4", 25), baseline);
+    assert_eq!(run(&mut env, "none", 25), baseline);
+}
+
+/// Every model parameter a fault writes or reads (`faults.rs`: joint range, limited flag, solref,
+/// solimp; dof friction loss and damping; actuator force range, force-limited flag, control
+/// range and gear), plus the neighbours a fault must leave alone (armature, stiffness, margin,
+/// dof solref/solimp), for every joint, dof and actuator of the scene, as exact bits.
+fn params(env: &LiberoEnv) -> Vec<(&'static str, Vec<u64>)> {
+    let m: MjModel = env.sim().clone_model();
+    let num = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+    let flat = |v: &[[f64; 2]]| num(&v.concat());
+    let flat5 = |v: &[[f64; 5]]| num(&v.concat());
+    let flags = |v: &[bool]| v.iter().map(|&b| u64::from(b)).collect::<Vec<_>>();
+    vec![
+        ("jnt_range", flat(m.jnt_range())),
+        ("jnt_limited", flags(m.jnt_limited())),
+        ("jnt_solref", flat(m.jnt_solref())),
+        ("jnt_solimp", flat5(m.jnt_solimp())),
+        ("jnt_stiffness", num(m.jnt_stiffness())),
+        ("jnt_margin", num(m.jnt_margin())),
+        ("dof_frictionloss", num(m.dof_frictionloss())),
+        ("dof_damping", num(m.dof_damping())),
+        ("dof_armature", num(m.dof_armature())),
+        ("dof_solref", flat(m.dof_solref())),
+        ("dof_solimp", flat5(m.dof_solimp())),
+        ("actuator_forcerange", flat(m.actuator_forcerange())),
+        ("actuator_forcelimited", flags(m.actuator_forcelimited())),
+        ("actuator_ctrlrange", flat(m.actuator_ctrlrange())),
+        ("actuator_gear", num(&m.actuator_gear().concat())),
+    ]
+}
+
+/// Names of the parameter arrays that differ between `a` and `b`.
+fn changed(a: &[(&'static str, Vec<u64>)], b: &[(&'static str, Vec<u64>)]) -> Vec<&'static str> {
+    assert_eq!(a.len(), b.len());
+    a.iter()
+        .zip(b)
+        .filter(|(x, y)| x != y)
+        .map(|(x, _)| x.0)
+        .collect()
+}
+
+/// Every fault kind changes the model while active and puts every parameter back, bit for bit,
+/// when the next episode starts, and the next healthy episode is bit-identical to a fresh
+/// env's (joint angles and the whole qpos).
+#[test]
+fn every_fault_is_undone_bit_for_bit_in_the_model() {
+    let fresh = env();
+    let untouched = params(&fresh);
+    let mut env = env();
+    let baseline = run(&mut env, "none", 25);
+    let baseline_qpos = env.qpos().to_vec();
+    assert_eq!(
+        params(&env),
+        untouched,
+        "a `none` episode changed the model"
+    );
+    for (fault, expect) in [
+        (
+            "lock:j3",
+            &["jnt_range", "jnt_solref", "jnt_solimp", "dof_damping"][..],
+        ),
+        (
+            "range:j1:0.05",
+            &["jnt_range", "jnt_solref", "jnt_solimp"][..],
+        ),
+        ("friction:j5:300", &["dof_frictionloss"][..]),
+        (
+            "friction:j1:300:damping_scale=3:forcerange_scale=0.5",
+            &["dof_frictionloss", "dof_damping", "actuator_forcerange"][..],
+        ),
+    ] {
+        let faulted = run(&mut env, fault, 10);
+        let during = params(&env);
+        let diff = changed(&untouched, &during);
+        for name in expect {
+            assert!(
+                diff.contains(name),
+                "{fault}: {name} unchanged while active ({diff:?})"
+            );
+        }
+        assert_ne!(faulted, baseline[..10], "{fault} did not change the motion");
+        assert_eq!(
+            run(&mut env, "none", 25),
+            baseline,
+            "{fault}: next healthy episode differs"
+        );
+        assert_eq!(
+            env.qpos(),
+            &baseline_qpos[..],
+            "{fault}: qpos differs after undo"
+        );
+        let after = params(&env);
+        assert!(
+            after == untouched,
+            "{fault}: not undone: {:?}",
+            changed(&untouched, &after)
+        );
+    }
+}
+
+/// A schedule `@A..B` puts the model back at step B, bit for bit, within the same episode; a
+/// fault that ends then differs from `none` only in what happened before B.
+#[test]
+fn a_schedule_end_restores_the_model() {
+    let untouched = params(&env());
+    let mut env = env();
+    for (fault, a, b) in [
+        ("lock:j0@0..15", 0, 15),
+        ("range:j2:0.03@3..12", 3, 12),
+        ("friction:j4:300:forcerange_scale=0.5@5..9", 5, 9),
+    ] {
+        env.reset(0, fault.parse().unwrap()).unwrap();
+        let acts = actions(b + 5);
+        for (t, act) in acts.iter().enumerate() {
+            env.step(act).unwrap();
+            // `step(t)` brings the model in line with step t's schedule before it acts.
+            let now = params(&env);
+            if (a..b).contains(&t) {
+                assert_ne!(now, untouched, "{fault}: not active at step {t}");
+            } else {
+                assert!(
+                    now == untouched,
+                    "{fault}: model differs at step {t}: {:?}",
+                    changed(&untouched, &now)
+                );
+            }
+        }
+    }
 }
 
 #[test]
