@@ -16,8 +16,8 @@ use std::process::Command;
 use std::time::Duration;
 
 use cdp::Browser;
+use faultgrid_client::Client;
 use faultgrid_env::ScenePack;
-use faultgrid_orchestrator::client::Client;
 use faultgrid_schemas::api::{ResultRow, ResultsTable, SensitivityReport};
 use faultgrid_schemas::sweep::SweepSpec;
 use serde_json::{Value, json};
@@ -262,6 +262,13 @@ async fn dashboard_figures_and_sensitivity_from_a_real_sweep() {
     // sensitivity
     let table = client.results(id, AXES).await.unwrap();
     let rows = by_key(&table);
+    // Grouped by every axis, one row per cell: an empty table must not pass the loops below.
+    assert_eq!(table.rows.len(), 13, "one result row per cell");
+    assert_eq!(
+        rows.len(),
+        table.rows.len(),
+        "result rows have distinct keys"
+    );
     browser.open(&page(&format!("/dashboard/sweeps/{id}")));
     browser.wait_for(
         "[...document.querySelectorAll('#figures img')].every(i => i.complete && i.naturalWidth > 0)",
@@ -393,8 +400,16 @@ async fn dashboard_figures_and_sensitivity_from_a_real_sweep() {
             joint: tr.dataset.joint, normalised: tr.querySelector('.normalised').textContent,
             lock: tr.querySelector('.lock').textContent }))",
     );
+    assert_eq!(sens.groups.len(), 1, "one policy: {sens:?}");
     let g = &sens.groups[0];
-    for (row, j) in shown.as_array().unwrap().iter().zip(&g.joints) {
+    let shown = shown.as_array().unwrap();
+    assert_eq!(g.joints.len(), 7, "one sensitivity per arm joint");
+    assert_eq!(
+        shown.len(),
+        g.joints.len(),
+        "one table row per joint: {shown:?}"
+    );
+    for (row, j) in shown.iter().zip(&g.joints) {
         assert_eq!(row["joint"], json!(j.joint.to_string()));
         assert_eq!(row["normalised"], json!(format!("{:.3}", j.normalised)));
         assert_eq!(
@@ -452,6 +467,7 @@ async fn dashboard_figures_and_sensitivity_from_a_real_sweep() {
         .await
         .unwrap();
     let figure_rows = by_key(&figure_table);
+    assert_eq!(figure_rows.len(), 13, "one result row per cell");
     for kind in ["heatmap", "friction-curve", "accumulation", "sensitivity"] {
         let file = out.join(format!("{kind}.svg"));
         let o = plot(kind, &file, id);
@@ -589,9 +605,15 @@ fn check_curve(
 }
 
 fn check_sensitivity(doc: &roxmltree::Document, sens: &SensitivityReport) {
+    assert_eq!(sens.groups.len(), 1, "one policy");
     let g = &sens.groups[0];
     let bars = elements(doc, "sensitivity");
     assert_eq!(bars.len(), 7);
+    assert_eq!(
+        g.joints.len(),
+        bars.len(),
+        "one bar per joint of the report"
+    );
     for (b, j) in bars.iter().zip(&g.joints) {
         assert_eq!(attr(b, "data-joint"), Some(f64::from(j.joint)));
         assert_eq!(attr(b, "data-value"), Some(j.normalised));
@@ -630,8 +652,10 @@ async fn check_sensitivity_from_episodes(
     let episodes = page["episodes"].as_array().unwrap();
     assert_eq!(episodes.len(), 2, "scripted solves both fault-free inits");
     let v = |e: &Value, k: &str, j: usize| e["metrics"][k][j].as_f64().unwrap();
+    assert_eq!(sens.groups.len(), 1, "one policy");
     let g = &sens.groups[0];
     assert_eq!(g.episodes, 2);
+    assert_eq!(g.joints.len(), 7, "one sensitivity per arm joint");
     let s: Vec<f64> = g
         .joints
         .iter()
