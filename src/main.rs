@@ -52,10 +52,9 @@ fn main() -> anyhow::Result<()> {
     }
 }
 
-/// `calibrator embed`: the worker computes the projected latents, the orchestrator's figure code
-/// draws them.
+/// `calibrator embed`: the worker computes the projected latents, `faultgrid-plot` draws them.
 fn embed(a: &faultgrid_worker::calibrator::cli::EmbedArgs) -> anyhow::Result<()> {
-    use faultgrid_orchestrator::plot;
+    use faultgrid_plot as plot;
     let format = plot::Format::of_path(&a.out)?;
     let report = embed_cmd(a)?;
     let svg = plot::embedding(&report)?;

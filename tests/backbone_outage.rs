@@ -13,8 +13,8 @@ mod support;
 use std::process::Command;
 use std::time::{Duration, Instant};
 
+use faultgrid_client::Client;
 use faultgrid_env::ScenePack;
-use faultgrid_orchestrator::client::Client;
 use faultgrid_schemas::api::{SweepState, SweepStatus};
 use faultgrid_schemas::sweep::SweepSpec;
 use support::{FAULTGRID, free_port, openpi_server, serve_with, wait_for, worker_with};

@@ -9,8 +9,8 @@ use std::collections::BTreeMap;
 use std::time::Duration;
 
 use candle_nn::VarMap;
+use faultgrid_client::Client;
 use faultgrid_env::ScenePack;
-use faultgrid_orchestrator::client::Client;
 use faultgrid_schemas::sweep::SweepSpec;
 use faultgrid_worker::calibrator::jparc::data::{CollectOptions, Dataset, collect};
 use faultgrid_worker::calibrator::jparc::model::{JparcConfig, JparcModel, ResidualShape};

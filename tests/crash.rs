@@ -5,8 +5,8 @@ mod support;
 
 use std::time::Duration;
 
+use faultgrid_client::Client;
 use faultgrid_env::ScenePack;
-use faultgrid_orchestrator::client::Client;
 use faultgrid_schemas::sweep::SweepSpec;
 use support::{episodes, free_port, serve, wait_for, worker};
 

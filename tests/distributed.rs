@@ -77,7 +77,7 @@ async fn a_sweep_runs_to_completion_over_zenoh() {
 
     let started = Instant::now();
     let status = loop {
-        let s = scheduler.sweep_status(launched.id).await.unwrap();
+        let s = scheduler.views().sweep_status(launched.id).await.unwrap();
         if s.progress.recorded == s.progress.episodes_total {
             break s;
         }
@@ -98,6 +98,7 @@ async fn a_sweep_runs_to_completion_over_zenoh() {
     assert_eq!(stats.episodes, 4, "{stats:?}");
     // Physics, not bookkeeping: the healthy robot solves these inits, a locked shoulder cannot lift.
     let table = scheduler
+        .views()
         .results(launched.id, &[Axis::Fault])
         .await
         .unwrap();
@@ -118,7 +119,11 @@ async fn a_sweep_runs_to_completion_over_zenoh() {
         limit: 100,
         ..Default::default()
     };
-    let episodes = scheduler.episodes(launched.id, &filter).await.unwrap();
+    let episodes = scheduler
+        .views()
+        .episodes(launched.id, &filter)
+        .await
+        .unwrap();
     assert_eq!(episodes.episodes.len(), 4);
     for e in &episodes.episodes {
         assert_eq!(e.provenance.scene_pack, pack.manifest().pack_hash);

@@ -13,8 +13,8 @@ use std::collections::{BTreeMap, BTreeSet};
 use std::process::Command;
 use std::time::Duration;
 
+use faultgrid_client::Client;
 use faultgrid_env::ScenePack;
-use faultgrid_orchestrator::client::Client;
 use faultgrid_schemas::sweep::SweepSpec;
 use support::{episodes, free_port, router, serve_with, wait_for, worker_with};
 

@@ -154,7 +154,7 @@ async fn phase(max_batch: usize, pace: Option<Duration>) -> Phase {
     let wall = started.elapsed().as_secs_f64();
     let _ = stop_tx.send(true);
     let _ = orch.await;
-    let status = scheduler.sweep_status(launched.id).await.unwrap();
+    let status = scheduler.views().sweep_status(launched.id).await.unwrap();
     assert_eq!(
         status.progress.recorded, status.progress.episodes_total,
         "every episode recorded once"

@@ -139,7 +139,7 @@ async fn main() {
         secs(report_time),
         n as f64 / secs(report_time)
     );
-    let status = s.sweep_status(launched.id).await.expect("status");
+    let status = s.views().sweep_status(launched.id).await.expect("status");
     assert_eq!(
         status.progress.recorded, launched.episodes,
         "every episode recorded once"
@@ -159,6 +159,7 @@ async fn main() {
     for _ in 0..7 {
         let t = Instant::now();
         rows = s
+            .views()
             .results(launched.id, &axes)
             .await
             .expect("results")
@@ -176,6 +177,7 @@ async fn main() {
     );
     let t = Instant::now();
     let by_fault = s
+        .views()
         .results(launched.id, &[Axis::Fault, Axis::Joint])
         .await
         .expect("results")
@@ -186,7 +188,7 @@ async fn main() {
         secs(t.elapsed()) * 1e3
     );
     let t = Instant::now();
-    s.sweep_status(launched.id).await.expect("status");
+    s.views().sweep_status(launched.id).await.expect("status");
     println!(
         "sweep status (progress counts): {:.1} ms",
         secs(t.elapsed()) * 1e3

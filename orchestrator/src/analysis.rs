@@ -13,7 +13,7 @@
 //! Workers record the per-episode pieces in the episode's metrics (`faultgrid_worker::probe`):
 //! `joint_range_used` (max − min), `joint_span` (the healthy limits' q^max − q^min) and
 //! `probe_jacobian_norm` ((1/T) Σ_t max_s ‖J_s[:, j]‖). [`sensitivity`] is the arithmetic;
-//! [`Scheduler::sensitivity`] reads a sweep's episodes and puts lock success beside it.
+//! [`Views::sensitivity`] reads a sweep's episodes and puts lock success beside it.
 
 use std::collections::BTreeMap;
 
@@ -24,7 +24,8 @@ use faultgrid_schemas::fault::ARM_JOINTS;
 use serde_json::{Map, Value};
 
 use crate::error::{Error, Result};
-use crate::scheduler::{Scheduler, sql};
+use crate::scheduler::sql;
+use crate::views::Views;
 
 const JOINTS: usize = ARM_JOINTS as usize;
 
@@ -94,7 +95,7 @@ pub fn sensitivity(samples: &[UsageSample]) -> [JointSensitivity; JOINTS] {
     out
 }
 
-impl Scheduler {
+impl Views {
     /// Sweep `id`'s usage-weighted sensitivity per (backbone, calibrator) with a fault-free cell,
     /// beside the success of whole-episode locks of each joint.
     pub async fn sensitivity(&self, id: i64) -> Result<SensitivityReport> {
@@ -112,7 +113,7 @@ impl Scheduler {
             .await?;
         let rows: Vec<(String, String, String)> = sqlx::query_as(sql!("sensitivity_episodes"))
             .bind(id)
-            .fetch_all(&self.store.reader)
+            .fetch_all(&self.reader)
             .await?;
         let mut samples: BTreeMap<(String, String), (Vec<UsageSample>, u64)> = BTreeMap::new();
         for (backbone, calibrator, metrics) in rows {

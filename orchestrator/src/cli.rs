@@ -11,10 +11,10 @@ use std::sync::Arc;
 use std::time::Duration;
 
 use clap::{Args, Parser, Subcommand};
+use faultgrid_client::Client;
 use faultgrid_schemas::api::{Axis, FigureKind, ResultsTable, SweepState, SweepStatus};
 use faultgrid_schemas::sweep::SweepSpec;
 
-use crate::client::Client;
 use crate::clock::SystemClock;
 use crate::error::{Error, Result};
 use crate::server::{self, ServeConfig};
@@ -273,8 +273,8 @@ pub async fn run(command: Command) -> Result<()> {
             Ok(())
         }
         Command::Results(ResultsCommand::Plot { id, kind, out, api }) => {
-            let format = crate::plot::Format::of_path(&out)?;
-            let bytes = client(&api).figure(id, kind, format).await?;
+            let format = faultgrid_plot::Format::of_path(&out)?;
+            let bytes = client(&api).figure(id, kind, format.as_str()).await?;
             std::fs::write(&out, &bytes).map_err(|source| Error::Io {
                 path: out.display().to_string(),
                 source,

@@ -51,25 +51,22 @@ pub enum Error {
         /// Why.
         source: std::io::Error,
     },
-    /// The CLI could not reach the API.
-    #[error(
-        "cannot reach the orchestrator at {url}: {source} (is `faultgrid serve` running? set --api)"
-    )]
-    Unreachable {
-        /// The URL tried.
-        url: String,
-        /// Why.
-        source: reqwest::Error,
-    },
-    /// The API answered with an error.
-    #[error("orchestrator answered {status}: {}", .body.message)]
-    Api {
-        /// HTTP status.
-        status: u16,
-        /// Its error body.
-        body: ApiErrorBody,
-    },
+    /// The CLI's call to the API failed: it could not reach it, or the API answered with an
+    /// error (`faultgrid_client::ClientError`, whose message this is).
+    #[error(transparent)]
+    Client(#[from] faultgrid_client::ClientError),
 }
 
 /// `Result` with [`Error`].
 pub type Result<T, E = Error> = std::result::Result<T, E>;
+
+/// Each figure error becomes the orchestrator's error of the same name and message.
+impl From<faultgrid_plot::Error> for Error {
+    fn from(e: faultgrid_plot::Error) -> Self {
+        match e {
+            faultgrid_plot::Error::NoData(m) => Error::NoData(m),
+            faultgrid_plot::Error::BadRequest(m) => Error::BadRequest(m),
+            faultgrid_plot::Error::Render(m) => Error::Render(m),
+        }
+    }
+}

@@ -6,19 +6,22 @@
 //!   content-addressed cells and episode shards.
 //! - [`store`]: the SQLite file (WAL, `synchronous = NORMAL`), its migrations (`/migrations`) and
 //!   connection pools. SQL text lives in `orchestrator/queries/*.sql`.
-//! - [`scheduler`]: [`Scheduler`], the transport-independent API: `launch`, `set_sweep_state`,
-//!   and the worker protocol `claim`, `report_batch`, `heartbeat`, `release`, `expire_leases`.
-//! - [`views`]: the read side (status and progress, grouped results, episode pages, workers).
+//! - [`scheduler`]: [`Scheduler`], the write side and transport-independent API: `launch`,
+//!   `set_sweep_state`, and the worker protocol `announce`, `claim`, `report_batch`,
+//!   `heartbeat`, `release`, `worker_left`, `expire_leases`.
+//! - [`views`]: [`Views`], the read side (status and progress, grouped results, episode pages,
+//!   workers, store counts, figures), on the store's reader pool.
 //! - [`stats`]: Wilson intervals.
-//! - [`analysis`]: the study's analyses (usage-weighted end-effector sensitivity per joint).
-//! - [`plot`]: the figures (heatmap, friction curve, fault accumulation, sensitivity) as SVG
-//!   with their numbers in `data-*` attributes, and PNG.
+//! - [`analysis`]: the study's analyses (usage-weighted end-effector sensitivity per joint), as
+//!   [`Views::sensitivity`].
+//! - The figures themselves are drawn by the `faultgrid-plot` crate (`dashboards/plot/`) from
+//!   the API types; [`Views::figure`] feeds it.
 //! - [`api`]: the axum router: one module per resource, one error type for the edge; it also
 //!   serves the web dashboard (`dashboards/`, compiled in).
 //! - [`server`]: [`server::run`] serves the API on a listener until a shutdown future resolves,
 //!   with the lease reaper beside it, then drains.
-//! - [`cli`]: clap types and `run` for `serve`, `sweep ...` and `results ...`; [`client`] is the
-//!   HTTP client they use.
+//! - [`cli`]: clap types and `run` for `serve`, `sweep ...` and `results ...`; the HTTP client
+//!   they use is the `faultgrid-client` crate (`orchestrator/client/`).
 //! - [`clock`]: injectable time, so lease expiry is tested without sleeping.
 #![warn(missing_docs)]
 
@@ -26,11 +29,9 @@ pub mod analysis;
 pub mod api;
 pub mod bus;
 pub mod cli;
-pub mod client;
 pub mod clock;
 pub mod error;
 pub mod grid;
-pub mod plot;
 pub mod scheduler;
 pub mod server;
 pub mod stats;
@@ -40,3 +41,4 @@ pub mod views;
 pub use error::{Error, Result};
 pub use scheduler::{Scheduler, SchedulerConfig, SweepAction};
 pub use store::Store;
+pub use views::Views;

@@ -2,6 +2,9 @@
 //! (`claim`, `report`, `heartbeat`, `release`, `expire_leases`). HTTP (`api::worker`) and, later,
 //! Zenoh are thin adapters over these methods.
 //!
+//! The read side (status, results, episodes, workers, figures) is [`Views`], which a scheduler
+//! hands out with [`Scheduler::views`].
+//!
 //! Every method is one write transaction on the store's single writer connection, so an ack
 //! returned to a worker means the result is committed.
 
@@ -21,6 +24,7 @@ use crate::clock::Clock;
 use crate::error::{Error, Result};
 use crate::grid::{self, full_mask};
 use crate::store::Store;
+use crate::views::Views;
 
 macro_rules! sql {
     ($name:literal) => {
@@ -66,12 +70,15 @@ impl Default for SchedulerConfig {
     }
 }
 
-/// The scheduler: the store, a clock and the rules. Cheap to clone.
+/// The scheduler: the store, a clock and the rules; the write side. Cheap to clone.
 #[derive(Clone)]
 pub struct Scheduler {
     pub(crate) store: Store,
     pub(crate) clock: Arc<dyn Clock>,
     pub(crate) config: Arc<SchedulerConfig>,
+    /// The read side over the same store and clock (launch and state changes answer with a
+    /// sweep's status).
+    views: Views,
 }
 
 /// What a lease's report is checked against, loaded once per lease per batch.
@@ -123,11 +130,18 @@ pub enum SweepAction {
 impl Scheduler {
     /// A scheduler over `store`.
     pub fn new(store: Store, clock: Arc<dyn Clock>, config: SchedulerConfig) -> Self {
+        let views = Views::new(&store, clock.clone(), config.lease_ttl_ms);
         Scheduler {
             store,
             clock,
             config: Arc::new(config),
+            views,
         }
+    }
+
+    /// The read views over the same store and clock.
+    pub fn views(&self) -> &Views {
+        &self.views
     }
 
     /// The store.
@@ -226,7 +240,7 @@ impl Scheduler {
         let jobs = new_jobs.len() as u64;
         tx.commit().await?;
 
-        let status = self.sweep_status(id).await?;
+        let status = self.views.sweep_status(id).await?;
         let cells = grid.cells.len() as u64;
         Ok(LaunchResponse {
             id,
@@ -246,7 +260,7 @@ impl Scheduler {
     /// jobs a fresh set of attempts with no retry backoff, and un-pauses its backbones (for every
     /// sweep: a backbone pause is deployment-wide). A cancelled sweep cannot be paused or resumed.
     pub async fn set_sweep_state(&self, id: i64, action: SweepAction) -> Result<SweepStatus> {
-        let current = self.sweep_status(id).await?;
+        let current = self.views.sweep_status(id).await?;
         if current.state == SweepState::Cancelled {
             return Err(Error::Conflict(format!(
                 "sweep {id} is cancelled; launch its spec again to continue (recorded episodes are reused)"
@@ -275,7 +289,7 @@ impl Scheduler {
                 .await?;
         }
         tx.commit().await?;
-        self.sweep_status(id).await
+        self.views.sweep_status(id).await
     }
 
     /// Records that a worker exists and what it can do.
@@ -451,296 +465,17 @@ impl Scheduler {
     pub async fn report_batch(&self, reports: &[EpisodeReport]) -> Result<Vec<ReportAck>> {
         let now = self.now_ms();
         let mut tx = self.store.writer.begin().await?;
-        let mut leases: HashMap<i64, Option<LeaseCtx>> = HashMap::new();
-        let mut jobs: HashMap<i64, JobDelta> = HashMap::new();
-        let mut workers: HashMap<&str, (i64, i64)> = HashMap::new();
-
-        // 1. Check every report against its lease.
-        let mut acks: Vec<Option<AckStatus>> = vec![None; reports.len()];
-        let (mut outcomes, mut errors) = (Vec::new(), Vec::new());
-        for (i, r) in reports.iter().enumerate() {
-            if let Entry::Vacant(slot) = leases.entry(r.lease_id) {
-                slot.insert(load_lease(&mut tx, r.lease_id).await?);
-            }
-            let Some(ctx) = leases.get(&r.lease_id).expect("BUG: inserted above") else {
-                acks[i] = Some(rejected(format!(
-                    "unknown lease {}: claim a job first",
-                    r.lease_id
-                )));
-                continue;
-            };
-            if let Some(reason) = check_report(ctx, r) {
-                acks[i] = Some(rejected(reason));
-                continue;
-            }
-            match r.outcome {
-                EpisodeOutcome::Success | EpisodeOutcome::TaskFailure => outcomes.push(i),
-                EpisodeOutcome::InfraError { .. } => errors.push(i),
-            }
-        }
-
-        // 2. Outcomes, many rows per statement; RETURNING names the rows that were new.
-        let metrics: Vec<String> = reports
-            .iter()
-            .map(|r| serde_json::to_string(&r.metrics).expect("BUG: a JSON map serialises"))
-            .collect();
-        let mut inserted: HashSet<(i64, u32)> = HashSet::new();
-        for chunk in outcomes.chunks(ROWS_PER_INSERT) {
-            let text = multi_row_sql(
-                sql!("insert_episodes_head"),
-                "(?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
-                chunk.len(),
-                "RETURNING cell_pk, episode",
-            );
-            let mut q = sqlx::query_as::<_, (i64, u32)>(&text);
-            for &i in chunk {
-                let r = &reports[i];
-                let ctx = leases[&r.lease_id].as_ref().expect("BUG: checked above");
-                let p = &r.provenance;
-                q = q
-                    .bind(ctx.cell_pk)
-                    .bind(r.episode)
-                    .bind(r.outcome.name())
-                    .bind(r.steps)
-                    .bind(r.wall_time_s)
-                    .bind(ctx.job_id)
-                    .bind(r.lease_id)
-                    .bind(&r.worker)
-                    .bind(&p.scene_pack)
-                    .bind(&p.mujoco_version)
-                    .bind(&p.backbone)
-                    .bind(&p.calibrator)
-                    .bind(&p.calibrator_checkpoint)
-                    .bind(&metrics[i])
-                    .bind(now);
-            }
-            inserted.extend(q.fetch_all(&mut *tx).await?);
-        }
-        for &i in &outcomes {
-            let r = &reports[i];
-            let ctx = leases
-                .get_mut(&r.lease_id)
-                .and_then(Option::as_mut)
-                .expect("BUG: checked above");
-            let bit = 1u64 << (r.episode - ctx.first_episode);
-            // The first report of an episode in the batch is the one that was inserted.
-            acks[i] = Some(if inserted.remove(&(ctx.cell_pk, r.episode)) {
-                let job = jobs.entry(ctx.job_id).or_default();
-                job.cell_pk = ctx.cell_pk;
-                job.done |= bit;
-                job.successes += i64::from(r.outcome == EpisodeOutcome::Success);
-                workers.entry(&r.worker).or_default().0 += 1;
-                AckStatus::Recorded
-            } else {
-                AckStatus::Duplicate
-            });
-            ctx.reported |= bit;
-        }
-
-        // 3. Infrastructure errors (rare): logged unless the episode is recorded by now.
-        for &i in &errors {
-            let r = &reports[i];
-            let ctx = leases
-                .get_mut(&r.lease_id)
-                .and_then(Option::as_mut)
-                .expect("BUG: checked above");
-            let EpisodeOutcome::InfraError { reason } = &r.outcome else {
-                unreachable!("BUG: sorted above")
-            };
-            let bit = 1u64 << (r.episode - ctx.first_episode);
-            let p = &r.provenance;
-            let (recorded,): (bool,) = sqlx::query_as(sql!("episode_recorded"))
-                .bind(ctx.cell_pk)
-                .bind(r.episode)
-                .fetch_one(&mut *tx)
-                .await?;
-            let logged = !recorded
-                && sqlx::query(sql!("insert_infra_error"))
-                    .bind(ctx.cell_pk)
-                    .bind(r.episode)
-                    .bind(reason)
-                    .bind(r.steps)
-                    .bind(r.wall_time_s)
-                    .bind(ctx.job_id)
-                    .bind(r.lease_id)
-                    .bind(&r.worker)
-                    .bind(&p.scene_pack)
-                    .bind(&p.mujoco_version)
-                    .bind(&p.backbone)
-                    .bind(&p.calibrator)
-                    .bind(&p.calibrator_checkpoint)
-                    .bind(&metrics[i])
-                    .bind(now)
-                    .execute(&mut *tx)
-                    .await?
-                    .rows_affected()
-                    == 1;
-            acks[i] = Some(if logged {
-                let job = jobs.entry(ctx.job_id).or_default();
-                job.cell_pk = ctx.cell_pk;
-                job.infra += 1;
-                workers.entry(&r.worker).or_default().1 += 1;
-                AckStatus::Requeued
-            } else {
-                AckStatus::Duplicate
-            });
-            ctx.reported |= bit;
-        }
-        // A backbone's run of infrastructure errors, in report order: an outcome ends it, a logged
-        // error extends it (a retransmitted one does not).
-        let mut backbones: HashMap<&str, BackboneDelta> = HashMap::new();
-        for (r, status) in reports.iter().zip(&acks) {
-            let Some(ctx) = leases.get(&r.lease_id).and_then(Option::as_ref) else {
-                continue;
-            };
-            match (&r.outcome, status) {
-                (_, Some(AckStatus::Rejected { .. }) | None) => {}
-                (EpisodeOutcome::InfraError { reason }, Some(AckStatus::Requeued)) => {
-                    let d = backbones.entry(&ctx.backbone).or_default();
-                    d.failures += 1;
-                    d.last_reason = Some(reason.clone());
-                }
-                (EpisodeOutcome::InfraError { .. }, _) => {}
-                (EpisodeOutcome::Success | EpisodeOutcome::TaskFailure, _) => {
-                    let d = backbones.entry(&ctx.backbone).or_default();
-                    *d = BackboneDelta {
-                        reset: true,
-                        ..BackboneDelta::default()
-                    };
-                }
-            }
-        }
-        for (backbone, d) in &backbones {
-            if d.failures == 0 {
-                sqlx::query(sql!("backbone_reset"))
-                    .bind(backbone)
-                    .execute(&mut *tx)
-                    .await?;
-            } else {
-                sqlx::query(sql!("backbone_failures"))
-                    .bind(backbone)
-                    .bind(d.failures)
-                    .bind(d.reset)
-                    .bind(&d.last_reason)
-                    .bind(now)
-                    .bind(self.config.pause_after_failures)
-                    .execute(&mut *tx)
-                    .await?;
-            }
-        }
-        let acks: Vec<ReportAck> = reports
-            .iter()
-            .zip(acks)
-            .map(|(r, status)| ReportAck {
-                lease_id: r.lease_id,
-                episode: r.episode,
-                status: status.expect("BUG: every report got a status"),
-            })
-            .collect();
-
-        // Job and cell counters, a statement per ROWS_PER_INSERT rows; complete jobs are done.
-        let deltas: Vec<(&i64, &JobDelta)> = jobs.iter().collect();
-        let mut finished = Vec::new();
-        let mut cells: HashMap<i64, (u32, i64, i64)> = HashMap::new();
-        for chunk in deltas.chunks(ROWS_PER_INSERT) {
-            let text = multi_row_sql(
-                sql!("jobs_add_results_head"),
-                "(?, ?, ?, ?, ?)",
-                chunk.len(),
-                sql!("jobs_add_results_tail"),
-            );
-            let mut q = sqlx::query_as::<_, (i64, i64, u32)>(&text);
-            for &(job_id, d) in chunk {
-                q = q
-                    .bind(job_id)
-                    .bind(d.done as i64)
-                    .bind(d.done.count_ones())
-                    .bind(d.successes)
-                    .bind(d.infra);
-                let cell = cells.entry(d.cell_pk).or_default();
-                cell.0 += d.done.count_ones();
-                cell.1 += d.successes;
-                cell.2 += d.infra;
-            }
-            for (job_id, done, count) in q.fetch_all(&mut *tx).await? {
-                if done as u64 == full_mask(count) {
-                    finished.push(job_id);
-                }
-            }
-        }
-        let cells: Vec<_> = cells.into_iter().collect();
-        for chunk in cells.chunks(ROWS_PER_INSERT) {
-            let text = multi_row_sql(
-                sql!("cells_add_results_head"),
-                "(?, ?, ?, ?)",
-                chunk.len(),
-                sql!("cells_add_results_tail"),
-            );
-            let mut q = sqlx::query(&text);
-            for &(pk, (recorded, successes, infra)) in chunk {
-                q = q.bind(pk).bind(recorded).bind(successes).bind(infra);
-            }
-            q.execute(&mut *tx).await?;
-        }
-        if !finished.is_empty() {
-            let list = serde_json::to_string(&finished).expect("BUG: ids serialise");
-            sqlx::query(sql!("jobs_done"))
-                .bind(&list)
-                .execute(&mut *tx)
-                .await?;
-            sqlx::query(sql!("jobs_done_leases"))
-                .bind(&list)
-                .execute(&mut *tx)
-                .await?;
-        }
-        // Leases that have reported everything they were granted end; if their job still has
-        // unrecorded episodes (infrastructure errors), it goes back to the queue.
-        let reported: Vec<(i64, u64)> = leases
-            .iter()
-            .filter_map(|(&id, ctx)| {
-                ctx.as_ref()
-                    .filter(|c| c.reported != 0)
-                    .map(|c| (id, c.reported))
-            })
-            .collect();
-        for chunk in reported.chunks(ROWS_PER_INSERT) {
-            let text = multi_row_sql(
-                sql!("leases_add_reported_head"),
-                "(?, ?)",
-                chunk.len(),
-                sql!("leases_add_reported_tail"),
-            );
-            let mut q = sqlx::query_as::<_, (i64, i64, i64, String, i64)>(&text);
-            for &(id, bits) in chunk {
-                q = q.bind(id).bind(bits as i64);
-            }
-            for (lease_id, reported, granted, state, job_id) in q.fetch_all(&mut *tx).await? {
-                if state == "active" && reported & granted == granted {
-                    sqlx::query(sql!("lease_end"))
-                        .bind(lease_id)
-                        .bind("done")
-                        .execute(&mut *tx)
-                        .await?;
-                    sqlx::query(sql!("job_requeue_failed_attempt"))
-                        .bind(job_id)
-                        .bind(self.config.max_attempts)
-                        .bind(now)
-                        .bind(ms(self.config.retry_backoff_ms))
-                        .bind(ms(self.config.retry_backoff_max_ms))
-                        .execute(&mut *tx)
-                        .await?;
-                }
-            }
-        }
-        for (worker, (recorded, infra)) in workers {
-            sqlx::query(sql!("worker_add_results"))
-                .bind(worker)
-                .bind(now)
-                .bind(recorded)
-                .bind(infra)
-                .execute(&mut *tx)
-                .await?;
-        }
+        let mut batch = ReportBatchState::new(reports, now);
+        let (outcomes, errors) = batch.check_leases(&mut tx).await?;
+        batch.record_outcomes(&mut tx, &outcomes).await?;
+        batch.log_infra_errors(&mut tx, &errors).await?;
+        batch
+            .update_backbone_health(&mut tx, self.config.pause_after_failures)
+            .await?;
+        let acks = batch.acks();
+        batch.add_job_and_cell_counters(&mut tx).await?;
+        batch.end_reported_leases(&mut tx, &self.config).await?;
+        batch.add_worker_counters(&mut tx).await?;
         tx.commit().await?;
         Ok(acks)
     }
@@ -843,6 +578,384 @@ impl Scheduler {
         }
         tx.commit().await?;
         Ok(rows.len() as u64)
+    }
+}
+
+/// One report batch on its way through [`Scheduler::report_batch`]'s phases, all in the batch's
+/// one transaction: check against leases, record outcomes, log infrastructure errors, backbone
+/// health, acks, then job and cell counters, ended leases and worker counters.
+struct ReportBatchState<'r> {
+    reports: &'r [EpisodeReport],
+    /// The batch's one timestamp.
+    now: i64,
+    /// Each report's metrics as stored (JSON text), by report index.
+    metrics: Vec<String>,
+    /// Every lease named in the batch, loaded once; `None`: no such lease.
+    leases: HashMap<i64, Option<LeaseCtx>>,
+    /// Each report's ack status so far, by report index.
+    acks: Vec<Option<AckStatus>>,
+    /// Per job: what the batch adds to its counters.
+    jobs: HashMap<i64, JobDelta>,
+    /// Per worker: episodes recorded and infrastructure errors logged.
+    workers: HashMap<&'r str, (i64, i64)>,
+}
+
+impl<'r> ReportBatchState<'r> {
+    fn new(reports: &'r [EpisodeReport], now: i64) -> Self {
+        ReportBatchState {
+            reports,
+            now,
+            metrics: Vec::new(),
+            leases: HashMap::new(),
+            acks: vec![None; reports.len()],
+            jobs: HashMap::new(),
+            workers: HashMap::new(),
+        }
+    }
+
+    /// Checks every report against its lease: a mismatch is `rejected`; the rest are returned
+    /// as (outcomes, infrastructure errors), report indices in order.
+    async fn check_leases(
+        &mut self,
+        tx: &mut Transaction<'_, Sqlite>,
+    ) -> Result<(Vec<usize>, Vec<usize>)> {
+        let (mut outcomes, mut errors) = (Vec::new(), Vec::new());
+        for (i, r) in self.reports.iter().enumerate() {
+            if let Entry::Vacant(slot) = self.leases.entry(r.lease_id) {
+                slot.insert(load_lease(tx, r.lease_id).await?);
+            }
+            let Some(ctx) = self.leases.get(&r.lease_id).expect("BUG: inserted above") else {
+                self.acks[i] = Some(rejected(format!(
+                    "unknown lease {}: claim a job first",
+                    r.lease_id
+                )));
+                continue;
+            };
+            if let Some(reason) = check_report(ctx, r) {
+                self.acks[i] = Some(rejected(reason));
+                continue;
+            }
+            match r.outcome {
+                EpisodeOutcome::Success | EpisodeOutcome::TaskFailure => outcomes.push(i),
+                EpisodeOutcome::InfraError { .. } => errors.push(i),
+            }
+        }
+        Ok((outcomes, errors))
+    }
+
+    /// Outcomes, many rows per statement; RETURNING names the rows that were new, which are
+    /// `recorded`, the others `duplicate`.
+    async fn record_outcomes(
+        &mut self,
+        tx: &mut Transaction<'_, Sqlite>,
+        outcomes: &[usize],
+    ) -> Result<()> {
+        let reports = self.reports;
+        self.metrics = reports
+            .iter()
+            .map(|r| serde_json::to_string(&r.metrics).expect("BUG: a JSON map serialises"))
+            .collect();
+        let mut inserted: HashSet<(i64, u32)> = HashSet::new();
+        for chunk in outcomes.chunks(ROWS_PER_INSERT) {
+            let text = multi_row_sql(
+                sql!("insert_episodes_head"),
+                "(?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                chunk.len(),
+                "RETURNING cell_pk, episode",
+            );
+            let mut q = sqlx::query_as::<_, (i64, u32)>(&text);
+            for &i in chunk {
+                let r = &reports[i];
+                let ctx = self.leases[&r.lease_id]
+                    .as_ref()
+                    .expect("BUG: checked above");
+                let p = &r.provenance;
+                q = q
+                    .bind(ctx.cell_pk)
+                    .bind(r.episode)
+                    .bind(r.outcome.name())
+                    .bind(r.steps)
+                    .bind(r.wall_time_s)
+                    .bind(ctx.job_id)
+                    .bind(r.lease_id)
+                    .bind(&r.worker)
+                    .bind(&p.scene_pack)
+                    .bind(&p.mujoco_version)
+                    .bind(&p.backbone)
+                    .bind(&p.calibrator)
+                    .bind(&p.calibrator_checkpoint)
+                    .bind(&self.metrics[i])
+                    .bind(self.now);
+            }
+            inserted.extend(q.fetch_all(&mut **tx).await?);
+        }
+        for &i in outcomes {
+            let r = &reports[i];
+            let ctx = self
+                .leases
+                .get_mut(&r.lease_id)
+                .and_then(Option::as_mut)
+                .expect("BUG: checked above");
+            let bit = 1u64 << (r.episode - ctx.first_episode);
+            // The first report of an episode in the batch is the one that was inserted.
+            self.acks[i] = Some(if inserted.remove(&(ctx.cell_pk, r.episode)) {
+                let job = self.jobs.entry(ctx.job_id).or_default();
+                job.cell_pk = ctx.cell_pk;
+                job.done |= bit;
+                job.successes += i64::from(r.outcome == EpisodeOutcome::Success);
+                self.workers.entry(&r.worker).or_default().0 += 1;
+                AckStatus::Recorded
+            } else {
+                AckStatus::Duplicate
+            });
+            ctx.reported |= bit;
+        }
+        Ok(())
+    }
+
+    /// Infrastructure errors (rare): logged unless the episode is recorded by now (`requeued`),
+    /// else `duplicate`.
+    async fn log_infra_errors(
+        &mut self,
+        tx: &mut Transaction<'_, Sqlite>,
+        errors: &[usize],
+    ) -> Result<()> {
+        let reports = self.reports;
+        for &i in errors {
+            let r = &reports[i];
+            let ctx = self
+                .leases
+                .get_mut(&r.lease_id)
+                .and_then(Option::as_mut)
+                .expect("BUG: checked above");
+            let EpisodeOutcome::InfraError { reason } = &r.outcome else {
+                unreachable!("BUG: sorted above")
+            };
+            let bit = 1u64 << (r.episode - ctx.first_episode);
+            let p = &r.provenance;
+            let (recorded,): (bool,) = sqlx::query_as(sql!("episode_recorded"))
+                .bind(ctx.cell_pk)
+                .bind(r.episode)
+                .fetch_one(&mut **tx)
+                .await?;
+            let logged = !recorded
+                && sqlx::query(sql!("insert_infra_error"))
+                    .bind(ctx.cell_pk)
+                    .bind(r.episode)
+                    .bind(reason)
+                    .bind(r.steps)
+                    .bind(r.wall_time_s)
+                    .bind(ctx.job_id)
+                    .bind(r.lease_id)
+                    .bind(&r.worker)
+                    .bind(&p.scene_pack)
+                    .bind(&p.mujoco_version)
+                    .bind(&p.backbone)
+                    .bind(&p.calibrator)
+                    .bind(&p.calibrator_checkpoint)
+                    .bind(&self.metrics[i])
+                    .bind(self.now)
+                    .execute(&mut **tx)
+                    .await?
+                    .rows_affected()
+                    == 1;
+            self.acks[i] = Some(if logged {
+                let job = self.jobs.entry(ctx.job_id).or_default();
+                job.cell_pk = ctx.cell_pk;
+                job.infra += 1;
+                self.workers.entry(&r.worker).or_default().1 += 1;
+                AckStatus::Requeued
+            } else {
+                AckStatus::Duplicate
+            });
+            ctx.reported |= bit;
+        }
+        Ok(())
+    }
+
+    /// A backbone's run of infrastructure errors, in report order: an outcome ends it, a logged
+    /// error extends it (a retransmitted one does not); `pause_after_failures` in a row pause it.
+    async fn update_backbone_health(
+        &self,
+        tx: &mut Transaction<'_, Sqlite>,
+        pause_after_failures: u32,
+    ) -> Result<()> {
+        let mut backbones: HashMap<&str, BackboneDelta> = HashMap::new();
+        for (r, status) in self.reports.iter().zip(&self.acks) {
+            let Some(ctx) = self.leases.get(&r.lease_id).and_then(Option::as_ref) else {
+                continue;
+            };
+            match (&r.outcome, status) {
+                (_, Some(AckStatus::Rejected { .. }) | None) => {}
+                (EpisodeOutcome::InfraError { reason }, Some(AckStatus::Requeued)) => {
+                    let d = backbones.entry(&ctx.backbone).or_default();
+                    d.failures += 1;
+                    d.last_reason = Some(reason.clone());
+                }
+                (EpisodeOutcome::InfraError { .. }, _) => {}
+                (EpisodeOutcome::Success | EpisodeOutcome::TaskFailure, _) => {
+                    let d = backbones.entry(&ctx.backbone).or_default();
+                    *d = BackboneDelta {
+                        reset: true,
+                        ..BackboneDelta::default()
+                    };
+                }
+            }
+        }
+        for (backbone, d) in &backbones {
+            if d.failures == 0 {
+                sqlx::query(sql!("backbone_reset"))
+                    .bind(backbone)
+                    .execute(&mut **tx)
+                    .await?;
+            } else {
+                sqlx::query(sql!("backbone_failures"))
+                    .bind(backbone)
+                    .bind(d.failures)
+                    .bind(d.reset)
+                    .bind(&d.last_reason)
+                    .bind(self.now)
+                    .bind(pause_after_failures)
+                    .execute(&mut **tx)
+                    .await?;
+            }
+        }
+        Ok(())
+    }
+
+    /// One ack per report, in order; every report has a status by now.
+    fn acks(&self) -> Vec<ReportAck> {
+        self.reports
+            .iter()
+            .zip(&self.acks)
+            .map(|(r, status)| ReportAck {
+                lease_id: r.lease_id,
+                episode: r.episode,
+                status: status.clone().expect("BUG: every report got a status"),
+            })
+            .collect()
+    }
+
+    /// Job and cell counters, a statement per ROWS_PER_INSERT rows; complete jobs are done.
+    async fn add_job_and_cell_counters(&self, tx: &mut Transaction<'_, Sqlite>) -> Result<()> {
+        let deltas: Vec<(&i64, &JobDelta)> = self.jobs.iter().collect();
+        let mut finished = Vec::new();
+        let mut cells: HashMap<i64, (u32, i64, i64)> = HashMap::new();
+        for chunk in deltas.chunks(ROWS_PER_INSERT) {
+            let text = multi_row_sql(
+                sql!("jobs_add_results_head"),
+                "(?, ?, ?, ?, ?)",
+                chunk.len(),
+                sql!("jobs_add_results_tail"),
+            );
+            let mut q = sqlx::query_as::<_, (i64, i64, u32)>(&text);
+            for &(job_id, d) in chunk {
+                q = q
+                    .bind(job_id)
+                    .bind(d.done as i64)
+                    .bind(d.done.count_ones())
+                    .bind(d.successes)
+                    .bind(d.infra);
+                let cell = cells.entry(d.cell_pk).or_default();
+                cell.0 += d.done.count_ones();
+                cell.1 += d.successes;
+                cell.2 += d.infra;
+            }
+            for (job_id, done, count) in q.fetch_all(&mut **tx).await? {
+                if done as u64 == full_mask(count) {
+                    finished.push(job_id);
+                }
+            }
+        }
+        let cells: Vec<_> = cells.into_iter().collect();
+        for chunk in cells.chunks(ROWS_PER_INSERT) {
+            let text = multi_row_sql(
+                sql!("cells_add_results_head"),
+                "(?, ?, ?, ?)",
+                chunk.len(),
+                sql!("cells_add_results_tail"),
+            );
+            let mut q = sqlx::query(&text);
+            for &(pk, (recorded, successes, infra)) in chunk {
+                q = q.bind(pk).bind(recorded).bind(successes).bind(infra);
+            }
+            q.execute(&mut **tx).await?;
+        }
+        if !finished.is_empty() {
+            let list = serde_json::to_string(&finished).expect("BUG: ids serialise");
+            sqlx::query(sql!("jobs_done"))
+                .bind(&list)
+                .execute(&mut **tx)
+                .await?;
+            sqlx::query(sql!("jobs_done_leases"))
+                .bind(&list)
+                .execute(&mut **tx)
+                .await?;
+        }
+        Ok(())
+    }
+
+    /// Leases that have reported everything they were granted end; if their job still has
+    /// unrecorded episodes (infrastructure errors), it goes back to the queue (with a backoff,
+    /// or to `failed` after `max_attempts`).
+    async fn end_reported_leases(
+        &self,
+        tx: &mut Transaction<'_, Sqlite>,
+        config: &SchedulerConfig,
+    ) -> Result<()> {
+        let reported: Vec<(i64, u64)> = self
+            .leases
+            .iter()
+            .filter_map(|(&id, ctx)| {
+                ctx.as_ref()
+                    .filter(|c| c.reported != 0)
+                    .map(|c| (id, c.reported))
+            })
+            .collect();
+        for chunk in reported.chunks(ROWS_PER_INSERT) {
+            let text = multi_row_sql(
+                sql!("leases_add_reported_head"),
+                "(?, ?)",
+                chunk.len(),
+                sql!("leases_add_reported_tail"),
+            );
+            let mut q = sqlx::query_as::<_, (i64, i64, i64, String, i64)>(&text);
+            for &(id, bits) in chunk {
+                q = q.bind(id).bind(bits as i64);
+            }
+            for (lease_id, reported, granted, state, job_id) in q.fetch_all(&mut **tx).await? {
+                if state == "active" && reported & granted == granted {
+                    sqlx::query(sql!("lease_end"))
+                        .bind(lease_id)
+                        .bind("done")
+                        .execute(&mut **tx)
+                        .await?;
+                    sqlx::query(sql!("job_requeue_failed_attempt"))
+                        .bind(job_id)
+                        .bind(config.max_attempts)
+                        .bind(self.now)
+                        .bind(ms(config.retry_backoff_ms))
+                        .bind(ms(config.retry_backoff_max_ms))
+                        .execute(&mut **tx)
+                        .await?;
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// Each worker's recorded episodes and logged errors, and when it was last seen.
+    async fn add_worker_counters(&self, tx: &mut Transaction<'_, Sqlite>) -> Result<()> {
+        for (worker, (recorded, infra)) in &self.workers {
+            sqlx::query(sql!("worker_add_results"))
+                .bind(*worker)
+                .bind(self.now)
+                .bind(*recorded)
+                .bind(*infra)
+                .execute(&mut **tx)
+                .await?;
+        }
+        Ok(())
     }
 }
 

@@ -46,6 +46,7 @@ pub async fn run(
     let counters = Arc::new(Counters::default());
     let ctx = ApiContext {
         scheduler: scheduler.clone(),
+        views: scheduler.views().clone(),
         token: config.token.as_deref().map(Arc::from),
         counters: counters.clone(),
     };

@@ -1,18 +1,28 @@
 //! Read side: sweep status and progress, grouped results, episode pages, workers, metrics.
 //! Every query here runs on the reader pool and never blocks the writer.
+//!
+//! [`Views`] is its own type so that "the scheduler" means the write side only: a [`Views`]
+//! holds the store's reader pool, the clock (for rates and liveness) and the lease TTL, and
+//! nothing that writes.
 
 use std::collections::BTreeMap;
+use std::sync::Arc;
 
+use faultgrid_plot as plot;
 use faultgrid_schemas::api::{
-    Axis, EpisodePage, EpisodeRecord, PausedBackbone, Progress, RATE_WINDOW_MS, ResultRow,
-    ResultsTable, RunningLease, SweepList, SweepState, SweepStatus, WorkerList, WorkerStatus,
+    Axis, EpisodePage, EpisodeRecord, FigureKind, PausedBackbone, Progress, RATE_WINDOW_MS,
+    ResultRow, ResultsTable, RunningLease, SweepList, SweepState, SweepStatus, WorkerList,
+    WorkerStatus,
 };
 use faultgrid_schemas::messages::{CellId, EpisodeOutcome, Provenance, WorkerAnnounce};
 use serde_json::Value;
+use sqlx::SqlitePool;
 
+use crate::clock::Clock;
 use crate::error::{Error, Result};
-use crate::scheduler::{Scheduler, sql};
+use crate::scheduler::sql;
 use crate::stats::wilson95;
+use crate::store::Store;
 
 /// Filters and page of `GET /api/sweeps/{id}/episodes`; `None` means any.
 #[derive(Debug, Clone, Default)]
@@ -98,12 +108,37 @@ fn parse_state(state: &str) -> Result<SweepState> {
     }
 }
 
-impl Scheduler {
+/// The read views over a store: what the HTTP API, the CLI's server side and the tests read.
+/// Cheap to clone.
+#[derive(Clone)]
+pub struct Views {
+    /// The store's reader pool; a view never touches the writer.
+    pub(crate) reader: SqlitePool,
+    /// Now, for rates and ETAs and whether a worker is connected.
+    clock: Arc<dyn Clock>,
+    /// A worker is connected while it was seen within one lease TTL.
+    lease_ttl_ms: u64,
+}
+
+impl Views {
+    /// Views over `store`, timed by `clock`; `lease_ttl_ms` is the scheduler's lease TTL.
+    pub fn new(store: &Store, clock: Arc<dyn Clock>, lease_ttl_ms: u64) -> Views {
+        Views {
+            reader: store.reader.clone(),
+            clock,
+            lease_ttl_ms,
+        }
+    }
+
+    fn now_ms(&self) -> i64 {
+        self.clock.now_ms()
+    }
+
     /// State and progress of sweep `id`.
     pub async fn sweep_status(&self, id: i64) -> Result<SweepStatus> {
         let row: Option<SweepRow> = sqlx::query_as(sql!("sweep_row"))
             .bind(id)
-            .fetch_optional(&self.store.reader)
+            .fetch_optional(&self.reader)
             .await?;
         let Some((id, name, state, episodes, scene_pack, created, updated, cells)) = row else {
             return Err(Error::SweepNotFound(id));
@@ -119,7 +154,7 @@ impl Scheduler {
             i64,
         ) = sqlx::query_as(concat!(sql!("sweep_parts"), sql!("sweep_progress_tail")))
             .bind(id)
-            .fetch_one(&self.store.reader)
+            .fetch_one(&self.reader)
             .await?;
         let mut state = parse_state(&state)?;
         if state == SweepState::Running && queued + leased == 0 {
@@ -130,7 +165,7 @@ impl Scheduler {
         let (recent,): (i64,) = sqlx::query_as(sql!("sweep_recent_episodes"))
             .bind(id)
             .bind(now - RATE_WINDOW_MS)
-            .fetch_one(&self.store.reader)
+            .fetch_one(&self.reader)
             .await?;
         let episodes_per_s = per_second(recent, now - created);
         let remaining = (u(cells) * u64::from(episodes)).saturating_sub(u(recorded));
@@ -139,7 +174,7 @@ impl Scheduler {
         let paused: Vec<(String, i64, i64, String)> =
             sqlx::query_as(sql!("sweep_paused_backbones"))
                 .bind(id)
-                .fetch_all(&self.store.reader)
+                .fetch_all(&self.reader)
                 .await?;
         Ok(SweepStatus {
             id,
@@ -181,7 +216,7 @@ impl Scheduler {
     /// Every sweep, newest first.
     pub async fn list_sweeps(&self) -> Result<SweepList> {
         let ids: Vec<(i64,)> = sqlx::query_as(sql!("sweep_ids"))
-            .fetch_all(&self.store.reader)
+            .fetch_all(&self.reader)
             .await?;
         let mut sweeps = Vec::with_capacity(ids.len());
         for (id,) in ids {
@@ -207,10 +242,7 @@ impl Scheduler {
         let text = concat!(sql!("sweep_parts"), sql!("results_tail"))
             .replace("{cols}", &select)
             .replace("{group}", &group);
-        let rows = sqlx::query(&text)
-            .bind(id)
-            .fetch_all(&self.store.reader)
-            .await?;
+        let rows = sqlx::query(&text).bind(id).fetch_all(&self.reader).await?;
         let mut out = Vec::with_capacity(rows.len());
         for row in rows {
             use sqlx::Row;
@@ -252,7 +284,7 @@ impl Scheduler {
     async fn sweep_row_exists(&self, id: i64) -> Result<()> {
         let row: Option<(i64,)> = sqlx::query_as("SELECT id FROM sweeps WHERE id = ?1")
             .bind(id)
-            .fetch_optional(&self.store.reader)
+            .fetch_optional(&self.reader)
             .await?;
         row.map(|_| ()).ok_or(Error::SweepNotFound(id))
     }
@@ -282,7 +314,7 @@ impl Scheduler {
             .bind(f.level.flatten())
             .bind(f.release_at.is_some())
             .bind(f.release_at.flatten())
-            .fetch_all(&self.store.reader)
+            .fetch_all(&self.reader)
             .await?;
         let full = rows.len() as u32 == f.limit;
         let mut episodes = Vec::with_capacity(rows.len());
@@ -340,18 +372,18 @@ impl Scheduler {
     pub async fn workers(&self) -> Result<WorkerList> {
         type WorkerRow = (String, i64, i64, i64, i64, i64, Option<String>, Option<i64>);
         let rows: Vec<WorkerRow> = sqlx::query_as(sql!("workers"))
-            .fetch_all(&self.store.reader)
+            .fetch_all(&self.reader)
             .await?;
         let now = self.now_ms();
         let recent: BTreeMap<String, i64> = sqlx::query_as(sql!("workers_recent_episodes"))
             .bind(now - RATE_WINDOW_MS)
-            .fetch_all(&self.store.reader)
+            .fetch_all(&self.reader)
             .await?
             .into_iter()
             .collect();
         type LeaseRow = (String, i64, String, String, String, String, i64, i64, i64);
         let leases: Vec<LeaseRow> = sqlx::query_as(sql!("workers_active_leases"))
-            .fetch_all(&self.store.reader)
+            .fetch_all(&self.reader)
             .await?;
         let mut running: BTreeMap<String, Vec<RunningLease>> = BTreeMap::new();
         for (worker, lease_id, task, fault, backbone, calibrator, granted, reported, expires) in
@@ -370,7 +402,7 @@ impl Scheduler {
                 expires_at_ms: expires,
             });
         }
-        let ttl = i64::try_from(self.config.lease_ttl_ms).unwrap_or(i64::MAX);
+        let ttl = i64::try_from(self.lease_ttl_ms).unwrap_or(i64::MAX);
         let mut workers = Vec::with_capacity(rows.len());
         for (worker, first, last, active, recorded, infra, info, left_at) in rows {
             let announce: Option<WorkerAnnounce> =
@@ -404,9 +436,7 @@ impl Scheduler {
     /// Whole-store counts.
     pub async fn counts(&self) -> Result<StoreCounts> {
         use sqlx::Row;
-        let row = sqlx::query(sql!("metrics"))
-            .fetch_one(&self.store.reader)
-            .await?;
+        let row = sqlx::query(sql!("metrics")).fetch_one(&self.reader).await?;
         let g = |i: usize| row.try_get::<i64, _>(i);
         Ok(StoreCounts {
             sweeps: [g(0)?, g(1)?, g(2)?],
@@ -418,5 +448,22 @@ impl Scheduler {
             infra_errors: g(11)?,
             cells: g(12)?,
         })
+    }
+
+    /// Figure `kind` of sweep `id` as `format`.
+    pub async fn figure(&self, id: i64, kind: FigureKind, format: plot::Format) -> Result<Vec<u8>> {
+        let table = self.results(id, &plot::FIGURE_AXES).await?;
+        let report = match kind {
+            FigureKind::Sensitivity => Some(self.sensitivity(id).await?),
+            _ => None,
+        };
+        let svg = plot::render(kind, id, &table, report.as_ref())?;
+        match format {
+            plot::Format::Svg => Ok(svg.into_bytes()),
+            // Rasterising takes tens of milliseconds: keep it off the async workers.
+            plot::Format::Png => Ok(tokio::task::spawn_blocking(move || plot::to_png(&svg))
+                .await
+                .map_err(|e| Error::Render(format!("BUG: the PNG task failed: {e}")))??),
+        }
     }
 }

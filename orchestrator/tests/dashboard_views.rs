@@ -27,7 +27,7 @@ async fn throughput_counts_the_last_minute_and_gives_an_eta() {
     let dir = tempfile::tempdir().unwrap();
     let (s, clock) = scheduler(&dir).await;
     let id = s.launch(&spec(SMALL)).await.unwrap().id;
-    let st = s.sweep_status(id).await.unwrap();
+    let st = s.views().sweep_status(id).await.unwrap();
     assert_eq!(st.episodes_per_s, Some(0.0));
     assert_eq!(st.eta_s, None, "nothing recorded yet: no rate, no ETA");
 
@@ -45,7 +45,7 @@ async fn throughput_counts_the_last_minute_and_gives_an_eta() {
         .collect();
     assert_eq!(reports.len(), 4);
     s.report_batch(&reports).await.unwrap();
-    let st = s.sweep_status(id).await.unwrap();
+    let st = s.views().sweep_status(id).await.unwrap();
     let rate = st.episodes_per_s.unwrap();
     assert!((rate - 4.0 / 30.0).abs() < 1e-12, "{rate}");
     let eta = st.eta_s.unwrap();
@@ -53,11 +53,11 @@ async fn throughput_counts_the_last_minute_and_gives_an_eta() {
 
     // A minute later nothing new was recorded: the rate falls to 0 and the ETA goes away.
     clock.advance(RATE_WINDOW_MS + 1);
-    let st = s.sweep_status(id).await.unwrap();
+    let st = s.views().sweep_status(id).await.unwrap();
     assert_eq!(st.episodes_per_s, Some(0.0));
     assert_eq!(st.eta_s, None);
     // The list carries the same numbers.
-    let listed = s.list_sweeps().await.unwrap().sweeps;
+    let listed = s.views().list_sweeps().await.unwrap().sweeps;
     assert_eq!(listed[0], st);
 }
 
@@ -81,7 +81,7 @@ async fn workers_show_what_they_run_and_whether_they_are_connected() {
         .await
         .unwrap();
     clock.advance(10_000);
-    let workers = s.workers().await.unwrap().workers;
+    let workers = s.views().workers().await.unwrap().workers;
     let w = &workers[0];
     assert_eq!(w.worker, "w1");
     assert!(w.connected);
@@ -103,22 +103,22 @@ async fn workers_show_what_they_run_and_whether_they_are_connected() {
     // Its liveliness token goes: disconnected at once, its lease released.
     let ack = s.worker_left("w1").await.unwrap();
     assert_eq!(ack.released, [job.lease_id]);
-    let w = &s.workers().await.unwrap().workers[0];
+    let w = &s.views().workers().await.unwrap().workers[0];
     assert!(!w.connected);
     assert!(w.running.is_empty());
     // Seen again (it reconnected and claims): connected.
     clock.advance(1);
     let again = s.claim(&claim("w1", 1)).await.unwrap();
-    assert!(s.workers().await.unwrap().workers[0].connected);
+    assert!(s.views().workers().await.unwrap().workers[0].connected);
     assert_eq!(
-        s.workers().await.unwrap().workers[0].running.len(),
+        s.views().workers().await.unwrap().workers[0].running.len(),
         again.jobs.len()
     );
 
     // Silent for longer than a lease: not connected any more (and its lease lapses).
     clock.advance(TTL_MS as i64 + 1);
     s.expire_leases(s.now_ms()).await.unwrap();
-    let w = &s.workers().await.unwrap().workers[0];
+    let w = &s.views().workers().await.unwrap().workers[0];
     assert!(!w.connected);
     assert!(w.running.is_empty());
 }
@@ -130,6 +130,7 @@ async fn release_at_is_an_axis_and_episodes_filter_by_level_and_release() {
     let id = s.launch(&spec(ACCUMULATION)).await.unwrap().id;
     run_to_completion(&s, "w").await;
     let t = s
+        .views()
         .results(
             id,
             &[Axis::Fault, Axis::Level, Axis::ReleaseAt, Axis::Joint],
@@ -163,7 +164,8 @@ async fn release_at_is_an_axis_and_episodes_filter_by_level_and_release() {
     let page = |f: EpisodeFilter| {
         let s = s.clone();
         async move {
-            s.episodes(id, &EpisodeFilter { limit: 100, ..f })
+            s.views()
+                .episodes(id, &EpisodeFilter { limit: 100, ..f })
                 .await
                 .unwrap()
                 .episodes

@@ -83,7 +83,7 @@ async fn launch_persists_cells_and_shards() {
     );
     assert_eq!(r.jobs, 8);
     assert_eq!(r.episodes, 16);
-    let st = s.sweep_status(r.id).await.unwrap();
+    let st = s.views().sweep_status(r.id).await.unwrap();
     assert_eq!(st.state, SweepState::Running);
     assert_eq!(st.progress.jobs_queued, 8);
     assert_eq!(st.progress.episodes_total, 16);
@@ -142,7 +142,7 @@ async fn duplicate_and_late_reports_are_recorded_once() {
     let again = report(&g2, "b", 1, EpisodeOutcome::Success);
     assert_eq!(s.report(&again).await.unwrap().status, AckStatus::Duplicate);
 
-    let st = s.sweep_status(sweep).await.unwrap();
+    let st = s.views().sweep_status(sweep).await.unwrap();
     assert_eq!(st.progress.recorded, 2);
     assert_eq!(st.progress.successes, 1);
     assert_eq!(st.progress.jobs_done, 1);
@@ -151,6 +151,7 @@ async fn duplicate_and_late_reports_are_recorded_once() {
         "the job completed, ending the new lease too"
     );
     let page = s
+        .views()
         .episodes(
             sweep,
             &faultgrid_orchestrator::views::EpisodeFilter {
@@ -166,7 +167,15 @@ async fn duplicate_and_late_reports_are_recorded_once() {
 
     // A late result for an episode that is already recorded is ignored.
     assert_eq!(s.report(&late).await.unwrap().status, AckStatus::Duplicate);
-    assert_eq!(s.sweep_status(sweep).await.unwrap().progress.recorded, 2);
+    assert_eq!(
+        s.views()
+            .sweep_status(sweep)
+            .await
+            .unwrap()
+            .progress
+            .recorded,
+        2
+    );
 }
 
 #[tokio::test]
@@ -195,7 +204,7 @@ async fn within_one_batch_the_first_report_of_an_episode_wins() {
             AckStatus::Recorded
         ]
     );
-    let st = s.sweep_status(sweep).await.unwrap();
+    let st = s.views().sweep_status(sweep).await.unwrap();
     assert_eq!(
         (
             st.progress.recorded,
@@ -256,7 +265,15 @@ async fn reports_that_do_not_match_their_lease_are_rejected() {
             other => panic!("{needle}: {other:?}"),
         }
     }
-    assert_eq!(s.sweep_status(sweep).await.unwrap().progress.recorded, 0);
+    assert_eq!(
+        s.views()
+            .sweep_status(sweep)
+            .await
+            .unwrap()
+            .progress
+            .recorded,
+        0
+    );
 }
 
 #[tokio::test]
@@ -286,7 +303,7 @@ async fn infra_errors_are_retried_never_counted_and_fail_after_max_attempts() {
         AckStatus::Duplicate
     );
 
-    let st = s.sweep_status(sweep).await.unwrap();
+    let st = s.views().sweep_status(sweep).await.unwrap();
     assert_eq!(
         (
             st.progress.recorded,
@@ -295,7 +312,7 @@ async fn infra_errors_are_retried_never_counted_and_fail_after_max_attempts() {
         ),
         (1, 0, 1)
     );
-    let table = s.results(sweep, &[]).await.unwrap();
+    let table = s.views().results(sweep, &[]).await.unwrap();
     assert_eq!(
         (
             table.rows[0].n,
@@ -325,7 +342,7 @@ async fn infra_errors_are_retried_never_counted_and_fail_after_max_attempts() {
             );
         }
     }
-    let st = s.sweep_status(sweep).await.unwrap();
+    let st = s.views().sweep_status(sweep).await.unwrap();
     assert_eq!(st.progress.jobs_failed, 1);
     assert_eq!(st.progress.infra_errors, 3);
 
@@ -338,9 +355,17 @@ async fn infra_errors_are_retried_never_counted_and_fail_after_max_attempts() {
     .unwrap();
     // Resume retries failed jobs.
     s.set_sweep_state(sweep, SweepAction::Resume).await.unwrap();
-    assert_eq!(s.sweep_status(sweep).await.unwrap().progress.jobs_failed, 0);
+    assert_eq!(
+        s.views()
+            .sweep_status(sweep)
+            .await
+            .unwrap()
+            .progress
+            .jobs_failed,
+        0
+    );
     run_to_completion(&s, "c").await;
-    let st = s.sweep_status(sweep).await.unwrap();
+    let st = s.views().sweep_status(sweep).await.unwrap();
     assert_eq!(st.state, SweepState::Finished);
     assert_eq!(st.progress.recorded, 16);
 }
@@ -431,7 +456,7 @@ async fn infra_error_retries_back_off_exponentially_up_to_the_cap() {
     s.set_sweep_state(sweep, SweepAction::Resume).await.unwrap();
     assert_eq!(claim_one(&s, "c").await.unwrap().job_id, j0.job_id);
     // Infrastructure errors never became outcomes.
-    let st = s.sweep_status(sweep).await.unwrap();
+    let st = s.views().sweep_status(sweep).await.unwrap();
     assert_eq!((st.progress.recorded, st.progress.jobs_failed), (0, 0));
     assert_eq!(st.progress.infra_errors, 10);
 }
@@ -499,7 +524,8 @@ async fn a_backbone_that_keeps_failing_is_paused_until_resume() {
     .await
     .unwrap();
     assert!(
-        s.sweep_status(sweep)
+        s.views()
+            .sweep_status(sweep)
             .await
             .unwrap()
             .paused_backbones
@@ -512,7 +538,7 @@ async fn a_backbone_that_keeps_failing_is_paused_until_resume() {
     s.report(&report(&jobs[0], "a", 0, infra(reason)))
         .await
         .unwrap();
-    let st = s.sweep_status(sweep).await.unwrap();
+    let st = s.views().sweep_status(sweep).await.unwrap();
     assert_eq!(st.paused_backbones.len(), 1, "{st:?}");
     let paused = &st.paused_backbones[0];
     assert_eq!(paused.backbone, "pi05");
@@ -525,7 +551,7 @@ async fn a_backbone_that_keeps_failing_is_paused_until_resume() {
     s.report(&report(&jobs[1], "a", 2, infra("later")))
         .await
         .unwrap();
-    let st = s.sweep_status(sweep).await.unwrap();
+    let st = s.views().sweep_status(sweep).await.unwrap();
     assert_eq!(st.paused_backbones[0].consecutive_failures, 3);
     assert_eq!(st.paused_backbones[0].last_reason, reason);
     // Its cells are not handed out; other backbones' are.
@@ -542,7 +568,15 @@ async fn a_backbone_that_keeps_failing_is_paused_until_resume() {
         any.iter()
             .all(|j| j.cell.backbone == "scripted" && j.backbone.is_none())
     );
-    assert_eq!(s.sweep_status(sweep).await.unwrap().progress.recorded, 1);
+    assert_eq!(
+        s.views()
+            .sweep_status(sweep)
+            .await
+            .unwrap()
+            .progress
+            .recorded,
+        1
+    );
 
     // Resume clears it; the count starts again.
     let st = s.set_sweep_state(sweep, SweepAction::Resume).await.unwrap();
@@ -655,7 +689,7 @@ async fn pause_resume_cancel() {
         .unwrap_err();
     assert!(matches!(e, Error::Conflict(_)), "{e}");
     assert!(matches!(
-        s.sweep_status(999).await.unwrap_err(),
+        s.views().sweep_status(999).await.unwrap_err(),
         Error::SweepNotFound(999)
     ));
 }
@@ -685,10 +719,15 @@ async fn overlapping_sweeps_reuse_finished_episodes() {
     .await
     .unwrap();
     assert_eq!(run_to_completion(&s, "w").await, 16);
-    let st = s.sweep_status(b.id).await.unwrap();
+    let st = s.views().sweep_status(b.id).await.unwrap();
     assert_eq!((st.state, st.progress.recorded), (SweepState::Finished, 32));
     assert_eq!(
-        s.sweep_status(a.id).await.unwrap().progress.recorded,
+        s.views()
+            .sweep_status(a.id)
+            .await
+            .unwrap()
+            .progress
+            .recorded,
         16,
         "a's counts are its own cells"
     );
@@ -697,7 +736,7 @@ async fn overlapping_sweeps_reuse_finished_episodes() {
     let c = s.launch(&spec(SMALL)).await.unwrap();
     assert_eq!((c.new_cells, c.jobs, c.episodes_reused), (0, 0, 16));
     assert_eq!(
-        s.sweep_status(c.id).await.unwrap().state,
+        s.views().sweep_status(c.id).await.unwrap().state,
         SweepState::Finished
     );
 }
@@ -717,16 +756,29 @@ async fn sweeps_with_fewer_episodes_count_only_their_own() {
         .unwrap();
     assert_eq!(short.jobs, 0);
     run_to_completion(&s, "w").await;
-    let t = s.results(short.id, &[Axis::Fault]).await.unwrap();
+    let t = s.views().results(short.id, &[Axis::Fault]).await.unwrap();
     let n: u64 = t.rows.iter().map(|r| r.n).sum();
     assert_eq!(n, 4 * 3);
     // Episodes 0 and 2 succeed.
     assert_eq!(t.rows.iter().map(|r| r.successes).sum::<u64>(), 4 * 2);
     assert_eq!(
-        s.sweep_status(short.id).await.unwrap().progress.recorded,
+        s.views()
+            .sweep_status(short.id)
+            .await
+            .unwrap()
+            .progress
+            .recorded,
         12
     );
-    assert_eq!(s.sweep_status(long.id).await.unwrap().progress.recorded, 16);
+    assert_eq!(
+        s.views()
+            .sweep_status(long.id)
+            .await
+            .unwrap()
+            .progress
+            .recorded,
+        16
+    );
 }
 
 #[tokio::test]
@@ -735,7 +787,11 @@ async fn results_group_by_any_subset_of_axes() {
     let (s, _) = scheduler(&dir).await;
     let id = s.launch(&spec(SMALL)).await.unwrap().id;
     run_to_completion(&s, "w").await;
-    let t = s.results(id, &[Axis::Fault, Axis::Joint]).await.unwrap();
+    let t = s
+        .views()
+        .results(id, &[Axis::Fault, Axis::Joint])
+        .await
+        .unwrap();
     assert_eq!(t.rows.len(), 2);
     assert_eq!(t.rows[0].group["fault"], "lock");
     assert_eq!(t.rows[0].group["joint"], 1);
@@ -749,11 +805,11 @@ async fn results_group_by_any_subset_of_axes() {
     }
     let all: Vec<Axis> = Axis::ALL.to_vec();
     assert_eq!(
-        s.results(id, &all).await.unwrap().rows.len(),
+        s.views().results(id, &all).await.unwrap().rows.len(),
         4,
         "one row per cell"
     );
-    let total = s.results(id, &[]).await.unwrap();
+    let total = s.views().results(id, &[]).await.unwrap();
     assert_eq!(total.rows.len(), 1);
     assert_eq!(total.rows[0].n, 16);
 }

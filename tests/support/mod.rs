@@ -7,7 +7,7 @@ use std::path::Path;
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
-use faultgrid_orchestrator::client::Client;
+use faultgrid_client::Client;
 
 /// The `faultgrid` binary under test.
 pub const FAULTGRID: &str = env!("CARGO_BIN_EXE_faultgrid");

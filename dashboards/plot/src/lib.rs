@@ -1,6 +1,13 @@
-//! Figures of a sweep: `faultgrid results plot ID --kind KIND --out FILE.svg|png` and
-//! `GET /api/sweeps/{id}/figures/{kind}[?format=png]` (the dashboard shows the same files).
+//! faultgrid's figures: the figures of a sweep (`faultgrid results plot ID --kind KIND --out
+//! FILE.svg|png` and `GET /api/sweeps/{id}/figures/{kind}[?format=png]`; the dashboard shows the
+//! same files) and the regime encoder's embedding, drawn from `faultgrid-schemas` API types.
 //!
+//! **Must not depend on** the orchestrator (no SQLite, HTTP, async runtime or scheduler) nor on
+//! the worker side: its inputs are the API's JSON types, so anything holding a `ResultsTable`,
+//! a `SensitivityReport` or an `EmbeddingReport` can draw them. Only `faultgrid-schemas` and
+//! `resvg` (for PNG).
+//!
+//! # Layout
 //! - [`FigureKind::Heatmap`] (`heatmap.rs`): success per joint × fault level, one panel per
 //!   backbone and calibrator, the fault-free cell as its own column.
 //! - [`FigureKind::FrictionCurve`] and [`FigureKind::Accumulation`] (`curves.rs`): success
@@ -8,7 +15,7 @@
 //!   (fault-free at 0, the whole-episode fault as a dotted reference), one line per joint and
 //!   policy, Wilson 95% intervals as whiskers.
 //! - [`FigureKind::Sensitivity`] (`bars.rs`): normalised usage-weighted sensitivity per joint
-//!   beside the success of locking that joint ([`crate::analysis`]).
+//!   beside the success of locking that joint (the orchestrator's `analysis` module).
 //! - [`embedding`] (`scatter.rs`): not of a sweep: the regime encoder's latents projected to
 //!   2-D, coloured by faulted joint, one panel per fault kind (`faultgrid calibrator embed`).
 //!
@@ -19,11 +26,16 @@
 //! read figures back through those attributes. PNGs are the same SVG rasterised by resvg with the
 //! system's fonts.
 
+#![warn(missing_docs)]
+
 mod bars;
 mod curves;
+pub mod error;
 mod heatmap;
 mod scatter;
 pub mod svg;
+
+pub use error::{Error, Result};
 
 pub use scatter::embedding;
 
@@ -32,9 +44,6 @@ use std::path::Path;
 use faultgrid_schemas::api::{
     Axis, FigureKind, RateSummary, ResultRow, ResultsTable, SensitivityReport,
 };
-
-use crate::error::{Error, Result};
-use crate::scheduler::Scheduler;
 
 /// The axes a figure's results are grouped by.
 pub const FIGURE_AXES: [Axis; 6] = [
@@ -367,23 +376,4 @@ pub fn to_png(svg: &str) -> Result<Vec<u8>> {
     pixmap
         .encode_png()
         .map_err(|e| Error::Render(format!("PNG encoding failed: {e}")))
-}
-
-impl Scheduler {
-    /// Figure `kind` of sweep `id` as `format`.
-    pub async fn figure(&self, id: i64, kind: FigureKind, format: Format) -> Result<Vec<u8>> {
-        let table = self.results(id, &FIGURE_AXES).await?;
-        let report = match kind {
-            FigureKind::Sensitivity => Some(self.sensitivity(id).await?),
-            _ => None,
-        };
-        let svg = render(kind, id, &table, report.as_ref())?;
-        match format {
-            Format::Svg => Ok(svg.into_bytes()),
-            // Rasterising takes tens of milliseconds: keep it off the async workers.
-            Format::Png => tokio::task::spawn_blocking(move || to_png(&svg))
-                .await
-                .map_err(|e| Error::Render(format!("BUG: the PNG task failed: {e}")))?,
-        }
-    }
 }

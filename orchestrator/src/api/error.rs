@@ -5,6 +5,7 @@ use axum::body::Bytes;
 use axum::extract::{FromRequest, Request};
 use axum::http::{HeaderValue, StatusCode, header};
 use axum::response::{IntoResponse, Response};
+use faultgrid_client::ClientError;
 use faultgrid_schemas::api::{ApiError, ApiErrorBody};
 use faultgrid_schemas::sweep::SpecError;
 use serde::de::DeserializeOwned;
@@ -21,10 +22,10 @@ impl Error {
             Error::Render(_) => StatusCode::SERVICE_UNAVAILABLE,
             Error::Conflict(_) => StatusCode::CONFLICT,
             Error::Unauthorized => StatusCode::UNAUTHORIZED,
-            Error::Api { status, .. } => {
+            Error::Client(ClientError::Api { status, .. }) => {
                 StatusCode::from_u16(*status).unwrap_or(StatusCode::BAD_GATEWAY)
             }
-            Error::Unreachable { .. } => StatusCode::BAD_GATEWAY,
+            Error::Client(ClientError::Unreachable { .. }) => StatusCode::BAD_GATEWAY,
             Error::Db(_)
             | Error::Migrate(_)
             | Error::Corrupt(_)

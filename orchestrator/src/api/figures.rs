@@ -1,5 +1,5 @@
 //! `/api/sweeps/{id}/sensitivity` (the study's appendix B per joint) and
-//! `/api/sweeps/{id}/figures/{kind}[?format=svg|png]` (the figures of [`crate::plot`]).
+//! `/api/sweeps/{id}/figures/{kind}[?format=svg|png]` (the figures of `faultgrid-plot`).
 
 use axum::extract::rejection::{PathRejection, QueryRejection};
 use axum::extract::{Path, Query, State};
@@ -13,7 +13,7 @@ use serde::Deserialize;
 use super::ApiContext;
 use super::sweeps::sweep_id;
 use crate::error::Error;
-use crate::plot::Format;
+use faultgrid_plot::Format;
 
 pub(super) fn router() -> Router<ApiContext> {
     Router::new()
@@ -25,7 +25,7 @@ async fn sensitivity(
     State(ctx): State<ApiContext>,
     id: Result<Path<i64>, PathRejection>,
 ) -> Result<Json<SensitivityReport>, Error> {
-    Ok(Json(ctx.scheduler.sensitivity(sweep_id(id)?).await?))
+    Ok(Json(ctx.views.sensitivity(sweep_id(id)?).await?))
 }
 
 /// `?format=svg` (default) or `png`.
@@ -48,7 +48,7 @@ async fn figure(
     let kind: FigureKind = kind.parse().map_err(Error::BadRequest)?;
     let Query(q) = query.map_err(|e| Error::BadRequest(e.body_text()))?;
     let format = Format::parse(q.format.as_deref().unwrap_or("svg"))?;
-    let bytes = ctx.scheduler.figure(id, kind, format).await?;
+    let bytes = ctx.views.figure(id, kind, format).await?;
     Ok((
         [
             (header::CONTENT_TYPE, format.content_type()),

@@ -22,7 +22,7 @@ pub(super) fn router() -> Router<ApiContext> {
 }
 
 async fn workers(State(ctx): State<ApiContext>) -> Result<Json<WorkerList>, Error> {
-    Ok(Json(ctx.scheduler.workers().await?))
+    Ok(Json(ctx.views.workers().await?))
 }
 
 async fn openapi() -> Json<serde_json::Value> {
@@ -37,7 +37,7 @@ async fn healthz(State(ctx): State<ApiContext>) -> Result<Json<Health>, Error> {
 }
 
 async fn metrics(State(ctx): State<ApiContext>) -> Result<Response, Error> {
-    let c = ctx.scheduler.counts().await?;
+    let c = ctx.views.counts().await?;
     let mut out = String::new();
     let mut family = |name: &str, kind: &str, help: &str, samples: &[(&str, i64)]| {
         let _ = writeln!(out, "# HELP {name} {help}\n# TYPE {name} {kind}");

@@ -29,6 +29,7 @@ use axum::response::{IntoResponse, Response};
 
 use crate::Scheduler;
 use crate::error::Error;
+use crate::views::Views;
 use error::HttpError;
 
 /// Largest request body accepted (a report batch of a few thousand episodes fits).
@@ -37,8 +38,10 @@ pub const BODY_LIMIT: usize = 16 * 1024 * 1024;
 /// What every handler can reach.
 #[derive(Clone)]
 pub struct ApiContext {
-    /// The scheduler and its store.
+    /// The write side: launches, sweep state changes and the worker protocol.
     pub scheduler: Scheduler,
+    /// The read side over the same store.
+    pub views: Views,
     /// Bearer token required on mutating endpoints; `None` leaves them open (loopback use).
     pub token: Option<Arc<str>>,
     /// Process-lifetime counters for `/metrics`.

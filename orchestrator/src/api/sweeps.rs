@@ -88,14 +88,14 @@ async fn launch(
 }
 
 async fn list(State(ctx): State<ApiContext>) -> Result<Json<SweepList>, Error> {
-    Ok(Json(ctx.scheduler.list_sweeps().await?))
+    Ok(Json(ctx.views.list_sweeps().await?))
 }
 
 async fn status(
     State(ctx): State<ApiContext>,
     id: Result<Path<i64>, PathRejection>,
 ) -> Result<Json<SweepStatus>, Error> {
-    Ok(Json(ctx.scheduler.sweep_status(sweep_id(id)?).await?))
+    Ok(Json(ctx.views.sweep_status(sweep_id(id)?).await?))
 }
 
 async fn pause(
@@ -146,7 +146,7 @@ async fn grouped(
     let id = sweep_id(id)?;
     let Query(q) = query.map_err(|e| Error::BadRequest(e.body_text()))?;
     let axes = Axis::parse_list(&q.group_by).map_err(|e| Error::BadRequest(e.to_string()))?;
-    ctx.scheduler.results(id, &axes).await
+    ctx.views.results(id, &axes).await
 }
 
 async fn results(
@@ -294,5 +294,5 @@ async fn episodes(
         after: q.after,
         limit,
     };
-    Ok(Json(ctx.scheduler.episodes(id, &filter).await?))
+    Ok(Json(ctx.views.episodes(id, &filter).await?))
 }
