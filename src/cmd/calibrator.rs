@@ -19,7 +19,7 @@ pub fn run(cmd: &CalibratorCommand) -> anyhow::Result<()> {
 /// `calibrator embed`: the research crate computes the projected latents, the figure code draws
 /// them.
 fn embed(a: &EmbedArgs) -> anyhow::Result<()> {
-    use faultgrid_orchestrator::plot;
+    use faultgrid_plot as plot;
     let format = plot::Format::of_path(&a.out)?;
     let report = embed_cmd(a)?;
     let svg = plot::embedding(&report)?;
