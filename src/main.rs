@@ -23,6 +23,12 @@ enum Command {
     Env(cmd::env::EnvCommand),
     #[command(flatten)]
     Orchestrator(faultgrid_orchestrator::cli::Command),
+    /// Run a Zenoh router (what `zenohd` does) for deployments that span hosts.
+    ///
+    /// Orchestrators and workers on any host connect to it (`serve --zenoh-mode client
+    /// --zenoh-connect tcp/ROUTER:7447`, `worker --connect tcp/ROUTER:7447`); several deployments
+    /// share one router by using different `--namespace`s. `zenohd` itself works the same way.
+    Router(cmd::router::RouterArgs),
     /// Join a deployment over Zenoh: claim jobs, run their episodes, report every result.
     Worker(faultgrid_worker::service::WorkerArgs),
     /// Evaluate built-in backbones (policies) over suites; train `bc`.
@@ -42,6 +48,7 @@ fn main() -> anyhow::Result<()> {
     match Cli::parse().command {
         Command::Env(c) => cmd::env::run(c),
         Command::Orchestrator(c) => Ok(faultgrid_orchestrator::cli::run_blocking(c)?),
+        Command::Router(a) => cmd::router::run(a),
         Command::Worker(a) => cmd::worker::run(&a),
         Command::Backbone(c) => cmd::backbone::run(&c),
         Command::Calibrator(c) => cmd::calibrator::run(&c),

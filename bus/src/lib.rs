@@ -186,6 +186,29 @@ impl BusConfig {
     }
 }
 
+/// A bare Zenoh router (what `zenohd` does) on `listen`, connected to the routers in `connect`,
+/// until `shutdown` resolves: orchestrators and workers on any host meet through it, several
+/// deployments apart by their namespaces. `ready` is called once it listens.
+pub async fn router(
+    listen: Vec<String>,
+    connect: Vec<String>,
+    ready: impl FnOnce(&BusConfig),
+    shutdown: impl std::future::Future<Output = ()>,
+) -> Result<()> {
+    let config = BusConfig {
+        mode: Mode::Router,
+        listen,
+        connect,
+        namespace: String::new(),
+        multicast_scouting: false,
+    };
+    let session = open(&config).await?;
+    ready(&config);
+    shutdown.await;
+    let _ = session.close().await;
+    Ok(())
+}
+
 /// Open a Zenoh session.
 pub async fn open(config: &BusConfig) -> Result<Session> {
     let endpoints = format!("listen {:?}, connect {:?}", config.listen, config.connect);

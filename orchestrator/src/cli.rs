@@ -44,23 +44,6 @@ pub enum Command {
     /// Read a sweep's results through a running orchestrator.
     #[command(subcommand)]
     Results(ResultsCommand),
-    /// Run a Zenoh router (what `zenohd` does) for deployments that span hosts.
-    ///
-    /// Orchestrators and workers on any host connect to it (`serve --zenoh-mode client
-    /// --zenoh-connect tcp/ROUTER:7447`, `worker --connect tcp/ROUTER:7447`); several deployments
-    /// share one router by using different `--namespace`s. `zenohd` itself works the same way.
-    Router(RouterArgs),
-}
-
-/// `router`.
-#[derive(Debug, Args)]
-pub struct RouterArgs {
-    /// Endpoints to listen on.
-    #[arg(long, default_value = "tcp/0.0.0.0:7447")]
-    pub listen: Vec<String>,
-    /// Other routers to connect to.
-    #[arg(long)]
-    pub connect: Vec<String>,
 }
 
 /// `serve`.
@@ -255,7 +238,6 @@ fn parse_figure_kind(s: &str) -> std::result::Result<FigureKind, String> {
 pub async fn run(command: Command) -> Result<()> {
     match command {
         Command::Serve(args) => serve(args).await,
-        Command::Router(args) => router(args).await,
         Command::Sweep(cmd) => sweep(cmd).await,
         Command::Results(ResultsCommand::Table {
             id,
@@ -395,27 +377,6 @@ async fn serve(args: ServeArgs) -> Result<()> {
         let _ = bus.await;
     }
     served
-}
-
-async fn router(args: RouterArgs) -> Result<()> {
-    let config = faultgrid_bus::BusConfig {
-        mode: faultgrid_bus::Mode::Router,
-        listen: args.listen,
-        connect: args.connect,
-        namespace: String::new(),
-        multicast_scouting: false,
-    };
-    let session = faultgrid_bus::open(&config)
-        .await
-        .map_err(|e| Error::Bus(e.to_string()))?;
-    println!(
-        "faultgrid zenoh router listening on {:?} (connected to {:?})",
-        config.listen, config.connect
-    );
-    let _ = std::io::stdout().flush();
-    shutdown_signal().await;
-    let _ = session.close().await;
-    Ok(())
 }
 
 pub use faultgrid_bus::shutdown_signal;

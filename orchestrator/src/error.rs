@@ -1,7 +1,6 @@
 //! The crate's one error type. The HTTP edge maps it to a status code and a JSON body
 //! (`api::error`); the CLI prints it.
 
-use faultgrid_schemas::api::ApiErrorBody;
 use faultgrid_schemas::sweep::SpecError;
 
 /// Everything that can go wrong in the orchestrator, its API and its CLI.

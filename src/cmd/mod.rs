@@ -5,6 +5,7 @@
 pub mod backbone;
 pub mod calibrator;
 pub mod env;
+pub mod router;
 pub mod worker;
 
 use std::path::PathBuf;

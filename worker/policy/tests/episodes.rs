@@ -155,14 +155,14 @@ fn env_and_policy_errors_are_infra_outcomes() {
     let mut env = env("libero_spatial/0");
     let nan = Constant([f64::NAN, 0.0, 0.0, 0.0, 0.0, 0.0, -1.0]);
     let r = run_episode(&mut env, &nan, &spec(0, "none"));
-    assert!(r.outcome.is_infra_error(), \"{:?}\", r.outcome);
+    assert!(r.outcome.is_infra_error(), "{:?}", r.outcome);
     assert!(!r.success);
     let e = r.error.as_ref().unwrap();
     assert_eq!((e.stage.as_str(), e.step), ("step", 0));
     assert!(e.reason.contains("bad action"), "{}", e.reason);
 
     let r = run_episode(&mut env, &Short, &spec(0, "none"));
-    assert!(r.outcome.is_infra_error(), \"{:?}\", r.outcome);
+    assert!(r.outcome.is_infra_error(), "{:?}", r.outcome);
     assert!(r.error.unwrap().reason.contains("returned 7 actions"));
 
     let r = run_episode(&mut env, &Short, &spec(99, "none"));
@@ -178,8 +178,8 @@ fn episodes_are_deterministic_and_results_round_trip() {
     let b = scripted(&mut env, 3, "friction:j3:300");
     assert_eq!(a.trajectory, b.trajectory);
     assert_eq!(
-        (a.outcome, a.steps, a.replans),
-        (b.outcome, b.steps, b.replans)
+        (&a.outcome, a.steps, a.replans),
+        (&b.outcome, b.steps, b.replans)
     );
     assert_eq!(a.metrics, b.metrics);
     let json = serde_json::to_string(&a).unwrap();

@@ -35,6 +35,7 @@ use faultgrid_policy::backbone::{
 use faultgrid_policy::episode::{EpisodeSpec, run_episode};
 use faultgrid_policy::error::{Result, WorkerError};
 use faultgrid_policy::pool::run_on_env;
+use faultgrid_policy::rng::Rng;
 
 /// Which demonstrations to collect.
 #[derive(Debug, Clone)]

@@ -13,7 +13,7 @@ use faultgrid_policy::calibrator::jparc::model::{EncoderShape, JparcModel, Resid
 use faultgrid_policy::calibrator::jparc::teacher::TAU_DEMO;
 use crate::jparc::train::{FitOptions, train_encoder, train_residual};
 use faultgrid_policy::calibrator::Calibrator;
-use faultgrid_policy::backbone::{self, ChunkConfig};
+use faultgrid_policy::backbone::ChunkConfig;
 use faultgrid_policy::registry::{self, BackboneOptions};
 use crate::cli::{bar, parse_range, resolve_tasks, write_jsonl};
 use faultgrid_policy::episode::{EpisodeResult, EpisodeSpec, run_episode_with};
@@ -339,6 +339,8 @@ fn joints_or_default(j: &[u8]) -> Vec<u8> {
     }
 }
 
+/// `calibrator collect`: run the paired rollouts here (or assemble them from a sweep) and write
+/// the dataset.
 pub fn collect_cmd(a: &CollectArgs) -> Result<()> {
     let ds = match (a.from_sweep, &a.api) {
         (Some(id), Some(api)) => from_sweep(api, id)?,
@@ -396,48 +398,32 @@ pub fn from_sweep(api: &str, id: i64) -> Result<Dataset> {
             "reading sweep {id} from {api}: {why} (is `faultgrid serve` running there?)"
         ))
     };
-    let mut after = 0i64;
+    let client = faultgrid_client::Client::new(api, None);
+    let query = faultgrid_client::EpisodeQuery {
+        // Teacher attachments are large: small pages.
+        limit: Some(20),
+        ..Default::default()
+    };
+    let records = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .map_err(|e| http(e.to_string()))?
+        .block_on(client.all_episodes(id, &query))
+        .map_err(|e| http(e.to_string()))?;
     let (mut episodes, mut backbone, mut pack) = (Vec::new(), String::new(), String::new());
-    loop {
-        let url = format!("{api}/api/sweeps/{id}/episodes?after={after}&limit=20");
-        let body = ureq::get(&url)
-            .call()
-            .map_err(|e| http(e.to_string()))?
-            .into_string()
-            .map_err(|e| http(e.to_string()))?;
-        let page: serde_json::Value =
-            serde_json::from_str(&body).map_err(|e| http(e.to_string()))?;
-        let list = page["episodes"]
-            .as_array()
-            .ok_or_else(|| http("no `episodes` in the reply".into()))?;
-        for e in list {
-            let Some(att) = e["metrics"].get(faultgrid_policy::collect::ATTACHMENT) else {
-                continue; // not a teacher episode (or an infra error)
-            };
-            let joint = e["fault"]
-                .as_str()
-                .and_then(|f| f.parse::<FaultSpec>().ok())
-                .and_then(|f| f.joint)
-                .ok_or_else(|| http(format!("episode {} has no locked joint", e["id"])))?;
-            backbone = e["provenance"]["backbone"]
-                .as_str()
-                .unwrap_or_default()
-                .to_owned();
-            pack = e["provenance"]["scene_pack"]
-                .as_str()
-                .unwrap_or_default()
-                .to_owned();
-            episodes.push((
-                e["task"].as_str().unwrap_or_default().to_owned(),
-                e["episode"].as_u64().unwrap_or_default() as usize,
-                joint,
-                att.clone(),
-            ));
-        }
-        match page["next_after"].as_i64() {
-            Some(n) if !list.is_empty() => after = n,
-            _ => break,
-        }
+    for e in records {
+        let Some(att) = e.metrics.get(faultgrid_policy::collect::ATTACHMENT) else {
+            continue; // not a teacher episode (or an infra error)
+        };
+        let joint = e
+            .fault
+            .parse::<FaultSpec>()
+            .ok()
+            .and_then(|f| f.joint)
+            .ok_or_else(|| http(format!("episode {} has no locked joint", e.id)))?;
+        backbone.clone_from(&e.provenance.backbone);
+        pack.clone_from(&e.provenance.scene_pack);
+        episodes.push((e.task.clone(), e.episode as usize, joint, att.clone()));
     }
     if episodes.is_empty() {
         return Err(http(
@@ -467,6 +453,7 @@ fn fit_options(f: &FitArgs, encoder: bool, stride: usize) -> FitOptions {
     }
 }
 
+/// `calibrator train-encoder`: train `g_ψ` on a dataset and write its checkpoint.
 pub fn train_encoder_cmd(a: &TrainEncoderArgs) -> Result<()> {
     let ds = Dataset::load(&a.data)?;
     let opts = fit_options(&a.fit, true, a.stride);
@@ -492,6 +479,7 @@ pub fn train_encoder_cmd(a: &TrainEncoderArgs) -> Result<()> {
     Ok(())
 }
 
+/// `calibrator train`: train `f_θ` with the encoder frozen and write a deployable checkpoint.
 pub fn train_cmd(a: &TrainArgs) -> Result<()> {
     let ds = Dataset::load(&a.data)?;
     let encoder = JparcModel::load(&a.encoder)?;

@@ -310,7 +310,7 @@ fn a_task_outside_the_training_set_is_refused_at_episode_start() {
             record_trajectory: false,
         },
     );
-    assert!(r.outcome.is_infra_error(), \"{:?}\", r.outcome);
+    assert!(r.outcome.is_infra_error(), "{:?}", r.outcome);
     let reason = r.error.unwrap().reason;
     assert!(
         reason.contains("not trained on libero_spatial/3"),

@@ -236,7 +236,7 @@ fn cik_changes_nothing_on_a_healthy_robot_and_refuses_friction() {
         1,
     );
     let r = run(&mut e, &Cik::default(), friction, 1);
-    assert!(r.outcome.is_infra_error(), \"{:?}\", r.outcome);
+    assert!(r.outcome.is_infra_error(), "{:?}", r.outcome);
     let err = r.error.unwrap();
     assert_eq!(err.stage, "calibrator");
     assert!(err.reason.contains("friction"), "{}", err.reason);

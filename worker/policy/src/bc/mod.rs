@@ -8,15 +8,14 @@
 //!   plus a one-hot of the task.
 //! - [`policy`]: the network, its checkpoint (`model.safetensors` + `config.json`) and the
 //!   validation done on load.
-//! - [`train`]: demonstrations collected through [`crate::run_episode`] with `scripted` as the
-//!   driver, and the training loop (AdamW on the normalised chunk's MSE).
+//!
+//! Demonstrations and training are `faultgrid-research`'s (`faultgrid_research::bc`).
 //!
 //! Names in the registry: `bc` loads [`default_checkpoint_dir`], `bc:PATH` the checkpoint in
 //! `PATH`. The identity's version carries the checkpoint's content hash.
 
 pub mod features;
 pub mod policy;
-pub mod train;
 
 use std::path::{Path, PathBuf};
 use std::sync::Arc;

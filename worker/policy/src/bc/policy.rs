@@ -14,10 +14,10 @@ use std::path::Path;
 use candle_core::{DType, Device, Tensor};
 use candle_nn::{Linear, Module};
 use serde::{Deserialize, Serialize};
-use sha2::{Digest, Sha256};
 
 use super::features::{OBS_LAYOUT, ObsLayout};
 use crate::backbone::Action;
+use crate::checkpoint::checkpoint_hash;
 use crate::checkpoint;
 use crate::error::{Result, WorkerError};
 
@@ -367,7 +367,7 @@ impl BcPolicy {
 }
 
 /// The MLP: ReLU between layers, none after the last.
-pub(crate) fn forward(layers: &[Linear], x: &Tensor) -> Result<Tensor> {
+pub fn forward(layers: &[Linear], x: &Tensor) -> Result<Tensor> {
     let mut h = x.clone();
     for (i, l) in layers.iter().enumerate() {
         h = l.forward(&h)?;
@@ -405,7 +405,7 @@ fn denormalise(y: &[f32], n: &Normalisation, chunk_len: usize) -> Vec<Action> {
 
 impl BcPolicy {
     /// A policy from freshly trained layers (hash empty until [`BcPolicy::save`]).
-    pub(crate) fn trained(config: BcConfig, layout: ObsLayout, layers: Vec<Linear>) -> BcPolicy {
+    pub fn trained(config: BcConfig, layout: ObsLayout, layers: Vec<Linear>) -> BcPolicy {
         BcPolicy {
             config,
             layout,

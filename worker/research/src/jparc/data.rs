@@ -17,14 +17,16 @@ use std::sync::{Arc, Mutex};
 
 use candle_core::{DType, Device, Tensor};
 use faultgrid_env::{LiberoEnv, ScenePack};
-use faultgrid_schemas::{FaultKind, FaultSpec, TaskId};
+use faultgrid_schemas::TaskId;
 use indicatif::ProgressBar;
 use serde::{Deserialize, Serialize};
 
-use faultgrid_policy::calibrator::jparc::teacher::{Logger, StepRow, TAU_DEMO, TeacherSetup};
+use faultgrid_policy::calibrator::jparc::teacher::{StepRow, TAU_DEMO};
+use faultgrid_policy::collect::{
+    DATASET_FORMAT, decode_rows, reference_rollout, teacher_rollout, waypoints,
+};
 use faultgrid_policy::calibrator::jparc::tokens::STATE_DIM;
 use faultgrid_policy::backbone::{Action, Backbone, ChunkConfig};
-use faultgrid_policy::episode::{EpisodeResult, EpisodeSpec, run_episode_with};
 use faultgrid_policy::error::{Result, WorkerError};
 use faultgrid_policy::pool::run_on_envs;
 

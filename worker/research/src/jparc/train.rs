@@ -23,7 +23,8 @@ use faultgrid_policy::calibrator::jparc::model::{
     ResidualInputs, ResidualNet, ResidualShape, masked_mse, seed_vars,
 };
 use faultgrid_policy::calibrator::jparc::tokens::{Batch, Context, HistoryStep, JOINTS, STATE_DIM, q_of};
-use faultgrid_policy::rng::{Rng, moments};
+use crate::bc::moments;
+use faultgrid_policy::rng::Rng;
 use faultgrid_policy::error::{Result, WorkerError};
 
 /// How to fit one stage.

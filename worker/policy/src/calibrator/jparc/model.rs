@@ -26,7 +26,7 @@ use candle_nn::{LayerNorm, Linear, VarBuilder, VarMap};
 use serde::{Deserialize, Serialize};
 
 use super::tokens::{ACTION_DIM, HIST_DIM, JOINTS, STATE_DIM};
-use crate::bc::policy::checkpoint_hash;
+use crate::checkpoint::checkpoint_hash;
 use crate::rng::Rng;
 use crate::checkpoint;
 use crate::error::{Result, WorkerError};
@@ -522,7 +522,7 @@ impl JparcModel {
 
 /// Overwrite every variable in `varmap` with seeded PyTorch-default values (candle cannot seed
 /// its CPU generator). Names are visited in sorted order so the result depends only on `seed`.
-pub(crate) fn seed_vars(varmap: &VarMap, seed: u64) -> Result<()> {
+pub fn seed_vars(varmap: &VarMap, seed: u64) -> Result<()> {
     let mut rng = Rng::new(seed);
     let data = varmap.data().lock().expect("BUG: no panics while held");
     let mut names: Vec<&String> = data.keys().collect();
