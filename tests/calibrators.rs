@@ -11,9 +11,9 @@ use std::time::Duration;
 use candle_nn::VarMap;
 use faultgrid_client::Client;
 use faultgrid_env::ScenePack;
-use faultgrid_schemas::sweep::SweepSpec;
-use faultgrid_research::jparc::data::{CollectOptions, Dataset, collect};
 use faultgrid_policy::calibrator::jparc::model::{JparcConfig, JparcModel, ResidualShape};
+use faultgrid_research::jparc::data::{CollectOptions, Dataset, collect};
+use faultgrid_schemas::sweep::SweepSpec;
 use support::{free_port, serve, wait_for, worker};
 
 /// A deployable checkpoint whose residual is exactly zero; returns its hash.
@@ -159,7 +159,11 @@ calibrators = ["jparc-teacher"]
 
     let mut opts = CollectOptions::study(vec!["libero_spatial/0".parse().unwrap()], vec![0, 1], 2);
     opts.joints = vec![2, 4];
-    let scripted = faultgrid_policy::registry::backbone(&faultgrid_schemas::BackboneSpec::Scripted, &Default::default()).unwrap();
+    let scripted = faultgrid_policy::registry::backbone(
+        &faultgrid_schemas::BackboneSpec::Scripted,
+        &Default::default(),
+    )
+    .unwrap();
     let local = collect(
         &pack,
         scripted.as_ref(),

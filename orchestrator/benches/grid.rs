@@ -99,7 +99,7 @@ async fn main() {
         for g in &grant.jobs {
             let provenance = Provenance {
                 backbone: g.cell.backbone.clone(),
-                calibrator: g.cell.calibrator.clone(),
+                calibrator: g.cell.calibrator.to_string(),
                 ..provenance.clone()
             };
             for &e in &g.episodes {

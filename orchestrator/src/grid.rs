@@ -117,7 +117,9 @@ fn plan(
         fault,
         backbone: backbone.to_owned(),
         backbone_config: spec.backbone_config_of(backbone),
-        calibrator: calibrator.to_owned(),
+        calibrator: calibrator
+            .parse()
+            .expect("BUG: SweepSpec::validate checked every calibrator before expansion"),
         calibrator_checkpoint: spec.calibrator_checkpoint_of(calibrator).to_owned(),
         seed: spec.seed,
         seed_rule: SEED_RULE.to_owned(),

@@ -197,7 +197,7 @@ impl Scheduler {
                 .bind(cell.joint)
                 .bind(cell.level)
                 .bind(&cell.description.backbone)
-                .bind(&cell.description.calibrator)
+                .bind(cell.description.calibrator.to_string())
                 .bind(&description)
                 .bind(cell.release_at)
                 .fetch_one(&mut *tx)

@@ -80,7 +80,7 @@ pub fn report(
             scene_pack: grant.cell.scene_pack.clone(),
             mujoco_version: "3.3.0".into(),
             backbone: grant.cell.backbone.clone(),
-            calibrator: grant.cell.calibrator.clone(),
+            calibrator: grant.cell.calibrator.to_string(),
             calibrator_checkpoint: grant.cell.calibrator_checkpoint.clone(),
         },
         metrics: serde_json::from_str(r#"{"final_ee_error_m": 0.01}"#).unwrap(),

@@ -300,7 +300,10 @@ mod tests {
     #[test]
     fn bad_spellings_say_what_exists() {
         let e = "gpt".parse::<BackboneSpec>().unwrap_err().to_string();
-        assert!(e.contains("scripted") && e.contains("openpi:ws://HOST:PORT"), "{e}");
+        assert!(
+            e.contains("scripted") && e.contains("openpi:ws://HOST:PORT"),
+            "{e}"
+        );
         let e = "openpi:http://x:1".parse::<BackboneSpec>().unwrap_err();
         assert!(e.to_string().contains("ws://HOST:PORT"), "{e}");
         assert!("bc:".parse::<BackboneSpec>().is_err());
@@ -314,8 +317,16 @@ mod tests {
         let friction: FaultKind = "friction:j1:300".parse::<crate::FaultSpec>().unwrap().kind;
         assert!(CalibratorSpec::Cik.skip_reason(&friction).is_some());
         assert!(CalibratorSpec::Cik.skip_reason(&FaultKind::Lock).is_none());
-        assert!(CalibratorSpec::JparcTeacher.skip_reason(&FaultKind::Lock).is_none());
-        assert!(CalibratorSpec::JparcTeacher.skip_reason(&friction).is_some());
+        assert!(
+            CalibratorSpec::JparcTeacher
+                .skip_reason(&FaultKind::Lock)
+                .is_none()
+        );
+        assert!(
+            CalibratorSpec::JparcTeacher
+                .skip_reason(&friction)
+                .is_some()
+        );
         assert!(CalibratorSpec::None.skip_reason(&friction).is_none());
     }
 }

@@ -4,7 +4,8 @@
 //! [`documents`]); `tests/json_schema_files.rs` fails when they drift from the types, and
 //! `FAULTGRID_BLESS=1 cargo test -p faultgrid-schemas` rewrites them.
 //!
-//! [`Suite`], [`TaskId`] and [`FaultSpec`] are (de)serialised by hand as strings, so their schemas
+//! [`Suite`], [`TaskId`], [`FaultSpec`], [`CalibratorSpec`] and [`BackboneSpec`] are (de)serialised
+//! by hand as strings, so their schemas
 //! are written here rather than derived.
 
 use std::borrow::Cow;
@@ -12,6 +13,7 @@ use std::borrow::Cow;
 use schemars::{JsonSchema, Schema, SchemaGenerator, json_schema};
 
 use crate::api;
+use crate::component::{BackboneSpec, CalibratorSpec};
 use crate::fault::FaultSpec;
 use crate::messages;
 use crate::sweep;
@@ -49,6 +51,32 @@ impl JsonSchema for FaultSpec {
             "description": "A joint fault as its canonical string: `none`, `lock:jK`, `range:jK:RATIO`, `friction:jK:SCALE[:key=value...]`, optionally followed by a schedule `@START..[END]`.",
             "type": "string",
             "pattern": "^(none|lock:j[0-6]|range:j[0-6]:[^:@]+|friction:j[0-6]:[^@]+)(@[0-9]+\\.\\.[0-9]*)?$"
+        })
+    }
+}
+
+impl JsonSchema for CalibratorSpec {
+    fn schema_name() -> Cow<'static, str> {
+        "CalibratorSpec".into()
+    }
+    fn json_schema(_: &mut SchemaGenerator) -> Schema {
+        json_schema!({
+            "description": "A calibrator as its string form: `none`, `cik`, `jparc` (the default checkpoint), `jparc:PATH` or `jparc-teacher`.",
+            "type": "string",
+            "pattern": "^(none|cik|jparc|jparc:.*\\S.*|jparc-teacher)$"
+        })
+    }
+}
+
+impl JsonSchema for BackboneSpec {
+    fn schema_name() -> Cow<'static, str> {
+        "BackboneSpec".into()
+    }
+    fn json_schema(_: &mut SchemaGenerator) -> Schema {
+        json_schema!({
+            "description": "A backbone as its string form: `scripted`, `bc` (the default checkpoint), `bc:PATH`, `openpi:ws://HOST:PORT` or `openvla-oft:http://HOST:PORT`.",
+            "type": "string",
+            "pattern": "^(scripted|bc|bc:.+|openpi:ws://.+|openvla-oft:http://.+)$"
         })
     }
 }

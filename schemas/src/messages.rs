@@ -15,6 +15,7 @@ use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
 
+use crate::component::CalibratorSpec;
 use crate::fault::FaultSpec;
 use crate::sweep::BackboneTable;
 use crate::task::TaskId;
@@ -54,8 +55,8 @@ pub struct CellDescription {
     pub backbone: String,
     /// The backbone's configuration identity (`default` unless the spec names one).
     pub backbone_config: String,
-    /// The calibrator: `none`, `cik` or `jparc`.
-    pub calibrator: String,
+    /// The calibrator (`none`, `cik`, `jparc:PATH`, …), on the wire as its string form.
+    pub calibrator: CalibratorSpec,
     /// The calibrator checkpoint's hash (`default` unless the spec names one).
     pub calibrator_checkpoint: String,
     /// Base seed; episode `i` uses `seed + i` (see [`SEED_RULE`]).
@@ -332,7 +333,7 @@ mod tests {
             fault: "lock:j2".parse().unwrap(),
             backbone: "scripted".into(),
             backbone_config: "default".into(),
-            calibrator: "none".into(),
+            calibrator: CalibratorSpec::None,
             calibrator_checkpoint: "default".into(),
             seed: 0,
             seed_rule: SEED_RULE.into(),
@@ -354,7 +355,7 @@ mod tests {
             |c| c.fault = "lock:j3".parse().unwrap(),
             |c| c.backbone = "pi05".into(),
             |c| c.backbone_config = "cfg2".into(),
-            |c| c.calibrator = "cik".into(),
+            |c| c.calibrator = CalibratorSpec::Cik,
             |c| c.calibrator_checkpoint = "abc".into(),
             |c| c.seed = 1,
             |c| c.seed_rule = "v2".into(),

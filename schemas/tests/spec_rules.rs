@@ -339,6 +339,8 @@ calibrator_checkpoint = { jparc = "" }
             "name",
             "suites[1]",
             "tasks[1]",
+            // Out of range for each listed suite (the duplicate suite too), as before the split.
+            "tasks[2]",
             "tasks[2]",
             "episodes",
             "faults[0].release_at[0]",

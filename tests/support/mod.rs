@@ -129,8 +129,8 @@ pub fn python() -> std::path::PathBuf {
 /// `127.0.0.1:port` in `mode` (`ok`, `error`, ...), saving every request under `dump`; returns once
 /// it accepts connections.
 pub fn openpi_server(port: u16, dump: &Path, mode: &str) -> Proc {
-    let script =
-        Path::new(env!("CARGO_MANIFEST_DIR")).join("worker/policy/tests/servers/openpi_test_server.py");
+    let script = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("worker/policy/tests/servers/openpi_test_server.py");
     let child = Command::new(python())
         .arg(script)
         .arg(port.to_string())

@@ -83,7 +83,11 @@ pub struct FaultEffect {
 }
 
 /// Replay the first reference rollout of each task healthy and under each of `faults`.
-pub fn compare(pack: &ScenePack, tasks: &[TaskId], faults: &[FaultSpec]) -> Result<Vec<FaultEffect>> {
+pub fn compare(
+    pack: &ScenePack,
+    tasks: &[TaskId],
+    faults: &[FaultSpec],
+) -> Result<Vec<FaultEffect>> {
     let mut out = Vec::with_capacity(tasks.len() * faults.len());
     for &task in tasks {
         let reference = pack.load_reference(task)?;

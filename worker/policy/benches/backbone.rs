@@ -7,8 +7,8 @@
 
 use faultgrid_env::{LiberoEnv, ScenePack};
 use faultgrid_policy::ChunkConfig;
-use faultgrid_policy::registry::{self, BUILTIN};
 use faultgrid_policy::episode::{EpisodeSpec, run_episode};
+use faultgrid_policy::registry::{self, BUILTIN};
 
 const TASKS: [&str; 3] = ["libero_spatial/0", "libero_object/0", "libero_goal/1"];
 const INITS: usize = 5;

@@ -60,4 +60,3 @@ pub fn checkpoint_hash(config: &[u8], weights: &[u8]) -> String {
     h.update(weights);
     hex::encode(h.finalize())
 }
-

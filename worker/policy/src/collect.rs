@@ -8,10 +8,10 @@ use std::sync::{Arc, Mutex};
 use faultgrid_env::{LiberoEnv, TaskData};
 use faultgrid_schemas::{FaultKind, FaultSpec, TaskId};
 
-use crate::calibrator::jparc::teacher::{Logger, Sink, StepRow, TeacherSetup};
-use crate::calibrator::{Calibrator, CalibratorEpisode, CalibratorIdentity, CalibratorStart};
-use crate::calibrator::jparc::tokens::STATE_DIM;
 use crate::backbone::{Action, Backbone, ChunkConfig};
+use crate::calibrator::jparc::teacher::{Logger, Sink, StepRow, TeacherSetup};
+use crate::calibrator::jparc::tokens::STATE_DIM;
+use crate::calibrator::{Calibrator, CalibratorEpisode, CalibratorIdentity, CalibratorStart};
 use crate::episode::{EpisodeResult, EpisodeSpec, run_episode_with};
 use crate::error::{Result, WorkerError};
 
@@ -207,7 +207,12 @@ struct TeacherEpisode {
 }
 
 impl CalibratorEpisode for TeacherEpisode {
-    fn calibrate(&mut self, env: &LiberoEnv, base: &[Action], execute: usize) -> Result<Vec<Action>> {
+    fn calibrate(
+        &mut self,
+        env: &LiberoEnv,
+        base: &[Action],
+        execute: usize,
+    ) -> Result<Vec<Action>> {
         self.inner.calibrate(env, base, execute)
     }
 
@@ -331,4 +336,3 @@ pub fn decode_rows(v: &serde_json::Value) -> Result<Vec<StepRow>> {
     }
     Ok(rows)
 }
-

@@ -54,7 +54,7 @@ pub enum WorkerError {
     /// Chunk length and replan steps do not fit together.
     #[error(
         "chunk length {chunk_len} with replan every {replan_steps} steps: need 1 <= replan_steps <= chunk_len \
-         (the study uses --chunk 8 --replan 8)"
+         (the study uses --chunk 8 --replan-steps 8)"
     )]
     BadChunkConfig {
         /// Actions per chunk.

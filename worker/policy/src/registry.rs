@@ -9,11 +9,11 @@ use faultgrid_schemas::{BackboneSpec, CalibratorSpec};
 use crate::backbone::Backbone;
 use crate::bc::Bc;
 use crate::calibrator::cik::Cik;
+use crate::calibrator::jparc::teacher::TAU_DEMO;
 use crate::calibrator::jparc::{self, JParc};
 use crate::calibrator::{Calibrator, NoCalibrator};
-use crate::error::{Result, WorkerError};
 use crate::collect::Teacher;
-use crate::calibrator::jparc::teacher::TAU_DEMO;
+use crate::error::{Result, WorkerError};
 use crate::remote::{RemoteConfig, RemoteKind};
 use crate::scripted::Scripted;
 
@@ -47,7 +47,11 @@ impl std::hash::Hash for BackboneOptions {
 pub const BUILTIN: [&str; 2] = BackboneSpec::BUILTIN;
 
 /// The remote configuration of `kind` at `url` with `options` applied.
-pub fn remote_config(kind: RemoteKind, url: &str, options: &BackboneOptions) -> Result<RemoteConfig> {
+pub fn remote_config(
+    kind: RemoteKind,
+    url: &str,
+    options: &BackboneOptions,
+) -> Result<RemoteConfig> {
     let mut cfg = RemoteConfig::new(kind, url);
     if let Some(t) = options.timeout_s {
         if !(t.is_finite() && t > 0.0) {
@@ -129,5 +133,31 @@ mod tests {
         .expect("no checkpoint there")
         .to_string();
         assert!(err.contains("train-bc"), "{err}");
+    }
+
+    #[test]
+    fn every_calibrator_spec_builds_the_calibrator_of_its_name() {
+        for spec in [
+            CalibratorSpec::None,
+            CalibratorSpec::Cik,
+            CalibratorSpec::JparcTeacher,
+        ] {
+            let c = calibrator(&spec).unwrap();
+            assert_eq!(c.identity().name, spec.kind());
+        }
+        assert!(
+            calibrator(&CalibratorSpec::JparcTeacher)
+                .unwrap()
+                .uses_oracle_fault()
+        );
+        let err = calibrator(&CalibratorSpec::Jparc {
+            checkpoint: Some("/nonexistent".into()),
+        })
+        .err()
+        .expect("no checkpoint there");
+        assert!(
+            matches!(err, WorkerError::CalibratorMissing { .. }),
+            "{err:?}"
+        );
     }
 }

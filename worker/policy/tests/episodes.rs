@@ -4,14 +4,14 @@
 //! tasks in the exporter's TEST_TASKS (what `make test` exports) are used.
 
 use faultgrid_env::{LiberoEnv, ScenePack};
-use faultgrid_schemas::FaultSpec;
 use faultgrid_policy::backbone::{
     Action, Backbone, BackboneEpisode, BackboneIdentity, EpisodeStart, Query,
 };
-use faultgrid_policy::registry;
 use faultgrid_policy::episode::{EpisodeResult, EpisodeSpec, run_episode};
-use faultgrid_schemas::EpisodeOutcome;
+use faultgrid_policy::registry;
 use faultgrid_policy::{ChunkConfig, Result};
+use faultgrid_schemas::EpisodeOutcome;
+use faultgrid_schemas::FaultSpec;
 
 fn env(task: &str) -> LiberoEnv {
     let pack = ScenePack::open_default(None).unwrap_or_else(|e| panic!("{e}"));
@@ -32,7 +32,11 @@ fn spec(init: usize, fault: &str) -> EpisodeSpec {
 }
 
 fn scripted(env: &mut LiberoEnv, init: usize, fault: &str) -> EpisodeResult {
-    let backbone = registry::backbone(&faultgrid_schemas::BackboneSpec::Scripted, &Default::default()).unwrap();
+    let backbone = registry::backbone(
+        &faultgrid_schemas::BackboneSpec::Scripted,
+        &Default::default(),
+    )
+    .unwrap();
     run_episode(env, backbone.as_ref(), &spec(init, fault))
 }
 

@@ -3,10 +3,10 @@
 
 use faultgrid_env::{LiberoEnv, ScenePack};
 use faultgrid_policy::ChunkConfig;
-use faultgrid_policy::registry;
 use faultgrid_policy::episode::{EpisodeSpec, run_episode};
-use faultgrid_schemas::EpisodeOutcome;
 use faultgrid_policy::probe::{JacobianProbe, probe_sites};
+use faultgrid_policy::registry;
+use faultgrid_schemas::EpisodeOutcome;
 use mujoco_rs::mujoco_c::mjtObj;
 
 fn env(task: &str) -> LiberoEnv {
@@ -100,7 +100,11 @@ fn probe_sites_are_the_grippers_and_norms_match_finite_differences() {
 #[test]
 fn an_episode_records_the_healthy_joint_spans_and_its_mean_column_norms() {
     let mut env = env("libero_spatial/0");
-    let backbone = registry::backbone(&faultgrid_schemas::BackboneSpec::Scripted, &Default::default()).unwrap();
+    let backbone = registry::backbone(
+        &faultgrid_schemas::BackboneSpec::Scripted,
+        &Default::default(),
+    )
+    .unwrap();
     let spec = |fault: &str| EpisodeSpec {
         init: 0,
         fault: fault.parse().unwrap(),

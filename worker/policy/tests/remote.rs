@@ -10,10 +10,10 @@ use std::process::{Child, Command};
 use std::time::{Duration, Instant};
 
 use faultgrid_env::{LiberoEnv, ScenePack};
-use faultgrid_policy::registry::{self, BackboneOptions};
 use faultgrid_policy::episode::{EpisodeResult, EpisodeSpec, WAIT_ACTION, run_episode};
-use faultgrid_schemas::EpisodeOutcome;
+use faultgrid_policy::registry::{self, BackboneOptions};
 use faultgrid_policy::remote::preprocess;
+use faultgrid_schemas::EpisodeOutcome;
 use serde_json::Value;
 
 const TASK: &str = "libero_spatial/0";

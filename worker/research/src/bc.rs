@@ -24,13 +24,13 @@ use faultgrid_schemas::{FaultSpec, TaskId};
 use indicatif::ProgressBar;
 use serde::{Deserialize, Serialize};
 
+use faultgrid_policy::backbone::{
+    Action, Backbone, BackboneEpisode, BackboneIdentity, ChunkConfig, EpisodeStart, Query,
+};
 use faultgrid_policy::bc::features::{FeatureExtractor, OBS_LAYOUT, ObsLayout};
 use faultgrid_policy::bc::policy::{
     ACTION_DIM, BcConfig, BcPolicy, CONFIG_FORMAT, Normalisation, ObservationConfig,
     TrainingRecord, forward,
-};
-use faultgrid_policy::backbone::{
-    Action, Backbone, BackboneEpisode, BackboneIdentity, ChunkConfig, EpisodeStart, Query,
 };
 use faultgrid_policy::episode::{EpisodeSpec, run_episode};
 use faultgrid_policy::error::{Result, WorkerError};
@@ -99,7 +99,6 @@ impl Demos {
         self.per_task.iter().map(|t| t.2).sum()
     }
 }
-
 
 type Sink = Arc<Mutex<Vec<(Vec<f64>, Vec<Action>)>>>;
 

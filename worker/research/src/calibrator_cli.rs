@@ -7,18 +7,18 @@ use clap::{Args, Subcommand, ValueEnum};
 use faultgrid_env::ScenePack;
 use faultgrid_schemas::{BackboneSpec, CalibratorSpec, FaultKind, FaultSpec, Suite, TaskId};
 
+use crate::cli::{bar, parse_range, resolve_tasks, write_jsonl};
 use crate::jparc::data::{CollectOptions, Dataset, TRAIN_JOINTS, collect};
 use crate::jparc::embed::{EmbedOptions, embed};
+use crate::jparc::train::{FitOptions, train_encoder, train_residual};
+use faultgrid_policy::backbone::ChunkConfig;
+use faultgrid_policy::calibrator::Calibrator;
 use faultgrid_policy::calibrator::jparc::model::{EncoderShape, JparcModel, ResidualShape};
 use faultgrid_policy::calibrator::jparc::teacher::TAU_DEMO;
-use crate::jparc::train::{FitOptions, train_encoder, train_residual};
-use faultgrid_policy::calibrator::Calibrator;
-use faultgrid_policy::backbone::ChunkConfig;
-use faultgrid_policy::registry::{self, BackboneOptions};
-use crate::cli::{bar, parse_range, resolve_tasks, write_jsonl};
 use faultgrid_policy::episode::{EpisodeResult, EpisodeSpec, run_episode_with};
 use faultgrid_policy::error::{Result, WorkerError};
 use faultgrid_policy::pool::run_on_env;
+use faultgrid_policy::registry::{self, BackboneOptions};
 
 /// `faultgrid calibrator …`: J-PARC's pipeline and the calibrator comparison.
 #[derive(Subcommand, Debug, Clone)]
@@ -484,7 +484,8 @@ pub fn train_cmd(a: &TrainArgs) -> Result<()> {
     let ds = Dataset::load(&a.data)?;
     let encoder = JparcModel::load(&a.encoder)?;
     let tensors = candle_core::safetensors::load(
-        a.encoder.join(faultgrid_policy::calibrator::jparc::model::WEIGHTS_FILE),
+        a.encoder
+            .join(faultgrid_policy::calibrator::jparc::model::WEIGHTS_FILE),
         &candle_core::Device::Cpu,
     )?;
     let mut shape = match a.fit.preset {

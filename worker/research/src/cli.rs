@@ -15,10 +15,10 @@ use crate::bc::{DemoOptions, Demos, TrainOptions, collect_demos, train};
 use faultgrid_policy::backbone::{self, Backbone, ChunkConfig};
 use faultgrid_policy::bc::{Bc, default_checkpoint_dir};
 use faultgrid_policy::calibrator::Calibrator;
-use faultgrid_policy::registry::{self, BackboneOptions};
 use faultgrid_policy::episode::{EpisodeResult, EpisodeSpec, run_episode_with};
 use faultgrid_policy::error::{Result, WorkerError};
 use faultgrid_policy::pool::run_on_env;
+use faultgrid_policy::registry::{self, BackboneOptions};
 
 /// Options every episode-running command shares.
 #[derive(Args, Debug, Clone)]
@@ -38,8 +38,8 @@ pub struct RunOptions {
     pub chunk: usize,
     /// Actions executed before the next query (1..=chunk) [default: 8; remote backbones: their
     /// evaluator's, openpi 5 of each chunk, OFT all 8].
-    #[arg(long)]
-    pub replan: Option<usize>,
+    #[arg(long, alias = "replan")]
+    pub replan_steps: Option<usize>,
     /// Remote backbones: seconds to wait for each policy query before the episode becomes an
     /// infrastructure error.
     #[arg(long)]
@@ -60,14 +60,14 @@ impl RunOptions {
         let calibrator = registry::calibrator(&self.calibrator)?;
         let options = BackboneOptions {
             timeout_s: self.timeout_s,
-            replan_steps: self.replan,
+            replan_steps: self.replan_steps,
             api_key: registry::api_key(self.api_key_env.as_deref())?,
             unnorm_key: self.unnorm_key.clone(),
         };
         let backbone = registry::backbone(&self.backbone, &options)?;
         let chunk = match backbone.chunk() {
             Some(c) => c,
-            None => ChunkConfig::new(self.chunk, self.replan.unwrap_or(8))?,
+            None => ChunkConfig::new(self.chunk, self.replan_steps.unwrap_or(8))?,
         };
         Ok((backbone, calibrator, chunk))
     }

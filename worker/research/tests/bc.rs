@@ -9,14 +9,14 @@ use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 
 use faultgrid_env::{LiberoEnv, ScenePack};
-use faultgrid_schemas::{BackboneSpec, ComponentError, TaskId};
 use faultgrid_policy::backbone::Backbone;
-use faultgrid_policy::registry::{self, BackboneOptions};
 use faultgrid_policy::bc::policy::{BcConfig, BcPolicy, CONFIG_FILE, WEIGHTS_FILE};
-use faultgrid_research::bc::{DemoOptions, Demos, TrainOptions, collect_demos, train};
 use faultgrid_policy::bc::{Bc, features::FeatureExtractor};
 use faultgrid_policy::episode::{EpisodeSpec, run_episode};
+use faultgrid_policy::registry::{self, BackboneOptions};
 use faultgrid_policy::{ChunkConfig, WorkerError};
+use faultgrid_research::bc::{DemoOptions, Demos, TrainOptions, collect_demos, train};
+use faultgrid_schemas::{BackboneSpec, ComponentError, TaskId};
 use indicatif::ProgressBar;
 
 const TASKS: [&str; 2] = ["libero_spatial/0", "libero_object/0"];
@@ -49,7 +49,11 @@ struct Trained {
 fn trained() -> &'static Trained {
     static T: OnceLock<Trained> = OnceLock::new();
     T.get_or_init(|| {
-        let expert = registry::backbone(&faultgrid_schemas::BackboneSpec::Scripted, &BackboneOptions::default()).unwrap();
+        let expert = registry::backbone(
+            &faultgrid_schemas::BackboneSpec::Scripted,
+            &BackboneOptions::default(),
+        )
+        .unwrap();
         let opts = DemoOptions {
             tasks: TASKS.iter().map(|t| t.parse().unwrap()).collect(),
             inits: vec![0, 1],

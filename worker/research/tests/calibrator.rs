@@ -8,11 +8,8 @@ use std::sync::OnceLock;
 use candle_core::Tensor;
 use candle_nn::VarMap;
 use faultgrid_env::{LiberoEnv, ScenePack};
-use faultgrid_schemas::{FaultKind, FaultSpec};
 use faultgrid_policy::backbone::Backbone;
-use faultgrid_policy::registry::{self, BackboneOptions};
 use faultgrid_policy::calibrator::cik::Cik;
-use faultgrid_research::jparc::data::{CollectOptions, Dataset, collect};
 use faultgrid_policy::calibrator::jparc::infer::FastJparc;
 use faultgrid_policy::calibrator::jparc::model::{
     CONFIG_FILE, EncoderShape, JparcConfig, JparcModel, ResidualShape, WEIGHTS_FILE,
@@ -20,11 +17,14 @@ use faultgrid_policy::calibrator::jparc::model::{
 use faultgrid_policy::calibrator::jparc::tokens::{
     Batch, Context, HIST_DIM, HistoryStep, STATE_DIM,
 };
-use faultgrid_research::jparc::train::{FitOptions, train_encoder, train_residual};
 use faultgrid_policy::calibrator::jparc::{JParc, inputs_of, predict};
 use faultgrid_policy::calibrator::{Calibrator, CalibratorStart, NoCalibrator};
 use faultgrid_policy::episode::{EpisodeResult, EpisodeSpec, run_episode_with};
+use faultgrid_policy::registry::{self, BackboneOptions};
 use faultgrid_policy::{ChunkConfig, WorkerError};
+use faultgrid_research::jparc::data::{CollectOptions, Dataset, collect};
+use faultgrid_research::jparc::train::{FitOptions, train_encoder, train_residual};
+use faultgrid_schemas::{FaultKind, FaultSpec};
 use indicatif::ProgressBar;
 
 const TASK: &str = "libero_spatial/0";
@@ -38,7 +38,11 @@ fn env() -> LiberoEnv {
 }
 
 fn scripted() -> Box<dyn Backbone> {
-    registry::backbone(&faultgrid_schemas::BackboneSpec::Scripted, &BackboneOptions::default()).unwrap()
+    registry::backbone(
+        &faultgrid_schemas::BackboneSpec::Scripted,
+        &BackboneOptions::default(),
+    )
+    .unwrap()
 }
 
 fn run(env: &mut LiberoEnv, cal: &dyn Calibrator, fault: FaultSpec, init: usize) -> EpisodeResult {
@@ -457,7 +461,11 @@ fn fast_path_matches_candle() {
             let got = fast.forward(&b);
             let k = model.config.residual.as_ref().unwrap().chunk;
             assert_eq!(want.len(), k, "candle gives one residual per chunk action");
-            assert_eq!(got.len(), k, "the fast path gives one residual per chunk action");
+            assert_eq!(
+                got.len(),
+                k,
+                "the fast path gives one residual per chunk action"
+            );
             for (w, g) in want.iter().zip(&got) {
                 for i in 0..3 {
                     assert!(

@@ -17,8 +17,8 @@ use serde::{Deserialize, Serialize};
 
 use super::features::{OBS_LAYOUT, ObsLayout};
 use crate::backbone::Action;
-use crate::checkpoint::checkpoint_hash;
 use crate::checkpoint;
+use crate::checkpoint::checkpoint_hash;
 use crate::error::{Result, WorkerError};
 
 /// Version of [`BcConfig`] and of the weight naming; bumped when either changes meaning.
@@ -29,9 +29,6 @@ pub const CONFIG_FILE: &str = "config.json";
 pub const WEIGHTS_FILE: &str = "model.safetensors";
 /// Components of one action.
 pub const ACTION_DIM: usize = 7;
-
-/// What to run when a checkpoint is missing or broken (put into every checkpoint error).
-
 
 /// `config.json`: everything needed to rebuild and validate the policy.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

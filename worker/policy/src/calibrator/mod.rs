@@ -134,4 +134,3 @@ impl CalibratorEpisode for Passthrough {
 pub fn clip(a: Action) -> Action {
     a.map(|v| v.clamp(-1.0, 1.0))
 }
-

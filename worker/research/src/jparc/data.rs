@@ -21,12 +21,12 @@ use faultgrid_schemas::TaskId;
 use indicatif::ProgressBar;
 use serde::{Deserialize, Serialize};
 
+use faultgrid_policy::backbone::{Action, Backbone, ChunkConfig};
 use faultgrid_policy::calibrator::jparc::teacher::{StepRow, TAU_DEMO};
+use faultgrid_policy::calibrator::jparc::tokens::STATE_DIM;
 use faultgrid_policy::collect::{
     DATASET_FORMAT, decode_rows, reference_rollout, teacher_rollout, waypoints,
 };
-use faultgrid_policy::calibrator::jparc::tokens::STATE_DIM;
-use faultgrid_policy::backbone::{Action, Backbone, ChunkConfig};
 use faultgrid_policy::error::{Result, WorkerError};
 use faultgrid_policy::pool::run_on_envs;
 

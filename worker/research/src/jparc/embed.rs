@@ -13,10 +13,12 @@ use faultgrid_schemas::api::{EmbeddingPoint, EmbeddingReport};
 use faultgrid_schemas::{FaultSpec, TaskId};
 use indicatif::ProgressBar;
 
+use faultgrid_policy::backbone::{Action, Backbone, ChunkConfig};
 use faultgrid_policy::calibrator::jparc::model::JparcModel;
 use faultgrid_policy::calibrator::jparc::tokens::{Batch, Context, ExecutionLog, JOINTS, state_of};
-use faultgrid_policy::backbone::{Action, Backbone, ChunkConfig};
-use faultgrid_policy::calibrator::{Calibrator, CalibratorEpisode, CalibratorIdentity, CalibratorStart};
+use faultgrid_policy::calibrator::{
+    Calibrator, CalibratorEpisode, CalibratorIdentity, CalibratorStart,
+};
 use faultgrid_policy::episode::{EpisodeSpec, run_episode_with};
 use faultgrid_policy::error::{Result, WorkerError};
 use faultgrid_policy::pool::run_on_env;

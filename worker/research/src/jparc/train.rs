@@ -17,15 +17,17 @@ use indicatif::ProgressBar;
 use serde::Serialize;
 
 use super::data::Dataset;
+use crate::bc::moments;
 use faultgrid_policy::calibrator::jparc::inputs_of;
 use faultgrid_policy::calibrator::jparc::model::{
     CONFIG_FORMAT, EncoderShape, JparcConfig, JparcModel, Normalisation, RegimeEncoder,
     ResidualInputs, ResidualNet, ResidualShape, masked_mse, seed_vars,
 };
-use faultgrid_policy::calibrator::jparc::tokens::{Batch, Context, HistoryStep, JOINTS, STATE_DIM, q_of};
-use crate::bc::moments;
-use faultgrid_policy::rng::Rng;
+use faultgrid_policy::calibrator::jparc::tokens::{
+    Batch, Context, HistoryStep, JOINTS, STATE_DIM, q_of,
+};
 use faultgrid_policy::error::{Result, WorkerError};
+use faultgrid_policy::rng::Rng;
 
 /// How to fit one stage.
 #[derive(Debug, Clone, Copy, Serialize)]

@@ -26,10 +26,10 @@ use candle_nn::{LayerNorm, Linear, VarBuilder, VarMap};
 use serde::{Deserialize, Serialize};
 
 use super::tokens::{ACTION_DIM, HIST_DIM, JOINTS, STATE_DIM};
-use crate::checkpoint::checkpoint_hash;
-use crate::rng::Rng;
 use crate::checkpoint;
+use crate::checkpoint::checkpoint_hash;
 use crate::error::{Result, WorkerError};
+use crate::rng::Rng;
 
 /// Bumped when the config or tensor layout changes meaning.
 pub const CONFIG_FORMAT: u32 = 1;
