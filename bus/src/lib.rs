@@ -16,6 +16,10 @@
 //! - `<ns>/rpc/heartbeat` `Heartbeat` → `HeartbeatAck`
 //! - `<ns>/rpc/release`   `LeaseRelease` → `ReleaseAck`
 //! - `<ns>/workers/<id>`  a worker's liveliness token: its disappearance re-queues its leases.
+//! - [`router`]: a bare Zenoh router (`faultgrid router`, what `zenohd` does).
+//!
+//! **Must not depend on** the scheduler, SQLite, the env or the policy runtime: it is the
+//! transport, shared by the orchestrator and the workers, and knows only `schemas`.
 #![warn(missing_docs)]
 
 use std::future::Future;

@@ -23,6 +23,10 @@
 //! - [`cli`]: clap types and `run` for `serve`, `sweep ...` and `results ...`; the HTTP client
 //!   they use is the `faultgrid-client` crate (`orchestrator/client/`).
 //! - [`clock`]: injectable time, so lease expiry is tested without sleeping.
+//!
+//! **Must not depend on** the env, the policy runtime or the worker: it schedules and stores, and
+//! reaches workers only through `schemas::messages` over the bus (`bus.rs`) or HTTP
+//! (`api/worker.rs`).
 #![warn(missing_docs)]
 
 pub mod analysis;

@@ -15,6 +15,9 @@
 //!
 //! Conventions: serde `snake_case`; new fields are `#[serde(default)]`; string forms round-trip
 //! (`s.parse::<T>()?.to_string() == s` for canonical `s`).
+//!
+//! **Must not depend on** MuJoCo, SQLite, HTTP, Zenoh or any other faultgrid crate: every crate
+//! depends on this one, and it stays a few serde types with their rules.
 #![warn(missing_docs)]
 
 pub mod api;

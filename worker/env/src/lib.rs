@@ -14,6 +14,9 @@
 //!
 //! No Python runs here: everything LIBERO decides at run time (fixture poses, controller state at
 //! reset, predicate thresholds) was recorded by the exporter.
+//!
+//! **Must not depend on** any policy, calibrator or transport: the env only knows tasks, faults
+//! and actions (`schemas` for the fault and task types).
 #![warn(missing_docs)]
 
 pub mod controller;

@@ -40,7 +40,7 @@ fn python() -> Option<PathBuf> {
     if let Some(p) = std::env::var_os("FAULTGRID_BENCH_PYTHON") {
         return Some(p.into());
     }
-    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..");
+    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../..");
     let p = root.join(".venv-bench/bin/python");
     p.exists().then_some(p)
 }

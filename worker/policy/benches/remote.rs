@@ -34,7 +34,7 @@ fn start(script: &str) -> (std::process::Child, u16, tempfile::TempDir) {
         .port();
     let dump = tempfile::tempdir().unwrap();
     let root = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
-    let child = Command::new(root.join("../.venv/bin/python"))
+    let child = Command::new(root.join("../../.venv/bin/python"))
         .arg(root.join("tests/servers").join(script))
         .arg(port.to_string())
         .arg(dump.path())

@@ -19,7 +19,7 @@ use serde_json::Value;
 const TASK: &str = "libero_spatial/0";
 
 fn python() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../.venv/bin/python")
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../.venv/bin/python")
 }
 
 /// A policy server subprocess, killed on drop.
