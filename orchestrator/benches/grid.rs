@@ -79,7 +79,7 @@ async fn main() {
         calibrator: String::new(),
         calibrator_checkpoint: "default".into(),
     };
-    let metrics: serde_json::Map<String, serde_json::Value> =
+    let metrics: faultgrid_schemas::EpisodeMetrics =
         serde_json::from_str(r#"{"final_ee_error_m": 0.0123, "replans": 18}"#)
             .expect("BUG: literal JSON");
     let (mut n, mut batches) = (0u64, 0u64);

@@ -17,11 +17,11 @@
 
 use std::collections::BTreeMap;
 
+use faultgrid_schemas::EpisodeMetrics;
 use faultgrid_schemas::api::{
     Axis, JointSensitivity, ResultRow, SensitivityGroup, SensitivityReport,
 };
 use faultgrid_schemas::fault::ARM_JOINTS;
-use serde_json::{Map, Value};
 
 use crate::error::{Error, Result};
 use crate::scheduler::sql;
@@ -43,22 +43,12 @@ pub struct UsageSample {
 impl UsageSample {
     /// The sample in an episode's metrics; `None` when the worker did not record all three
     /// fields (an older worker), so the episode cannot count.
-    pub fn from_metrics(metrics: &Map<String, Value>) -> Option<UsageSample> {
-        let array = |key: &str| -> Option<[f64; JOINTS]> {
-            let v = metrics.get(key)?.as_array()?;
-            if v.len() != JOINTS {
-                return None;
-            }
-            let mut out = [0.0; JOINTS];
-            for (o, x) in out.iter_mut().zip(v) {
-                *o = x.as_f64()?;
-            }
-            Some(out)
-        };
+    pub fn from_metrics(metrics: &EpisodeMetrics) -> Option<UsageSample> {
+        let m = metrics.measurements.as_ref()?;
         Some(UsageSample {
-            range_used: array("joint_range_used")?,
-            span: array("joint_span")?,
-            probe_jacobian_norm: array("probe_jacobian_norm")?,
+            range_used: m.joint_range_used,
+            span: m.joint_span?,
+            probe_jacobian_norm: m.probe_jacobian_norm?,
         })
     }
 }
@@ -117,7 +107,7 @@ impl Views {
             .await?;
         let mut samples: BTreeMap<(String, String), (Vec<UsageSample>, u64)> = BTreeMap::new();
         for (backbone, calibrator, metrics) in rows {
-            let metrics: Map<String, Value> = serde_json::from_str(&metrics)
+            let metrics: EpisodeMetrics = serde_json::from_str(&metrics)
                 .map_err(|e| Error::Corrupt(format!("episode metrics: {e}")))?;
             let entry = samples.entry((backbone, calibrator)).or_default();
             match UsageSample::from_metrics(&metrics) {
@@ -158,6 +148,7 @@ impl Views {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use faultgrid_schemas::Measurements;
 
     /// Two rollouts worked by hand.
     ///
@@ -216,18 +207,32 @@ mod tests {
 
     #[test]
     fn metrics_without_the_probe_fields_are_not_a_sample() {
-        let with: Map<String, Value> = serde_json::from_value(serde_json::json!({
-            "joint_range_used": [1, 1, 1, 1, 1, 1, 1],
-            "joint_span": [2, 2, 2, 2, 2, 2, 2],
-            "probe_jacobian_norm": [0.5, 0.5, 0.5, 0.5, 0.5, 0.5, 0.5],
-        }))
-        .unwrap();
-        assert!(UsageSample::from_metrics(&with).is_some());
+        let with = EpisodeMetrics {
+            measurements: Some(Measurements {
+                joint_range_used: [1.0; 7],
+                joint_span: Some([2.0; 7]),
+                probe_jacobian_norm: Some([0.5; 7]),
+                ..Measurements::default()
+            }),
+            ..EpisodeMetrics::default()
+        };
+        assert_eq!(
+            UsageSample::from_metrics(&with),
+            Some(UsageSample {
+                range_used: [1.0; 7],
+                span: [2.0; 7],
+                probe_jacobian_norm: [0.5; 7],
+            })
+        );
         let mut old = with.clone();
-        old.remove("probe_jacobian_norm");
+        old.measurements.as_mut().unwrap().probe_jacobian_norm = None;
         assert_eq!(UsageSample::from_metrics(&old), None);
-        let mut short = with;
-        short.insert("joint_span".into(), serde_json::json!([2, 2]));
+        // An infra error's report has no measurements at all.
+        assert_eq!(UsageSample::from_metrics(&EpisodeMetrics::default()), None);
+        // A stored row with a short array is not a sample (it does not parse as measurements).
+        let mut short = serde_json::to_value(&with).unwrap();
+        short["joint_span"] = serde_json::json!([2, 2]);
+        let short: EpisodeMetrics = serde_json::from_value(short).unwrap();
         assert_eq!(UsageSample::from_metrics(&short), None);
     }
 }

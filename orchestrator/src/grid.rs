@@ -3,9 +3,10 @@
 
 use std::collections::BTreeMap;
 
+use faultgrid_schemas::CalibratorSpec;
 use faultgrid_schemas::api::SkippedCells;
 use faultgrid_schemas::messages::{CellDescription, CellId, SEED_RULE};
-use faultgrid_schemas::sweep::{FaultAxis, SweepSpec, calibrator_skip_reason};
+use faultgrid_schemas::sweep::{FaultAxis, SweepSpec};
 use faultgrid_schemas::{FaultSpec, Suite, TaskId};
 
 /// One cell of a sweep's grid, with the columns results are grouped by.
@@ -47,7 +48,7 @@ impl Grid {
 /// Expands `spec` into cells addressed under `scene_pack`.
 ///
 /// The fault-free cell exists once per (suite, task, backbone, calibrator), not once per joint;
-/// a (calibrator, fault kind) pair that [`calibrator_skip_reason`] rules out is skipped and counted.
+/// a (calibrator, fault kind) pair that [`CalibratorSpec::skip_reason`] rules out is skipped and counted.
 /// `spec` is assumed valid ([`SweepSpec::validate`]).
 pub fn expand(spec: &SweepSpec, scene_pack: &str) -> Grid {
     let mut cells = Vec::new();
@@ -68,9 +69,9 @@ pub fn expand(spec: &SweepSpec, scene_pack: &str) -> Grid {
                             .flat_map(|k| axis.schedules().into_iter().map(move |s| (k, s)))
                         {
                             for &joint in &joints {
-                                if let Some(reason) = calibrator_skip_reason(calibrator, &kind) {
+                                if let Some(reason) = calibrator.skip_reason(&kind) {
                                     let entry = skipped
-                                        .entry((calibrator.clone(), kind.name()))
+                                        .entry((calibrator.to_string(), kind.name()))
                                         .or_insert((0, reason));
                                     entry.0 += 1;
                                     continue;
@@ -109,7 +110,7 @@ fn plan(
     scene_pack: &str,
     task: TaskId,
     backbone: &str,
-    calibrator: &str,
+    calibrator: &CalibratorSpec,
     fault: FaultSpec,
 ) -> PlannedCell {
     let description = CellDescription {
@@ -117,9 +118,7 @@ fn plan(
         fault,
         backbone: backbone.to_owned(),
         backbone_config: spec.backbone_config_of(backbone),
-        calibrator: calibrator
-            .parse()
-            .expect("BUG: SweepSpec::validate checked every calibrator before expansion"),
+        calibrator: calibrator.clone(),
         calibrator_checkpoint: spec.calibrator_checkpoint_of(calibrator).to_owned(),
         seed: spec.seed,
         seed_rule: SEED_RULE.to_owned(),

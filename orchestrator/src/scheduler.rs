@@ -653,7 +653,7 @@ impl<'r> ReportBatchState<'r> {
         let reports = self.reports;
         self.metrics = reports
             .iter()
-            .map(|r| serde_json::to_string(&r.metrics).expect("BUG: a JSON map serialises"))
+            .map(|r| serde_json::to_string(&r.metrics).expect("BUG: metrics serialise"))
             .collect();
         let mut inserted: HashSet<(i64, u32)> = HashSet::new();
         for chunk in outcomes.chunks(ROWS_PER_INSERT) {

@@ -382,7 +382,10 @@ async fn worker_protocol_results_episodes_workers_and_metrics() {
             .iter()
             .all(|e| e.outcome == EpisodeOutcome::Success && e.fault == "lock:j1")
     );
-    assert_eq!(page.episodes[0].metrics["final_ee_error_m"], 0.01);
+    assert_eq!(
+        page.episodes[0].metrics.extensions["final_ee_error_m"],
+        0.01
+    );
     assert_eq!(page.episodes[0].provenance.mujoco_version, "3.3.0");
     let (status, _) = error_of(
         s.get(&format!("/api/sweeps/{id}/episodes?outcome=meh"))

@@ -311,7 +311,7 @@ pub struct EpisodeRecord {
     /// Provenance as reported.
     pub provenance: Provenance,
     /// Metrics as reported.
-    pub metrics: serde_json::Map<String, serde_json::Value>,
+    pub metrics: crate::metrics::EpisodeMetrics,
     /// When it was stored, Unix ms.
     pub recorded_at_ms: i64,
 }

@@ -10,6 +10,7 @@
 //! - [`sweep`]: [`SweepSpec`], the grid a sweep runs (TOML file or JSON body), and its rules.
 //! - [`messages`]: worker ⇄ orchestrator messages ([`CellDescription`], claims, grants, episode
 //!   reports, acks, heartbeats), the same over HTTP now and Zenoh later.
+//! - [`metrics`]: [`EpisodeMetrics`], what an episode measured, typed on the wire.
 //! - [`api`]: bodies of the orchestrator's HTTP API.
 //! - [`json_schema`]: JSON Schema of all of the above, checked in under `schemas/json/`.
 //!
@@ -25,11 +26,13 @@ pub mod component;
 pub mod fault;
 pub mod json_schema;
 pub mod messages;
+pub mod metrics;
 pub mod sweep;
 pub mod task;
 
 pub use component::{BackboneSpec, CalibratorSpec, ComponentError};
 pub use fault::{FaultKind, FaultSpec, FaultSpecError, Schedule};
 pub use messages::{CellDescription, CellId, EpisodeOutcome, EpisodeReport};
+pub use metrics::{EpisodeMetrics, Measurements};
 pub use sweep::{SpecError, SpecIssue, SweepSpec};
 pub use task::{Suite, TaskId, TaskIdError};

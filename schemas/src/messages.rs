@@ -17,6 +17,7 @@ use sha2::{Digest, Sha256};
 
 use crate::component::CalibratorSpec;
 use crate::fault::FaultSpec;
+use crate::metrics::EpisodeMetrics;
 use crate::sweep::BackboneTable;
 use crate::task::TaskId;
 
@@ -232,10 +233,9 @@ pub struct EpisodeReport {
     pub worker: String,
     /// What produced it.
     pub provenance: Provenance,
-    /// Per-episode metrics later analyses need (e.g. `final_ee_error_m`, `max_joint_torque`),
-    /// stored as given.
+    /// What the episode measured (empty for an infra error), stored as given.
     #[serde(default)]
-    pub metrics: serde_json::Map<String, serde_json::Value>,
+    pub metrics: EpisodeMetrics,
 }
 
 /// Several reports in one message (one store transaction).

@@ -45,19 +45,6 @@ pub const DEFAULT_SHARD_SIZE: u32 = 10;
 /// Upper bound on `shard_size`: the store keeps a job's recorded episodes as a 64-bit mask.
 pub const MAX_SHARD_SIZE: u32 = 64;
 
-/// The calibrators a sweep may name ([`CalibratorSpec::KINDS`]); `jparc` also as `jparc:PATH`
-/// (a checkpoint directory on the workers).
-pub const CALIBRATORS: [&str; 4] = CalibratorSpec::KINDS;
-
-/// The calibrator kind of a spelling: `jparc:/ckpt/spatial` → `jparc`.
-pub fn calibrator_kind(calibrator: &str) -> &str {
-    calibrator.split_once(':').map_or(calibrator, |(k, _)| k)
-}
-
-fn calibrator_is_known(c: &str) -> bool {
-    c.parse::<CalibratorSpec>().is_ok()
-}
-
 /// The value `backbone_config` and `calibrator_checkpoint` entries take when a spec does not
 /// give one: the backbone's built-in configuration, or the calibrator's only checkpoint.
 pub const DEFAULT_IDENTITY: &str = "default";
@@ -84,9 +71,10 @@ pub struct SweepSpec {
     pub faults: Vec<FaultAxis>,
     /// Policy backbones, e.g. `scripted`, `openvla-oft`, `pi05`.
     pub backbones: Vec<String>,
-    /// Action calibrators: `none`, `cik`, `jparc`. Defaults to `["none"]`.
+    /// Action calibrators: `none`, `cik`, `jparc`, `jparc:PATH`, `jparc-teacher`. Defaults to
+    /// `["none"]`. An unknown one is a parse error naming its index (`calibrators[2]`).
     #[serde(default = "default_calibrators")]
-    pub calibrators: Vec<String>,
+    pub calibrators: Vec<CalibratorSpec>,
     /// Base seed; episode `i` is seeded with `seed + i` (see [`crate::messages::SEED_RULE`]).
     #[serde(default)]
     pub seed: u64,
@@ -237,8 +225,8 @@ mod suite_list {
     }
 }
 
-fn default_calibrators() -> Vec<String> {
-    vec!["none".to_owned()]
+fn default_calibrators() -> Vec<CalibratorSpec> {
+    vec![CalibratorSpec::None]
 }
 
 /// Which tasks of each suite to run.
@@ -455,12 +443,6 @@ impl JsonSchema for Levels {
     }
 }
 
-/// Why a calibrator does not apply to a fault kind ([`CalibratorSpec::skip_reason`]); `None`
-/// when it does or when the spelling names no calibrator (validation reports that).
-pub fn calibrator_skip_reason(calibrator: &str, kind: &FaultKind) -> Option<&'static str> {
-    calibrator.parse::<CalibratorSpec>().ok()?.skip_reason(kind)
-}
-
 /// One broken rule: the field (a JSON path such as `faults[1].ratio`) and why.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
 pub struct SpecIssue {
@@ -561,10 +543,11 @@ impl SweepSpec {
             .map_or_else(|| DEFAULT_IDENTITY.to_owned(), BackboneTable::identity)
     }
 
-    /// The checkpoint identity of `calibrator` that goes into its cells' content address.
-    pub fn calibrator_checkpoint_of(&self, calibrator: &str) -> &str {
+    /// The checkpoint identity of `calibrator` that goes into its cells' content address (the
+    /// `calibrator_checkpoint` entry of its spelling, else `"default"`).
+    pub fn calibrator_checkpoint_of(&self, calibrator: &CalibratorSpec) -> &str {
         self.calibrator_checkpoint
-            .get(calibrator)
+            .get(&calibrator.to_string())
             .map_or(DEFAULT_IDENTITY, String::as_str)
     }
 
@@ -829,7 +812,7 @@ impl SweepSpec {
         }
     }
 
-    /// `calibrators`: at least one, each known, none twice.
+    /// `calibrators`: at least one, none twice (each is known: it parsed).
     fn check_calibrators(&self, bad: &mut impl FnMut(String, String)) {
         if self.calibrators.is_empty() {
             bad(
@@ -839,16 +822,7 @@ impl SweepSpec {
         }
         let mut seen = BTreeSet::new();
         for (i, c) in self.calibrators.iter().enumerate() {
-            if !calibrator_is_known(c) {
-                bad(
-                    format!("calibrators[{i}]"),
-                    format!(
-                        "unknown calibrator `{c}`: expected one of {} or jparc:PATH (a J-PARC \
-                         checkpoint directory on the workers)",
-                        CALIBRATORS.join(", ")
-                    ),
-                );
-            } else if !seen.insert(c) {
+            if !seen.insert(c) {
                 bad(format!("calibrators[{i}]"), format!("lists `{c}` twice"));
             }
         }
@@ -870,12 +844,13 @@ impl SweepSpec {
 
     /// `backbone_config` and `calibrator_checkpoint`: keys listed, values 1 to 200 characters.
     fn check_identities(&self, bad: &mut impl FnMut(String, String)) {
+        let calibrators: Vec<String> = self.calibrators.iter().map(|c| c.to_string()).collect();
         for (field, map, names) in [
             ("backbone_config", &self.backbone_config, &self.backbones),
             (
                 "calibrator_checkpoint",
                 &self.calibrator_checkpoint,
-                &self.calibrators,
+                &calibrators,
             ),
         ] {
             for (key, value) in map {
@@ -903,7 +878,7 @@ impl SweepSpec {
             && self
                 .calibrators
                 .iter()
-                .all(|c| kinds.iter().all(|k| calibrator_skip_reason(c, k).is_some()))
+                .all(|c| kinds.iter().all(|k| c.skip_reason(k).is_some()))
         {
             bad(
                 "calibrators".into(),
@@ -1082,7 +1057,7 @@ seed = 0
                 release_at: None,
             }
         );
-        assert_eq!(spec.calibrators, vec!["none"]);
+        assert_eq!(spec.calibrators, vec![CalibratorSpec::None]);
     }
 
     const REMOTE: &str = r#"
@@ -1195,24 +1170,34 @@ unnorm_key = "libero_spatial_no_noops"
             ))
         };
         assert!(with("['none','cik','jparc:/ckpt/spatial']").is_ok());
-        let err = with("['none','jparc:','lqr']").unwrap_err();
-        let fields: Vec<String> = err.issues().iter().map(|i| i.field.clone()).collect();
-        assert_eq!(fields, ["calibrators[1]", "calibrators[2]"], "{err:?}");
-        assert_eq!(calibrator_kind("jparc:/x"), "jparc");
+        // An unknown spelling fails the parse at its index, saying which spellings exist.
+        for (cals, field) in [
+            ("['none','jparc:','lqr']", "calibrators[1]"),
+            ("['none','cik','lqr']", "calibrators[2]"),
+        ] {
+            let err = with(cals).unwrap_err();
+            let issues = err.issues();
+            assert_eq!(issues.len(), 1, "{err:?}");
+            assert_eq!(issues[0].field, field, "{err:?}");
+            assert!(
+                issues[0].reason.contains("jparc:PATH"),
+                "names the forms: {err:?}"
+            );
+        }
+        let cal = |s: &str| s.parse::<CalibratorSpec>().unwrap();
+        assert_eq!(cal("jparc:/x").kind(), "jparc");
         assert!(
-            calibrator_skip_reason(
-                "cik",
-                &FaultKind::Friction {
+            cal("cik")
+                .skip_reason(&FaultKind::Friction {
                     scale: 300.0,
                     damping_scale: 1.0,
                     damping_offset: 0.0,
                     frictionloss_offset: 0.0,
                     forcerange_scale: 1.0
-                }
-            )
-            .is_some()
+                })
+                .is_some()
         );
-        assert!(calibrator_skip_reason("jparc:/x", &FaultKind::Lock).is_none());
+        assert!(cal("jparc:/x").skip_reason(&FaultKind::Lock).is_none());
     }
 
     const ACCUMULATION: &str = r#"

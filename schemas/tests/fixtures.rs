@@ -70,7 +70,29 @@ fn claim_grant() {
 fn episode_reports() {
     let r: EpisodeReport = round_trip("episode_report_success.json");
     assert_eq!(r.outcome, EpisodeOutcome::Success);
-    assert_eq!(r.metrics["final_ee_error_m"], 0.012);
+    assert_eq!(r.metrics.extensions["final_ee_error_m"], 0.012);
+    assert_eq!(r.metrics.replans, Some(18));
+    assert_eq!(
+        r.metrics.measurements, None,
+        "not a full worker's measurements"
+    );
+    // What a worker sends: typed measurements and bookkeeping, the teacher's attachment beside.
+    let r: EpisodeReport = round_trip("episode_report_measured.json");
+    let m = r
+        .metrics
+        .measurements
+        .as_ref()
+        .expect("a worker's measurements");
+    assert_eq!(m.joint_span.map(|s| s[3]), Some(3.002));
+    assert_eq!(m.atoms, [false]);
+    assert_eq!(
+        (r.metrics.max_steps, r.metrics.replans),
+        (Some(300), Some(39))
+    );
+    assert_eq!(
+        r.metrics.extensions.keys().collect::<Vec<_>>(),
+        ["jparc_teacher"]
+    );
     let r: EpisodeReport = round_trip("episode_report_infra_error.json");
     assert_eq!(
         r.outcome,

@@ -190,7 +190,7 @@ fn each_rule_names_its_field_and_reason() {
             "calibrators",
             "[\"magic\"]",
             "calibrators[0]",
-            "unknown calibrator `magic`: expected one of none, cik, jparc",
+            "unknown calibrator `magic`: calibrators are none, cik, jparc, jparc:PATH",
         ),
         (
             "calibrators",
@@ -328,7 +328,7 @@ episodes = 0
 joints = [9, 1, 1]
 faults = [{ kind = "range", ratio = [2.0], release_at = [0] }, { kind = "range", ratio = [0.5], release_at = [5] }]
 backbones = ["scripted", "scripted"]
-calibrators = ["none", "what"]
+calibrators = ["none", "none"]
 shard_size = 0
 calibrator_checkpoint = { jparc = "" }
 "#;

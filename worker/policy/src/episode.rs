@@ -16,7 +16,7 @@ use std::time::Instant;
 use faultgrid_env::pack::GoalAtom;
 use faultgrid_env::sim::model_arrays;
 use faultgrid_env::{LiberoEnv, mujoco_version};
-use faultgrid_schemas::{EpisodeOutcome, FaultSpec};
+use faultgrid_schemas::{EpisodeOutcome, FaultSpec, Measurements};
 use mujoco_rs::mujoco_c::mjtObj;
 use nalgebra::{Matrix3, Vector3};
 use serde::{Deserialize, Serialize};
@@ -110,7 +110,7 @@ pub struct EpisodeResult {
     /// MuJoCo version that simulated it.
     pub mujoco_version: String,
     /// Per-episode measurements.
-    pub metrics: EpisodeMetrics,
+    pub metrics: Measurements,
     /// Every step, when asked for.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub trajectory: Option<Trajectory>,
@@ -119,35 +119,6 @@ pub struct EpisodeResult {
     /// metrics.
     #[serde(default, skip_serializing_if = "std::collections::BTreeMap::is_empty")]
     pub attachments: std::collections::BTreeMap<String, serde_json::Value>,
-}
-
-/// Measurements over one episode (control steps only; wait steps excluded).
-#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
-pub struct EpisodeMetrics {
-    /// Each goal atom's value at the end.
-    pub atoms: Vec<bool>,
-    /// Per goal atom, how far it is from holding at the end: horizontal distance (m) from the
-    /// object to its target's centre for On/In, joint distance (rad or m) past the threshold
-    /// still to go for Open/Close/TurnOn/TurnOff (0 once it holds).
-    pub goal_residual: Vec<f64>,
-    /// Lowest position of each arm joint (rad).
-    pub joint_min: [f64; 7],
-    /// Highest position of each arm joint (rad).
-    pub joint_max: [f64; 7],
-    /// `joint_max − joint_min` per joint: how much of each joint the episode used.
-    pub joint_range_used: [f64; 7],
-    /// Length of the grip site's path (m).
-    pub eef_path_m: f64,
-    /// Grip-site position at the end.
-    pub final_eef_pos: [f64; 3],
-    /// `q_max − q_min` of each arm joint's limits on the healthy robot (rad): what
-    /// `joint_range_used` is a fraction of in the study's joint usage.
-    #[serde(default)]
-    pub joint_span: [f64; 7],
-    /// Per arm joint, the mean over control steps of the largest translational Jacobian column
-    /// norm over the gripper's probe sites (m/rad; see [`crate::probe`]).
-    #[serde(default)]
-    pub probe_jacobian_norm: [f64; 7],
 }
 
 /// The episode step by step (after the wait steps).
@@ -214,7 +185,7 @@ pub fn run_episode_with(
         render_s: 0.0,
         calibrator_s: 0.0,
         mujoco_version: mujoco_version(),
-        metrics: EpisodeMetrics::default(),
+        metrics: Measurements::default(),
         trajectory: spec.record_trajectory.then(Trajectory::default),
         attachments: Default::default(),
     };
@@ -283,7 +254,7 @@ fn drive(
     let q0 = env.arm_q();
     let (mut qmin, mut qmax) = (q0, q0);
     let mut probe = JacobianProbe::new(env);
-    r.metrics.joint_span = env.arm_joint_limits().map(|[lo, hi]| hi - lo);
+    r.metrics.joint_span = Some(env.arm_joint_limits().map(|[lo, hi]| hi - lo));
     let mut last_eef = env.eef_pos();
     while r.steps < r.max_steps {
         if queue.is_empty() {
@@ -371,7 +342,7 @@ fn drive(
     r.metrics.joint_min = qmin;
     r.metrics.joint_max = qmax;
     r.metrics.joint_range_used = std::array::from_fn(|j| qmax[j] - qmin[j]);
-    r.metrics.probe_jacobian_norm = probe.mean();
+    r.metrics.probe_jacobian_norm = Some(probe.mean());
     r.attachments.extend(cal.finish(r.success));
     Ok(())
 }
@@ -380,7 +351,7 @@ fn dist(a: [f64; 3], b: [f64; 3]) -> f64 {
     ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt()
 }
 
-/// How far each goal atom is from holding (see [`EpisodeMetrics::goal_residual`]).
+/// How far each goal atom is from holding (see [`Measurements::goal_residual`]).
 fn goal_residuals(env: &LiberoEnv) -> Vec<f64> {
     let sim = env.sim();
     let body = |name: &str| {

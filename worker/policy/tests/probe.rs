@@ -123,12 +123,12 @@ fn an_episode_records_the_healthy_joint_spans_and_its_mean_column_norms() {
         (-0.0175, 3.7525),
         (-2.8973, 2.8973),
     ];
+    let span = r
+        .metrics
+        .joint_span
+        .expect("every episode records the spans");
     for (j, (lo, hi)) in panda.into_iter().enumerate() {
-        assert!(
-            (r.metrics.joint_span[j] - (hi - lo)).abs() < 1e-3,
-            "j{j}: {:?}",
-            r.metrics.joint_span
-        );
+        assert!((span[j] - (hi - lo)).abs() < 1e-3, "j{j}: {span:?}");
     }
     // The recorded mean is the mean over the executed steps' states. The probe reads the
     // kinematics MuJoCo holds after each control step (those of the last substep, as the
@@ -150,6 +150,7 @@ fn an_episode_records_the_healthy_joint_spans_and_its_mean_column_norms() {
     for (j, (got, want)) in r
         .metrics
         .probe_jacobian_norm
+        .expect("every episode records the column norms")
         .iter()
         .zip(recomputed)
         .enumerate()

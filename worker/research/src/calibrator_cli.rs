@@ -412,7 +412,11 @@ pub fn from_sweep(api: &str, id: i64) -> Result<Dataset> {
         .map_err(|e| http(e.to_string()))?;
     let (mut episodes, mut backbone, mut pack) = (Vec::new(), String::new(), String::new());
     for e in records {
-        let Some(att) = e.metrics.get(faultgrid_policy::collect::ATTACHMENT) else {
+        let Some(att) = e
+            .metrics
+            .extensions
+            .get(faultgrid_policy::collect::ATTACHMENT)
+        else {
             continue; // not a teacher episode (or an infra error)
         };
         let joint = e

@@ -3,6 +3,7 @@
 use std::time::Duration;
 
 use faultgrid_policy::episode::EpisodeResult;
+use faultgrid_schemas::EpisodeMetrics;
 use faultgrid_schemas::messages::{
     EpisodeOutcome, EpisodeReport, JobGrant, Provenance, ReportBatch, ReportBatchAck,
 };
@@ -45,7 +46,7 @@ pub(super) fn infra_report(
             job.cell.calibrator.to_string(),
             "none".into(),
         ),
-        metrics: serde_json::Map::new(),
+        metrics: EpisodeMetrics::default(),
     }
 }
 
@@ -60,18 +61,15 @@ pub(super) fn report_from(
         Err(reason) => return infra_report(shared, job, episode, reason),
     };
     let outcome = r.outcome.clone();
-    let mut metrics = match serde_json::to_value(&r.metrics) {
-        Ok(serde_json::Value::Object(m)) => m,
-        _ => serde_json::Map::new(),
+    let metrics = EpisodeMetrics {
+        measurements: Some(r.metrics),
+        task_hash: Some(r.task_hash),
+        replans: Some(r.replans),
+        policy_s: Some(r.policy_s),
+        env_s: Some(r.env_s),
+        max_steps: Some(r.max_steps),
+        extensions: r.attachments,
     };
-    metrics.insert("task_hash".into(), r.task_hash.clone().into());
-    metrics.insert("replans".into(), r.replans.into());
-    metrics.insert("policy_s".into(), r.policy_s.into());
-    metrics.insert("env_s".into(), r.env_s.into());
-    metrics.insert("max_steps".into(), r.max_steps.into());
-    for (k, v) in r.attachments {
-        metrics.insert(k, v);
-    }
     EpisodeReport {
         lease_id: job.lease_id,
         cell_id: job.cell_id.clone(),

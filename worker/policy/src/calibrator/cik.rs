@@ -20,7 +20,7 @@
 //! the bounds the arm is healthy and CIK leaves the action alone.
 //!
 //! Friction is not a constraint CIK can impose: it refuses friction cells (the sweep grid never
-//! creates them, see `faultgrid_schemas::sweep::calibrator_skip_reason`).
+//! creates them, see `faultgrid_schemas::CalibratorSpec::skip_reason`).
 
 use faultgrid_env::LiberoEnv;
 use faultgrid_schemas::{FaultKind, FaultSpec};

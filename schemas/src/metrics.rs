@@ -1,0 +1,147 @@
+//! What an episode measured: [`Measurements`] (the runtime's record of one rollout) and
+//! [`EpisodeMetrics`], the typed `metrics` of an [`crate::EpisodeReport`] and of every stored
+//! episode.
+//!
+//! On the wire `metrics` is one flat JSON object, as it always was: the measurement fields, the
+//! run's bookkeeping (`task_hash`, `replans`, `policy_s`, `env_s`, `max_steps`) and any
+//! calibrator attachment (e.g. the J-PARC teacher's rollouts, [`EpisodeMetrics::extensions`]) side
+//! by side. Every part is optional: an infra-error report carries `{}`, and rows recorded by older
+//! workers lack the fields added since.
+
+use std::collections::BTreeMap;
+
+use schemars::JsonSchema;
+use serde::{Deserialize, Serialize};
+
+/// Measurements over one episode (control steps only; wait steps excluded).
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize, JsonSchema)]
+pub struct Measurements {
+    /// Each goal atom's value at the end.
+    pub atoms: Vec<bool>,
+    /// Per goal atom, how far it is from holding at the end: horizontal distance (m) from the
+    /// object to its target's centre for On/In, joint distance (rad or m) past the threshold
+    /// still to go for Open/Close/TurnOn/TurnOff (0 once it holds).
+    pub goal_residual: Vec<f64>,
+    /// Lowest position of each arm joint (rad).
+    pub joint_min: [f64; 7],
+    /// Highest position of each arm joint (rad).
+    pub joint_max: [f64; 7],
+    /// `joint_max − joint_min` per joint: how much of each joint the episode used.
+    pub joint_range_used: [f64; 7],
+    /// Length of the grip site's path (m).
+    pub eef_path_m: f64,
+    /// Grip-site position at the end.
+    pub final_eef_pos: [f64; 3],
+    /// `q_max − q_min` of each arm joint's limits on the healthy robot (rad): what
+    /// `joint_range_used` is a fraction of in the study's joint usage. Absent in rows recorded
+    /// before the sensitivity analysis existed.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub joint_span: Option<[f64; 7]>,
+    /// Per arm joint, the mean over control steps of the largest translational Jacobian column
+    /// norm over the gripper's probe sites (m/rad). Absent like `joint_span`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub probe_jacobian_norm: Option<[f64; 7]>,
+}
+
+/// The `metrics` of an episode report and of a stored episode.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize, JsonSchema)]
+pub struct EpisodeMetrics {
+    /// What the rollout measured; `None` in infra-error reports (nothing ran to the end).
+    #[serde(flatten, default)]
+    pub measurements: Option<Measurements>,
+    /// Content hash of the task's scene (the pack's per-task hash) the episode ran on.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub task_hash: Option<String>,
+    /// Policy queries the episode made.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub replans: Option<u32>,
+    /// Seconds spent in the backbone.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub policy_s: Option<f64>,
+    /// Seconds spent in `env.step`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub env_s: Option<f64>,
+    /// The suite's step budget the episode ran under.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub max_steps: Option<u32>,
+    /// Anything else, stored as given: a calibrator's attachments (the J-PARC teacher's
+    /// `jparc_teacher` rollouts) and fields this version does not know.
+    #[serde(flatten)]
+    pub extensions: BTreeMap<String, serde_json::Value>,
+}
+
+impl EpisodeMetrics {
+    /// Whether nothing was recorded (an infra-error report).
+    pub fn is_empty(&self) -> bool {
+        *self == EpisodeMetrics::default()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn measured() -> serde_json::Value {
+        serde_json::json!({
+            "atoms": [true, false],
+            "goal_residual": [0.0, 0.02],
+            "joint_min": [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+            "joint_max": [1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0],
+            "joint_range_used": [1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0],
+            "eef_path_m": 0.8,
+            "final_eef_pos": [0.1, 0.2, 0.3],
+            "joint_span": [2.0, 2.0, 2.0, 2.0, 2.0, 2.0, 2.0],
+            "probe_jacobian_norm": [0.5, 0.5, 0.5, 0.5, 0.5, 0.5, 0.5],
+            "task_hash": "abc",
+            "replans": 18,
+            "policy_s": 0.5,
+            "env_s": 1.5,
+            "max_steps": 300,
+            "jparc_teacher": {"format": 1},
+        })
+    }
+
+    #[test]
+    fn a_worker_report_parses_into_its_parts_and_serialises_back_to_the_same_object() {
+        let m: EpisodeMetrics = serde_json::from_value(measured()).unwrap();
+        let got = m.measurements.as_ref().expect("measurements parse");
+        assert_eq!(got.atoms, [true, false]);
+        assert_eq!(got.joint_span, Some([2.0; 7]));
+        assert_eq!(m.replans, Some(18));
+        assert_eq!(m.max_steps, Some(300));
+        assert_eq!(
+            m.extensions.keys().collect::<Vec<_>>(),
+            ["jparc_teacher"],
+            "only the attachment is left over"
+        );
+        assert_eq!(serde_json::to_value(&m).unwrap(), measured());
+    }
+
+    #[test]
+    fn an_infra_error_report_is_the_empty_object() {
+        let m: EpisodeMetrics = serde_json::from_str("{}").unwrap();
+        assert!(m.is_empty());
+        assert_eq!(serde_json::to_string(&m).unwrap(), "{}");
+    }
+
+    #[test]
+    fn rows_of_older_workers_parse_without_the_newer_fields() {
+        let mut old = measured();
+        let o = old.as_object_mut().unwrap();
+        o.remove("joint_span");
+        o.remove("probe_jacobian_norm");
+        let m: EpisodeMetrics = serde_json::from_value(old).unwrap();
+        let got = m.measurements.expect("older measurements still parse");
+        assert_eq!((got.joint_span, got.probe_jacobian_norm), (None, None));
+        assert!(m.extensions.contains_key("jparc_teacher"));
+    }
+
+    #[test]
+    fn unknown_metrics_are_kept_as_extensions() {
+        let text = r#"{"final_ee_error_m": 0.012, "replans": 18}"#;
+        let m: EpisodeMetrics = serde_json::from_str(text).unwrap();
+        assert_eq!(m.measurements, None, "no measurement fields");
+        assert_eq!(m.replans, Some(18));
+        assert_eq!(m.extensions["final_ee_error_m"], serde_json::json!(0.012));
+    }
+}
