@@ -115,10 +115,7 @@ async fn a_sweep_runs_to_completion_over_zenoh() {
     assert_eq!(by_fault.get("none"), Some(&(2, 2)), "{by_fault:?}");
     assert_eq!(by_fault.get("lock"), Some(&(2, 0)), "{by_fault:?}");
     // Every episode row carries what produced it.
-    let filter = faultgrid_orchestrator::views::EpisodeFilter {
-        limit: 100,
-        ..Default::default()
-    };
+    let filter = faultgrid_schemas::api::EpisodeQuery::default();
     let episodes = scheduler
         .views()
         .episodes(launched.id, &filter)

@@ -10,9 +10,9 @@ use std::sync::Arc;
 
 use faultgrid_plot as plot;
 use faultgrid_schemas::api::{
-    Axis, EpisodePage, EpisodeRecord, FigureKind, PausedBackbone, Progress, RATE_WINDOW_MS,
-    ResultRow, ResultsTable, RunningLease, SweepList, SweepState, SweepStatus, WorkerList,
-    WorkerStatus,
+    Axis, EpisodePage, EpisodeQuery, EpisodeRecord, FigureKind, PausedBackbone, Progress,
+    RATE_WINDOW_MS, ResultRow, ResultsTable, RunningLease, SweepList, SweepState, SweepStatus,
+    WorkerList, WorkerStatus,
 };
 use faultgrid_schemas::messages::{CellId, EpisodeOutcome, Provenance, WorkerAnnounce};
 use serde_json::Value;
@@ -23,37 +23,6 @@ use crate::error::{Error, Result};
 use crate::scheduler::sql;
 use crate::stats::wilson95;
 use crate::store::Store;
-
-/// Filters and page of `GET /api/sweeps/{id}/episodes`; `None` means any.
-#[derive(Debug, Clone, Default)]
-pub struct EpisodeFilter {
-    /// `success`, `task_failure` or `infra_error` (the latter lists logged errors).
-    pub outcome: Option<String>,
-    /// Suite name.
-    pub suite: Option<String>,
-    /// Task id `<suite>/<index>`.
-    pub task: Option<String>,
-    /// Fault kind.
-    pub fault: Option<String>,
-    /// Joint.
-    pub joint: Option<u8>,
-    /// Backbone.
-    pub backbone: Option<String>,
-    /// Calibrator.
-    pub calibrator: Option<String>,
-    /// Cell id.
-    pub cell: Option<String>,
-    /// Worker.
-    pub worker: Option<String>,
-    /// Fault level; `Some(None)` is the cells without one (none, lock).
-    pub level: Option<Option<f64>>,
-    /// Release step (`release_at`); `Some(None)` is the whole-episode faults.
-    pub release_at: Option<Option<u32>>,
-    /// Records with id greater than this.
-    pub after: i64,
-    /// Page size.
-    pub limit: u32,
-}
 
 /// Whole-store counts for `/metrics`.
 #[derive(Debug, Clone, Default)]
@@ -290,7 +259,7 @@ impl Views {
     }
 
     /// A page of sweep `id`'s episodes (or, with `outcome = infra_error`, its logged errors).
-    pub async fn episodes(&self, id: i64, f: &EpisodeFilter) -> Result<EpisodePage> {
+    pub async fn episodes(&self, id: i64, f: &EpisodeQuery) -> Result<EpisodePage> {
         self.sweep_row_exists(id).await?;
         let text = if f.outcome.as_deref() == Some("infra_error") {
             sql!("infra_errors_page")
@@ -308,15 +277,15 @@ impl Views {
             .bind(&f.calibrator)
             .bind(&f.cell)
             .bind(&f.worker)
-            .bind(f.after)
-            .bind(f.limit)
+            .bind(f.after())
+            .bind(f.limit())
             .bind(f.level.is_some())
             .bind(f.level.flatten())
             .bind(f.release_at.is_some())
             .bind(f.release_at.flatten())
             .fetch_all(&self.reader)
             .await?;
-        let full = rows.len() as u32 == f.limit;
+        let full = rows.len() as u32 == f.limit();
         let mut episodes = Vec::with_capacity(rows.len());
         for row in rows {
             use sqlx::Row;

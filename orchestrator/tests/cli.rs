@@ -11,7 +11,6 @@ use faultgrid_client::{Client, ClientError, EpisodeQuery};
 use faultgrid_orchestrator::cli::{self, ApiArgs, Command, SweepCommand};
 use faultgrid_orchestrator::clock::ManualClock;
 use faultgrid_orchestrator::server::{self, ServeConfig};
-use faultgrid_orchestrator::views::EpisodeFilter;
 use faultgrid_orchestrator::{Error, Scheduler};
 use faultgrid_schemas::api::SweepState;
 use faultgrid_schemas::messages::EpisodeOutcome;
@@ -191,16 +190,7 @@ async fn the_client_reads_typed_episode_pages() {
 
     let client = Client::new(&s.base, None);
     let views = s.scheduler.views();
-    let all = views
-        .episodes(
-            id,
-            &EpisodeFilter {
-                limit: 100,
-                ..EpisodeFilter::default()
-            },
-        )
-        .await
-        .unwrap();
+    let all = views.episodes(id, &EpisodeQuery::default()).await.unwrap();
     assert_eq!(all.episodes.len(), 16, "every episode of SMALL");
 
     // The default query is the API's default page, the same records the views read.
@@ -233,76 +223,36 @@ async fn the_client_reads_typed_episode_pages() {
         .unwrap();
     assert_eq!(paged, all.episodes);
 
-    // Every filter the API has, against the views with the same filter.
-    let cases: Vec<(EpisodeQuery, EpisodeFilter)> = vec![
-        (
-            EpisodeQuery {
-                outcome: Some("success".into()),
-                fault: Some("lock".into()),
-                joint: Some(1),
-                ..EpisodeQuery::default()
-            },
-            EpisodeFilter {
-                outcome: Some("success".into()),
-                fault: Some("lock".into()),
-                joint: Some(1),
-                ..EpisodeFilter::default()
-            },
-        ),
-        (
-            EpisodeQuery {
-                task: Some("libero_goal/1".into()),
-                suite: Some("libero_goal".into()),
-                backbone: Some("scripted".into()),
-                calibrator: Some("none".into()),
-                worker: Some("w2".into()),
-                level: Some(None),
-                release_at: Some(None),
-                ..EpisodeQuery::default()
-            },
-            EpisodeFilter {
-                task: Some("libero_goal/1".into()),
-                suite: Some("libero_goal".into()),
-                backbone: Some("scripted".into()),
-                calibrator: Some("none".into()),
-                worker: Some("w2".into()),
-                level: Some(None),
-                release_at: Some(None),
-                ..EpisodeFilter::default()
-            },
-        ),
-        (
-            EpisodeQuery {
-                cell: Some(job.cell_id.0.clone()),
-                ..EpisodeQuery::default()
-            },
-            EpisodeFilter {
-                cell: Some(job.cell_id.0.clone()),
-                ..EpisodeFilter::default()
-            },
-        ),
-        (
-            EpisodeQuery {
-                outcome: Some("infra_error".into()),
-                ..EpisodeQuery::default()
-            },
-            EpisodeFilter {
-                outcome: Some("infra_error".into()),
-                ..EpisodeFilter::default()
-            },
-        ),
+    // Every filter the API has, through the query string, against the views reading the same
+    // query directly.
+    let cases: Vec<EpisodeQuery> = vec![
+        EpisodeQuery {
+            outcome: Some("success".into()),
+            fault: Some("lock".into()),
+            joint: Some(1),
+            ..EpisodeQuery::default()
+        },
+        EpisodeQuery {
+            task: Some("libero_goal/1".into()),
+            suite: Some("libero_goal".into()),
+            backbone: Some("scripted".into()),
+            calibrator: Some("none".into()),
+            worker: Some("w2".into()),
+            level: Some(None),
+            release_at: Some(None),
+            ..EpisodeQuery::default()
+        },
+        EpisodeQuery {
+            cell: Some(job.cell_id.0.clone()),
+            ..EpisodeQuery::default()
+        },
+        EpisodeQuery {
+            outcome: Some("infra_error".into()),
+            ..EpisodeQuery::default()
+        },
     ];
-    for (query, filter) in cases {
-        let want = views
-            .episodes(
-                id,
-                &EpisodeFilter {
-                    limit: 100,
-                    ..filter
-                },
-            )
-            .await
-            .unwrap();
+    for query in cases {
+        let want = views.episodes(id, &query).await.unwrap();
         assert!(!want.episodes.is_empty(), "{query:?} matches something");
         assert!(
             want.episodes.len() < all.episodes.len(),

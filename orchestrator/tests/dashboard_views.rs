@@ -5,7 +5,7 @@
 #[path = "common_support.rs"]
 mod support;
 
-use faultgrid_orchestrator::views::EpisodeFilter;
+use faultgrid_schemas::api::EpisodeQuery;
 use faultgrid_schemas::api::{Axis, RATE_WINDOW_MS};
 use faultgrid_schemas::messages::{EpisodeOutcome, WorkerAnnounce};
 use support::*;
@@ -161,11 +161,17 @@ async fn release_at_is_an_axis_and_episodes_filter_by_level_and_release() {
         want.map(|(a, b, c)| (a.to_owned(), b.to_owned(), c.to_owned()))
             .to_vec()
     );
-    let page = |f: EpisodeFilter| {
+    let page = |f: EpisodeQuery| {
         let s = s.clone();
         async move {
             s.views()
-                .episodes(id, &EpisodeFilter { limit: 100, ..f })
+                .episodes(
+                    id,
+                    &EpisodeQuery {
+                        limit: Some(100),
+                        ..f
+                    },
+                )
                 .await
                 .unwrap()
                 .episodes
@@ -174,7 +180,7 @@ async fn release_at_is_an_axis_and_episodes_filter_by_level_and_release() {
                 .collect::<Vec<_>>()
         }
     };
-    let lock = |release_at| EpisodeFilter {
+    let lock = |release_at| EpisodeQuery {
         fault: Some("lock".into()),
         release_at: Some(release_at),
         ..Default::default()
@@ -184,20 +190,20 @@ async fn release_at_is_an_axis_and_episodes_filter_by_level_and_release() {
         page(lock(Some(20))).await,
         ["lock:j1@0..20", "lock:j1@0..20"]
     );
-    let all_locks = page(EpisodeFilter {
+    let all_locks = page(EpisodeQuery {
         fault: Some("lock".into()),
         ..Default::default()
     })
     .await;
     assert_eq!(all_locks.len(), 6, "no release_at filter: every lock cell");
-    let friction = page(EpisodeFilter {
+    let friction = page(EpisodeQuery {
         fault: Some("friction".into()),
         level: Some(Some(300.0)),
         ..Default::default()
     })
     .await;
     assert_eq!(friction, ["friction:j1:300", "friction:j1:300"]);
-    let no_level = page(EpisodeFilter {
+    let no_level = page(EpisodeQuery {
         level: Some(None),
         release_at: Some(None),
         ..Default::default()

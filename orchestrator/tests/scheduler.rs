@@ -152,13 +152,7 @@ async fn duplicate_and_late_reports_are_recorded_once() {
     );
     let page = s
         .views()
-        .episodes(
-            sweep,
-            &faultgrid_orchestrator::views::EpisodeFilter {
-                limit: 100,
-                ..Default::default()
-            },
-        )
+        .episodes(sweep, &faultgrid_schemas::api::EpisodeQuery::default())
         .await
         .unwrap();
     assert_eq!(page.episodes.len(), 2);

@@ -316,6 +316,106 @@ pub struct EpisodeRecord {
     pub recorded_at_ms: i64,
 }
 
+/// Filters and cursor of `GET /api/sweeps/{id}/episodes`, as its query string carries them: the
+/// client writes one, the server reads the same type. `None` leaves a filter out; the server
+/// checks the values and answers 400 for a bad one.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct EpisodeQuery {
+    /// `success`, `task_failure` or `infra_error` (the latter lists logged errors).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub outcome: Option<String>,
+    /// Suite name.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub suite: Option<String>,
+    /// Task id `<suite>/<index>`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub task: Option<String>,
+    /// Fault kind (`none`, `lock`, `range`, `friction`).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub fault: Option<String>,
+    /// Joint.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub joint: Option<u8>,
+    /// Backbone.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub backbone: Option<String>,
+    /// Calibrator.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub calibrator: Option<String>,
+    /// Cell id.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub cell: Option<String>,
+    /// Worker.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub worker: Option<String>,
+    /// Fault level (`level=0.5`); `Some(None)` (`level=none`) is the cells without one (none,
+    /// lock).
+    #[serde(skip_serializing_if = "Option::is_none", with = "none_or")]
+    pub level: Option<Option<f64>>,
+    /// Release step (`release_at=20`); `Some(None)` (`release_at=none`) is the faults that last
+    /// the whole episode.
+    #[serde(skip_serializing_if = "Option::is_none", with = "none_or")]
+    pub release_at: Option<Option<u32>>,
+    /// Records with id greater than this (a page's `next_after`) [default: 0, from the start].
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub after: Option<i64>,
+    /// Page size, 1..=[`EpisodeQuery::MAX_LIMIT`] [default: [`EpisodeQuery::DEFAULT_LIMIT`]].
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub limit: Option<u32>,
+}
+
+impl EpisodeQuery {
+    /// Page size when the query gives none.
+    pub const DEFAULT_LIMIT: u32 = 100;
+    /// Largest page.
+    pub const MAX_LIMIT: u32 = 1000;
+
+    /// Records after this id.
+    pub fn after(&self) -> i64 {
+        self.after.unwrap_or(0)
+    }
+
+    /// The page size.
+    pub fn limit(&self) -> u32 {
+        self.limit.unwrap_or(Self::DEFAULT_LIMIT)
+    }
+}
+
+/// An optional filter whose "no value" is spelled `none` in the query string: absent is
+/// `None`, `none` is `Some(None)`, a value is `Some(Some(v))`.
+mod none_or {
+    use std::fmt::Display;
+    use std::str::FromStr;
+
+    use serde::{Deserialize, Deserializer, Serializer};
+
+    pub fn serialize<T: Display, S: Serializer>(
+        v: &Option<Option<T>>,
+        s: S,
+    ) -> Result<S::Ok, S::Error> {
+        // Display of f64 is the shortest form that parses back to the same value.
+        match v {
+            Some(Some(v)) => s.collect_str(v),
+            Some(None) | None => s.serialize_str("none"),
+        }
+    }
+
+    pub fn deserialize<'de, T: FromStr, D: Deserializer<'de>>(
+        d: D,
+    ) -> Result<Option<Option<T>>, D::Error> {
+        let text = String::deserialize(d)?;
+        if text == "none" {
+            return Ok(Some(None));
+        }
+        text.parse().map(|v| Some(Some(v))).map_err(|_| {
+            serde::de::Error::custom(format!(
+                "bad value `{text}`: expected a number, or `none` for the cells without one"
+            ))
+        })
+    }
+}
+
 /// `GET /api/sweeps/{id}/episodes`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct EpisodePage {
@@ -578,5 +678,65 @@ impl FromStr for FigureKind {
                     "unknown figure `{s}`: expected heatmap, friction-curve, accumulation or sensitivity"
                 )
             })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// What the client writes (reqwest's `.query`) and the server reads (axum's `Query`): both
+    /// are `serde_urlencoded`.
+    #[test]
+    fn the_episode_query_string_names_every_filter_and_reads_back_the_same() {
+        assert_eq!(
+            serde_urlencoded::to_string(EpisodeQuery::default()).unwrap(),
+            ""
+        );
+        let q = EpisodeQuery {
+            outcome: Some("success".into()),
+            suite: Some("libero_goal".into()),
+            task: Some("libero_goal/1".into()),
+            fault: Some("friction".into()),
+            joint: Some(3),
+            backbone: Some("scripted".into()),
+            calibrator: Some("jparc:/ckpt a".into()),
+            cell: Some("abc".into()),
+            worker: Some("w1".into()),
+            level: Some(Some(0.1)),
+            release_at: Some(None),
+            after: Some(42),
+            limit: Some(7),
+        };
+        let text = serde_urlencoded::to_string(&q).unwrap();
+        assert_eq!(
+            text,
+            "outcome=success&suite=libero_goal&task=libero_goal%2F1&fault=friction&joint=3&\
+             backbone=scripted&calibrator=jparc%3A%2Fckpt+a&cell=abc&worker=w1&level=0.1&\
+             release_at=none&after=42&limit=7"
+        );
+        assert_eq!(
+            serde_urlencoded::from_str::<EpisodeQuery>(&text).unwrap(),
+            q
+        );
+        let q = EpisodeQuery {
+            level: Some(None),
+            release_at: Some(Some(40)),
+            ..EpisodeQuery::default()
+        };
+        let text = serde_urlencoded::to_string(&q).unwrap();
+        assert_eq!(text, "level=none&release_at=40");
+        assert_eq!(
+            serde_urlencoded::from_str::<EpisodeQuery>(&text).unwrap(),
+            q
+        );
+        assert_eq!((q.after(), q.limit()), (0, EpisodeQuery::DEFAULT_LIMIT));
+    }
+
+    #[test]
+    fn a_bad_episode_filter_value_says_what_it_expected() {
+        let err = serde_urlencoded::from_str::<EpisodeQuery>("level=high").unwrap_err();
+        assert!(err.to_string().contains("bad value `high`"), "{err}");
+        assert!(serde_urlencoded::from_str::<EpisodeQuery>("joint=x").is_err());
     }
 }

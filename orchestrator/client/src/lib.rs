@@ -4,7 +4,8 @@
 //! # Layout
 //! - [`Client`]: one orchestrator at a base URL, with an optional bearer token for the endpoints
 //!   that change state. Every method is one endpoint and answers with its `schemas::api` type.
-//! - [`EpisodeQuery`]: the filters and cursor of `GET /api/sweeps/{id}/episodes`.
+//! - [`EpisodeQuery`] (from `faultgrid_schemas::api`, the type the server reads too): the filters
+//!   and cursor of `GET /api/sweeps/{id}/episodes`.
 //! - [`ClientError`]: the orchestrator could not be reached, or it answered with an error.
 //!
 //! **Must not depend on** the orchestrator crate (no SQLite, no axum, no scheduler), the
@@ -17,6 +18,8 @@ use faultgrid_schemas::api::{
     SensitivityReport, SweepList, SweepStatus, WorkerList,
 };
 use faultgrid_schemas::sweep::SweepSpec;
+
+pub use faultgrid_schemas::api::EpisodeQuery;
 use reqwest::{Method, RequestBuilder};
 use serde::de::DeserializeOwned;
 
@@ -45,78 +48,6 @@ pub enum ClientError {
 
 /// `Result` with [`ClientError`].
 pub type Result<T, E = ClientError> = std::result::Result<T, E>;
-
-/// Filters and cursor of `GET /api/sweeps/{id}/episodes`; `None` leaves a filter out (the
-/// server's default). The server checks the values and answers 400 for a bad one.
-#[derive(Debug, Clone, Default, PartialEq)]
-pub struct EpisodeQuery {
-    /// `success`, `task_failure` or `infra_error` (the latter lists logged errors).
-    pub outcome: Option<String>,
-    /// Suite name.
-    pub suite: Option<String>,
-    /// Task id `<suite>/<index>`.
-    pub task: Option<String>,
-    /// Fault kind (`none`, `lock`, `range`, `friction`).
-    pub fault: Option<String>,
-    /// Joint.
-    pub joint: Option<u8>,
-    /// Backbone.
-    pub backbone: Option<String>,
-    /// Calibrator.
-    pub calibrator: Option<String>,
-    /// Cell id.
-    pub cell: Option<String>,
-    /// Worker.
-    pub worker: Option<String>,
-    /// Fault level; `Some(None)` is the cells without one (none, lock).
-    pub level: Option<Option<f64>>,
-    /// Release step; `Some(None)` is the faults that last the whole episode.
-    pub release_at: Option<Option<u32>>,
-    /// Records with id greater than this (a page's `next_after`).
-    pub after: Option<i64>,
-    /// Page size (the server's default is 100).
-    pub limit: Option<u32>,
-}
-
-impl EpisodeQuery {
-    /// The query string's pairs, in the API's names.
-    fn pairs(&self) -> Vec<(&'static str, String)> {
-        let none_or = |v: Option<String>| v.unwrap_or_else(|| "none".to_owned());
-        let mut out = Vec::new();
-        let strings = [
-            ("outcome", &self.outcome),
-            ("suite", &self.suite),
-            ("task", &self.task),
-            ("fault", &self.fault),
-            ("backbone", &self.backbone),
-            ("calibrator", &self.calibrator),
-            ("cell", &self.cell),
-            ("worker", &self.worker),
-        ];
-        for (name, value) in strings {
-            if let Some(v) = value {
-                out.push((name, v.clone()));
-            }
-        }
-        if let Some(j) = self.joint {
-            out.push(("joint", j.to_string()));
-        }
-        // Display of f64 is the shortest form that parses back to the same value.
-        if let Some(level) = self.level {
-            out.push(("level", none_or(level.map(|v| v.to_string()))));
-        }
-        if let Some(step) = self.release_at {
-            out.push(("release_at", none_or(step.map(|v| v.to_string()))));
-        }
-        if let Some(after) = self.after {
-            out.push(("after", after.to_string()));
-        }
-        if let Some(limit) = self.limit {
-            out.push(("limit", limit.to_string()));
-        }
-        out
-    }
-}
 
 /// A client for one orchestrator.
 #[derive(Debug, Clone)]
@@ -243,7 +174,7 @@ impl Client {
     pub async fn episodes(&self, id: i64, query: &EpisodeQuery) -> Result<EpisodePage> {
         self.json(
             self.request(Method::GET, &format!("/api/sweeps/{id}/episodes"))
-                .query(&query.pairs()),
+                .query(query),
         )
         .await
     }
@@ -260,47 +191,5 @@ impl Client {
                 None => return Ok(out),
             }
         }
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn episode_query_names_every_filter_as_the_api_does() {
-        assert!(EpisodeQuery::default().pairs().is_empty());
-        let q = EpisodeQuery {
-            outcome: Some("success".into()),
-            suite: Some("libero_goal".into()),
-            task: Some("libero_goal/1".into()),
-            fault: Some("friction".into()),
-            joint: Some(3),
-            backbone: Some("scripted".into()),
-            calibrator: Some("none".into()),
-            cell: Some("abc".into()),
-            worker: Some("w1".into()),
-            level: Some(Some(0.1)),
-            release_at: Some(None),
-            after: Some(42),
-            limit: Some(7),
-        };
-        let pairs = q.pairs();
-        let get = |k: &str| pairs.iter().find(|(n, _)| *n == k).map(|(_, v)| v.as_str());
-        assert_eq!(pairs.len(), 13, "{pairs:?}");
-        assert_eq!(get("level"), Some("0.1"));
-        assert_eq!(get("release_at"), Some("none"));
-        assert_eq!(get("joint"), Some("3"));
-        assert_eq!(get("after"), Some("42"));
-        assert_eq!(get("limit"), Some("7"));
-        let q = EpisodeQuery {
-            level: Some(None),
-            release_at: Some(Some(40)),
-            ..EpisodeQuery::default()
-        };
-        assert_eq!(
-            q.pairs(),
-            [("level", "none".into()), ("release_at", "40".into())]
-        );
     }
 }

@@ -7,7 +7,7 @@ use axum::response::{IntoResponse, Response};
 use axum::routing::{get, post};
 use axum::{Json, Router};
 use faultgrid_schemas::api::{
-    Axis, EpisodePage, LaunchResponse, ResultsTable, SweepList, SweepStatus,
+    Axis, EpisodePage, EpisodeQuery, LaunchResponse, ResultsTable, SweepList, SweepStatus,
 };
 use faultgrid_schemas::sweep::SweepSpec;
 use serde::Deserialize;
@@ -16,10 +16,9 @@ use super::ApiContext;
 use super::error::{HttpError, read_body};
 use crate::error::Error;
 use crate::scheduler::SweepAction;
-use crate::views::EpisodeFilter;
 
 /// Largest episode page.
-pub const MAX_PAGE: u32 = 1000;
+pub const MAX_PAGE: u32 = EpisodeQuery::MAX_LIMIT;
 
 pub(super) fn router() -> Router<ApiContext> {
     Router::new()
@@ -218,43 +217,10 @@ fn csv_field(s: &str) -> String {
     }
 }
 
-/// `GET /api/sweeps/{id}/episodes` filters.
-#[derive(Debug, Deserialize)]
-struct EpisodesQuery {
-    outcome: Option<String>,
-    suite: Option<String>,
-    task: Option<String>,
-    fault: Option<String>,
-    joint: Option<u8>,
-    backbone: Option<String>,
-    calibrator: Option<String>,
-    cell: Option<String>,
-    worker: Option<String>,
-    /// A number, or `none` for the cells without a level (none, lock).
-    level: Option<String>,
-    /// A step, or `none` for faults that last the whole episode.
-    release_at: Option<String>,
-    #[serde(default)]
-    after: i64,
-    limit: Option<u32>,
-}
-
-/// `none` is `None`; anything else must parse as `T`.
-fn none_or<T: std::str::FromStr>(v: &str, name: &str, what: &str) -> Result<Option<T>, Error> {
-    if v == "none" {
-        return Ok(None);
-    }
-    v.parse().map(Some).map_err(|_| {
-        Error::BadRequest(format!(
-            "bad {name} `{v}`: expected {what}, or `none` for the cells without one"
-        ))
-    })
-}
-
 async fn episodes(
     State(ctx): State<ApiContext>,
     id: Result<Path<i64>, PathRejection>,
-    query: Result<Query<EpisodesQuery>, QueryRejection>,
+    query: Result<Query<EpisodeQuery>, QueryRejection>,
 ) -> Result<Json<EpisodePage>, Error> {
     let id = sweep_id(id)?;
     let Query(q) = query.map_err(|e| Error::BadRequest(e.body_text()))?;
@@ -265,34 +231,8 @@ async fn episodes(
             "bad outcome `{o}`: expected success, task_failure or infra_error"
         )));
     }
-    let limit = q.limit.unwrap_or(100);
-    if limit == 0 || limit > MAX_PAGE {
+    if q.limit() == 0 || q.limit() > MAX_PAGE {
         return Err(Error::BadRequest(format!("limit must be 1..={MAX_PAGE}")));
     }
-    let level = q
-        .level
-        .as_deref()
-        .map(|v| none_or(v, "level", "a number"))
-        .transpose()?;
-    let release_at = q
-        .release_at
-        .as_deref()
-        .map(|v| none_or(v, "release_at", "a step count"))
-        .transpose()?;
-    let filter = EpisodeFilter {
-        outcome: q.outcome,
-        suite: q.suite,
-        task: q.task,
-        fault: q.fault,
-        joint: q.joint,
-        backbone: q.backbone,
-        calibrator: q.calibrator,
-        cell: q.cell,
-        worker: q.worker,
-        level,
-        release_at,
-        after: q.after,
-        limit,
-    };
-    Ok(Json(ctx.views.episodes(id, &filter).await?))
+    Ok(Json(ctx.views.episodes(id, &q).await?))
 }

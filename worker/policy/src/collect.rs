@@ -9,9 +9,11 @@ use faultgrid_env::{LiberoEnv, TaskData};
 use faultgrid_schemas::{FaultKind, FaultSpec, TaskId};
 
 use crate::backbone::{Action, Backbone, ChunkConfig};
-use crate::calibrator::jparc::teacher::{Logger, Sink, StepRow, TeacherSetup};
+use crate::calibrator::jparc::teacher::{Logger, StepRow, TeacherSetup};
 use crate::calibrator::jparc::tokens::STATE_DIM;
-use crate::calibrator::{Calibrator, CalibratorEpisode, CalibratorIdentity, CalibratorStart};
+use crate::calibrator::{
+    Calibrator, CalibratorEpisode, CalibratorIdentity, CalibratorStart, WithFinish,
+};
 use crate::episode::{EpisodeResult, EpisodeSpec, run_episode_with};
 use crate::error::{Result, WorkerError};
 
@@ -185,54 +187,26 @@ impl Calibrator for Teacher {
                 tau: self.tau,
             }),
         };
-        Ok(Box::new(TeacherEpisode {
-            inner: logger.start_episode(start)?,
-            sink,
-            teaching,
-            attachment: serde_json::json!({
-                "format": DATASET_FORMAT,
-                "tau": self.tau,
-                "chunk_len": start.chunk.chunk_len,
-                "reference": {"success": rr.success, "rows": encode_rows(&rows_ref)},
-            }),
-        }))
-    }
-}
-
-struct TeacherEpisode {
-    inner: Box<dyn CalibratorEpisode>,
-    sink: Sink,
-    teaching: bool,
-    attachment: serde_json::Value,
-}
-
-impl CalibratorEpisode for TeacherEpisode {
-    fn calibrate(
-        &mut self,
-        env: &LiberoEnv,
-        base: &[Action],
-        execute: usize,
-    ) -> Result<Vec<Action>> {
-        self.inner.calibrate(env, base, execute)
-    }
-
-    fn before_step(&mut self, env: &LiberoEnv, base: &Action, planned: Action) -> Result<Action> {
-        self.inner.before_step(env, base, planned)
-    }
-
-    fn after_step(&mut self, env: &LiberoEnv, base: &Action, executed: &Action) {
-        self.inner.after_step(env, base, executed);
-    }
-
-    fn finish(&mut self, success: bool) -> Vec<(String, serde_json::Value)> {
-        let mut att = std::mem::take(&mut self.attachment);
-        att["teacher"] = if self.teaching {
-            let rows = std::mem::take(&mut *self.sink.lock().expect("BUG: no panics while held"));
-            serde_json::json!({"success": success, "rows": encode_rows(&rows)})
-        } else {
-            serde_json::Value::Null
-        };
-        vec![(ATTACHMENT.to_owned(), att)]
+        let mut attachment = serde_json::json!({
+            "format": DATASET_FORMAT,
+            "tau": self.tau,
+            "chunk_len": start.chunk.chunk_len,
+            "reference": {"success": rr.success, "rows": encode_rows(&rows_ref)},
+        });
+        Ok(Box::new(WithFinish::new(
+            logger.start_episode(start)?,
+            move |success| {
+                let mut att = std::mem::take(&mut attachment);
+                att["teacher"] = if teaching {
+                    let rows =
+                        std::mem::take(&mut *sink.lock().expect("BUG: no panics while held"));
+                    serde_json::json!({"success": success, "rows": encode_rows(&rows)})
+                } else {
+                    serde_json::Value::Null
+                };
+                vec![(ATTACHMENT.to_owned(), att)]
+            },
+        )))
     }
 }
 

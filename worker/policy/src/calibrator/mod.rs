@@ -101,6 +101,51 @@ pub trait CalibratorEpisode: Send {
     }
 }
 
+/// `inner`'s episode, step for step, with what `finish` returns attached at the verdict: the
+/// shape of a calibrator that only records (the J-PARC teacher).
+pub struct WithFinish<F> {
+    inner: Box<dyn CalibratorEpisode>,
+    finish: F,
+}
+
+impl<F> WithFinish<F>
+where
+    F: FnMut(bool) -> Vec<(String, serde_json::Value)> + Send,
+{
+    /// `inner`, finished by `finish(success)`.
+    pub fn new(inner: Box<dyn CalibratorEpisode>, finish: F) -> WithFinish<F> {
+        WithFinish { inner, finish }
+    }
+}
+
+impl<F> CalibratorEpisode for WithFinish<F>
+where
+    F: FnMut(bool) -> Vec<(String, serde_json::Value)> + Send,
+{
+    fn calibrate(
+        &mut self,
+        env: &LiberoEnv,
+        base: &[Action],
+        execute: usize,
+    ) -> Result<Vec<Action>> {
+        self.inner.calibrate(env, base, execute)
+    }
+
+    fn before_step(&mut self, env: &LiberoEnv, base: &Action, planned: Action) -> Result<Action> {
+        self.inner.before_step(env, base, planned)
+    }
+
+    fn after_step(&mut self, env: &LiberoEnv, base: &Action, executed: &Action) {
+        self.inner.after_step(env, base, executed);
+    }
+
+    fn finish(&mut self, success: bool) -> Vec<(String, serde_json::Value)> {
+        let mut out = self.inner.finish(success);
+        out.extend((self.finish)(success));
+        out
+    }
+}
+
 /// The base policy's actions, untouched.
 pub struct NoCalibrator;
 

@@ -15,7 +15,8 @@ use indicatif::ProgressBar;
 
 use faultgrid_policy::backbone::{Action, Backbone, ChunkConfig};
 use faultgrid_policy::calibrator::jparc::model::JparcModel;
-use faultgrid_policy::calibrator::jparc::tokens::{Batch, Context, ExecutionLog, JOINTS, state_of};
+use faultgrid_policy::calibrator::jparc::tokens::{Batch, Context, HistoryStep, JOINTS, state_of};
+use faultgrid_policy::calibrator::jparc::{HistoryCalibrate, Logged};
 use faultgrid_policy::calibrator::{
     Calibrator, CalibratorEpisode, CalibratorIdentity, CalibratorStart,
 };
@@ -238,12 +239,11 @@ impl Calibrator for Recorder {
     }
 
     fn start_episode(&self, _: &CalibratorStart<'_>) -> Result<Box<dyn CalibratorEpisode>> {
-        Ok(Box::new(RecorderEpisode {
+        Ok(Box::new(Logged::new(RecorderEpisode {
             window: self.window,
             norm: self.norm.clone(),
             out: Arc::clone(&self.out),
-            log: ExecutionLog::default(),
-        }))
+        })))
     }
 }
 
@@ -251,17 +251,16 @@ struct RecorderEpisode {
     window: usize,
     norm: faultgrid_policy::calibrator::jparc::model::Normalisation,
     out: Arc<Mutex<Windows>>,
-    log: ExecutionLog,
 }
 
-impl CalibratorEpisode for RecorderEpisode {
+impl HistoryCalibrate for RecorderEpisode {
     fn calibrate(
         &mut self,
+        past: &[HistoryStep],
         env: &LiberoEnv,
         base: &[Action],
         execute: usize,
     ) -> Result<Vec<Action>> {
-        let past = self.log.steps();
         if past.len() >= self.window {
             let ctx = Context::build(past, state_of(env), base, 0, self.window, 1);
             let mut b = Batch::default();
@@ -272,15 +271,6 @@ impl CalibratorEpisode for RecorderEpisode {
                 .push((past.len(), b.dq));
         }
         Ok(base[..execute].to_vec())
-    }
-
-    fn before_step(&mut self, env: &LiberoEnv, _: &Action, planned: Action) -> Result<Action> {
-        self.log.before_step(env);
-        Ok(planned)
-    }
-
-    fn after_step(&mut self, _: &LiberoEnv, base: &Action, executed: &Action) {
-        self.log.after_step(base, executed);
     }
 }
 

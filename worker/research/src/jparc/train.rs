@@ -96,6 +96,55 @@ fn history_of(ds: &Dataset, start: usize, t: usize) -> Vec<HistoryStep> {
         .collect()
 }
 
+/// One training stage's optimisation: AdamW over every variable, `opts.epochs` cosine-decayed
+/// epochs of shuffled minibatches; after each epoch the full loss goes into the report and the
+/// progress bar. Both stages (encoder, residual) run it.
+struct Stage<'a> {
+    opts: &'a FitOptions,
+    /// Training samples (minibatches index `0..samples`).
+    samples: usize,
+    /// Seed of the minibatch order.
+    order_seed: u64,
+    /// Digits of the loss in the bar's message.
+    digits: usize,
+}
+
+impl Stage<'_> {
+    fn fit(
+        &self,
+        varmap: &VarMap,
+        report: &mut FitReport,
+        bar: &ProgressBar,
+        full_loss: &dyn Fn() -> Result<f64>,
+        mut batch_loss: impl FnMut(&Tensor) -> Result<Tensor>,
+    ) -> Result<()> {
+        let (opts, n, d) = (self.opts, self.samples, self.digits);
+        let mut opt = AdamW::new(
+            varmap.all_vars(),
+            ParamsAdamW {
+                lr: opts.lr,
+                weight_decay: opts.weight_decay,
+                ..ParamsAdamW::default()
+            },
+        )?;
+        let mut rng = Rng::new(self.order_seed);
+        let mut order: Vec<u32> = (0..n as u32).collect();
+        for epoch in 0..opts.epochs {
+            opt.set_learning_rate(cosine_lr(opts.lr, epoch, opts.epochs));
+            rng.shuffle(&mut order);
+            for idx in order.chunks(opts.batch_size.clamp(1, n)) {
+                let idx = Tensor::from_slice(idx, idx.len(), &Device::Cpu)?;
+                opt.backward_step(&batch_loss(&idx)?)?;
+            }
+            let l = full_loss()?;
+            report.epoch_loss.push(l);
+            bar.set_message(format!("loss {l:.d$} (start {:.d$})", report.initial_loss));
+            bar.inc(1);
+        }
+        Ok(())
+    }
+}
+
 fn cosine_lr(base: f64, epoch: usize, epochs: usize) -> f64 {
     let p = epoch as f64 / epochs.max(1) as f64;
     base * (0.05 + 0.95 * 0.5 * (1.0 + (std::f64::consts::PI * p).cos()))
@@ -177,33 +226,19 @@ pub fn train_encoder(
         initial_loss: full_loss()?,
         ..FitReport::default()
     };
-    let mut opt = AdamW::new(
-        varmap.all_vars(),
-        ParamsAdamW {
-            lr: opts.lr,
-            weight_decay: opts.weight_decay,
-            ..ParamsAdamW::default()
-        },
-    )?;
-    let mut rng = Rng::new(opts.seed ^ 0xE1C0);
-    let mut order: Vec<u32> = (0..n as u32).collect();
-    for epoch in 0..opts.epochs {
-        opt.set_learning_rate(cosine_lr(opts.lr, epoch, opts.epochs));
-        rng.shuffle(&mut order);
-        for idx in order.chunks(opts.batch_size.clamp(1, n)) {
-            let idx = Tensor::from_slice(idx, idx.len(), cpu)?;
-            let l = loss_of(
-                &dq.index_select(&idx, 0)?,
-                &y_fault.index_select(&idx, 0)?,
-                &y_joint.index_select(&idx, 0)?,
-            )?;
-            opt.backward_step(&l)?;
-        }
-        let l = full_loss()?;
-        report.epoch_loss.push(l);
-        bar.set_message(format!("loss {l:.4} (start {:.4})", report.initial_loss));
-        bar.inc(1);
-    }
+    let stage = Stage {
+        opts,
+        samples: n,
+        order_seed: opts.seed ^ 0xE1C0,
+        digits: 4,
+    };
+    stage.fit(&varmap, &mut report, bar, &full_loss, |idx| {
+        loss_of(
+            &dq.index_select(idx, 0)?,
+            &y_fault.index_select(idx, 0)?,
+            &y_joint.index_select(idx, 0)?,
+        )
+    })?;
     // Accuracy on the training windows.
     let u = enc.encode(&dq)?;
     let (fl, jl) = enc.heads(&u)?;
@@ -366,30 +401,16 @@ pub fn train_residual(
         initial_loss: full_loss()?,
         ..FitReport::default()
     };
-    let mut opt = AdamW::new(
-        varmap.all_vars(),
-        ParamsAdamW {
-            lr: opts.lr,
-            weight_decay: opts.weight_decay,
-            ..ParamsAdamW::default()
-        },
-    )?;
-    let mut rng = Rng::new(opts.seed ^ 0x4E51);
-    let mut order: Vec<u32> = (0..n as u32).collect();
-    for epoch in 0..opts.epochs {
-        opt.set_learning_rate(cosine_lr(opts.lr, epoch, opts.epochs));
-        rng.shuffle(&mut order);
-        for idx in order.chunks(opts.batch_size.clamp(1, n)) {
-            let idx = Tensor::from_slice(idx, idx.len(), cpu)?;
-            let (x, y, m) = pick(&idx)?;
-            let l = masked_mse(&net.forward(&x)?, &y, &m)?;
-            opt.backward_step(&l)?;
-        }
-        let l = full_loss()?;
-        report.epoch_loss.push(l);
-        bar.set_message(format!("loss {l:.5} (start {:.5})", report.initial_loss));
-        bar.inc(1);
-    }
+    let stage = Stage {
+        opts,
+        samples: n,
+        order_seed: opts.seed ^ 0x4E51,
+        digits: 5,
+    };
+    stage.fit(&varmap, &mut report, bar, &full_loss, |idx| {
+        let (x, y, m) = pick(idx)?;
+        masked_mse(&net.forward(&x)?, &y, &m)
+    })?;
     let mut tensors = JparcModel::tensors_of(&varmap);
     tensors.extend(
         encoder_tensors

@@ -28,7 +28,7 @@ use faultgrid_env::LiberoEnv;
 
 use self::infer::FastJparc;
 use self::model::{JparcModel, ResidualInputs};
-use self::tokens::{Batch, Context, ExecutionLog, state_of};
+use self::tokens::{Batch, Context, ExecutionLog, HistoryStep, state_of};
 use super::{Calibrator, CalibratorEpisode, CalibratorIdentity, CalibratorStart, clip};
 use crate::backbone::Action;
 use crate::error::Result;
@@ -127,23 +127,73 @@ impl Calibrator for JParc {
     }
 
     fn start_episode(&self, _: &CalibratorStart<'_>) -> Result<Box<dyn CalibratorEpisode>> {
-        Ok(Box::new(JParcEpisode {
+        Ok(Box::new(Logged::new(JParcEpisode {
             model: Arc::clone(&self.model),
             fast: Arc::clone(&self.fast),
+        })))
+    }
+}
+
+/// What an episode of a calibrator that reads the executed history does at a chunk boundary;
+/// [`Logged`] keeps the history for it.
+pub trait HistoryCalibrate: Send {
+    /// [`CalibratorEpisode::calibrate`], with the episode's executed steps so far (oldest
+    /// first).
+    fn calibrate(
+        &mut self,
+        past: &[HistoryStep],
+        env: &LiberoEnv,
+        base: &[Action],
+        execute: usize,
+    ) -> Result<Vec<Action>>;
+}
+
+/// A [`HistoryCalibrate`] episode with its [`ExecutionLog`]: the log takes the state before each
+/// step and the actions after it, exactly as training builds its history.
+pub struct Logged<C> {
+    log: ExecutionLog,
+    inner: C,
+}
+
+impl<C: HistoryCalibrate> Logged<C> {
+    /// `inner` with an empty history.
+    pub fn new(inner: C) -> Logged<C> {
+        Logged {
             log: ExecutionLog::default(),
-        }))
+            inner,
+        }
+    }
+}
+
+impl<C: HistoryCalibrate> CalibratorEpisode for Logged<C> {
+    fn calibrate(
+        &mut self,
+        env: &LiberoEnv,
+        base: &[Action],
+        execute: usize,
+    ) -> Result<Vec<Action>> {
+        self.inner.calibrate(self.log.steps(), env, base, execute)
+    }
+
+    fn before_step(&mut self, env: &LiberoEnv, _: &Action, planned: Action) -> Result<Action> {
+        self.log.before_step(env);
+        Ok(planned)
+    }
+
+    fn after_step(&mut self, _: &LiberoEnv, base: &Action, executed: &Action) {
+        self.log.after_step(base, executed);
     }
 }
 
 struct JParcEpisode {
     model: Arc<JparcModel>,
     fast: Arc<FastJparc>,
-    log: ExecutionLog,
 }
 
-impl CalibratorEpisode for JParcEpisode {
+impl HistoryCalibrate for JParcEpisode {
     fn calibrate(
         &mut self,
+        past: &[HistoryStep],
         env: &LiberoEnv,
         base: &[Action],
         execute: usize,
@@ -155,7 +205,7 @@ impl CalibratorEpisode for JParcEpisode {
             .expect("BUG: JParc::load checked for a residual network")
             .shape();
         let ctx = Context::build(
-            self.log.steps(),
+            past,
             state_of(env),
             base,
             shape.history,
@@ -178,14 +228,5 @@ impl CalibratorEpisode for JParcEpisode {
                 clip(out)
             })
             .collect())
-    }
-
-    fn before_step(&mut self, env: &LiberoEnv, _: &Action, planned: Action) -> Result<Action> {
-        self.log.before_step(env);
-        Ok(planned)
-    }
-
-    fn after_step(&mut self, _: &LiberoEnv, base: &Action, executed: &Action) {
-        self.log.after_step(base, executed);
     }
 }
