@@ -1,5 +1,6 @@
 //! `faultgrid`: the one user-facing binary. It parses the command line, sets up logging and hands
-//! each command to a library function; the command groups are one file each under `cmd/`.
+//! each command to a library function; the command groups are one file each under `cmd/`, and
+//! this binary is the only crate that knows clap.
 
 mod cmd;
 
@@ -21,8 +22,14 @@ enum Command {
     /// Run, replay and inspect single LIBERO episodes in the native env.
     #[command(subcommand)]
     Env(cmd::env::EnvCommand),
-    #[command(flatten)]
-    Orchestrator(faultgrid_orchestrator::cli::Command),
+    /// Start the orchestrator: SQLite store, scheduler and HTTP API.
+    Serve(cmd::serve::ServeArgs),
+    /// Launch and steer sweeps through a running orchestrator.
+    #[command(subcommand)]
+    Sweep(cmd::sweep::SweepCommand),
+    /// Read a sweep's results through a running orchestrator.
+    #[command(subcommand)]
+    Results(cmd::results::ResultsCommand),
     /// Run a Zenoh router (what `zenohd` does) for deployments that span hosts.
     ///
     /// Orchestrators and workers on any host connect to it (`serve --zenoh-mode client
@@ -30,14 +37,14 @@ enum Command {
     /// share one router by using different `--namespace`s. `zenohd` itself works the same way.
     Router(cmd::router::RouterArgs),
     /// Join a deployment over Zenoh: claim jobs, run their episodes, report every result.
-    Worker(faultgrid_worker::service::WorkerArgs),
+    Worker(cmd::worker::WorkerArgs),
     /// Evaluate built-in backbones (policies) over suites; train `bc`.
     #[command(subcommand)]
-    Backbone(faultgrid_research::cli::BackboneCommand),
+    Backbone(cmd::backbone::BackboneCommand),
     /// J-PARC's pipeline (collect, train-encoder, train), the calibrator comparison (eval) and
     /// the encoder's embedding figure (embed).
     #[command(subcommand)]
-    Calibrator(faultgrid_research::calibrator_cli::CalibratorCommand),
+    Calibrator(cmd::calibrator::CalibratorCommand),
 }
 
 fn main() -> anyhow::Result<()> {
@@ -47,10 +54,12 @@ fn main() -> anyhow::Result<()> {
         .init();
     match Cli::parse().command {
         Command::Env(c) => cmd::env::run(c),
-        Command::Orchestrator(c) => Ok(faultgrid_orchestrator::cli::run_blocking(c)?),
+        Command::Serve(a) => cmd::serve::run(a),
+        Command::Sweep(c) => cmd::sweep::run(c),
+        Command::Results(c) => cmd::results::run(c),
         Command::Router(a) => cmd::router::run(a),
-        Command::Worker(a) => cmd::worker::run(&a),
-        Command::Backbone(c) => cmd::backbone::run(&c),
-        Command::Calibrator(c) => cmd::calibrator::run(&c),
+        Command::Worker(a) => cmd::worker::run(a),
+        Command::Backbone(c) => cmd::backbone::run(c),
+        Command::Calibrator(c) => cmd::calibrator::run(c),
     }
 }

@@ -20,23 +20,28 @@
 //!   serves the web dashboard (`dashboards/`, compiled in).
 //! - [`server`]: [`server::run`] serves the API on a listener until a shutdown future resolves,
 //!   with the lease reaper beside it, then drains.
-//! - [`cli`]: clap types and `run` for `serve`, `sweep ...` and `results ...`; the HTTP client
-//!   they use is the `faultgrid-client` crate (`orchestrator/client/`).
+//! - [`serve`]: [`serve::serve`], the `faultgrid serve` process (store, scheduler, HTTP API and
+//!   bus until SIGTERM) from plain [`serve::ServeOptions`].
+//! - [`commands`]: the client commands `faultgrid sweep …` and `faultgrid results …` as functions
+//!   of an [`commands::ApiEndpoint`]; the HTTP client they use is the `faultgrid-client` crate
+//!   (`orchestrator/client/`).
 //! - [`clock`]: injectable time, so lease expiry is tested without sleeping.
 //!
 //! **Must not depend on** the env, the policy runtime or the worker: it schedules and stores, and
 //! reaches workers only through `schemas::messages` over the bus (`bus.rs`) or HTTP
-//! (`api/worker.rs`).
+//! (`api/worker.rs`). Nor on `clap`: the command line is the `faultgrid` binary's (`src/cmd/`),
+//! which turns flags into the plain options these functions take.
 #![warn(missing_docs)]
 
 pub mod analysis;
 pub mod api;
 pub mod bus;
-pub mod cli;
 pub mod clock;
+pub mod commands;
 pub mod error;
 pub mod grid;
 pub mod scheduler;
+pub mod serve;
 pub mod server;
 pub mod stats;
 pub mod store;

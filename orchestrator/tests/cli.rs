@@ -1,5 +1,6 @@
-//! The CLI's client commands and `faultgrid-client` against the real server on 127.0.0.1:0:
-//! `--token` on write commands (right, missing, wrong), and the typed episode pages.
+//! The CLI's client commands (`faultgrid_orchestrator::commands`, which `faultgrid sweep …`
+//! calls) and `faultgrid-client` against the real server on 127.0.0.1:0: `--token` on write
+//! commands (right, missing, wrong), and the typed episode pages.
 
 #[path = "common_support.rs"]
 mod support;
@@ -8,11 +9,11 @@ use std::path::PathBuf;
 use std::sync::Arc;
 
 use faultgrid_client::{Client, ClientError, EpisodeQuery};
-use faultgrid_orchestrator::cli::{self, ApiArgs, Command, SweepCommand};
 use faultgrid_orchestrator::clock::ManualClock;
+use faultgrid_orchestrator::commands::{self, ApiEndpoint};
 use faultgrid_orchestrator::server::{self, ServeConfig};
 use faultgrid_orchestrator::views::EpisodeFilter;
-use faultgrid_orchestrator::{Error, Scheduler};
+use faultgrid_orchestrator::{Error, Scheduler, SweepAction};
 use faultgrid_schemas::api::SweepState;
 use faultgrid_schemas::messages::EpisodeOutcome;
 use support::{RETRY_MAX_MS, SMALL, claim, outcome_of, report, run_to_completion, scheduler, spec};
@@ -60,9 +61,9 @@ impl Served {
         }
     }
 
-    fn api(&self, token: Option<&str>) -> ApiArgs {
-        ApiArgs {
-            api: self.base.clone(),
+    fn api(&self, token: Option<&str>) -> ApiEndpoint {
+        ApiEndpoint {
+            url: self.base.clone(),
             token: token.map(str::to_owned),
         }
     }
@@ -96,19 +97,16 @@ async fn cli_write_commands_need_the_servers_token() {
     let file: PathBuf = s.dir.path().join("small.toml");
     std::fs::write(&file, SMALL).unwrap();
     let launch = |token: Option<&str>| {
-        Command::Sweep(SweepCommand::Launch {
-            spec: file.clone(),
-            follow: false,
-            api: s.api(token),
-        })
+        let (api, file) = (s.api(token), file.clone());
+        async move { commands::sweep_launch(&api, &file, false).await }
     };
 
     // Without a token, and with a wrong one (also one that shares the right one's prefix):
     // refused, and nothing is launched.
-    let e = cli::run(launch(None)).await.unwrap_err();
+    let e = launch(None).await.unwrap_err();
     assert_unauthorized(&e, "no token");
     for wrong in ["wrong", "s3cret", "s3cret-token-and-more"] {
-        let e = cli::run(launch(Some(wrong))).await.unwrap_err();
+        let e = launch(Some(wrong)).await.unwrap_err();
         assert_unauthorized(&e, wrong);
     }
     assert!(
@@ -123,44 +121,34 @@ async fn cli_write_commands_need_the_servers_token() {
     );
 
     // With the right token: launched.
-    cli::run(launch(Some(TOKEN))).await.unwrap();
+    launch(Some(TOKEN)).await.unwrap();
     let sweeps = s.scheduler.views().list_sweeps().await.unwrap().sweeps;
     assert_eq!(sweeps.len(), 1);
     let id = sweeps[0].id;
     assert_eq!(sweeps[0].name, "small");
 
     // Reads need no token.
-    cli::run(Command::Sweep(SweepCommand::Status {
-        id,
-        api: s.api(None),
-    }))
-    .await
-    .unwrap();
+    commands::sweep_status(&s.api(None), id).await.unwrap();
 
     // pause: refused without the token (the sweep keeps running), done with it.
     let pause = |token: Option<&str>| {
-        Command::Sweep(SweepCommand::Pause {
-            id,
-            api: s.api(token),
-        })
+        let api = s.api(token);
+        async move { commands::sweep_act(&api, id, SweepAction::Pause).await }
     };
-    let e = cli::run(pause(None)).await.unwrap_err();
+    let e = pause(None).await.unwrap_err();
     assert_unauthorized(&e, "pause without token");
-    let e = cli::run(pause(Some("wrong"))).await.unwrap_err();
+    let e = pause(Some("wrong")).await.unwrap_err();
     assert_unauthorized(&e, "pause with a wrong token");
     let state = |s: &Served| {
         let views = s.scheduler.views().clone();
         async move { views.sweep_status(id).await.unwrap().state }
     };
     assert_eq!(state(&s).await, SweepState::Running);
-    cli::run(pause(Some(TOKEN))).await.unwrap();
+    pause(Some(TOKEN)).await.unwrap();
     assert_eq!(state(&s).await, SweepState::Paused);
-    cli::run(Command::Sweep(SweepCommand::Resume {
-        id,
-        api: s.api(Some(TOKEN)),
-    }))
-    .await
-    .unwrap();
+    commands::sweep_act(&s.api(Some(TOKEN)), id, SweepAction::Resume)
+        .await
+        .unwrap();
     assert_eq!(state(&s).await, SweepState::Running);
     s.stop().await;
 }

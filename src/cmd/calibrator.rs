@@ -1,27 +1,356 @@
 //! `faultgrid calibrator …`: J-PARC's pipeline (collect, train-encoder, train), the calibrator
 //! comparison (eval) and the encoder's embedding figure (embed).
 
-use faultgrid_research::calibrator_cli::{
-    CalibratorCommand, EmbedArgs, collect_cmd, embed_cmd, eval_cmd, train_cmd, train_encoder_cmd,
-};
+use std::ops::Range;
+use std::path::PathBuf;
 
-pub fn run(cmd: &CalibratorCommand) -> anyhow::Result<()> {
+use clap::builder::{PossibleValue, PossibleValuesParser, TypedValueParser};
+use clap::{Args, Subcommand};
+use faultgrid_policy::calibrator::jparc::teacher::TAU_DEMO;
+use faultgrid_research::calibrator_cmds::{
+    CollectCmdOptions, EmbedCmdOptions, EvalCmdOptions, FitCmdOptions, Grid, Preset, SweepSource,
+    TrainCmdOptions, TrainEncoderCmdOptions, collect_cmd, embed_cmd, eval_cmd, train_cmd,
+    train_encoder_cmd,
+};
+use faultgrid_schemas::{BackboneSpec, CalibratorSpec, FaultSpec};
+
+use super::{JobsArgs, PackArgs, TaskArgs, parse_range};
+
+/// `faultgrid calibrator …`: J-PARC's pipeline and the calibrator comparison.
+#[derive(Subcommand, Debug, Clone)]
+pub enum CalibratorCommand {
+    /// Collect J-PARC training data: per task and init state a fault-free reference rollout of
+    /// the backbone, then per training joint a locked-joint rollout driven by the thresholded
+    /// teacher (τ = 0.02 m). Writes dataset.json + rows.safetensors.
+    ///
+    /// Example: faultgrid calibrator collect --suites libero_spatial --backbone bc --inits 25..45 --out data/spatial
+    Collect(CollectArgs),
+    /// Train the regime encoder g_ψ (MLP + GRU over joint-displacement windows; BCE on
+    /// faulted-or-not + CE on which joint) and fit the input normalisation.
+    ///
+    /// Example: faultgrid calibrator train-encoder --data data/spatial --out ckpt/spatial-encoder
+    TrainEncoder(TrainEncoderArgs),
+    /// Train the residual calibrator f_θ (transformer over state, history, action and regime
+    /// tokens) on the successful teacher rollouts, g_ψ frozen; writes a deployable checkpoint
+    /// (`--calibrator jparc:DIR`).
+    ///
+    /// Example: faultgrid calibrator train --data data/spatial --encoder ckpt/spatial-encoder --preset cpu --out ckpt/spatial
+    Train(TrainArgs),
+    /// Compare calibrators on a backbone over a fault grid: success per (fault, calibrator),
+    /// base vs CIK vs J-PARC side by side.
+    ///
+    /// Example: faultgrid calibrator eval --suites libero_spatial --backbone bc --inits 0..10 --calibrators none,cik,jparc:ckpt/spatial --grid study
+    Eval(CalEvalArgs),
+    /// Show what the regime encoder sees: its latents at every chunk boundary of rollouts under
+    /// each fault (no calibrator), projected onto their first two principal components and
+    /// coloured by faulted joint, one panel per fault kind. Writes the figure (.svg or .png)
+    /// and, with --points, every projected latent as JSON.
+    ///
+    /// Example: faultgrid calibrator embed --checkpoint ckpt/spatial --suites libero_spatial --inits 0..3 --out embedding.svg
+    Embed(EmbedArgs),
+}
+
+/// `calibrator collect`.
+#[derive(Args, Debug, Clone)]
+#[command(mut_arg("suites", |a| a.required_unless_present_any(["tasks", "from_sweep"])))]
+pub struct CollectArgs {
+    #[command(flatten)]
+    tasks: TaskArgs,
+    /// Backbone whose base actions are calibrated (`bc`, `scripted`, `bc:PATH`, a remote one).
+    #[arg(long, default_value = "bc")]
+    backbone: BackboneSpec,
+    /// Init states, `A..B` (keep evaluation init states out of it).
+    #[arg(long, default_value = "25..50", value_parser = parse_range)]
+    inits: Range<usize>,
+    /// Locked joints [default: the study's training joints 0,2,4,5,6].
+    #[arg(long, value_delimiter = ',')]
+    joints: Vec<u8>,
+    /// Demonstration tube radius τ_demo (m).
+    #[arg(long, default_value_t = TAU_DEMO)]
+    tau: f64,
+    #[command(flatten)]
+    jobs: JobsArgs,
+    /// Dataset directory.
+    #[arg(long)]
+    out: PathBuf,
+    /// Instead of running the rollouts here, assemble the dataset from a finished sweep whose
+    /// calibrator is `jparc-teacher` (its workers ran them, anywhere): the sweep id.
+    #[arg(long, requires = "api")]
+    from_sweep: Option<i64>,
+    /// The orchestrator holding --from-sweep, e.g. http://127.0.0.1:8080.
+    #[arg(long, env = "FAULTGRID_API")]
+    api: Option<String>,
+    #[command(flatten)]
+    pack: PackArgs,
+}
+
+impl From<CollectArgs> for CollectCmdOptions {
+    fn from(a: CollectArgs) -> Self {
+        let from_sweep = a.from_sweep.map(|id| SweepSource {
+            api: a.api.expect("BUG: clap requires --api with --from-sweep"),
+            id,
+        });
+        CollectCmdOptions {
+            tasks: a.tasks.into(),
+            backbone: a.backbone,
+            inits: a.inits,
+            joints: a.joints,
+            tau: a.tau,
+            jobs: a.jobs.jobs,
+            out: a.out,
+            from_sweep,
+            pack: a.pack.pack,
+        }
+    }
+}
+
+/// `--preset`: the library's presets, listed with what each is.
+fn preset_parser() -> impl TypedValueParser<Value = Preset> {
+    PossibleValuesParser::new(
+        Preset::ALL.map(|p| PossibleValue::new(p.as_str()).help(p.description())),
+    )
+    .map(|s| s.parse().expect("BUG: clap checked it is a preset"))
+}
+
+/// `--grid`: the library's named grids, listed with what each holds.
+fn grid_parser() -> impl TypedValueParser<Value = Grid> {
+    PossibleValuesParser::new(
+        Grid::ALL.map(|g| PossibleValue::new(g.as_str()).help(g.description())),
+    )
+    .map(|s| s.parse().expect("BUG: clap checked it is a grid"))
+}
+
+/// Options both training stages share.
+#[derive(Args, Debug, Clone)]
+pub struct FitArgs {
+    /// Passes over the data [default: encoder 100 (paper) / 20 (cpu); calibrator 40 / 40].
+    #[arg(long)]
+    epochs: Option<usize>,
+    /// Minibatch size [default: encoder 128; calibrator 16 (paper) / 64 (cpu)].
+    #[arg(long)]
+    batch: Option<usize>,
+    /// Peak AdamW learning rate (cosine-decayed to 5%).
+    #[arg(long, default_value_t = 1e-3)]
+    lr: f64,
+    /// AdamW weight decay.
+    #[arg(long, default_value_t = 1e-4)]
+    weight_decay: f64,
+    /// Seed of the initialisation and the minibatch order.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Model size: the paper's, or the smaller `cpu` preset for CPU-only training (the
+    /// transformer at d 64, 2 layers; ≈ 12× fewer multiply-adds; worker/JPARC.md).
+    #[arg(long, value_parser = preset_parser(), default_value = "paper")]
+    preset: Preset,
+}
+
+impl From<FitArgs> for FitCmdOptions {
+    fn from(a: FitArgs) -> Self {
+        FitCmdOptions {
+            epochs: a.epochs,
+            batch: a.batch,
+            lr: a.lr,
+            weight_decay: a.weight_decay,
+            seed: a.seed,
+            preset: a.preset,
+        }
+    }
+}
+
+/// `calibrator train-encoder`.
+#[derive(Args, Debug, Clone)]
+pub struct TrainEncoderArgs {
+    /// Dataset directory from `collect`.
+    #[arg(long)]
+    data: PathBuf,
+    /// Use every N-th step of each rollout as a window.
+    #[arg(long, default_value_t = 2)]
+    stride: usize,
+    /// Encoder checkpoint directory.
+    #[arg(long)]
+    out: PathBuf,
+    #[command(flatten)]
+    fit: FitArgs,
+}
+
+impl From<TrainEncoderArgs> for TrainEncoderCmdOptions {
+    fn from(a: TrainEncoderArgs) -> Self {
+        TrainEncoderCmdOptions {
+            data: a.data,
+            stride: a.stride,
+            out: a.out,
+            fit: a.fit.into(),
+        }
+    }
+}
+
+/// `calibrator train`.
+#[derive(Args, Debug, Clone)]
+pub struct TrainArgs {
+    /// Dataset directory from `collect`.
+    #[arg(long)]
+    data: PathBuf,
+    /// Encoder checkpoint from `train-encoder` (frozen).
+    #[arg(long)]
+    encoder: PathBuf,
+    /// Also train on the successful fault-free reference rollouts (zero targets). The study
+    /// trains on locked-joint rollouts only.
+    #[arg(long)]
+    with_fault_free: bool,
+    /// Ablation: leave the regime token out.
+    #[arg(long)]
+    no_regime: bool,
+    /// Ablation: leave the history tokens out.
+    #[arg(long)]
+    no_history: bool,
+    /// Checkpoint directory [default: $FAULTGRID_JPARC, else ~/.cache/faultgrid/jparc/default].
+    #[arg(long)]
+    out: Option<PathBuf>,
+    #[command(flatten)]
+    fit: FitArgs,
+}
+
+impl From<TrainArgs> for TrainCmdOptions {
+    fn from(a: TrainArgs) -> Self {
+        TrainCmdOptions {
+            data: a.data,
+            encoder: a.encoder,
+            with_fault_free: a.with_fault_free,
+            no_regime: a.no_regime,
+            no_history: a.no_history,
+            out: a.out,
+            fit: a.fit.into(),
+        }
+    }
+}
+
+/// `calibrator eval`.
+#[derive(Args, Debug, Clone)]
+#[command(mut_arg("suites", |a| a.required_unless_present("tasks")))]
+pub struct CalEvalArgs {
+    #[command(flatten)]
+    tasks: TaskArgs,
+    /// Backbone.
+    #[arg(long, default_value = "bc")]
+    backbone: BackboneSpec,
+    /// Calibrators, comma-separated: none, cik, jparc, jparc:PATH.
+    #[arg(long, value_delimiter = ',', default_value = "none,cik,jparc")]
+    calibrators: Vec<CalibratorSpec>,
+    /// Init states, `A..B`.
+    #[arg(long, default_value = "0..10", value_parser = parse_range)]
+    inits: Range<usize>,
+    /// Fault grid (or give --faults).
+    #[arg(long, value_parser = grid_parser(), default_value = "study")]
+    grid: Grid,
+    /// Explicit faults instead of --grid, comma-separated (lock:j0,friction:j2:300,...).
+    #[arg(long, value_delimiter = ',')]
+    faults: Vec<FaultSpec>,
+    /// Joints of the grid [default: 0,2,4,5,6].
+    #[arg(long, value_delimiter = ',')]
+    joints: Vec<u8>,
+    #[command(flatten)]
+    jobs: JobsArgs,
+    /// Write every episode result here, one JSON object a line.
+    #[arg(long)]
+    out: Option<PathBuf>,
+    #[command(flatten)]
+    pack: PackArgs,
+}
+
+impl From<CalEvalArgs> for EvalCmdOptions {
+    fn from(a: CalEvalArgs) -> Self {
+        EvalCmdOptions {
+            tasks: a.tasks.into(),
+            backbone: a.backbone,
+            calibrators: a.calibrators,
+            inits: a.inits,
+            grid: a.grid,
+            faults: a.faults,
+            joints: a.joints,
+            jobs: a.jobs.jobs,
+            out: a.out,
+            pack: a.pack.pack,
+        }
+    }
+}
+
+/// `calibrator embed`.
+#[derive(Args, Debug, Clone)]
+#[command(mut_arg("suites", |a| a.required_unless_present_any(["tasks", "replot"])))]
+pub struct EmbedArgs {
+    /// A J-PARC checkpoint (from `train`) or an encoder checkpoint (from `train-encoder`).
+    #[arg(long, required_unless_present = "replot")]
+    checkpoint: Option<PathBuf>,
+    #[command(flatten)]
+    tasks: TaskArgs,
+    /// Backbone driving the rollouts.
+    #[arg(long, default_value = "bc")]
+    backbone: BackboneSpec,
+    /// Init states, `A..B`.
+    #[arg(long, default_value = "0..3", value_parser = parse_range)]
+    inits: Range<usize>,
+    /// Faulted joints [default: 0..=6, all seven: the encoder was trained on locks of
+    /// 0,2,4,5,6, so j1 and j3 show what it makes of joints it never saw].
+    #[arg(long, value_delimiter = ',')]
+    joints: Vec<u8>,
+    /// Friction scale of the friction panel (0: no friction panel).
+    #[arg(long, default_value_t = 300.0)]
+    friction: f64,
+    /// Explicit faults instead of none + lock + friction on each of --joints.
+    #[arg(long, value_delimiter = ',')]
+    faults: Vec<FaultSpec>,
+    #[command(flatten)]
+    jobs: JobsArgs,
+    /// The figure: FILE.svg or FILE.png (the binary draws it; see `faultgrid calibrator embed`).
+    #[arg(long)]
+    out: PathBuf,
+    /// Also write every projected latent here (JSON, `schemas/json/embedding_report.json`).
+    #[arg(long)]
+    points: Option<PathBuf>,
+    /// Redraw the figure from an earlier run's --points file instead of running rollouts.
+    #[arg(long, conflicts_with_all = ["checkpoint", "points"])]
+    replot: Option<PathBuf>,
+    #[command(flatten)]
+    pack: PackArgs,
+}
+
+impl EmbedArgs {
+    /// The computation's options; the figure's path stays with the binary, which draws it.
+    fn options(&self) -> EmbedCmdOptions {
+        EmbedCmdOptions {
+            checkpoint: self.checkpoint.clone(),
+            tasks: self.tasks.clone().into(),
+            backbone: self.backbone.clone(),
+            inits: self.inits.clone(),
+            joints: self.joints.clone(),
+            friction: self.friction,
+            faults: self.faults.clone(),
+            jobs: self.jobs.jobs,
+            points: self.points.clone(),
+            replot: self.replot.clone(),
+            pack: self.pack.pack.clone(),
+        }
+    }
+}
+
+/// Runs a `calibrator` command.
+pub fn run(cmd: CalibratorCommand) -> anyhow::Result<()> {
     match cmd {
-        CalibratorCommand::Collect(a) => collect_cmd(a)?,
-        CalibratorCommand::TrainEncoder(a) => train_encoder_cmd(a)?,
-        CalibratorCommand::Train(a) => train_cmd(a)?,
-        CalibratorCommand::Eval(a) => eval_cmd(a).map(drop)?,
-        CalibratorCommand::Embed(a) => embed(a)?,
+        CalibratorCommand::Collect(a) => collect_cmd(&a.into())?,
+        CalibratorCommand::TrainEncoder(a) => train_encoder_cmd(&a.into())?,
+        CalibratorCommand::Train(a) => train_cmd(&a.into())?,
+        CalibratorCommand::Eval(a) => eval_cmd(&a.into()).map(drop)?,
+        CalibratorCommand::Embed(a) => embed(&a)?,
     }
     Ok(())
 }
 
-/// `calibrator embed`: the research crate computes the projected latents, the figure code draws
-/// them.
+/// `calibrator embed`: the research crate computes the projected latents, the figure crate
+/// draws them; this joins the two so that research needs no figure code.
 fn embed(a: &EmbedArgs) -> anyhow::Result<()> {
     use faultgrid_plot as plot;
     let format = plot::Format::of_path(&a.out)?;
-    let report = embed_cmd(a)?;
+    let report = embed_cmd(&a.options())?;
     let svg = plot::embedding(&report)?;
     let bytes = match format {
         plot::Format::Svg => svg.into_bytes(),

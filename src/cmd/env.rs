@@ -5,11 +5,13 @@ use std::path::PathBuf;
 use anyhow::{Context, bail};
 use clap::{Args, Subcommand};
 use faultgrid_env::{ScenePack, mujoco_version, replay};
+use faultgrid_research::env_run::{EnvRunOptions, env_run};
 use faultgrid_schemas::{FaultSpec, TaskId};
 use serde::Deserialize;
 
-use super::PackArgs;
+use super::{PackArgs, RunArgs};
 
+/// `faultgrid env …`.
 #[derive(Subcommand)]
 pub enum EnvCommand {
     /// Apply a recorded action sequence verbatim and write the trajectory (debugging, parity).
@@ -31,9 +33,48 @@ pub enum EnvCommand {
     ///
     /// Example: faultgrid env run --task libero_object/4 --init 42 --backbone scripted
     /// --fault lock:j2 --out episode.json
-    Run(faultgrid_research::cli::EnvRunArgs),
+    Run(EnvRunArgs),
 }
 
+/// `env run`.
+#[derive(Args)]
+pub struct EnvRunArgs {
+    /// `<suite>/<task index>`, e.g. libero_object/4.
+    #[arg(long)]
+    task: TaskId,
+    /// Init state index (0..49).
+    #[arg(long, default_value_t = 0)]
+    init: usize,
+    /// Joint fault (none, lock:jK, range:jK:RATIO, friction:jK:SCALE, with @START..END).
+    #[arg(long, default_value = "none")]
+    fault: FaultSpec,
+    /// Write the full episode result (metrics, timings, identity) as JSON here.
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Include every action, eef position and joint position in --out.
+    #[arg(long)]
+    trajectory: bool,
+    #[command(flatten)]
+    run: RunArgs,
+    #[command(flatten)]
+    pack: PackArgs,
+}
+
+impl From<EnvRunArgs> for EnvRunOptions {
+    fn from(a: EnvRunArgs) -> Self {
+        EnvRunOptions {
+            task: a.task,
+            init: a.init,
+            fault: a.fault,
+            out: a.out,
+            trajectory: a.trajectory,
+            run: a.run.into(),
+            pack: a.pack.pack,
+        }
+    }
+}
+
+/// `env compare`.
 #[derive(Args)]
 pub struct CompareArgs {
     /// Tasks, comma-separated `<suite>/<index>` [default: every task in the pack].
@@ -50,6 +91,7 @@ pub struct CompareArgs {
     pack: PackArgs,
 }
 
+/// `env replay`.
 #[derive(Args)]
 pub struct ReplayArgs {
     /// `<suite>/<task index>`, e.g. libero_spatial/3 (LIBERO task order 0).
@@ -77,13 +119,14 @@ struct ActionsFile {
     actions: Vec<Vec<f64>>,
 }
 
+/// Runs an `env` command.
 pub fn run(cmd: EnvCommand) -> anyhow::Result<()> {
     match cmd {
         EnvCommand::Replay(args) => replay_cmd(args),
         EnvCommand::Compare(args) => compare_cmd(args),
         EnvCommand::Run(args) => {
             // Infra errors are reported in the JSON and also make the exit status non-zero.
-            let r = faultgrid_research::cli::env_run(&args)?;
+            let r = env_run(&args.into())?;
             if r.outcome.is_infra_error() {
                 bail!(
                     "episode could not be run: {}",

@@ -4,22 +4,22 @@ use std::io::Write;
 
 use clap::Args;
 
-/// `router`.
+use super::block_on;
+
+/// `faultgrid router`.
 #[derive(Debug, Args)]
 pub struct RouterArgs {
     /// Endpoints to listen on.
     #[arg(long, default_value = "tcp/0.0.0.0:7447")]
-    pub listen: Vec<String>,
+    listen: Vec<String>,
     /// Other routers to connect to.
     #[arg(long)]
-    pub connect: Vec<String>,
+    connect: Vec<String>,
 }
 
+/// Runs the router until SIGTERM / Ctrl-C.
 pub fn run(args: RouterArgs) -> anyhow::Result<()> {
-    let rt = tokio::runtime::Builder::new_multi_thread()
-        .enable_all()
-        .build()?;
-    rt.block_on(faultgrid_bus::router(
+    block_on(faultgrid_bus::router(
         args.listen,
         args.connect,
         |config| {
@@ -30,6 +30,5 @@ pub fn run(args: RouterArgs) -> anyhow::Result<()> {
             let _ = std::io::stdout().flush();
         },
         faultgrid_bus::shutdown_signal(),
-    ))?;
-    Ok(())
+    ))
 }

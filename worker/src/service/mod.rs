@@ -12,7 +12,8 @@
 //!
 //! Here: the configuration, the shared state, `run` and the heartbeat task; `slot` (claim, run,
 //! report, the per-slot caches), `resolve` (which backbone a grant runs as), `report` (results
-//! as reports, sent until acknowledged), `args` (the command line).
+//! as reports, sent until acknowledged), `process` (the process from plain [`WorkerOptions`],
+//! which the binary builds from its flags).
 
 use std::collections::HashSet;
 use std::future::Future;
@@ -29,15 +30,15 @@ use faultgrid_schemas::messages::{Heartbeat, HeartbeatAck, WorkerAnnounce};
 use tokio::sync::watch;
 use zenoh::Session;
 
-mod args;
+mod process;
 mod report;
 mod resolve;
 mod slot;
 
 use slot::slot_loop;
 
-pub use args::{WorkerArgs, run_cli};
 pub use faultgrid_bus::shutdown_signal;
+pub use process::{WorkerOptions, run_process};
 
 /// Wire protocol version this worker speaks.
 pub const PROTOCOL: u32 = 1;

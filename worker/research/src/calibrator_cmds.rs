@@ -1,100 +1,63 @@
-//! `faultgrid calibrator collect | train-encoder | train | eval`.
+//! `faultgrid calibrator …`: J-PARC's pipeline (`collect`, `train-encoder`, `train`), the
+//! calibrator comparison (`eval`) and what the regime encoder sees (`embed`), each a function of
+//! plain options.
 
 use std::collections::BTreeMap;
+use std::fmt;
+use std::ops::Range;
 use std::path::PathBuf;
+use std::str::FromStr;
 
-use clap::{Args, Subcommand, ValueEnum};
 use faultgrid_env::ScenePack;
-use faultgrid_schemas::{BackboneSpec, CalibratorSpec, FaultKind, FaultSpec, Suite, TaskId};
+use faultgrid_schemas::{BackboneSpec, CalibratorSpec, FaultKind, FaultSpec};
 
-use crate::cli::{bar, parse_range, resolve_tasks, write_jsonl};
 use crate::jparc::data::{CollectOptions, Dataset, TRAIN_JOINTS, collect};
 use crate::jparc::embed::{EmbedOptions, embed};
 use crate::jparc::train::{FitOptions, train_encoder, train_residual};
+use crate::options::{TaskSelection, bar, write_jsonl};
 use faultgrid_policy::backbone::ChunkConfig;
 use faultgrid_policy::calibrator::Calibrator;
 use faultgrid_policy::calibrator::jparc::model::{EncoderShape, JparcModel, ResidualShape};
-use faultgrid_policy::calibrator::jparc::teacher::TAU_DEMO;
 use faultgrid_policy::episode::{EpisodeResult, EpisodeSpec, run_episode_with};
 use faultgrid_policy::error::{Result, WorkerError};
 use faultgrid_policy::pool::run_on_env;
 use faultgrid_policy::registry::{self, BackboneOptions};
 
-/// `faultgrid calibrator …`: J-PARC's pipeline and the calibrator comparison.
-#[derive(Subcommand, Debug, Clone)]
-pub enum CalibratorCommand {
-    /// Collect J-PARC training data: per task and init state a fault-free reference rollout of
-    /// the backbone, then per training joint a locked-joint rollout driven by the thresholded
-    /// teacher (τ = 0.02 m). Writes dataset.json + rows.safetensors.
-    ///
-    /// Example: faultgrid calibrator collect --suite libero_spatial --backbone bc --inits 25..45 --out data/spatial
-    Collect(CollectArgs),
-    /// Train the regime encoder g_ψ (MLP + GRU over joint-displacement windows; BCE on
-    /// faulted-or-not + CE on which joint) and fit the input normalisation.
-    ///
-    /// Example: faultgrid calibrator train-encoder --data data/spatial --out ckpt/spatial-encoder
-    TrainEncoder(TrainEncoderArgs),
-    /// Train the residual calibrator f_θ (transformer over state, history, action and regime
-    /// tokens) on the successful teacher rollouts, g_ψ frozen; writes a deployable checkpoint
-    /// (`--calibrator jparc:DIR`).
-    ///
-    /// Example: faultgrid calibrator train --data data/spatial --encoder ckpt/spatial-encoder --preset cpu --out ckpt/spatial
-    Train(TrainArgs),
-    /// Compare calibrators on a backbone over a fault grid: success per (fault, calibrator),
-    /// base vs CIK vs J-PARC side by side.
-    ///
-    /// Example: faultgrid calibrator eval --suite libero_spatial --backbone bc --inits 0..10 --calibrators none,cik,jparc:ckpt/spatial --grid study
-    Eval(CalEvalArgs),
-    /// Show what the regime encoder sees: its latents at every chunk boundary of rollouts under
-    /// each fault (no calibrator), projected onto their first two principal components and
-    /// coloured by faulted joint, one panel per fault kind. Writes the figure (.svg or .png)
-    /// and, with --points, every projected latent as JSON.
-    ///
-    /// Example: faultgrid calibrator embed --checkpoint ckpt/spatial --suite libero_spatial --inits 0..3 --out embedding.svg
-    Embed(EmbedArgs),
-}
-
-/// `collect`.
-#[derive(Args, Debug, Clone)]
-pub struct CollectArgs {
-    /// Suites (every exported task of each).
-    #[arg(long, value_delimiter = ',', required_unless_present_any = ["tasks", "from_sweep"])]
-    pub suite: Vec<Suite>,
-    /// Or explicit tasks, comma-separated.
-    #[arg(long, value_delimiter = ',')]
-    pub tasks: Vec<TaskId>,
-    /// Backbone whose base actions are calibrated (`bc`, `scripted`, `bc:PATH`, a remote one).
-    #[arg(long, default_value = "bc")]
+/// `collect`: where J-PARC's training rollouts come from and where the dataset goes.
+#[derive(Debug, Clone)]
+pub struct CollectCmdOptions {
+    /// The tasks (ignored with `from_sweep`).
+    pub tasks: TaskSelection,
+    /// Backbone whose base actions are calibrated.
     pub backbone: BackboneSpec,
-    /// Init states, `A..B` (keep evaluation init states out of it).
-    #[arg(long, default_value = "25..50", value_parser = parse_range)]
-    pub inits: std::ops::Range<usize>,
-    /// Locked joints [default: the study's training joints 0,2,4,5,6].
-    #[arg(long, value_delimiter = ',')]
+    /// Init states; keep evaluation init states out of it.
+    pub inits: Range<usize>,
+    /// Locked joints; empty: the study's training joints 0,2,4,5,6.
     pub joints: Vec<u8>,
     /// Demonstration tube radius τ_demo (m).
-    #[arg(long, default_value_t = TAU_DEMO)]
     pub tau: f64,
     /// Threads, each with its own env.
-    #[arg(long, default_value_t = 2)]
     pub jobs: usize,
     /// Dataset directory.
-    #[arg(long)]
     pub out: PathBuf,
-    /// Instead of running the rollouts here, assemble the dataset from a finished sweep whose
-    /// calibrator is `jparc-teacher` (its workers ran them, anywhere): the sweep id.
-    #[arg(long, requires = "api")]
-    pub from_sweep: Option<i64>,
-    /// The orchestrator holding --from-sweep, e.g. http://127.0.0.1:8080.
-    #[arg(long, env = "FAULTGRID_API")]
-    pub api: Option<String>,
-    /// Scene pack directory [default: $FAULTGRID_PACK, else ~/.cache/faultgrid/pack].
-    #[arg(long, env = "FAULTGRID_PACK")]
+    /// Assemble the dataset from a finished `jparc-teacher` sweep instead of running the
+    /// rollouts here.
+    pub from_sweep: Option<SweepSource>,
+    /// Scene pack directory; `None`: the default one.
     pub pack: Option<PathBuf>,
 }
 
+/// A finished sweep on a running orchestrator.
+#[derive(Debug, Clone)]
+pub struct SweepSource {
+    /// The orchestrator's API, e.g. `http://127.0.0.1:8080`.
+    pub api: String,
+    /// The sweep id.
+    pub id: i64,
+}
+
 /// Model size presets.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Preset {
     /// The paper's: d 256, 4 layers, 8 heads, feed-forward 512.
     Paper,
@@ -102,168 +65,195 @@ pub enum Preset {
     Cpu,
 }
 
-/// Options both training stages share.
-#[derive(Args, Debug, Clone)]
-pub struct FitArgs {
-    /// Passes over the data [default: encoder 100 (paper) / 20 (cpu); calibrator 40 / 40].
-    #[arg(long)]
-    pub epochs: Option<usize>,
-    /// Minibatch size [default: encoder 128; calibrator 16 (paper) / 64 (cpu)].
-    #[arg(long)]
-    pub batch: Option<usize>,
-    /// Peak AdamW learning rate (cosine-decayed to 5%).
-    #[arg(long, default_value_t = 1e-3)]
-    pub lr: f64,
-    /// AdamW weight decay.
-    #[arg(long, default_value_t = 1e-4)]
-    pub weight_decay: f64,
-    /// Seed of the initialisation and the minibatch order.
-    #[arg(long, default_value_t = 0)]
-    pub seed: u64,
-    /// Model size: the paper's, or the smaller `cpu` preset for CPU-only training (the
-    /// transformer at d 64, 2 layers; ≈ 12× fewer multiply-adds; worker/JPARC.md).
-    #[arg(long, value_enum, default_value = "paper")]
-    pub preset: Preset,
-}
+impl Preset {
+    /// Every preset, in the order `--help` lists them.
+    pub const ALL: [Preset; 2] = [Preset::Paper, Preset::Cpu];
 
-/// `train-encoder`.
-#[derive(Args, Debug, Clone)]
-pub struct TrainEncoderArgs {
-    /// Dataset directory from `collect`.
-    #[arg(long)]
-    pub data: PathBuf,
-    /// Use every N-th step of each rollout as a window.
-    #[arg(long, default_value_t = 2)]
-    pub stride: usize,
-    /// Encoder checkpoint directory.
-    #[arg(long)]
-    pub out: PathBuf,
-    #[command(flatten)]
-    #[allow(missing_docs)]
-    pub fit: FitArgs,
-}
+    /// The name `--preset` takes.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Preset::Paper => "paper",
+            Preset::Cpu => "cpu",
+        }
+    }
 
-/// `train`.
-#[derive(Args, Debug, Clone)]
-pub struct TrainArgs {
-    /// Dataset directory from `collect`.
-    #[arg(long)]
-    pub data: PathBuf,
-    /// Encoder checkpoint from `train-encoder` (frozen).
-    #[arg(long)]
-    pub encoder: PathBuf,
-    /// Also train on the successful fault-free reference rollouts (zero targets). The study
-    /// trains on locked-joint rollouts only.
-    #[arg(long)]
-    pub with_fault_free: bool,
-    /// Ablation: leave the regime token out.
-    #[arg(long)]
-    pub no_regime: bool,
-    /// Ablation: leave the history tokens out.
-    #[arg(long)]
-    pub no_history: bool,
-    /// Checkpoint directory [default: $FAULTGRID_JPARC, else ~/.cache/faultgrid/jparc/default].
-    #[arg(long)]
-    pub out: Option<PathBuf>,
-    #[command(flatten)]
-    #[allow(missing_docs)]
-    pub fit: FitArgs,
+    /// What the preset is, one line (the variant's doc).
+    pub fn description(self) -> &'static str {
+        match self {
+            Preset::Paper => "The paper's: d 256, 4 layers, 8 heads, feed-forward 512",
+            Preset::Cpu => {
+                "For CPU-only training: d 64, 2 layers, 4 heads, feed-forward 128 (worker/JPARC.md)"
+            }
+        }
+    }
 }
 
 /// Named fault grids.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Grid {
-    /// none; lock, range 0.05 and 0.03, friction 150 and 300 on each of --joints.
+    /// none; lock, range 0.05 and 0.03, friction 150 and 300 on each of the joints.
     Study,
-    /// none and lock on each of --joints.
+    /// none and lock on each of the joints.
     Lock,
 }
 
-/// `eval`.
-#[derive(Args, Debug, Clone)]
-pub struct CalEvalArgs {
-    /// Suites (every exported task of each).
-    #[arg(long, value_delimiter = ',', required_unless_present = "tasks")]
-    pub suite: Vec<Suite>,
-    /// Or explicit tasks, comma-separated.
-    #[arg(long, value_delimiter = ',')]
-    pub tasks: Vec<TaskId>,
-    /// Backbone.
-    #[arg(long, default_value = "bc")]
+impl Grid {
+    /// Every grid, in the order `--help` lists them.
+    pub const ALL: [Grid; 2] = [Grid::Study, Grid::Lock];
+
+    /// The name `--grid` takes.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Grid::Study => "study",
+            Grid::Lock => "lock",
+        }
+    }
+
+    /// What the grid holds, one line (as `--help` says it).
+    pub fn description(self) -> &'static str {
+        match self {
+            Grid::Study => {
+                "none; lock, range 0.05 and 0.03, friction 150 and 300 on each of --joints"
+            }
+            Grid::Lock => "none and lock on each of --joints",
+        }
+    }
+}
+
+/// Parses the names of [`Preset::as_str`] / [`Grid::as_str`].
+macro_rules! named_enum {
+    ($t:ident, $what:literal) => {
+        impl FromStr for $t {
+            type Err = String;
+            fn from_str(s: &str) -> std::result::Result<Self, String> {
+                $t::ALL
+                    .into_iter()
+                    .find(|v| v.as_str() == s)
+                    .ok_or_else(|| {
+                        let names: Vec<_> = $t::ALL.iter().map(|v| v.as_str()).collect();
+                        format!(
+                            "unknown {} `{s}`: expected one of {}",
+                            $what,
+                            names.join(", ")
+                        )
+                    })
+            }
+        }
+
+        impl fmt::Display for $t {
+            fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+                f.write_str(self.as_str())
+            }
+        }
+    };
+}
+named_enum!(Preset, "preset");
+named_enum!(Grid, "fault grid");
+
+/// How both training stages fit; `None`s take the stage's and the preset's default.
+#[derive(Debug, Clone)]
+pub struct FitCmdOptions {
+    /// Passes over the data; `None`: encoder 100 (paper) / 20 (cpu), calibrator 40.
+    pub epochs: Option<usize>,
+    /// Minibatch size; `None`: encoder 128, calibrator 16 (paper) / 64 (cpu).
+    pub batch: Option<usize>,
+    /// Peak AdamW learning rate (cosine-decayed to 5%).
+    pub lr: f64,
+    /// AdamW weight decay.
+    pub weight_decay: f64,
+    /// Seed of the initialisation and the minibatch order.
+    pub seed: u64,
+    /// Model size.
+    pub preset: Preset,
+}
+
+/// `train-encoder`: which dataset, and where the encoder checkpoint goes.
+#[derive(Debug, Clone)]
+pub struct TrainEncoderCmdOptions {
+    /// Dataset directory from `collect`.
+    pub data: PathBuf,
+    /// Use every N-th step of each rollout as a window.
+    pub stride: usize,
+    /// Encoder checkpoint directory.
+    pub out: PathBuf,
+    /// How to fit.
+    pub fit: FitCmdOptions,
+}
+
+/// `train`: which dataset and frozen encoder, which ablations, and where the checkpoint goes.
+#[derive(Debug, Clone)]
+pub struct TrainCmdOptions {
+    /// Dataset directory from `collect`.
+    pub data: PathBuf,
+    /// Encoder checkpoint from `train-encoder` (frozen).
+    pub encoder: PathBuf,
+    /// Also train on the successful fault-free reference rollouts (zero targets).
+    pub with_fault_free: bool,
+    /// Ablation: leave the regime token out.
+    pub no_regime: bool,
+    /// Ablation: leave the history tokens out.
+    pub no_history: bool,
+    /// Checkpoint directory; `None`: `$FAULTGRID_JPARC`, else `~/.cache/faultgrid/jparc/default`.
+    pub out: Option<PathBuf>,
+    /// How to fit.
+    pub fit: FitCmdOptions,
+}
+
+/// `eval`: which calibrators to compare on which backbone, tasks and faults.
+#[derive(Debug, Clone)]
+pub struct EvalCmdOptions {
+    /// The tasks.
+    pub tasks: TaskSelection,
+    /// The backbone.
     pub backbone: BackboneSpec,
-    /// Calibrators, comma-separated: none, cik, jparc, jparc:PATH.
-    #[arg(long, value_delimiter = ',', default_value = "none,cik,jparc")]
+    /// The calibrators compared.
     pub calibrators: Vec<CalibratorSpec>,
-    /// Init states, `A..B`.
-    #[arg(long, default_value = "0..10", value_parser = parse_range)]
-    pub inits: std::ops::Range<usize>,
-    /// Fault grid (or give --faults).
-    #[arg(long, value_enum, default_value = "study")]
+    /// Init states.
+    pub inits: Range<usize>,
+    /// Fault grid, unless `faults` are given.
     pub grid: Grid,
-    /// Explicit faults instead of --grid, comma-separated (lock:j0,friction:j2:300,...).
-    #[arg(long, value_delimiter = ',')]
+    /// Explicit faults instead of `grid`.
     pub faults: Vec<FaultSpec>,
-    /// Joints of the grid [default: 0,2,4,5,6].
-    #[arg(long, value_delimiter = ',')]
+    /// Joints of the grid; empty: 0,2,4,5,6.
     pub joints: Vec<u8>,
     /// Threads, each with its own env.
-    #[arg(long, default_value_t = 2)]
     pub jobs: usize,
     /// Write every episode result here, one JSON object a line.
-    #[arg(long)]
     pub out: Option<PathBuf>,
-    /// Scene pack directory [default: $FAULTGRID_PACK, else ~/.cache/faultgrid/pack].
-    #[arg(long, env = "FAULTGRID_PACK")]
+    /// Scene pack directory; `None`: the default one.
     pub pack: Option<PathBuf>,
 }
 
-/// `embed`.
-#[derive(Args, Debug, Clone)]
-pub struct EmbedArgs {
-    /// A J-PARC checkpoint (from `train`) or an encoder checkpoint (from `train-encoder`).
-    #[arg(long, required_unless_present = "replot")]
+/// `embed`: whose latents, along which rollouts, and where the projection goes.
+#[derive(Debug, Clone)]
+pub struct EmbedCmdOptions {
+    /// A J-PARC checkpoint (from `train`) or an encoder checkpoint (from `train-encoder`);
+    /// needed unless `replot`.
     pub checkpoint: Option<PathBuf>,
-    /// Suites (every exported task of each).
-    #[arg(long, value_delimiter = ',', required_unless_present_any = ["tasks", "replot"])]
-    pub suite: Vec<Suite>,
-    /// Or explicit tasks, comma-separated.
-    #[arg(long, value_delimiter = ',')]
-    pub tasks: Vec<TaskId>,
+    /// The tasks.
+    pub tasks: TaskSelection,
     /// Backbone driving the rollouts.
-    #[arg(long, default_value = "bc")]
     pub backbone: BackboneSpec,
-    /// Init states, `A..B`.
-    #[arg(long, default_value = "0..3", value_parser = parse_range)]
-    pub inits: std::ops::Range<usize>,
-    /// Faulted joints [default: 0..=6, all seven: the encoder was trained on locks of
-    /// 0,2,4,5,6, so j1 and j3 show what it makes of joints it never saw].
-    #[arg(long, value_delimiter = ',')]
+    /// Init states.
+    pub inits: Range<usize>,
+    /// Faulted joints; empty: all seven.
     pub joints: Vec<u8>,
     /// Friction scale of the friction panel (0: no friction panel).
-    #[arg(long, default_value_t = 300.0)]
     pub friction: f64,
-    /// Explicit faults instead of none + lock + friction on each of --joints.
-    #[arg(long, value_delimiter = ',')]
+    /// Explicit faults instead of none + lock + friction on each of `joints`.
     pub faults: Vec<FaultSpec>,
     /// Threads, each with its own env.
-    #[arg(long, default_value_t = 2)]
     pub jobs: usize,
-    /// The figure: FILE.svg or FILE.png (the binary draws it; see `faultgrid calibrator embed`).
-    #[arg(long)]
-    pub out: PathBuf,
     /// Also write every projected latent here (JSON, `schemas/json/embedding_report.json`).
-    #[arg(long)]
     pub points: Option<PathBuf>,
-    /// Redraw the figure from an earlier run's --points file instead of running rollouts.
-    #[arg(long, conflicts_with_all = ["checkpoint", "points"])]
+    /// Read the report from an earlier run's `points` file instead of running rollouts.
     pub replot: Option<PathBuf>,
-    /// Scene pack directory [default: $FAULTGRID_PACK, else ~/.cache/faultgrid/pack].
-    #[arg(long, env = "FAULTGRID_PACK")]
+    /// Scene pack directory; `None`: the default one.
     pub pack: Option<PathBuf>,
 }
 
 /// The faults `embed` runs: `--faults`, else none + lock (+ friction) on each joint.
-pub fn embed_faults(a: &EmbedArgs) -> Vec<FaultSpec> {
+pub fn embed_faults(a: &EmbedCmdOptions) -> Vec<FaultSpec> {
     if !a.faults.is_empty() {
         return a.faults.clone();
     }
@@ -284,10 +274,10 @@ pub fn embed_faults(a: &EmbedArgs) -> Vec<FaultSpec> {
     out
 }
 
-/// `embed`'s computation: the rollouts, the latents and their projection (written to
-/// `--points` when given). Drawing is the binary's: the figure code lives with the other
-/// figures in the orchestrator crate.
-pub fn embed_cmd(a: &EmbedArgs) -> Result<faultgrid_schemas::api::EmbeddingReport> {
+/// `embed`'s computation: the rollouts, the latents and their projection (written to `points`
+/// when given), or an earlier run's `points` file read back. Drawing is the figure crate's
+/// (`faultgrid-plot`), which the binary hands the report to.
+pub fn embed_cmd(a: &EmbedCmdOptions) -> Result<faultgrid_schemas::api::EmbeddingReport> {
     if let Some(path) = &a.replot {
         let bytes = std::fs::read(path).map_err(|source| WorkerError::Io {
             path: path.clone(),
@@ -301,11 +291,10 @@ pub fn embed_cmd(a: &EmbedArgs) -> Result<faultgrid_schemas::api::EmbeddingRepor
         });
     }
     let pack = ScenePack::open_default(a.pack.as_deref())?;
-    let tasks = resolve_tasks(&pack, &a.suite, &a.tasks)?;
-    let checkpoint = a
-        .checkpoint
-        .as_ref()
-        .expect("BUG: clap requires --checkpoint without --replot");
+    let tasks = a.tasks.resolve(&pack)?;
+    let checkpoint = a.checkpoint.as_ref().ok_or_else(|| {
+        WorkerError::CalibratorConfig("embed needs a checkpoint, or a points file to replot".into())
+    })?;
     let model = JparcModel::load(checkpoint)?;
     let backbone = registry::backbone(&a.backbone, &BackboneOptions::default())?;
     let opts = EmbedOptions {
@@ -341,12 +330,12 @@ fn joints_or_default(j: &[u8]) -> Vec<u8> {
 
 /// `calibrator collect`: run the paired rollouts here (or assemble them from a sweep) and write
 /// the dataset.
-pub fn collect_cmd(a: &CollectArgs) -> Result<()> {
-    let ds = match (a.from_sweep, &a.api) {
-        (Some(id), Some(api)) => from_sweep(api, id)?,
-        _ => {
+pub fn collect_cmd(a: &CollectCmdOptions) -> Result<()> {
+    let ds = match &a.from_sweep {
+        Some(sweep) => from_sweep(&sweep.api, sweep.id)?,
+        None => {
             let pack = ScenePack::open_default(a.pack.as_deref())?;
-            let tasks = resolve_tasks(&pack, &a.suite, &a.tasks)?;
+            let tasks = a.tasks.resolve(&pack)?;
             let backbone = registry::backbone(&a.backbone, &BackboneOptions::default())?;
             let mut opts = CollectOptions::study(tasks, a.inits.clone().collect(), a.jobs);
             opts.joints = joints_or_default(&a.joints);
@@ -433,7 +422,7 @@ pub fn from_sweep(api: &str, id: i64) -> Result<Dataset> {
     Dataset::from_episodes(backbone, pack, episodes)
 }
 
-fn fit_options(f: &FitArgs, encoder: bool, stride: usize) -> FitOptions {
+fn fit_options(f: &FitCmdOptions, encoder: bool, stride: usize) -> FitOptions {
     let paper = f.preset == Preset::Paper;
     FitOptions {
         epochs: f.epochs.unwrap_or(match (encoder, paper) {
@@ -454,7 +443,7 @@ fn fit_options(f: &FitArgs, encoder: bool, stride: usize) -> FitOptions {
 }
 
 /// `calibrator train-encoder`: train `g_ψ` on a dataset and write its checkpoint.
-pub fn train_encoder_cmd(a: &TrainEncoderArgs) -> Result<()> {
+pub fn train_encoder_cmd(a: &TrainEncoderCmdOptions) -> Result<()> {
     let ds = Dataset::load(&a.data)?;
     let opts = fit_options(&a.fit, true, a.stride);
     let bar = bar(opts.epochs, "encoder epochs");
@@ -480,7 +469,7 @@ pub fn train_encoder_cmd(a: &TrainEncoderArgs) -> Result<()> {
 }
 
 /// `calibrator train`: train `f_θ` with the encoder frozen and write a deployable checkpoint.
-pub fn train_cmd(a: &TrainArgs) -> Result<()> {
+pub fn train_cmd(a: &TrainCmdOptions) -> Result<()> {
     let ds = Dataset::load(&a.data)?;
     let encoder = JparcModel::load(&a.encoder)?;
     let tensors = candle_core::safetensors::load(
@@ -549,9 +538,9 @@ pub fn grid_faults(grid: Grid, joints: &[u8]) -> Vec<FaultSpec> {
 }
 
 /// Run the comparison and print the table; returns every result.
-pub fn eval_cmd(a: &CalEvalArgs) -> Result<Vec<EpisodeResult>> {
+pub fn eval_cmd(a: &EvalCmdOptions) -> Result<Vec<EpisodeResult>> {
     let pack = ScenePack::open_default(a.pack.as_deref())?;
-    let tasks = resolve_tasks(&pack, &a.suite, &a.tasks)?;
+    let tasks = a.tasks.resolve(&pack)?;
     let backbone = registry::backbone(&a.backbone, &BackboneOptions::default())?;
     let chunk = backbone.chunk().unwrap_or(ChunkConfig::STUDY);
     let cals: Vec<Box<dyn Calibrator>> = a

@@ -1,9 +1,9 @@
-//! Slow end-to-end test: a real orchestrator process (the test-support binary, i.e. the code
-//! `faultgrid serve` runs) is killed with SIGKILL mid-sweep, restarted on the same SQLite file, and
-//! the sweep completes with every acknowledged episode kept and none recorded twice. Also drives
-//! the CLI client subcommands and a SIGTERM drain against it.
+//! Slow end-to-end test: a real orchestrator process (`faultgrid serve`) is killed with SIGKILL
+//! mid-sweep, restarted on the same SQLite file, and the sweep completes with every acknowledged
+//! episode kept and none recorded twice. Also drives the CLI client subcommands and a SIGTERM
+//! drain against it. (The scheduler helpers are the orchestrator tests' `common_support.rs`.)
 
-#[path = "common_support.rs"]
+#[path = "../orchestrator/tests/common_support.rs"]
 mod support;
 
 use std::collections::HashSet;
@@ -17,7 +17,7 @@ use support::{outcome_of, report};
 use tokio::io::{AsyncBufReadExt, BufReader};
 use tokio::process::{Child, Command};
 
-const BIN: &str = env!("CARGO_BIN_EXE_faultgrid-orchestrator");
+const BIN: &str = env!("CARGO_BIN_EXE_faultgrid");
 
 const SPEC: &str = r#"
 name = "resume"

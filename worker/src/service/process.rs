@@ -1,4 +1,5 @@
-//! `faultgrid worker`'s command line, and running the worker from it.
+//! The `faultgrid worker` process as its flags describe it: [`WorkerOptions`] resolved into the
+//! service and bus configuration, and [`run_process`] running it until a signal.
 
 use std::path::PathBuf;
 use std::time::Duration;
@@ -10,68 +11,42 @@ use faultgrid_schemas::BackboneSpec;
 
 use super::{ServiceConfig, ServiceStats, run};
 
-/// `faultgrid worker`: join a deployment and run its episodes.
-///
-/// Example (same host as `faultgrid serve`): `faultgrid worker --backbone scripted --envs 2`.
-/// Across hosts: start the orchestrator with `--zenoh-listen tcp/0.0.0.0:7447` (or run `zenohd`)
-/// and give workers `--connect tcp/ORCHESTRATOR:7447`.
-#[derive(Debug, Clone, clap::Args)]
-pub struct WorkerArgs {
-    /// Zenoh endpoint of the orchestrator (or of a zenohd router).
-    #[arg(long, default_value = "tcp/127.0.0.1:7447")]
+/// How `faultgrid worker` runs: what its flags say, before defaults are resolved.
+#[derive(Debug, Clone)]
+pub struct WorkerOptions {
+    /// Zenoh endpoints of the orchestrator (or of a zenohd router).
     pub connect: Vec<String>,
-    /// Zenoh mode: `client` (through the endpoint) or `peer`.
-    #[arg(long, default_value = "client")]
+    /// Zenoh mode: `client` (through the endpoints) or `peer`.
     pub zenoh_mode: faultgrid_bus::Mode,
     /// Key-expression namespace of the deployment.
-    #[arg(long, default_value = "faultgrid")]
     pub namespace: String,
-    /// Concurrent env slots [default: one per core].
-    #[arg(long)]
+    /// Concurrent env slots; `None`: one per core.
     pub envs: Option<usize>,
-    /// Backbones to serve (repeat or comma-separate): `scripted`; a spec's backbone name alone
-    /// (e.g. `pi05`), reached at the url of the sweep's `[backbone.pi05]` table; or
-    /// `NAME=openpi:ws://HOST:PORT` / `NAME=openvla-oft:http://HOST:PORT`, whose url overrides the
-    /// spec's (without `NAME=` the name is the kind: `openpi`, `openvla-oft`).
-    #[arg(long, value_delimiter = ',', default_value = "scripted")]
+    /// Backbones to serve: a built-in or a spec's backbone name alone, or `NAME=KIND:URL` /
+    /// `KIND:URL` for a remote one whose url overrides the spec's (the name is then the kind).
     pub backbone: Vec<String>,
-    /// Remote backbones: seconds per policy query before the episode is an infrastructure error
-    /// (overrides the spec's `timeout_s`).
-    #[arg(long)]
+    /// Remote backbones: seconds per policy query (overrides the spec's `timeout_s`).
     pub timeout_s: Option<f64>,
-    /// Actions executed before the next query (1..=chunk) [default: 8; remote backbones: the
-    /// spec's `replan_steps`, else their evaluator's, openpi 5, OFT 8]. A spec's value wins for
-    /// its remote backbones: it is part of the cell's identity.
-    #[arg(long, alias = "replan")]
+    /// Actions executed before the next query; a spec's value wins for its remote backbones.
     pub replan_steps: Option<usize>,
-    /// Remote backbones: the environment variable holding the openpi API key (overrides the
-    /// spec's `api_key_env`).
-    #[arg(long)]
+    /// Remote backbones: the environment variable holding the openpi API key.
     pub api_key_env: Option<String>,
-    /// Remote backbones: OFT's un-normalisation key (the spec's `unnorm_key` wins: it is part of
-    /// the cell's identity).
-    #[arg(long)]
+    /// Remote backbones: OFT's un-normalisation key (the spec's wins).
     pub unnorm_key: Option<String>,
-    /// Worker id [default: HOSTNAME-PID].
-    #[arg(long)]
+    /// Worker id; `None`: HOSTNAME-PID.
     pub id: Option<String>,
-    /// Scene pack directory [default: $FAULTGRID_PACK, else the one `make setup` made].
-    #[arg(long, env = "FAULTGRID_PACK")]
+    /// Scene pack directory; `None`: the default one.
     pub pack: Option<PathBuf>,
     /// Actions per backbone query.
-    #[arg(long, default_value_t = 8)]
     pub chunk: usize,
-    /// Seconds between lease heartbeats.
-    #[arg(long, default_value_t = 5.0)]
+    /// Seconds between lease heartbeats (at least 0.05).
     pub heartbeat_s: f64,
-    /// On exit, write what the worker did as JSON to this file (jobs, episodes, and slot-seconds
-    /// spent on episodes, waiting on the orchestrator, and idle).
-    #[arg(long)]
+    /// On exit, write the worker's [`ServiceStats`] as JSON here.
     pub stats_out: Option<PathBuf>,
 }
 
-impl WorkerArgs {
-    /// The service and bus configuration these flags describe.
+impl WorkerOptions {
+    /// The service and bus configuration these options describe.
     pub fn configs(
         &self,
     ) -> Result<(ServiceConfig, BusConfig), faultgrid_policy::error::WorkerError> {
@@ -121,11 +96,12 @@ impl WorkerArgs {
     }
 }
 
-/// Run `faultgrid worker` on a fresh runtime until SIGTERM / Ctrl-C, then drain.
-pub fn run_cli(
-    args: &WorkerArgs,
+/// Run `faultgrid worker` on a fresh runtime until SIGTERM / Ctrl-C, then drain; prints what it
+/// did and writes `stats_out`.
+pub fn run_process(
+    opts: &WorkerOptions,
 ) -> Result<ServiceStats, Box<dyn std::error::Error + Send + Sync>> {
-    let (cfg, bus) = args.configs()?;
+    let (cfg, bus) = opts.configs()?;
     let rt = tokio::runtime::Builder::new_multi_thread()
         .enable_all()
         .build()?;
@@ -142,7 +118,7 @@ pub fn run_cli(
         100.0 * stats.wait_fraction(),
         stats.idle_s,
     );
-    if let Some(path) = &args.stats_out {
+    if let Some(path) = &opts.stats_out {
         let json = serde_json::to_string_pretty(&stats).expect("BUG: stats serialise");
         std::fs::write(path, json + "\n")
             .map_err(|e| format!("writing worker stats to {}: {e}", path.display()))?;

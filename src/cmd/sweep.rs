@@ -1,0 +1,76 @@
+//! `faultgrid sweep …`: launch and steer sweeps through a running orchestrator.
+
+use std::path::PathBuf;
+
+use clap::Subcommand;
+use faultgrid_orchestrator::SweepAction;
+use faultgrid_orchestrator::commands::{sweep_act, sweep_launch, sweep_list, sweep_status};
+
+use super::{ApiArgs, block_on};
+
+/// `faultgrid sweep …`.
+#[derive(Debug, Subcommand)]
+pub enum SweepCommand {
+    /// Launch the sweep described by a TOML (or JSON) spec file.
+    Launch {
+        /// The spec file.
+        spec: PathBuf,
+        /// Stay and show progress until the sweep finishes.
+        #[arg(long)]
+        follow: bool,
+        #[command(flatten)]
+        api: ApiArgs,
+    },
+    /// List sweeps.
+    List {
+        #[command(flatten)]
+        api: ApiArgs,
+    },
+    /// Show a sweep's state and progress.
+    Status {
+        /// Sweep id.
+        id: i64,
+        #[command(flatten)]
+        api: ApiArgs,
+    },
+    /// Resume a paused sweep: retry its failed jobs, skip retry backoffs, and un-pause its
+    /// backbones that kept failing.
+    Resume {
+        /// Sweep id.
+        id: i64,
+        #[command(flatten)]
+        api: ApiArgs,
+    },
+    /// Pause a sweep: no new jobs are handed out.
+    Pause {
+        /// Sweep id.
+        id: i64,
+        #[command(flatten)]
+        api: ApiArgs,
+    },
+    /// Cancel a sweep for good.
+    Cancel {
+        /// Sweep id.
+        id: i64,
+        #[command(flatten)]
+        api: ApiArgs,
+    },
+}
+
+/// Runs a `sweep` command.
+pub fn run(cmd: SweepCommand) -> anyhow::Result<()> {
+    match cmd {
+        SweepCommand::Launch { spec, follow, api } => {
+            block_on(sweep_launch(&api.into(), &spec, follow))
+        }
+        SweepCommand::List { api } => block_on(sweep_list(&api.into())),
+        SweepCommand::Status { id, api } => block_on(sweep_status(&api.into(), id)),
+        SweepCommand::Resume { id, api } => {
+            block_on(sweep_act(&api.into(), id, SweepAction::Resume))
+        }
+        SweepCommand::Pause { id, api } => block_on(sweep_act(&api.into(), id, SweepAction::Pause)),
+        SweepCommand::Cancel { id, api } => {
+            block_on(sweep_act(&api.into(), id, SweepAction::Cancel))
+        }
+    }
+}
