@@ -176,7 +176,7 @@ pub struct BusArgs {
 impl BusArgs {
     /// The Zenoh side these flags describe; `None` with `--no-zenoh`.
     pub fn zenoh(self) -> Option<ZenohOptions> {
-        (!self.no_zenoh).then(|| ZenohOptions {
+        (!self.no_zenoh).then_some(ZenohOptions {
             mode: self.zenoh_mode,
             listen: self.zenoh_listen,
             connect: self.zenoh_connect,
