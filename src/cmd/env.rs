@@ -36,18 +36,26 @@ pub enum EnvCommand {
     Run(EnvRunArgs),
 }
 
+/// Which episode: task, init state and fault (`env run`, `env replay`).
+#[derive(Args)]
+pub struct EpisodeArgs {
+    /// `<suite>/<task index>`, e.g. libero_spatial/3 (LIBERO task order 0).
+    #[arg(long)]
+    task: TaskId,
+    /// Init state index (0..49 for the four suites).
+    #[arg(long, default_value_t = 0)]
+    init: usize,
+    /// Joint fault: none, lock:jK, range:jK:RATIO, friction:jK:SCALE[:key=value…], with an
+    /// optional schedule @START..END in control steps (joints are 0-based, j0..j6).
+    #[arg(long, default_value = "none")]
+    fault: FaultSpec,
+}
+
 /// `env run`.
 #[derive(Args)]
 pub struct EnvRunArgs {
-    /// `<suite>/<task index>`, e.g. libero_object/4.
-    #[arg(long)]
-    task: TaskId,
-    /// Init state index (0..49).
-    #[arg(long, default_value_t = 0)]
-    init: usize,
-    /// Joint fault (none, lock:jK, range:jK:RATIO, friction:jK:SCALE, with @START..END).
-    #[arg(long, default_value = "none")]
-    fault: FaultSpec,
+    #[command(flatten)]
+    episode: EpisodeArgs,
     /// Write the full episode result (metrics, timings, identity) as JSON here.
     #[arg(long)]
     out: Option<PathBuf>,
@@ -63,9 +71,9 @@ pub struct EnvRunArgs {
 impl From<EnvRunArgs> for EnvRunOptions {
     fn from(a: EnvRunArgs) -> Self {
         EnvRunOptions {
-            task: a.task,
-            init: a.init,
-            fault: a.fault,
+            task: a.episode.task,
+            init: a.episode.init,
+            fault: a.episode.fault,
             out: a.out,
             trajectory: a.trajectory,
             run: a.run.into(),
@@ -94,16 +102,8 @@ pub struct CompareArgs {
 /// `env replay`.
 #[derive(Args)]
 pub struct ReplayArgs {
-    /// `<suite>/<task index>`, e.g. libero_spatial/3 (LIBERO task order 0).
-    #[arg(long)]
-    task: TaskId,
-    /// Init state index (0..49 for the four suites).
-    #[arg(long, default_value_t = 0)]
-    init: usize,
-    /// Joint fault: none, lock:jK, range:jK:RATIO, friction:jK:SCALE[:key=value…], with an
-    /// optional schedule @START..END in control steps (joints are 0-based, j0..j6).
-    #[arg(long, default_value = "none")]
-    fault: FaultSpec,
+    #[command(flatten)]
+    episode: EpisodeArgs,
     /// JSON file with an "actions" list of 7-vectors.
     #[arg(long)]
     actions: PathBuf,
@@ -171,15 +171,21 @@ fn replay_cmd(args: ReplayArgs) -> anyhow::Result<()> {
         actions.push(a);
     }
     let pack = args.pack.open()?;
-    let out = replay::replay(&pack, args.task, args.init, args.fault, &actions)?;
+    let out = replay::replay(
+        &pack,
+        args.episode.task,
+        args.episode.init,
+        args.episode.fault,
+        &actions,
+    )?;
     std::fs::write(&args.out, serde_json::to_string(&out)?)
         .with_context(|| format!("writing {}", args.out.display()))?;
     eprintln!(
         "replayed {} actions on {} (init {}, fault {}): success {} -> {}",
         actions.len(),
-        args.task,
-        args.init,
-        args.fault,
+        args.episode.task,
+        args.episode.init,
+        args.episode.fault,
         out.success.iter().any(|&s| s),
         args.out.display()
     );

@@ -312,10 +312,7 @@ pub fn embed_cmd(a: &EmbedCmdOptions) -> Result<faultgrid_schemas::api::Embeddin
     bar.finish_and_clear();
     if let Some(path) = &a.points {
         let json = serde_json::to_vec_pretty(&report).expect("BUG: reports serialise");
-        std::fs::write(path, json).map_err(|source| WorkerError::Io {
-            path: path.clone(),
-            source,
-        })?;
+        crate::options::write_file(path, json)?;
     }
     Ok(report)
 }

@@ -8,7 +8,7 @@ use faultgrid_schemas::{FaultSpec, TaskId};
 
 use crate::options::RunOptions;
 use faultgrid_policy::episode::{EpisodeResult, EpisodeSpec, run_episode_with};
-use faultgrid_policy::error::{Result, WorkerError};
+use faultgrid_policy::error::Result;
 
 /// One episode: where, under which fault, run by what.
 #[derive(Debug, Clone)]
@@ -60,10 +60,7 @@ pub fn env_run(opts: &EnvRunOptions) -> Result<EpisodeResult> {
     println!("{summary}");
     if let Some(path) = &opts.out {
         let text = serde_json::to_string_pretty(&result).expect("BUG: results serialise");
-        std::fs::write(path, text).map_err(|source| WorkerError::Io {
-            path: path.clone(),
-            source,
-        })?;
+        crate::options::write_file(path, text)?;
     }
     Ok(result)
 }

@@ -97,6 +97,14 @@ pub(crate) fn bar(len: usize, what: &str) -> ProgressBar {
     bar
 }
 
+/// Write `bytes` to `path`; the error names the path.
+pub(crate) fn write_file(path: &std::path::Path, bytes: impl AsRef<[u8]>) -> Result<()> {
+    std::fs::write(path, bytes).map_err(|source| WorkerError::Io {
+        path: path.to_owned(),
+        source,
+    })
+}
+
 /// Write one JSON value a line to `path`.
 pub(crate) fn write_jsonl(
     path: &std::path::Path,

@@ -95,10 +95,7 @@ pub fn train_bc(opts: &TrainBcOptions) -> Result<Bc> {
     }
     if let Some(path) = &opts.save_demos {
         let text = serde_json::to_vec(&demos).expect("BUG: demonstrations serialise");
-        std::fs::write(path, text).map_err(|source| WorkerError::Io {
-            path: path.clone(),
-            source,
-        })?;
+        crate::options::write_file(path, text)?;
     }
     let fit = TrainOptions {
         hidden: opts.hidden.clone(),

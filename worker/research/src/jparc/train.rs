@@ -96,9 +96,9 @@ fn history_of(ds: &Dataset, start: usize, t: usize) -> Vec<HistoryStep> {
         .collect()
 }
 
-/// One training stage's optimisation: AdamW over every variable, `opts.epochs` cosine-decayed
-/// epochs of shuffled minibatches; after each epoch the full loss goes into the report and the
-/// progress bar. Both stages (encoder, residual) run it.
+/// One training stage's optimisation: the full loss before the first step, then AdamW over every
+/// variable for `opts.epochs` cosine-decayed epochs of shuffled minibatches; after each epoch the
+/// full loss goes into the report and the progress bar. Both stages (encoder, residual) run it.
 struct Stage<'a> {
     opts: &'a FitOptions,
     /// Training samples (minibatches index `0..samples`).
@@ -113,12 +113,16 @@ impl Stage<'_> {
     fn fit(
         &self,
         varmap: &VarMap,
-        report: &mut FitReport,
         bar: &ProgressBar,
         full_loss: &dyn Fn() -> Result<f64>,
         mut batch_loss: impl FnMut(&Tensor) -> Result<Tensor>,
-    ) -> Result<()> {
+    ) -> Result<FitReport> {
         let (opts, n, d) = (self.opts, self.samples, self.digits);
+        let mut report = FitReport {
+            samples: n,
+            initial_loss: full_loss()?,
+            ..FitReport::default()
+        };
         let mut opt = AdamW::new(
             varmap.all_vars(),
             ParamsAdamW {
@@ -141,7 +145,7 @@ impl Stage<'_> {
             bar.set_message(format!("loss {l:.d$} (start {:.d$})", report.initial_loss));
             bar.inc(1);
         }
-        Ok(())
+        Ok(report)
     }
 }
 
@@ -221,18 +225,13 @@ pub fn train_encoder(
         }
         Ok(total / n as f64)
     };
-    let mut report = FitReport {
-        samples: n,
-        initial_loss: full_loss()?,
-        ..FitReport::default()
-    };
     let stage = Stage {
         opts,
         samples: n,
         order_seed: opts.seed ^ 0xE1C0,
         digits: 4,
     };
-    stage.fit(&varmap, &mut report, bar, &full_loss, |idx| {
+    let mut report = stage.fit(&varmap, bar, &full_loss, |idx| {
         loss_of(
             &dq.index_select(idx, 0)?,
             &y_fault.index_select(idx, 0)?,
@@ -396,18 +395,13 @@ pub fn train_residual(
         }
         Ok(total / weight.max(1.0))
     };
-    let mut report = FitReport {
-        samples: n,
-        initial_loss: full_loss()?,
-        ..FitReport::default()
-    };
     let stage = Stage {
         opts,
         samples: n,
         order_seed: opts.seed ^ 0x4E51,
         digits: 5,
     };
-    stage.fit(&varmap, &mut report, bar, &full_loss, |idx| {
+    let report = stage.fit(&varmap, bar, &full_loss, |idx| {
         let (x, y, m) = pick(idx)?;
         masked_mse(&net.forward(&x)?, &y, &m)
     })?;
