@@ -11,7 +11,7 @@ use std::path::Path;
 use std::process::Stdio;
 use std::time::{Duration, Instant};
 
-use faultgrid_schemas::api::{EpisodePage, ResultsTable, SweepStatus};
+use faultgrid_client::{Client, EpisodeQuery};
 use faultgrid_schemas::messages::{AckStatus, ClaimGrant, ReportAck, ReportBatch, ReportBatchAck};
 use support::{outcome_of, report};
 use tokio::io::{AsyncBufReadExt, BufReader};
@@ -71,26 +71,18 @@ async fn post<T: serde::de::DeserializeOwned>(
     r.json().await.unwrap()
 }
 
-async fn recorded(http: &reqwest::Client, base: &str, id: i64) -> Vec<(String, u32)> {
-    let mut all = Vec::new();
-    let mut after = 0;
-    loop {
-        let page: EpisodePage = http
-            .get(format!(
-                "{base}/api/sweeps/{id}/episodes?limit=1000&after={after}"
-            ))
-            .send()
-            .await
-            .unwrap()
-            .json()
-            .await
-            .unwrap();
-        all.extend(page.episodes.into_iter().map(|e| (e.cell_id.0, e.episode)));
-        match page.next_after {
-            Some(n) => after = n,
-            None => return all,
-        }
-    }
+async fn recorded(base: &str, id: i64) -> Vec<(String, u32)> {
+    let query = EpisodeQuery {
+        limit: Some(1000),
+        ..EpisodeQuery::default()
+    };
+    Client::new(base, None)
+        .all_episodes(id, &query)
+        .await
+        .unwrap()
+        .into_iter()
+        .map(|e| (e.cell_id.0, e.episode))
+        .collect()
 }
 
 fn acked(acks: &[ReportAck], grants: &ClaimGrant) -> Vec<(String, u32)> {
@@ -202,7 +194,7 @@ async fn slow_kill_9_mid_sweep_then_resume_loses_nothing_acknowledged() {
 
     // 3. Restart on the same file: every acknowledged episode is there.
     let (mut server, base) = start(&db).await;
-    let present: HashSet<_> = recorded(&http, &base, id).await.into_iter().collect();
+    let present: HashSet<_> = recorded(&base, id).await.into_iter().collect();
     for ep in &acked_before {
         assert!(present.contains(ep), "acknowledged episode {ep:?} was lost");
     }
@@ -218,14 +210,7 @@ async fn slow_kill_9_mid_sweep_then_resume_loses_nothing_acknowledged() {
     // 5. Another worker finishes the sweep once the old leases lapse (300 ms) and are re-queued.
     let deadline = Instant::now() + Duration::from_secs(60);
     loop {
-        let st: SweepStatus = http
-            .get(format!("{base}/api/sweeps/{id}"))
-            .send()
-            .await
-            .unwrap()
-            .json()
-            .await
-            .unwrap();
+        let st = Client::new(&base, None).status(id).await.unwrap();
         if st.state.as_str() == "finished" {
             assert_eq!(st.progress.recorded as usize, TOTAL);
             break;
@@ -259,21 +244,14 @@ async fn slow_kill_9_mid_sweep_then_resume_loses_nothing_acknowledged() {
     }
 
     // 6. Exactly the grid: every (cell, episode) once.
-    let all = recorded(&http, &base, id).await;
+    let all = recorded(&base, id).await;
     assert_eq!(all.len(), TOTAL);
     assert_eq!(
         all.iter().collect::<HashSet<_>>().len(),
         TOTAL,
         "no episode twice"
     );
-    let t: ResultsTable = http
-        .get(format!("{base}/api/sweeps/{id}/results"))
-        .send()
-        .await
-        .unwrap()
-        .json()
-        .await
-        .unwrap();
+    let t = Client::new(&base, None).results(id, "").await.unwrap();
     assert_eq!(t.rows[0].n as usize, TOTAL);
     assert_eq!(
         t.rows[0].successes as usize,

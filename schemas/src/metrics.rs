@@ -70,13 +70,6 @@ pub struct EpisodeMetrics {
     pub extensions: BTreeMap<String, serde_json::Value>,
 }
 
-impl EpisodeMetrics {
-    /// Whether nothing was recorded (an infra-error report).
-    pub fn is_empty(&self) -> bool {
-        *self == EpisodeMetrics::default()
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -120,7 +113,7 @@ mod tests {
     #[test]
     fn an_infra_error_report_is_the_empty_object() {
         let m: EpisodeMetrics = serde_json::from_str("{}").unwrap();
-        assert!(m.is_empty());
+        assert_eq!(m, EpisodeMetrics::default());
         assert_eq!(serde_json::to_string(&m).unwrap(), "{}");
     }
 

@@ -17,9 +17,6 @@ use super::error::{HttpError, read_body};
 use crate::error::Error;
 use crate::scheduler::SweepAction;
 
-/// Largest episode page.
-pub const MAX_PAGE: u32 = EpisodeQuery::MAX_LIMIT;
-
 pub(super) fn router() -> Router<ApiContext> {
     Router::new()
         .route("/api/sweeps", post(launch).get(list))
@@ -231,8 +228,11 @@ async fn episodes(
             "bad outcome `{o}`: expected success, task_failure or infra_error"
         )));
     }
-    if q.limit() == 0 || q.limit() > MAX_PAGE {
-        return Err(Error::BadRequest(format!("limit must be 1..={MAX_PAGE}")));
+    if q.limit() == 0 || q.limit() > EpisodeQuery::MAX_LIMIT {
+        return Err(Error::BadRequest(format!(
+            "limit must be 1..={}",
+            EpisodeQuery::MAX_LIMIT
+        )));
     }
     Ok(Json(ctx.views.episodes(id, &q).await?))
 }
