@@ -41,3 +41,56 @@ fn env_run_prints_the_outcome_and_writes_the_result() {
         "{err}"
     );
 }
+
+/// A command naming tasks the pack lacks stops before its first episode, names every missing
+/// task and prints the exact command that exports them; `env run` on one such task says the same.
+#[test]
+fn tasks_missing_from_the_pack_stop_the_command_with_the_export_command() {
+    let pack = faultgrid_schemas::pack::default_dir(None);
+    let text = std::fs::read_to_string(pack.join("manifest.json")).unwrap();
+    let manifest = faultgrid_schemas::PackManifest::from_json(&text).unwrap();
+    let goal: Vec<faultgrid_schemas::TaskId> = (0..10)
+        .map(|i| format!("libero_goal/{i}").parse().unwrap())
+        .collect();
+    let missing = manifest.missing(goal.iter().copied());
+    assert!(
+        !missing.is_empty() && missing.len() < 10,
+        "this test needs a pack with some libero_goal tasks, not all (the test pack)"
+    );
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("eval.jsonl");
+    let o = Command::new(env!("CARGO_BIN_EXE_faultgrid"))
+        .args([
+            "backbone",
+            "eval",
+            "--suites",
+            "libero_goal",
+            "--episodes",
+            "1",
+        ])
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    let command = faultgrid_schemas::export_command(&missing, None);
+    assert!(
+        command.starts_with("make pack TASKS=libero_goal/") && err.contains(&command),
+        "expected `{command}` in: {err}"
+    );
+    assert!(!out.exists(), "an episode ran before the check");
+
+    let o = Command::new(env!("CARGO_BIN_EXE_faultgrid"))
+        .args(["env", "run", "--init", "0", "--task"])
+        .arg(missing[0].to_string())
+        .output()
+        .unwrap();
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    let one = faultgrid_schemas::export_command(&missing[..1], None);
+    assert!(
+        err.contains(&format!("`{one}`")),
+        "expected `{one}` in: {err}"
+    );
+}

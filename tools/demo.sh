@@ -4,7 +4,7 @@
 # tools/demo-sweep.toml with live progress, and prints the success table by fault and joint.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-bin=target/release/faultgrid
+bin=${CARGO_TARGET_DIR:-target}/release/faultgrid
 work=${FAULTGRID_DEMO_DIR:-target/demo}
 http=${FAULTGRID_DEMO_HTTP:-127.0.0.1:7878}
 zenoh=${FAULTGRID_DEMO_ZENOH:-tcp/127.0.0.1:7447}
@@ -12,8 +12,7 @@ workers=${FAULTGRID_DEMO_WORKERS:-2}
 pack="${FAULTGRID_PACK:-${FAULTGRID_CACHE:-$HOME/.cache/faultgrid}/pack}"
 mkdir -p "$work"
 rm -f "$work"/demo.db "$work"/demo.db-*
-pack_hash=$(sed -n 's/^ *"pack_hash": "\([0-9a-f]*\)".*/\1/p' "$pack/manifest.json")
-[ -n "$pack_hash" ] || { echo "no scene pack at $pack: run make setup-all" >&2; exit 1; }
+[ -f "$pack/manifest.json" ] || { echo "no scene pack at $pack: run make demo (it exports the demo's tasks)" >&2; exit 1; }
 
 pids=()
 cleanup() {
@@ -22,7 +21,7 @@ cleanup() {
 }
 trap cleanup EXIT
 
-"$bin" serve --db "$work/demo.db" --http "$http" --zenoh-listen "$zenoh" --scene-pack "$pack_hash" \
+"$bin" serve --db "$work/demo.db" --http "$http" --zenoh-listen "$zenoh" --pack "$pack" \
   >"$work/serve.log" 2>&1 &
 pids+=($!)
 for _ in $(seq 100); do

@@ -3,7 +3,9 @@
 # `make demo` run it first. It installs, in a shared cache so clones and CI runs reuse them:
 #   1. a Python venv with the pinned LIBERO benchmark and MuJoCo wheel (tools/requirements-libero.txt)
 #   2. the libmujoco.so.3.17.0 from that wheel, linked as .mujoco/ for mujoco-rs (see .cargo/config.toml)
-#   3. the exported LIBERO scene pack (tasks: `test` for make test, `all` for make demo)
+#   3. the exported LIBERO scene pack: `test` (make test's ten tasks), `all` (make setup-all: the
+#      four suites' 40), `demo` (the six of tools/demo-sweep.toml), `pack LIST` (make pack
+#      TASKS=LIST: tasks or whole suites, comma-separated), `base` (no pack: the rest only)
 #   4. the Python policy servers the remote-backbone tests launch (tools/requirements-servers.txt)
 #   5. Mesa's EGL vendor (Debian: libegl1 libegl-mesa0 libgl1-mesa-dri) for headless camera rendering,
 #   6. Chromium (the dashboard test) and fonts-dejavu-core (text in PNG figures);
@@ -12,6 +14,7 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 what="${1:-test}"
+pack_tasks="${2:-}"
 
 CACHE="${FAULTGRID_CACHE:-$HOME/.cache/faultgrid}"
 MUJOCO_VERSION=3.17.0
@@ -34,9 +37,10 @@ if [ ! -f "$VENV/.complete" ]; then
     || die "pip install failed: check that PyPI is reachable, then rerun make setup"
   touch "$VENV/.complete"
 fi
-# Test-only policy servers, --no-deps (see the file's header), re-installed when the file changes.
+# Test-only policy servers (make test, make bench), --no-deps (see the file's header), re-installed
+# when the file changes.
 srv_hash=$(sha256sum tools/requirements-servers.txt | cut -c1-12)
-if [ ! -f "$VENV/.servers-$srv_hash" ]; then
+if [ ! -f "$VENV/.servers-$srv_hash" ] && { [ "$what" = test ] || [ "$what" = bench ]; }; then
   say "installing the Python policy servers for the remote-backbone tests (tools/requirements-servers.txt)"
   "$VENV/bin/pip" install --quiet --disable-pip-version-check --no-deps -r tools/requirements-servers.txt \
     || die "pip install of tools/requirements-servers.txt failed: check that PyPI is reachable, then rerun make setup"
@@ -84,7 +88,10 @@ apt_ensure() {
 apt_ensure "Mesa EGL for headless camera rendering" libegl1 libegl-mesa0 libgl1-mesa-dri
 # 6. Headless Chromium for the dashboard test (tests/dashboard.rs), and a TrueType font for the
 # text of PNG figures (`faultgrid results plot --out FILE.png` rasterises with the system fonts).
-apt_ensure "the dashboard test (headless Chromium) and PNG figures (a font)" chromium fonts-dejavu-core
+# The demo needs neither (it prints tables): a first `make demo` does not wait for Chromium.
+case "$what" in
+  test|bench|all) apt_ensure "the dashboard test (headless Chromium) and PNG figures (a font)" chromium fonts-dejavu-core ;;
+esac
 
 # 6. Bench-only: PyTorch for the J-PARC reference bench, in its own venv (never for make test).
 if [ "$what" = bench ]; then
@@ -104,10 +111,18 @@ fi
 
 # 3. Scene pack
 case "$what" in
-  test|all) ;;
-  *) die "usage: tools/setup.sh [test|all|bench]" ;;
+  test|all) export_args=(--tasks "$what") ;;
+  demo) export_args=(--spec tools/demo-sweep.toml) ;;
+  pack)
+    [ -n "$pack_tasks" ] || die "usage: make pack TASKS=libero_goal/3,libero_10 (tasks or whole suites, comma-separated)"
+    export_args=(--tasks "$pack_tasks") ;;
+  base) exit 0 ;;
+  *) die "usage: tools/setup.sh [test|all|demo|bench|base|pack LIST]" ;;
 esac
-say "scene pack ($what tasks) at $PACK"
-"$VENV/bin/python" worker/env/exporter/export_libero.py --out "$PACK" --tasks "$what" 2> >(grep -v -E 'robosuite WARNING|^\[info\]' >&2)
-# The Rust side finds the pack through this link unless --pack / FAULTGRID_PACK say otherwise.
-ln -sfn "$PACK" "$CACHE/pack"
+say "scene pack (${pack_tasks:-$what} tasks) at $PACK"
+"$VENV/bin/python" worker/env/exporter/export_libero.py --out "$PACK" "${export_args[@]}" 2> >(grep --line-buffered -v -E 'robosuite WARNING|^\[info\]' >&2)
+# The Rust side finds the pack through this link unless --pack / FAULTGRID_PACK say otherwise
+# (when FAULTGRID_PACK is the link itself, it stays as it is).
+if [ "$(realpath -m "$PACK")" != "$(realpath -m "$CACHE/pack")" ]; then
+  ln -sfn "$PACK" "$CACHE/pack"
+fi

@@ -23,8 +23,10 @@ pub struct ServeOptions {
     pub http: SocketAddr,
     /// When set, every mutating endpoint requires `Authorization: Bearer <token>`.
     pub token: Option<String>,
-    /// Scene pack hash written into new cells' content addresses.
+    /// Scene pack hash written into new cells' content addresses (when `pack` is not set).
     pub scene_pack: String,
+    /// The scene pack directory whose manifest each launch reads (hash and tasks).
+    pub pack: Option<PathBuf>,
     /// Lease length in milliseconds; the lease reaper runs four times per lease.
     pub lease_ttl_ms: u64,
     /// Failed attempts before a job is marked failed.
@@ -79,6 +81,7 @@ pub async fn serve(opts: ServeOptions) -> Result<()> {
         Arc::new(SystemClock),
         SchedulerConfig {
             scene_pack: opts.scene_pack,
+            pack: opts.pack,
             lease_ttl_ms: opts.lease_ttl_ms,
             max_attempts: opts.max_attempts,
             retry_backoff_ms: opts.retry_backoff_ms,

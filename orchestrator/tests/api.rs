@@ -32,9 +32,13 @@ struct TestServer {
 
 impl TestServer {
     async fn start(token: Option<&str>) -> TestServer {
+        Self::start_with(token, SchedulerConfig::default()).await
+    }
+
+    async fn start_with(token: Option<&str>, scheduler: SchedulerConfig) -> TestServer {
         let dir = tempfile::tempdir().unwrap();
         let store = Store::open(&dir.path().join("api.db")).await.unwrap();
-        let scheduler = Scheduler::new(store, Arc::new(SystemClock), SchedulerConfig::default());
+        let scheduler = Scheduler::new(store, Arc::new(SystemClock), scheduler);
         let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
         let base = format!("http://{}", listener.local_addr().unwrap());
         let (stop, stopped) = oneshot::channel();
@@ -87,6 +91,73 @@ async fn error_of(r: reqwest::Response) -> (StatusCode, ApiError) {
     let e: ApiError = serde_json::from_str(&text)
         .unwrap_or_else(|e| panic!("error body `{text}` is not ApiError: {e}"));
     (status, e)
+}
+
+/// With a scene pack (the real one `make setup` exports), a launch naming a task the pack lacks is
+/// rejected at `tasks` with the command that exports it, and creates nothing; one within the pack
+/// is addressed under the pack's own hash.
+#[tokio::test]
+async fn launch_checks_tasks_against_the_scene_pack() {
+    let dir = faultgrid_schemas::pack::default_dir(None);
+    let text = std::fs::read_to_string(dir.join("manifest.json"))
+        .unwrap_or_else(|e| panic!("no scene pack at {} ({e}): run `make setup`", dir.display()));
+    let manifest = faultgrid_schemas::PackManifest::from_json(&text).unwrap();
+    assert!(
+        !manifest.tasks.contains_key("libero_goal/3")
+            && !manifest.tasks.contains_key("libero_10/9"),
+        "this test needs a pack without libero_goal/3 and libero_10/9 (the test pack)"
+    );
+    let config = SchedulerConfig {
+        pack: Some(dir.clone()),
+        ..SchedulerConfig::default()
+    };
+    let s = TestServer::start_with(None, config).await;
+
+    let mut bad = small_json();
+    bad["suites"] = json!(["libero_goal", "libero_10"]);
+    bad["tasks"] = json!([0, 3, 9]);
+    let (status, e) = error_of(s.post("/api/sweeps", &bad).await).await;
+    assert_eq!(
+        (status, e.error.code.as_str()),
+        (StatusCode::UNPROCESSABLE_ENTITY, "invalid_spec")
+    );
+    assert_eq!(e.error.issues.len(), 1, "{:?}", e.error.issues);
+    let issue = &e.error.issues[0];
+    assert_eq!(issue.field, "tasks");
+    let missing: Vec<faultgrid_schemas::TaskId> = [
+        "libero_goal/3",
+        "libero_goal/9",
+        "libero_10/3",
+        "libero_10/9",
+    ]
+    .iter()
+    .filter(|t| !manifest.tasks.contains_key(**t))
+    .map(|t| t.parse().unwrap())
+    .collect();
+    let command = faultgrid_schemas::pack::export_command_for(&missing, &dir);
+    assert!(
+        command.starts_with("make pack TASKS=libero_goal/3,"),
+        "{command}"
+    );
+    assert!(
+        issue.reason.contains(&format!("`{command}`")),
+        "{}",
+        issue.reason
+    );
+    let list: SweepList = s.get("/api/sweeps").await.json().await.unwrap();
+    assert!(list.sweeps.is_empty(), "a rejected launch created a sweep");
+
+    let r = s.post("/api/sweeps", &small_json()).await;
+    assert_eq!(r.status(), StatusCode::CREATED);
+    let launched: LaunchResponse = r.json().await.unwrap();
+    let status: SweepStatus = s
+        .get(&format!("/api/sweeps/{}", launched.id))
+        .await
+        .json()
+        .await
+        .unwrap();
+    assert_eq!(status.scene_pack, manifest.pack_hash);
+    s.stop().await;
 }
 
 #[tokio::test]

@@ -27,6 +27,7 @@ pub mod fault;
 pub mod json_schema;
 pub mod messages;
 pub mod metrics;
+pub mod pack;
 pub mod sweep;
 pub mod task;
 
@@ -34,5 +35,6 @@ pub use component::{BackboneSpec, CalibratorSpec, ComponentError};
 pub use fault::{FaultKind, FaultSpec, FaultSpecError, Schedule};
 pub use messages::{CellDescription, CellId, EpisodeOutcome, EpisodeReport};
 pub use metrics::{EpisodeMetrics, Measurements};
+pub use pack::{PackManifest, export_command};
 pub use sweep::{SpecError, SpecIssue, SweepSpec};
 pub use task::{Suite, TaskId, TaskIdError};

@@ -199,6 +199,7 @@ fn compare_cmd(args: CompareArgs) -> anyhow::Result<()> {
     } else {
         args.tasks
     };
+    pack.require(&tasks)?;
     println!(
         "MuJoCo {}, scene pack {}",
         mujoco_version(),

@@ -43,7 +43,8 @@ impl PackArgs {
 /// that stand in for them.
 #[derive(Args, Debug, Clone)]
 pub struct TaskArgs {
-    /// Suites (every exported task of each).
+    /// Suites: all ten tasks of each, which the scene pack must hold (a task it lacks stops
+    /// the command before it starts, naming the `make pack TASKS=...` that exports it).
     #[arg(long, alias = "suite", value_delimiter = ',')]
     pub suites: Vec<Suite>,
     /// Or explicit tasks, comma-separated.

@@ -20,9 +20,14 @@ pub struct ServeArgs {
     /// Require `Authorization: Bearer <TOKEN>` on every mutating endpoint.
     #[arg(long, env = "FAULTGRID_TOKEN")]
     token: Option<String>,
-    /// Scene pack hash written into new cells' content addresses.
-    #[arg(long, default_value = "unknown-pack")]
+    /// Scene pack hash written into new cells' content addresses, when `--pack` is not given.
+    #[arg(long, default_value = "unknown-pack", conflicts_with = "pack")]
     scene_pack: String,
+    /// The scene pack the sweeps run on (the directory `make setup` exports). Each launch reads
+    /// its manifest: the pack's hash goes into new cells' content addresses, and a spec naming a
+    /// task the pack lacks is rejected at once with the `make pack TASKS=...` that exports it.
+    #[arg(long)]
+    pack: Option<PathBuf>,
     /// Lease length in milliseconds; workers heartbeat well within it.
     #[arg(long, default_value_t = 60_000)]
     lease_ttl_ms: u64,
@@ -51,6 +56,7 @@ impl From<ServeArgs> for ServeOptions {
             http: a.http,
             token: a.token,
             scene_pack: a.scene_pack,
+            pack: a.pack,
             lease_ttl_ms: a.lease_ttl_ms,
             max_attempts: a.max_attempts,
             retry_backoff_ms: a.retry_backoff_ms,

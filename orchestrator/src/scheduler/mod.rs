@@ -9,6 +9,7 @@
 //! returned to a worker means the result is committed.
 
 use std::collections::HashMap;
+use std::path::PathBuf;
 use std::sync::Arc;
 
 use faultgrid_schemas::api::{LaunchResponse, SweepState, SweepStatus};
@@ -16,7 +17,8 @@ use faultgrid_schemas::messages::{
     CellDescription, CellId, ClaimGrant, ClaimRequest, Heartbeat, HeartbeatAck, JobGrant,
     LeaseRelease, ReleaseAck, WorkerAnnounce,
 };
-use faultgrid_schemas::sweep::{BackboneTable, SweepSpec};
+use faultgrid_schemas::pack::{self, PackManifest};
+use faultgrid_schemas::sweep::{BackboneTable, SpecError, SpecIssue, SweepSpec};
 
 use crate::clock::Clock;
 use crate::error::{Error, Result};
@@ -41,8 +43,12 @@ pub(crate) use sql;
 /// How the scheduler hands out and takes back work.
 #[derive(Debug, Clone)]
 pub struct SchedulerConfig {
-    /// Scene pack hash put into every new cell's content address.
+    /// Scene pack hash put into every new cell's content address, when `pack` is not set.
     pub scene_pack: String,
+    /// The orchestrator's scene pack directory. When set, every launch reads its manifest: the
+    /// pack's hash goes into the new cells' content addresses (in place of `scene_pack`), and a
+    /// spec naming a task the pack lacks is rejected, naming the command that exports it.
+    pub pack: Option<PathBuf>,
     /// How long a lease lasts without a heartbeat.
     pub lease_ttl_ms: u64,
     /// A job whose leases end or lapse with work left this many times is marked failed.
@@ -65,6 +71,7 @@ impl Default for SchedulerConfig {
     fn default() -> Self {
         SchedulerConfig {
             scene_pack: "unknown-pack".to_owned(),
+            pack: None,
             lease_ttl_ms: 60_000,
             max_attempts: 5,
             max_jobs_per_claim: 256,
@@ -130,12 +137,48 @@ impl Scheduler {
         self.clock.now_ms()
     }
 
+    /// The scene pack hash for `spec`'s new cells: the configured pack's, after checking that it
+    /// holds every task the spec names (a spec that names one it lacks is rejected at `tasks`,
+    /// with the command that exports it), or the configured hash when there is no pack.
+    fn scene_pack_for(&self, spec: &SweepSpec) -> Result<String> {
+        let Some(dir) = &self.config.pack else {
+            return Ok(self.config.scene_pack.clone());
+        };
+        let path = dir.join("manifest.json");
+        let text = std::fs::read_to_string(&path).map_err(|source| Error::Io {
+            path: format!(
+                "{} (the orchestrator's scene pack; `make setup` exports one)",
+                path.display()
+            ),
+            source,
+        })?;
+        let manifest = PackManifest::from_json(&text)
+            .map_err(|why| Error::Corrupt(format!("{}: {why}", path.display())))?;
+        let missing = manifest.missing(spec.task_ids());
+        if missing.is_empty() {
+            return Ok(manifest.pack_hash);
+        }
+        Err(SpecError::Invalid(vec![SpecIssue {
+            field: "tasks".into(),
+            reason: format!(
+                "{} not in the orchestrator's scene pack at {}: export {} with `{}` on the \
+                 orchestrator's machine and on every worker's, then launch again",
+                pack::list_tasks(&missing),
+                dir.display(),
+                if missing.len() == 1 { "it" } else { "them" },
+                pack::export_command_for(&missing, dir),
+            ),
+        }])
+        .into())
+    }
+
     /// Validates `spec`, expands its grid, and persists the sweep, its cells and the jobs for
     /// episodes no earlier sweep already planned. Cells shared with earlier sweeps keep their jobs
     /// and recorded episodes.
     pub async fn launch(&self, spec: &SweepSpec) -> Result<LaunchResponse> {
         spec.validate()?;
-        let grid = grid::expand(spec, &self.config.scene_pack);
+        let scene_pack = self.scene_pack_for(spec)?;
+        let grid = grid::expand(spec, &scene_pack);
         let now = self.now_ms();
         let episodes = spec.episodes;
         let shard = spec.shard_size();
@@ -147,7 +190,7 @@ impl Scheduler {
         let (id,): (i64,) = sqlx::query_as(sql!("insert_sweep"))
             .bind(&spec.name)
             .bind(&spec_json)
-            .bind(&self.config.scene_pack)
+            .bind(&scene_pack)
             .bind(episodes)
             .bind(&skipped_json)
             .bind(now)

@@ -528,6 +528,20 @@ impl SweepSpec {
         Ok(spec)
     }
 
+    /// Every task the spec runs, suite by suite in the spec's order. An index past a suite's
+    /// last task (which [`SweepSpec::validate`] rejects) is left out.
+    pub fn task_ids(&self) -> Vec<crate::TaskId> {
+        self.suites
+            .iter()
+            .flat_map(|&suite| {
+                self.tasks
+                    .indices(suite)
+                    .into_iter()
+                    .filter_map(move |index| crate::TaskId::new(suite, index).ok())
+            })
+            .collect()
+    }
+
     /// Episodes per job.
     pub fn shard_size(&self) -> u32 {
         self.shard_size.unwrap_or(DEFAULT_SHARD_SIZE)

@@ -2,6 +2,8 @@
 
 use std::path::PathBuf;
 
+use faultgrid_schemas::TaskId;
+
 /// Everything that can go wrong loading or running a LIBERO task.
 #[derive(Debug, thiserror::Error)]
 pub enum EnvError {
@@ -14,16 +16,18 @@ pub enum EnvError {
         /// Where we looked.
         path: PathBuf,
     },
-    /// The pack exists but was not exported for this task.
+    /// The pack exists but was not exported for these tasks.
     #[error(
-        "task {task} is not in the scene pack at {pack}: export it with \
-         `tools/setup.sh all` (all 40 tasks) or `.venv/bin/python worker/env/exporter/export_libero.py --out {pack} --tasks {task}`"
+        "{} not in the scene pack: export {} with `{command}` (from a faultgrid checkout; \
+         `make setup-all` exports all 40 tasks)",
+        faultgrid_schemas::pack::list_tasks(tasks),
+        if tasks.len() == 1 { "it" } else { "them" }
     )]
-    TaskNotInPack {
-        /// The task asked for.
-        task: String,
-        /// The pack.
-        pack: PathBuf,
+    TasksNotInPack {
+        /// The tasks asked for and missing.
+        tasks: Vec<TaskId>,
+        /// The command that exports them ([`faultgrid_schemas::export_command`]).
+        command: String,
     },
     /// A pack file could not be read.
     #[error("reading {path}: {source}")]

@@ -9,8 +9,7 @@ use serde::Deserialize;
 use crate::error::{EnvError, Result};
 use crate::npy;
 
-/// The exporter version this crate reads; the pack directory is keyed by it.
-pub const EXPORTER_VERSION: &str = "2";
+pub use faultgrid_schemas::pack::{EXPORTER_VERSION, ManifestTask, PackManifest as Manifest};
 
 /// An exported scene pack on disk.
 #[derive(Debug, Clone)]
@@ -19,45 +18,12 @@ pub struct ScenePack {
     manifest: Manifest,
 }
 
-/// `manifest.json`: what made the pack and a content hash per task.
-#[derive(Debug, Clone, Deserialize)]
-pub struct Manifest {
-    /// Always `faultgrid-scene-pack`.
-    pub format: String,
-    /// The exporter's layout version.
-    pub exporter_version: String,
-    /// Versions of LIBERO, robosuite, MuJoCo, numpy and Python that exported it.
-    pub versions: BTreeMap<String, String>,
-    /// Exported tasks by `<suite>/<index>`.
-    pub tasks: BTreeMap<String, ManifestTask>,
-    /// sha256 over every task's hash: changes whenever any exported task does.
-    pub pack_hash: String,
-}
-
-/// One task's manifest entry.
-#[derive(Debug, Clone, Deserialize)]
-pub struct ManifestTask {
-    /// sha256 over the task's scene, init states, metadata and the assets it uses.
-    pub hash: String,
-    /// The instruction.
-    pub language: String,
-}
-
 impl ScenePack {
-    /// Where the pack is looked for: `explicit`, else `$FAULTGRID_PACK`, else the link
-    /// `make setup` leaves at `$FAULTGRID_CACHE/pack` (default `~/.cache/faultgrid/pack`).
+    /// Where the pack is looked for ([`faultgrid_schemas::pack::default_dir`]): `explicit`, else
+    /// `$FAULTGRID_PACK`, else the link `make setup` leaves at `$FAULTGRID_CACHE/pack` (default
+    /// `~/.cache/faultgrid/pack`).
     pub fn default_path(explicit: Option<&Path>) -> PathBuf {
-        if let Some(p) = explicit {
-            return p.to_owned();
-        }
-        if let Some(p) = std::env::var_os("FAULTGRID_PACK") {
-            return PathBuf::from(p);
-        }
-        let cache = std::env::var_os("FAULTGRID_CACHE")
-            .map(PathBuf::from)
-            .or_else(|| std::env::var_os("HOME").map(|h| PathBuf::from(h).join(".cache/faultgrid")))
-            .unwrap_or_else(|| PathBuf::from(".cache/faultgrid"));
-        cache.join("pack")
+        faultgrid_schemas::pack::default_dir(explicit)
     }
 
     /// Open the pack at [`ScenePack::default_path`].
@@ -73,18 +39,12 @@ impl ScenePack {
                 path: root.to_owned(),
             });
         }
-        let manifest: Manifest = read_json(&path)?;
-        if manifest.format != "faultgrid-scene-pack"
-            || manifest.exporter_version != EXPORTER_VERSION
-        {
-            return Err(EnvError::Malformed {
-                path,
-                why: format!(
-                    "pack format {} v{}, this build reads faultgrid-scene-pack v{EXPORTER_VERSION}: rerun `make setup`",
-                    manifest.format, manifest.exporter_version
-                ),
-            });
-        }
+        let text = std::fs::read_to_string(&path).map_err(|source| EnvError::Io {
+            path: path.clone(),
+            source,
+        })?;
+        let manifest =
+            Manifest::from_json(&text).map_err(|why| EnvError::Malformed { path, why })?;
         Ok(ScenePack {
             root: root.to_owned(),
             manifest,
@@ -131,10 +91,29 @@ impl ScenePack {
     }
 
     fn not_in_pack(&self, task: TaskId) -> EnvError {
-        EnvError::TaskNotInPack {
-            task: task.to_string(),
-            pack: self.root.clone(),
+        EnvError::TasksNotInPack {
+            tasks: vec![task],
+            command: self.export_command(&[task]),
         }
+    }
+
+    /// Fails at once, naming every one of `tasks` the pack lacks and the command that exports
+    /// them, before a command starts on the first.
+    pub fn require(&self, tasks: &[TaskId]) -> Result<()> {
+        let missing = self.manifest.missing(tasks.iter().copied());
+        if missing.is_empty() {
+            return Ok(());
+        }
+        Err(EnvError::TasksNotInPack {
+            command: self.export_command(&missing),
+            tasks: missing,
+        })
+    }
+
+    /// The command that exports `tasks` into this pack
+    /// ([`faultgrid_schemas::pack::export_command_for`]).
+    pub fn export_command(&self, tasks: &[TaskId]) -> String {
+        faultgrid_schemas::pack::export_command_for(tasks, &self.root)
     }
 
     /// The task's directory.

@@ -173,9 +173,6 @@ pub enum WorkerError {
     /// A tensor operation failed (inference or training).
     #[error("tensor computation failed: {0}")]
     Tensor(#[from] candle_core::Error),
-    /// The suite has no exported tasks in the pack.
-    #[error("no tasks of {0} in the scene pack: export them with `make setup-all`")]
-    NoTasks(String),
 }
 
 /// The command that makes a `bc` checkpoint, named by every error about a missing or unusable one.

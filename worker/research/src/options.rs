@@ -66,21 +66,17 @@ pub struct TaskSelection {
 }
 
 impl TaskSelection {
-    /// The selected tasks of `pack`, `tasks` first; a suite with no task in the pack is an
-    /// error that says how to export it.
+    /// The selected tasks, `tasks` first, then every task of each suite; a task the pack does not
+    /// hold is an error, before anything runs, that names the command exporting it.
     pub fn resolve(&self, pack: &ScenePack) -> Result<Vec<TaskId>> {
         let mut out = self.tasks.clone();
         for suite in &self.suites {
-            let found: Vec<TaskId> = pack
-                .tasks()
-                .into_iter()
-                .filter(|t| t.suite == *suite)
-                .collect();
-            if found.is_empty() {
-                return Err(WorkerError::NoTasks(suite.as_str().into()));
-            }
-            out.extend(found);
+            out.extend((0..suite.num_tasks()).map(|index| TaskId {
+                suite: *suite,
+                index,
+            }));
         }
+        pack.require(&out)?;
         Ok(out)
     }
 }
