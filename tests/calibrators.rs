@@ -174,6 +174,54 @@ calibrators = ["jparc-teacher"]
     assert_eq!(remote.meta.rollouts, local.meta.rollouts);
     assert_eq!(remote.rows, local.rows, "rows differ bit for bit");
     assert_eq!(remote.chunk_row, local.chunk_row);
+
+    // `calibrator diagnose` on the same real dataset: its counts, recomputed here from the rows.
+    let o = std::process::Command::new(support::FAULTGRID)
+        .args(["calibrator", "diagnose", "--json", "--data"])
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let groups: BTreeMap<String, serde_json::Value> = String::from_utf8_lossy(&o.stdout)
+        .lines()
+        .map(|l| {
+            let v: serde_json::Value = serde_json::from_str(l).unwrap();
+            (v["group"].as_str().unwrap().to_owned(), v)
+        })
+        .collect();
+    let kept: Vec<_> = remote.kept_teacher().collect();
+    let steps: usize = kept.iter().map(|r| r.rows[1] - r.rows[0]).sum();
+    let nonzero = kept
+        .iter()
+        .flat_map(|r| &remote.rows[r.rows[0]..r.rows[1]])
+        .filter(|row| (0..3).any(|x| row.exec[x] != row.base[x]))
+        .count();
+    let all = &groups["all locks"];
+    assert_eq!(all["rollouts"], kept.len());
+    assert_eq!(all["steps"], steps);
+    if steps > 0 {
+        let share = all["nonzero_share"].as_f64().unwrap();
+        assert!(
+            (share - nonzero as f64 / steps as f64).abs() < 1e-12,
+            "{all}"
+        );
+    }
+    let free = &groups["fault-free"];
+    let references = remote
+        .meta
+        .rollouts
+        .iter()
+        .filter(|r| r.joint.is_none())
+        .count();
+    assert_eq!(free["rollouts"], references);
+    assert_eq!(
+        free["nonzero_share"], 0.0,
+        "a reference rollout has no teacher"
+    );
+    assert_eq!(
+        free["tube_p90_m"], 0.0,
+        "a reference rollout compares x_i with itself"
+    );
 }
 
 /// `faultgrid calibrator embed`: the latents of every rollout, projected, and the figure that

@@ -48,6 +48,25 @@ pub enum CalibratorCommand {
     ///
     /// Example: faultgrid calibrator embed --checkpoint ckpt/spatial --suites libero_spatial --inits 0..3 --out embedding.svg
     Embed(EmbedArgs),
+    /// What a collected dataset asks the residual to learn, from its rows alone (nothing is run):
+    /// per locked joint, for all locks and for the fault-free references, the share of steps
+    /// with a non-zero teacher target, its mean size against the base action's, the share of
+    /// corrected actions at the ±1 clip, and the grip site's distance to the reference waypoint
+    /// (median / p90: how much of the tube's "deviation" is lag).
+    ///
+    /// Example: faultgrid calibrator diagnose --data data/spatial
+    Diagnose(DiagnoseArgs),
+}
+
+/// `calibrator diagnose`.
+#[derive(Args, Debug, Clone)]
+pub struct DiagnoseArgs {
+    /// A dataset directory (from `calibrator collect`).
+    #[arg(long)]
+    data: PathBuf,
+    /// Print one JSON object per group instead of the Markdown table.
+    #[arg(long)]
+    json: bool,
 }
 
 /// `calibrator collect`.
@@ -341,6 +360,27 @@ pub fn run(cmd: CalibratorCommand) -> anyhow::Result<()> {
         CalibratorCommand::Train(a) => train_cmd(&a.into())?,
         CalibratorCommand::Eval(a) => eval_cmd(&a.into()).map(drop)?,
         CalibratorCommand::Embed(a) => embed(&a)?,
+        CalibratorCommand::Diagnose(a) => diagnose(&a)?,
+    }
+    Ok(())
+}
+
+fn diagnose(a: &DiagnoseArgs) -> anyhow::Result<()> {
+    use faultgrid_research::jparc::diagnose;
+    let ds = faultgrid_research::jparc::data::Dataset::load(&a.data)?;
+    let stats = diagnose::target_stats(&ds);
+    if a.json {
+        for t in &stats {
+            println!("{}", serde_json::to_string(t)?);
+        }
+    } else {
+        println!(
+            "dataset {} (backbone {}, τ = {} m)\n",
+            a.data.display(),
+            ds.meta.backbone,
+            ds.meta.tau
+        );
+        print!("{}", diagnose::markdown(&stats));
     }
     Ok(())
 }

@@ -3,5 +3,6 @@
 //! [`faultgrid_policy::calibrator::jparc`].
 
 pub mod data;
+pub mod diagnose;
 pub mod embed;
 pub mod train;
