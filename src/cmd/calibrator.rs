@@ -56,6 +56,41 @@ pub enum CalibratorCommand {
     ///
     /// Example: faultgrid calibrator diagnose --data data/spatial
     Diagnose(DiagnoseArgs),
+    /// Copy a trained checkpoint with a deployment switch beyond the paper set, leaving the
+    /// weights byte for byte: `--gate P` adds the residual only at chunks where the encoder's
+    /// fault probability (its BCE head) is at least P, so the healthy robot runs the base
+    /// policy untouched. The copy is a new checkpoint (its own hash, so its cells are its own);
+    /// the paper's J-PARC is the ungated original.
+    ///
+    /// Example: faultgrid calibrator configure --checkpoint ckpt/spatial --gate 0.9 --out ckpt/spatial-gated
+    Configure(ConfigureArgs),
+}
+
+/// `calibrator configure`.
+#[derive(Args, Debug, Clone)]
+pub struct ConfigureArgs {
+    /// The trained J-PARC checkpoint (from `calibrator train`).
+    #[arg(long)]
+    checkpoint: PathBuf,
+    /// Fault-probability threshold in [0, 1], or `none` for the paper's always-on residual.
+    #[arg(long, value_parser = parse_gate)]
+    gate: Gate,
+    /// Where the configured copy goes (created).
+    #[arg(long)]
+    out: PathBuf,
+}
+
+/// A `--gate` value: a threshold, or none.
+#[derive(Debug, Clone, Copy)]
+struct Gate(Option<f64>);
+
+fn parse_gate(s: &str) -> Result<Gate, String> {
+    if s == "none" {
+        return Ok(Gate(None));
+    }
+    s.parse::<f64>()
+        .map(|g| Gate(Some(g)))
+        .map_err(|_| format!("`{s}`: expected a probability such as 0.9, or `none`"))
 }
 
 /// `calibrator diagnose`.
@@ -361,6 +396,19 @@ pub fn run(cmd: CalibratorCommand) -> anyhow::Result<()> {
         CalibratorCommand::Eval(a) => eval_cmd(&a.into()).map(drop)?,
         CalibratorCommand::Embed(a) => embed(&a)?,
         CalibratorCommand::Diagnose(a) => diagnose(&a)?,
+        CalibratorCommand::Configure(a) => {
+            let hash = faultgrid_policy::calibrator::jparc::model::JparcModel::configure(
+                &a.checkpoint,
+                &a.out,
+                a.gate.0,
+            )?;
+            println!(
+                "{}: jparc checkpoint {} (gate {})",
+                a.out.display(),
+                &hash[..16],
+                a.gate.0.map_or("none".to_owned(), |g| g.to_string())
+            );
+        }
     }
     Ok(())
 }

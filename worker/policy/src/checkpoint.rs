@@ -36,21 +36,37 @@ pub fn read(
 
 /// Write `config` and `tensors` into `dir` (created if needed); returns the checkpoint's hash.
 pub fn write(dir: &Path, config: &[u8], tensors: &HashMap<String, Tensor>) -> Result<String> {
+    std::fs::create_dir_all(dir).map_err(|source| WorkerError::Io {
+        path: dir.to_owned(),
+        source,
+    })?;
+    let tmp = dir.join(format!("{WEIGHTS_FILE}.serialised"));
+    candle_core::safetensors::save(tensors, &tmp)?;
+    let weight_bytes = std::fs::read(&tmp).map_err(|source| WorkerError::Io {
+        path: tmp.clone(),
+        source,
+    })?;
+    let _ = std::fs::remove_file(&tmp);
+    write_bytes(dir, config, &weight_bytes)
+}
+
+/// Write a checkpoint's two files as given into `dir` (created if needed), each through a
+/// temporary file and a rename; returns the checkpoint's hash.
+pub fn write_bytes(dir: &Path, config: &[u8], weights: &[u8]) -> Result<String> {
     let io = |path: &Path| {
         let path = path.to_owned();
         move |source| WorkerError::Io { path, source }
     };
     std::fs::create_dir_all(dir).map_err(io(dir))?;
-    let weights = dir.join(WEIGHTS_FILE);
+    let weights_path = dir.join(WEIGHTS_FILE);
     let tmp = dir.join(format!("{WEIGHTS_FILE}.tmp"));
-    candle_core::safetensors::save(tensors, &tmp)?;
-    let weight_bytes = std::fs::read(&tmp).map_err(io(&tmp))?;
+    std::fs::write(&tmp, weights).map_err(io(&tmp))?;
     let config_path = dir.join(CONFIG_FILE);
     let ctmp = dir.join(format!("{CONFIG_FILE}.tmp"));
     std::fs::write(&ctmp, config).map_err(io(&ctmp))?;
-    std::fs::rename(&tmp, &weights).map_err(io(&weights))?;
+    std::fs::rename(&tmp, &weights_path).map_err(io(&weights_path))?;
     std::fs::rename(&ctmp, &config_path).map_err(io(&config_path))?;
-    Ok(checkpoint_hash(config, &weight_bytes))
+    Ok(checkpoint_hash(config, weights))
 }
 
 /// SHA-256 (hex) of a checkpoint's two files.

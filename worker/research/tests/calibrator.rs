@@ -477,3 +477,99 @@ fn fast_path_matches_candle() {
         }
     }
 }
+
+/// `calibrator configure --gate`: a switch recorded in the checkpoint, and nothing else. Without
+/// a gate the checkpoint keeps its bytes and hash; with one the weights are byte-identical and
+/// only the config's `gate` differs. The gate reads the encoder's own fault probability (the
+/// candle BCE head's value, through the fast path): with the gate below that probability the
+/// residual is the ungated model's, above it zero; a rollout under a gate no window reaches is
+/// bit-identical to `none`, and the same weights ungated move the arm.
+#[test]
+fn a_gate_zeroes_the_residual_below_the_encoders_fault_probability_and_changes_nothing_else() {
+    let read = |d: &std::path::Path, f: &str| std::fs::read(d.join(f)).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let (mut model, tensors) = model_with(|_| {});
+    model.save(&tensors, dir.path()).unwrap();
+    let config = String::from_utf8(read(dir.path(), CONFIG_FILE)).unwrap();
+    assert!(!config.contains("gate"), "an ungated config names no gate");
+
+    let same = tempfile::tempdir().unwrap();
+    let hash = JparcModel::configure(dir.path(), same.path(), None).unwrap();
+    assert_eq!(
+        hash, model.hash,
+        "configuring no gate changed the checkpoint"
+    );
+    assert_eq!(
+        read(same.path(), CONFIG_FILE),
+        read(dir.path(), CONFIG_FILE)
+    );
+
+    // The encoder's fault probability on one context, by candle.
+    let ctx = context(3);
+    let mut b = Batch::default();
+    b.push(&ctx, &model.config.norm);
+    let shape = model.config.residual.unwrap();
+    let (.., dq) = b
+        .tensors(shape.history, model.config.encoder.window, shape.chunk)
+        .unwrap();
+    let u = model.encoder.encode(&dq).unwrap();
+    let (logit, _) = model.encoder.heads(&u).unwrap();
+    let logit = f64::from(logit.to_vec1::<f32>().unwrap()[0]);
+    let p = 1.0 / (1.0 + (-logit).exp());
+    assert!((0.05..0.95).contains(&p), "an untrained head gives p = {p}");
+    let ungated = FastJparc::new(&model).unwrap().forward(&b);
+    assert!(ungated.iter().flatten().any(|v| *v != 0.0));
+
+    let (below, above) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+    let h_below = JparcModel::configure(dir.path(), below.path(), Some(p - 0.02)).unwrap();
+    let h_above = JparcModel::configure(dir.path(), above.path(), Some(p + 0.02)).unwrap();
+    assert!(h_below != model.hash && h_above != model.hash && h_below != h_above);
+    for d in [below.path(), above.path()] {
+        assert_eq!(read(d, WEIGHTS_FILE), read(dir.path(), WEIGHTS_FILE));
+        let mut cfg: serde_json::Value = serde_json::from_slice(&read(d, CONFIG_FILE)).unwrap();
+        let mut orig: serde_json::Value =
+            serde_json::from_slice(&read(dir.path(), CONFIG_FILE)).unwrap();
+        assert!(cfg["gate"].is_f64());
+        cfg.as_object_mut().unwrap().remove("gate");
+        orig.as_object_mut().unwrap().remove("gate");
+        assert_eq!(cfg, orig, "configure changed more than the gate");
+    }
+    let (r, prob) = FastJparc::new(&JparcModel::load(below.path()).unwrap())
+        .unwrap()
+        .forward_gated(&b);
+    assert!(
+        (f64::from(prob.unwrap()) - p).abs() < 1e-5,
+        "{prob:?} vs {p}"
+    );
+    assert_eq!(r, ungated, "above its gate the residual is the ungated one");
+    let (r, prob) = FastJparc::new(&JparcModel::load(above.path()).unwrap())
+        .unwrap()
+        .forward_gated(&b);
+    assert!((f64::from(prob.unwrap()) - p).abs() < 1e-5);
+    assert!(
+        r.iter().flatten().all(|v| *v == 0.0),
+        "below its gate: {r:?}"
+    );
+    assert_eq!(
+        FastJparc::new(&model).unwrap().forward_gated(&b),
+        (ungated, None),
+        "no gate: the paper's J-PARC"
+    );
+
+    // A real rollout: a gate of 1 is never reached, so J-PARC runs the base policy bit for bit.
+    let never = tempfile::tempdir().unwrap();
+    JparcModel::configure(dir.path(), never.path(), Some(1.0)).unwrap();
+    let mut e = env();
+    let lock = FaultSpec::new(FaultKind::Lock, 2);
+    let base = run(&mut e, &NoCalibrator, lock, 0);
+    let gated = run(&mut e, &JParc::load(never.path()).unwrap(), lock, 0);
+    assert_eq!(base.trajectory, gated.trajectory);
+    let open = run(&mut e, &JParc::load(dir.path()).unwrap(), lock, 0);
+    assert_ne!(
+        base.trajectory.unwrap().actions,
+        open.trajectory.unwrap().actions
+    );
+
+    let err = JparcModel::configure(dir.path(), never.path(), Some(1.5)).unwrap_err();
+    assert!(err.to_string().contains("[0, 1]"), "{err}");
+}

@@ -264,6 +264,7 @@ pub fn train_encoder(
         encoder: shape,
         residual: None,
         norm,
+        gate: None,
         training: serde_json::json!({
             "dataset_backbone": ds.meta.backbone,
             "scene_pack": ds.meta.scene_pack,
@@ -428,6 +429,7 @@ pub fn train_residual(
         residual: Some(shape),
         norm,
         training,
+        gate: None,
     };
     let model = JparcModel {
         config,

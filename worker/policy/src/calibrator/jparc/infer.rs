@@ -151,6 +151,8 @@ pub struct FastJparc {
     chunk: usize,
     use_history: bool,
     use_regime: bool,
+    /// The checkpoint's gate and the encoder's fault head it reads.
+    gate: Option<(f64, Dense)>,
 }
 
 impl FastJparc {
@@ -205,7 +207,34 @@ impl FastJparc {
             chunk: shape.chunk,
             use_history: shape.use_history,
             use_regime: shape.use_regime,
+            gate: model
+                .config
+                .gate
+                .map(|g| Ok::<_, WorkerError>((g, d("encoder.fault_head")?)))
+                .transpose()?,
         })
+    }
+
+    /// The encoder's fault probability for `batch`'s window: `sigmoid` of its BCE head on `u`.
+    fn fault_probability(&self, batch: &Batch, fault_head: &Dense) -> f32 {
+        let u = self.encode(&batch.dq);
+        let mut logit = Vec::new();
+        fault_head.apply(&u, 1, &mut logit);
+        1.0 / (1.0 + (-logit[0]).exp())
+    }
+
+    /// [`FastJparc::forward`] behind the checkpoint's gate ([`super::model::JparcConfig::gate`]):
+    /// zero residuals where the fault probability is below it, and that probability (`None`
+    /// without a gate).
+    pub fn forward_gated(&self, batch: &Batch) -> (Vec<[f32; 3]>, Option<f32>) {
+        let Some((gate, head)) = &self.gate else {
+            return (self.forward(batch), None);
+        };
+        let p = self.fault_probability(batch, head);
+        if f64::from(p) < *gate {
+            return (vec![[0.0; 3]; self.chunk], Some(p));
+        }
+        (self.forward(batch), Some(p))
     }
 
     /// `u` for one normalised window `[window][7]`.

@@ -214,7 +214,7 @@ impl HistoryCalibrate for JParcEpisode {
         );
         let mut batch = Batch::default();
         batch.push(&ctx, &self.model.config.norm);
-        let r = self.fast.forward(&batch);
+        let (r, _) = self.fast.forward_gated(&batch);
         Ok(base[..execute]
             .iter()
             .enumerate()

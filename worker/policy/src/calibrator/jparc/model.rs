@@ -146,6 +146,13 @@ pub struct JparcConfig {
     /// How it was trained (free-form record: data, epochs, losses).
     #[serde(default)]
     pub training: serde_json::Value,
+    /// A deployment switch beyond the paper (`calibrator configure --gate P`): the residual is
+    /// added only at chunks where the encoder's fault probability (its BCE head,
+    /// `sigmoid(fault_logit)`, which the paper trains but does not deploy) is at least `P`;
+    /// below it the base chunk runs unchanged. `None`, the paper's J-PARC, always adds it. Left
+    /// out of `config.json` when `None`, so a checkpoint without it keeps its bytes and hash.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub gate: Option<f64>,
 }
 
 impl JparcConfig {
@@ -159,6 +166,7 @@ impl JparcConfig {
             residual: Some(residual),
             norm: Normalisation::identity(),
             training: serde_json::Value::Null,
+            gate: None,
         }
     }
 }
@@ -505,6 +513,29 @@ impl JparcModel {
             serde_json::to_vec_pretty(&self.config).expect("BUG: the config serialises");
         self.hash = checkpoint::write(dir, &config_bytes, tensors)?;
         Ok(())
+    }
+
+    /// Copies the deployable checkpoint in `from` to `to` with its deployment gate
+    /// ([`JparcConfig::gate`]) set to `gate` (`None` removes it): the weights byte for byte, the
+    /// config with nothing else changed. Returns the new checkpoint's hash (the source's own
+    /// when `gate` is what it already had).
+    pub fn configure(from: &Path, to: &Path, gate: Option<f64>) -> Result<String> {
+        if let Some(g) = gate
+            && !(0.0..=1.0).contains(&g)
+        {
+            return Err(WorkerError::CalibratorConfig(format!(
+                "gate {g}: a fault probability threshold is in [0, 1] (the study's probe used 0.9)"
+            )));
+        }
+        let mut model = JparcModel::load(from)?;
+        model.residual(&from.join(CONFIG_FILE))?;
+        let (_, weight_bytes) = checkpoint::read(from, |dir, missing| {
+            WorkerError::CalibratorMissing { dir, missing }
+        })?;
+        model.config.gate = gate;
+        let config_bytes =
+            serde_json::to_vec_pretty(&model.config).expect("BUG: the config serialises");
+        checkpoint::write_bytes(to, &config_bytes, &weight_bytes)
     }
 
     /// The residual network, or the error for an encoder-only checkpoint.
