@@ -1,5 +1,5 @@
 # faultgrid: `make demo` runs the main job, `make test` runs the tests. Both set up what they need.
-.PHONY: setup setup-all pack demo test bench lint fmt clean-cache
+.PHONY: setup setup-all pack bc demo test bench lint fmt clean-cache
 
 CARGO ?= cargo
 
@@ -13,6 +13,21 @@ setup-all:
 ## Export tasks into the scene pack: make pack TASKS=libero_goal/3,libero_10 (tasks or suites).
 pack:
 	@tools/setup.sh pack "$(TASKS)"
+
+## The default `bc` checkpoint (what `bc` in a spec resolves to), trained when missing, with
+## progress bars: exports libero_spatial and libero_object, builds, trains (worker/BC.md; about
+## 16 min of training on 2 cores). FAULTGRID_BC or FAULTGRID_CACHE move it, as they move `bc`.
+bc:
+	@tools/setup.sh pack libero_spatial,libero_object
+	$(CARGO) build --release --bin faultgrid
+	@out="$${FAULTGRID_BC:-$${FAULTGRID_CACHE:-$$HOME/.cache/faultgrid}/bc/default}"; \
+	  if [ -f "$$out/config.json" ] && [ -f "$$out/model.safetensors" ]; then \
+	    echo "bc checkpoint already at $$out"; \
+	  else \
+	    "$${CARGO_TARGET_DIR:-target}/release/faultgrid" backbone train-bc \
+	      --suites libero_spatial,libero_object --episodes 50 --inits 25..50 --noise 0.1 \
+	      --epochs 100 --seed 0 --jobs 2 --out "$$out"; \
+	  fi
 
 ## The main job: a small real sweep on the real LIBERO scenes (tools/demo.sh). It exports only
 ## the demo's six tasks, beside the release build, and starts.

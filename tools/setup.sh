@@ -121,8 +121,8 @@ case "$what" in
 esac
 say "scene pack (${pack_tasks:-$what} tasks) at $PACK"
 "$VENV/bin/python" worker/env/exporter/export_libero.py --out "$PACK" "${export_args[@]}" 2> >(grep --line-buffered -v -E 'robosuite WARNING|^\[info\]' >&2)
-# The Rust side finds the pack through this link unless --pack / FAULTGRID_PACK say otherwise
-# (when FAULTGRID_PACK is the link itself, it stays as it is).
-if [ "$(realpath -m "$PACK")" != "$(realpath -m "$CACHE/pack")" ]; then
+# The Rust side finds the pack through this link unless --pack / FAULTGRID_PACK say otherwise.
+# A pack named by FAULTGRID_PACK is found through that variable and leaves the link alone.
+if [ -z "${FAULTGRID_PACK:-}" ]; then
   ln -sfn "$PACK" "$CACHE/pack"
 fi

@@ -110,8 +110,9 @@ pub enum WorkerError {
     },
     /// No `bc` checkpoint where one was looked for.
     #[error(
-        "no bc checkpoint at {dir} ({missing} is missing): train one with `{retrain} --out {dir}`, \
-         or name one with `--backbone bc:PATH` or FAULTGRID_BC",
+        "no bc checkpoint at {dir} ({missing} is missing): `make bc` (in a faultgrid checkout) \
+         exports what it needs and trains the default one, or train one with \
+         `{retrain} --out {dir}`, or name one with `--backbone bc:PATH` or FAULTGRID_BC",
         dir = .dir.display(), retrain = BC_RETRAIN
     )]
     BcMissing {

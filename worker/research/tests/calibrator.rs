@@ -550,11 +550,9 @@ fn a_gate_zeroes_the_residual_below_the_encoders_fault_probability_and_changes_n
         r.iter().flatten().all(|v| *v == 0.0),
         "below its gate: {r:?}"
     );
-    assert_eq!(
-        FastJparc::new(&model).unwrap().forward_gated(&b),
-        (ungated, None),
-        "no gate: the paper's J-PARC"
-    );
+    let (r, prob) = FastJparc::new(&model).unwrap().forward_gated(&b);
+    assert_eq!(r, ungated, "no gate: the paper's J-PARC");
+    assert!((f64::from(prob.unwrap()) - p).abs() < 1e-5);
 
     // A real rollout: a gate of 1 is never reached, so J-PARC runs the base policy bit for bit.
     let never = tempfile::tempdir().unwrap();
@@ -565,10 +563,25 @@ fn a_gate_zeroes_the_residual_below_the_encoders_fault_probability_and_changes_n
     let gated = run(&mut e, &JParc::load(never.path()).unwrap(), lock, 0);
     assert_eq!(base.trajectory, gated.trajectory);
     let open = run(&mut e, &JParc::load(dir.path()).unwrap(), lock, 0);
-    assert_ne!(
-        base.trajectory.unwrap().actions,
-        open.trajectory.unwrap().actions
+    let (base_t, open_t) = (
+        base.trajectory.clone().unwrap(),
+        open.trajectory.clone().unwrap(),
     );
+    assert_ne!(base_t.actions, open_t.actions);
+
+    // Each episode attaches what J-PARC did: every chunk gated under the never-reached gate
+    // (residual exactly 0), none without a gate (a residual moved the arm).
+    let usage = |r: &faultgrid_policy::episode::EpisodeResult| r.attachments["jparc"].clone();
+    let (g, o) = (usage(&gated), usage(&open));
+    assert_eq!(g["chunks"], u64::from(gated.replans), "{g}");
+    assert_eq!(g["gated_chunks"], g["chunks"]);
+    assert_eq!(g["mean_residual_norm"], 0.0);
+    assert_eq!(o["chunks"], u64::from(open.replans), "{o}");
+    assert_eq!(o["gated_chunks"], 0);
+    assert!(o["mean_residual_norm"].as_f64().unwrap() > 0.0, "{o}");
+    assert!(o["actions"].as_u64().unwrap() >= open_t.actions.len() as u64);
+    let p = o["mean_fault_probability"].as_f64().unwrap();
+    assert!(p > 0.0 && p < 1.0, "{o}");
 
     let err = JparcModel::configure(dir.path(), never.path(), Some(1.5)).unwrap_err();
     assert!(err.to_string().contains("[0, 1]"), "{err}");

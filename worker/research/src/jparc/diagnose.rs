@@ -131,14 +131,14 @@ pub fn target_stats(ds: &Dataset) -> Vec<TargetStats> {
 /// The figures as a Markdown table.
 pub fn markdown(stats: &[TargetStats]) -> String {
     let mut s = String::from(
-        "| rollouts | group | steps | non-zero targets | mean ‖r*‖ | mean ‖a_base,xyz‖ | clipped at ±1 | tube distance median / p90 (cm) |\n\
-         |---:|---|---:|---:|---:|---:|---:|---:|\n",
+        "| group | rollouts | steps | non-zero targets | mean ‖r*‖ | mean ‖a_base,xyz‖ | clipped at ±1 | tube distance median / p90 (cm) |\n\
+         |---|---:|---:|---:|---:|---:|---:|---:|\n",
     );
     for t in stats {
         s.push_str(&format!(
             "| {} | {} | {} | {:.1}% | {:.3} | {:.3} | {:.1}% | {:.2} / {:.2} |\n",
-            t.rollouts,
             t.group,
+            t.rollouts,
             t.steps,
             100.0 * t.nonzero_share,
             t.mean_target_norm,
@@ -239,7 +239,7 @@ mod tests {
         assert_eq!((free.tube_median_m, free.clipped_share), (0.0, 0.0));
         let table = markdown(&s);
         assert!(
-            table.contains("| 1 | lock:j2 | 2 | 50.0% | 0.700 | 0.500 | 100.0% | 1.00 / 3.00 |"),
+            table.contains("| lock:j2 | 1 | 2 | 50.0% | 0.700 | 0.500 | 100.0% | 1.00 / 3.00 |"),
             "{table}"
         );
     }

@@ -151,8 +151,11 @@ pub struct FastJparc {
     chunk: usize,
     use_history: bool,
     use_regime: bool,
-    /// The checkpoint's gate and the encoder's fault head it reads.
-    gate: Option<(f64, Dense)>,
+    /// The checkpoint's gate ([`super::model::JparcConfig::gate`]).
+    gate: Option<f64>,
+    /// The encoder's fault head (BCE), which the gate and the episode diagnostics read; every
+    /// checkpoint of this format has it.
+    fault_head: Option<Dense>,
 }
 
 impl FastJparc {
@@ -207,11 +210,12 @@ impl FastJparc {
             chunk: shape.chunk,
             use_history: shape.use_history,
             use_regime: shape.use_regime,
-            gate: model
-                .config
-                .gate
-                .map(|g| Ok::<_, WorkerError>((g, d("encoder.fault_head")?)))
-                .transpose()?,
+            gate: model.config.gate,
+            fault_head: match model.config.gate {
+                // A gate cannot work without the head: a missing one is an error here.
+                Some(_) => Some(d("encoder.fault_head")?),
+                None => d("encoder.fault_head").ok(),
+            },
         })
     }
 
@@ -224,17 +228,19 @@ impl FastJparc {
     }
 
     /// [`FastJparc::forward`] behind the checkpoint's gate ([`super::model::JparcConfig::gate`]):
-    /// zero residuals where the fault probability is below it, and that probability (`None`
-    /// without a gate).
+    /// zero residuals where the encoder's fault probability is below it. Also returns that
+    /// probability (`None` only for a checkpoint without a fault head).
     pub fn forward_gated(&self, batch: &Batch) -> (Vec<[f32; 3]>, Option<f32>) {
-        let Some((gate, head)) = &self.gate else {
-            return (self.forward(batch), None);
-        };
-        let p = self.fault_probability(batch, head);
-        if f64::from(p) < *gate {
+        let p = self
+            .fault_head
+            .as_ref()
+            .map(|head| self.fault_probability(batch, head));
+        if let (Some(gate), Some(p)) = (self.gate, p)
+            && f64::from(p) < gate
+        {
             return (vec![[0.0; 3]; self.chunk], Some(p));
         }
-        (self.forward(batch), Some(p))
+        (self.forward(batch), p)
     }
 
     /// `u` for one normalised window `[window][7]`.

@@ -130,6 +130,7 @@ impl Calibrator for JParc {
         Ok(Box::new(Logged::new(JParcEpisode {
             model: Arc::clone(&self.model),
             fast: Arc::clone(&self.fast),
+            usage: Usage::default(),
         })))
     }
 }
@@ -146,6 +147,12 @@ pub trait HistoryCalibrate: Send {
         base: &[Action],
         execute: usize,
     ) -> Result<Vec<Action>>;
+
+    /// [`CalibratorEpisode::finish`]: what to attach at the verdict (nothing by default).
+    fn finish(&mut self, success: bool) -> Vec<(String, serde_json::Value)> {
+        let _ = success;
+        Vec::new()
+    }
 }
 
 /// A [`HistoryCalibrate`] episode with its [`ExecutionLog`]: the log takes the state before each
@@ -183,11 +190,69 @@ impl<C: HistoryCalibrate> CalibratorEpisode for Logged<C> {
     fn after_step(&mut self, _: &LiberoEnv, base: &Action, executed: &Action) {
         self.log.after_step(base, executed);
     }
+
+    fn finish(&mut self, success: bool) -> Vec<(String, serde_json::Value)> {
+        self.inner.finish(success)
+    }
 }
 
 struct JParcEpisode {
     model: Arc<JparcModel>,
     fast: Arc<FastJparc>,
+    usage: Usage,
+}
+
+/// What J-PARC did over an episode (issue 15's per-chunk diagnostics, summed), attached to its
+/// result as `jparc` by [`Usage::report`].
+#[derive(Debug, Default, Clone)]
+struct Usage {
+    chunks: u32,
+    actions: u32,
+    residual: f64,
+    base: f64,
+    probability: f64,
+    probed: u32,
+    p_half: u32,
+    gated: u32,
+}
+
+impl Usage {
+    fn add(&mut self, base: &[Action], out: &[Action], p: Option<f32>, gated: bool) {
+        let n3 = |v: [f64; 3]| (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
+        for (a, o) in base.iter().zip(out) {
+            self.residual += n3(std::array::from_fn(|i| o[i] - a[i]));
+            self.base += n3([a[0], a[1], a[2]]);
+        }
+        self.actions += out.len() as u32;
+        self.chunks += 1;
+        if let Some(p) = p {
+            self.probability += f64::from(p);
+            self.probed += 1;
+            self.p_half += u32::from(p >= 0.5);
+        }
+        self.gated += u32::from(gated);
+    }
+
+    /// The attachment: `chunks`, `actions`; `mean_residual_norm`, the mean over the queued
+    /// actions of `‖a_out,xyz − a_base,xyz‖` (the residual as applied, after the clip: the
+    /// history's `δ`), beside `mean_base_norm`, the mean `‖a_base,xyz‖`; `mean_fault_probability`
+    /// over the chunks and `chunks_p_at_least_half` (absent without a fault head);
+    /// `gated_chunks`, those the checkpoint's gate zeroed.
+    fn report(&self) -> serde_json::Value {
+        let per = |x: f64, n: u32| if n == 0 { 0.0 } else { x / f64::from(n) };
+        let mut v = serde_json::json!({
+            "chunks": self.chunks,
+            "actions": self.actions,
+            "mean_residual_norm": per(self.residual, self.actions),
+            "mean_base_norm": per(self.base, self.actions),
+            "gated_chunks": self.gated,
+        });
+        if self.probed > 0 {
+            v["mean_fault_probability"] = per(self.probability, self.probed).into();
+            v["chunks_p_at_least_half"] = self.p_half.into();
+        }
+        v
+    }
 }
 
 impl HistoryCalibrate for JParcEpisode {
@@ -214,8 +279,9 @@ impl HistoryCalibrate for JParcEpisode {
         );
         let mut batch = Batch::default();
         batch.push(&ctx, &self.model.config.norm);
-        let (r, _) = self.fast.forward_gated(&batch);
-        Ok(base[..execute]
+        let (r, p) = self.fast.forward_gated(&batch);
+        let gated = matches!((self.model.config.gate, p), (Some(g), Some(p)) if f64::from(p) < g);
+        let out = base[..execute]
             .iter()
             .enumerate()
             .map(|(k, a)| {
@@ -227,6 +293,59 @@ impl HistoryCalibrate for JParcEpisode {
                 }
                 clip(out)
             })
-            .collect())
+            .collect::<Vec<Action>>();
+        self.usage.add(&base[..execute], &out, p, gated);
+        Ok(out)
+    }
+
+    fn finish(&mut self, _: bool) -> Vec<(String, serde_json::Value)> {
+        vec![(JParc::NAME.to_owned(), self.usage.report())]
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::Usage;
+
+    #[test]
+    fn usage_reports_means_per_action_and_per_chunk() {
+        let mut u = Usage::default();
+        let a = |x: f64, y: f64| [x, y, 0.0, 0.5, 0.5, 0.5, 1.0];
+        // Chunk 1: two actions, residuals 0.3 and 0 (norms of base 0.5 and 1.0), p = 0.8.
+        u.add(
+            &[a(0.3, 0.4), a(1.0, 0.0)],
+            &[a(0.6, 0.4), a(1.0, 0.0)],
+            Some(0.8),
+            false,
+        );
+        // Chunk 2: one action, gated, p = 0.25.
+        u.add(&[a(0.0, 0.5)], &[a(0.0, 0.5)], Some(0.25), true);
+        let r = u.report();
+        assert_eq!(
+            (r["chunks"].as_u64(), r["actions"].as_u64()),
+            (Some(2), Some(3))
+        );
+        assert!(
+            (r["mean_residual_norm"].as_f64().unwrap() - 0.1).abs() < 1e-12,
+            "{r}"
+        );
+        assert!(
+            (r["mean_base_norm"].as_f64().unwrap() - 2.0 / 3.0).abs() < 1e-12,
+            "{r}"
+        );
+        assert!(
+            (r["mean_fault_probability"].as_f64().unwrap() - 0.525).abs() < 1e-7,
+            "{r}"
+        );
+        assert_eq!(
+            (
+                r["chunks_p_at_least_half"].as_u64(),
+                r["gated_chunks"].as_u64()
+            ),
+            (Some(1), Some(1))
+        );
+        let mut none = Usage::default();
+        none.add(&[a(0.1, 0.0)], &[a(0.1, 0.0)], None, false);
+        assert!(none.report().get("mean_fault_probability").is_none());
     }
 }
