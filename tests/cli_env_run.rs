@@ -93,4 +93,23 @@ fn tasks_missing_from_the_pack_stop_the_command_with_the_export_command() {
         err.contains(&format!("`{one}`")),
         "expected `{one}` in: {err}"
     );
+
+    // `serve --pack` at a directory without a pack stops at start, saying what to run.
+    let o = Command::new(env!("CARGO_BIN_EXE_faultgrid"))
+        .args(["serve", "--http", "127.0.0.1:0", "--db"])
+        .arg(dir.path().join("s.db"))
+        .arg("--pack")
+        .arg(dir.path().join("no-pack"))
+        .output()
+        .unwrap();
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("no scene pack there") && err.contains("make setup"),
+        "{err}"
+    );
+    assert!(
+        !dir.path().join("s.db").exists(),
+        "serve opened its store before the check"
+    );
 }

@@ -75,6 +75,10 @@ impl ZenohOptions {
 /// Runs the orchestrator on the current tokio runtime until SIGTERM or Ctrl-C, then drains the
 /// HTTP server and the bus.
 pub async fn serve(opts: ServeOptions) -> Result<()> {
+    if let Some(dir) = &opts.pack {
+        // Fail at start, not at the first launch, when the pack is missing or unreadable.
+        crate::scheduler::read_manifest(dir)?;
+    }
     let store = Store::open(&opts.db).await?;
     let scheduler = Scheduler::new(
         store,

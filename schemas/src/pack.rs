@@ -72,6 +72,15 @@ impl PackManifest {
     }
 }
 
+/// The shared cache `make setup` fills (venv, libmujoco, packs, default checkpoints):
+/// `$FAULTGRID_CACHE`, else `~/.cache/faultgrid`.
+pub fn cache_dir() -> PathBuf {
+    std::env::var_os("FAULTGRID_CACHE")
+        .map(PathBuf::from)
+        .or_else(|| std::env::var_os("HOME").map(|h| PathBuf::from(h).join(".cache/faultgrid")))
+        .unwrap_or_else(|| PathBuf::from(".cache/faultgrid"))
+}
+
 /// Where a pack is looked for: `explicit`, else `$FAULTGRID_PACK`, else the link `make setup`
 /// leaves at `$FAULTGRID_CACHE/pack` (default `~/.cache/faultgrid/pack`).
 pub fn default_dir(explicit: Option<&Path>) -> PathBuf {
@@ -81,11 +90,7 @@ pub fn default_dir(explicit: Option<&Path>) -> PathBuf {
     if let Some(p) = std::env::var_os("FAULTGRID_PACK") {
         return PathBuf::from(p);
     }
-    let cache = std::env::var_os("FAULTGRID_CACHE")
-        .map(PathBuf::from)
-        .or_else(|| std::env::var_os("HOME").map(|h| PathBuf::from(h).join(".cache/faultgrid")))
-        .unwrap_or_else(|| PathBuf::from(".cache/faultgrid"));
-    cache.join("pack")
+    cache_dir().join("pack")
 }
 
 /// [`export_command`] for the pack at `dir`: names the directory only when it is not the

@@ -40,6 +40,20 @@ macro_rules! sql {
 }
 pub(crate) use sql;
 
+/// The manifest of the scene pack at `dir` (`serve --pack`), or the error that says what to run.
+pub(crate) fn read_manifest(dir: &std::path::Path) -> Result<PackManifest> {
+    let path = dir.join("manifest.json");
+    let text = std::fs::read_to_string(&path).map_err(|source| Error::Io {
+        path: format!(
+            "{} (the orchestrator's --pack: no scene pack there; `make setup` exports one)",
+            path.display()
+        ),
+        source,
+    })?;
+    PackManifest::from_json(&text)
+        .map_err(|why| Error::Corrupt(format!("{}: {why}", path.display())))
+}
+
 /// How the scheduler hands out and takes back work.
 #[derive(Debug, Clone)]
 pub struct SchedulerConfig {
@@ -144,16 +158,7 @@ impl Scheduler {
         let Some(dir) = &self.config.pack else {
             return Ok(self.config.scene_pack.clone());
         };
-        let path = dir.join("manifest.json");
-        let text = std::fs::read_to_string(&path).map_err(|source| Error::Io {
-            path: format!(
-                "{} (the orchestrator's scene pack; `make setup` exports one)",
-                path.display()
-            ),
-            source,
-        })?;
-        let manifest = PackManifest::from_json(&text)
-            .map_err(|why| Error::Corrupt(format!("{}: {why}", path.display())))?;
+        let manifest = read_manifest(dir)?;
         let missing = manifest.missing(spec.task_ids());
         if missing.is_empty() {
             return Ok(manifest.pack_hash);

@@ -31,11 +31,9 @@ pub fn default_checkpoint_dir() -> PathBuf {
     if let Some(p) = std::env::var_os("FAULTGRID_BC") {
         return PathBuf::from(p);
     }
-    let cache = std::env::var_os("FAULTGRID_CACHE")
-        .map(PathBuf::from)
-        .or_else(|| std::env::var_os("HOME").map(|h| PathBuf::from(h).join(".cache/faultgrid")))
-        .unwrap_or_else(|| PathBuf::from(".cache/faultgrid"));
-    cache.join("bc").join("default")
+    faultgrid_schemas::pack::cache_dir()
+        .join("bc")
+        .join("default")
 }
 
 /// The behaviour-cloned backbone: a loaded checkpoint, shared read-only by its episodes.
