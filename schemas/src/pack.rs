@@ -135,6 +135,48 @@ pub fn export_command(tasks: &[TaskId], pack: Option<&Path>) -> String {
     cmd
 }
 
+/// Tasks a pack lacks, with the command that exports them: the one message every "not in the
+/// pack" error carries (`… not in the scene pack at DIR: export them with `make pack …``).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct MissingTasks {
+    /// The tasks, sorted, each once.
+    pub tasks: Vec<TaskId>,
+    /// The pack.
+    pub pack: PathBuf,
+    /// [`export_command_for`] them.
+    pub command: String,
+}
+
+impl PackManifest {
+    /// The tasks of `wanted` the pack at `dir` (this manifest's) lacks, or `None` when it holds
+    /// them all.
+    pub fn missing_from(
+        &self,
+        wanted: impl IntoIterator<Item = TaskId>,
+        dir: &Path,
+    ) -> Option<MissingTasks> {
+        let tasks = self.missing(wanted);
+        (!tasks.is_empty()).then(|| MissingTasks {
+            command: export_command_for(&tasks, dir),
+            pack: dir.to_owned(),
+            tasks,
+        })
+    }
+}
+
+impl std::fmt::Display for MissingTasks {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "{} not in the scene pack at {}: export {} with `{}`",
+            list_tasks(&self.tasks),
+            self.pack.display(),
+            if self.tasks.len() == 1 { "it" } else { "them" },
+            self.command
+        )
+    }
+}
+
 /// `a, b, c` for a short list of tasks, `a, b, … (N in all)` for a long one.
 pub fn list_tasks(tasks: &[TaskId]) -> String {
     const SHOWN: usize = 6;

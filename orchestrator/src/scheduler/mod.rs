@@ -17,7 +17,7 @@ use faultgrid_schemas::messages::{
     CellDescription, CellId, ClaimGrant, ClaimRequest, Heartbeat, HeartbeatAck, JobGrant,
     LeaseRelease, ReleaseAck, WorkerAnnounce,
 };
-use faultgrid_schemas::pack::{self, PackManifest};
+use faultgrid_schemas::pack::PackManifest;
 use faultgrid_schemas::sweep::{BackboneTable, SpecError, SpecIssue, SweepSpec};
 
 use crate::clock::Clock;
@@ -159,22 +159,16 @@ impl Scheduler {
             return Ok(self.config.scene_pack.clone());
         };
         let manifest = read_manifest(dir)?;
-        let missing = manifest.missing(spec.task_ids());
-        if missing.is_empty() {
-            return Ok(manifest.pack_hash);
+        match manifest.missing_from(spec.task_ids(), dir) {
+            None => Ok(manifest.pack_hash),
+            Some(missing) => Err(SpecError::Invalid(vec![SpecIssue {
+                field: "tasks".into(),
+                reason: format!(
+                    "{missing}, on the orchestrator's machine and on every worker's, then launch again"
+                ),
+            }])
+            .into()),
         }
-        Err(SpecError::Invalid(vec![SpecIssue {
-            field: "tasks".into(),
-            reason: format!(
-                "{} not in the orchestrator's scene pack at {}: export {} with `{}` on the \
-                 orchestrator's machine and on every worker's, then launch again",
-                pack::list_tasks(&missing),
-                dir.display(),
-                if missing.len() == 1 { "it" } else { "them" },
-                pack::export_command_for(&missing, dir),
-            ),
-        }])
-        .into())
     }
 
     /// Validates `spec`, expands its grid, and persists the sweep, its cells and the jobs for

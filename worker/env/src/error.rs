@@ -2,7 +2,7 @@
 
 use std::path::PathBuf;
 
-use faultgrid_schemas::TaskId;
+use faultgrid_schemas::pack::MissingTasks;
 
 /// Everything that can go wrong loading or running a LIBERO task.
 #[derive(Debug, thiserror::Error)]
@@ -17,18 +17,8 @@ pub enum EnvError {
         path: PathBuf,
     },
     /// The pack exists but was not exported for these tasks.
-    #[error(
-        "{} not in the scene pack: export {} with `{command}` (from a faultgrid checkout; \
-         `make setup-all` exports all 40 tasks)",
-        faultgrid_schemas::pack::list_tasks(tasks),
-        if tasks.len() == 1 { "it" } else { "them" }
-    )]
-    TasksNotInPack {
-        /// The tasks asked for and missing.
-        tasks: Vec<TaskId>,
-        /// The command that exports them ([`faultgrid_schemas::export_command`]).
-        command: String,
-    },
+    #[error("{0} (from a faultgrid checkout; `make setup-all` exports all 40 tasks)")]
+    TasksNotInPack(MissingTasks),
     /// A pack file could not be read.
     #[error("reading {path}: {source}")]
     Io {

@@ -9,6 +9,7 @@ use serde::Deserialize;
 use crate::error::{EnvError, Result};
 use crate::npy;
 
+use faultgrid_schemas::pack::MissingTasks;
 pub use faultgrid_schemas::pack::{EXPORTER_VERSION, ManifestTask, PackManifest as Manifest};
 
 /// An exported scene pack on disk.
@@ -90,30 +91,25 @@ impl ScenePack {
             .ok_or_else(|| self.not_in_pack(task))
     }
 
+    /// `task` is missing, or listed but not completely exported (no `DONE`).
     fn not_in_pack(&self, task: TaskId) -> EnvError {
-        EnvError::TasksNotInPack {
+        EnvError::TasksNotInPack(MissingTasks {
             tasks: vec![task],
-            command: self.export_command(&[task]),
-        }
+            pack: self.root.clone(),
+            command: faultgrid_schemas::pack::export_command_for(&[task], &self.root),
+        })
     }
 
     /// Fails at once, naming every one of `tasks` the pack lacks and the command that exports
     /// them, before a command starts on the first.
     pub fn require(&self, tasks: &[TaskId]) -> Result<()> {
-        let missing = self.manifest.missing(tasks.iter().copied());
-        if missing.is_empty() {
-            return Ok(());
+        match self
+            .manifest
+            .missing_from(tasks.iter().copied(), &self.root)
+        {
+            None => Ok(()),
+            Some(m) => Err(EnvError::TasksNotInPack(m)),
         }
-        Err(EnvError::TasksNotInPack {
-            command: self.export_command(&missing),
-            tasks: missing,
-        })
-    }
-
-    /// The command that exports `tasks` into this pack
-    /// ([`faultgrid_schemas::pack::export_command_for`]).
-    pub fn export_command(&self, tasks: &[TaskId]) -> String {
-        faultgrid_schemas::pack::export_command_for(tasks, &self.root)
     }
 
     /// The task's directory.

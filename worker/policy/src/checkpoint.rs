@@ -36,35 +36,47 @@ pub fn read(
 
 /// Write `config` and `tensors` into `dir` (created if needed); returns the checkpoint's hash.
 pub fn write(dir: &Path, config: &[u8], tensors: &HashMap<String, Tensor>) -> Result<String> {
+    let weights_tmp = staging(dir)?;
+    candle_core::safetensors::save(tensors, &weights_tmp)?;
+    let weights = std::fs::read(&weights_tmp).map_err(|source| WorkerError::Io {
+        path: weights_tmp.clone(),
+        source,
+    })?;
+    commit(dir, &weights_tmp, config, &weights)
+}
+
+/// Write a checkpoint's two files as given into `dir` (created if needed); returns the
+/// checkpoint's hash.
+pub fn write_bytes(dir: &Path, config: &[u8], weights: &[u8]) -> Result<String> {
+    let weights_tmp = staging(dir)?;
+    std::fs::write(&weights_tmp, weights).map_err(|source| WorkerError::Io {
+        path: weights_tmp.clone(),
+        source,
+    })?;
+    commit(dir, &weights_tmp, config, weights)
+}
+
+/// Creates `dir`; the temporary path the weights are written to before [`commit`].
+fn staging(dir: &Path) -> Result<PathBuf> {
     std::fs::create_dir_all(dir).map_err(|source| WorkerError::Io {
         path: dir.to_owned(),
         source,
     })?;
-    let tmp = dir.join(format!("{WEIGHTS_FILE}.serialised"));
-    candle_core::safetensors::save(tensors, &tmp)?;
-    let weight_bytes = std::fs::read(&tmp).map_err(|source| WorkerError::Io {
-        path: tmp.clone(),
-        source,
-    })?;
-    let _ = std::fs::remove_file(&tmp);
-    write_bytes(dir, config, &weight_bytes)
+    Ok(dir.join(format!("{WEIGHTS_FILE}.tmp")))
 }
 
-/// Write a checkpoint's two files as given into `dir` (created if needed), each through a
-/// temporary file and a rename; returns the checkpoint's hash.
-pub fn write_bytes(dir: &Path, config: &[u8], weights: &[u8]) -> Result<String> {
+/// Writes the config beside the staged weights, then renames both into place, so a reader
+/// never sees half a checkpoint; returns the hash.
+fn commit(dir: &Path, weights_tmp: &Path, config: &[u8], weights: &[u8]) -> Result<String> {
     let io = |path: &Path| {
         let path = path.to_owned();
         move |source| WorkerError::Io { path, source }
     };
-    std::fs::create_dir_all(dir).map_err(io(dir))?;
     let weights_path = dir.join(WEIGHTS_FILE);
-    let tmp = dir.join(format!("{WEIGHTS_FILE}.tmp"));
-    std::fs::write(&tmp, weights).map_err(io(&tmp))?;
     let config_path = dir.join(CONFIG_FILE);
     let ctmp = dir.join(format!("{CONFIG_FILE}.tmp"));
     std::fs::write(&ctmp, config).map_err(io(&ctmp))?;
-    std::fs::rename(&tmp, &weights_path).map_err(io(&weights_path))?;
+    std::fs::rename(weights_tmp, &weights_path).map_err(io(&weights_path))?;
     std::fs::rename(&ctmp, &config_path).map_err(io(&config_path))?;
     Ok(checkpoint_hash(config, weights))
 }

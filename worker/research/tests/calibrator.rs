@@ -534,23 +534,26 @@ fn a_gate_zeroes_the_residual_below_the_encoders_fault_probability_and_changes_n
         orig.as_object_mut().unwrap().remove("gate");
         assert_eq!(cfg, orig, "configure changed more than the gate");
     }
-    let (r, prob) = FastJparc::new(&JparcModel::load(below.path()).unwrap())
+    let g = FastJparc::new(&JparcModel::load(below.path()).unwrap())
         .unwrap()
         .forward_gated(&b);
+    let (r, prob) = (g.residuals, g.fault_probability);
     assert!(
         (f64::from(prob.unwrap()) - p).abs() < 1e-5,
         "{prob:?} vs {p}"
     );
     assert_eq!(r, ungated, "above its gate the residual is the ungated one");
-    let (r, prob) = FastJparc::new(&JparcModel::load(above.path()).unwrap())
+    let g = FastJparc::new(&JparcModel::load(above.path()).unwrap())
         .unwrap()
         .forward_gated(&b);
+    let (r, prob) = (g.residuals, g.fault_probability);
     assert!((f64::from(prob.unwrap()) - p).abs() < 1e-5);
     assert!(
         r.iter().flatten().all(|v| *v == 0.0),
         "below its gate: {r:?}"
     );
-    let (r, prob) = FastJparc::new(&model).unwrap().forward_gated(&b);
+    let g = FastJparc::new(&model).unwrap().forward_gated(&b);
+    let (r, prob) = (g.residuals, g.fault_probability);
     assert_eq!(r, ungated, "no gate: the paper's J-PARC");
     assert!((f64::from(prob.unwrap()) - p).abs() < 1e-5);
 

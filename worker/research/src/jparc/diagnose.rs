@@ -11,7 +11,9 @@
 //!
 //! Nothing is rolled out and nothing is trained: the numbers come from the stored rows alone.
 
-use std::collections::BTreeMap;
+use std::collections::BTreeSet;
+
+use faultgrid_policy::calibrator::jparc::teacher::norm;
 
 use serde::Serialize;
 
@@ -46,10 +48,6 @@ pub struct TargetStats {
     pub tube_p90_m: f64,
 }
 
-fn norm3(v: impl Iterator<Item = f64>) -> f64 {
-    v.map(|x| x * x).sum::<f64>().sqrt()
-}
-
 /// The `q`-quantile of `v` (nearest rank; 0 for an empty slice).
 fn quantile(v: &mut [f64], q: f64) -> f64 {
     if v.is_empty() {
@@ -72,35 +70,27 @@ fn stats<'a>(
         n_rollouts += 1;
         for row in &ds.rows[r.rows[0]..r.rows[1]] {
             steps += 1;
-            let target = norm3((0..3).map(|x| row.exec[x] - row.base[x]));
-            tube.push(norm3((0..3).map(|x| row.eef[x] - row.reference[x])));
+            let target = norm(std::array::from_fn(|x| row.exec[x] - row.base[x]));
+            tube.push(norm(std::array::from_fn(|x| row.eef[x] - row.reference[x])));
             if target > NONZERO {
                 nonzero += 1;
                 sum_r += target;
-                sum_base += norm3(row.base[..3].iter().copied());
+                sum_base += norm([row.base[0], row.base[1], row.base[2]]);
                 if row.exec[..3].iter().any(|v| v.abs() >= 1.0 - CLIP_EPS) {
                     clipped += 1;
                 }
             }
         }
     }
-    let share = |a: usize, b: usize| if b == 0 { 0.0 } else { a as f64 / b as f64 };
+    let per = |x: f64, n: usize| if n == 0 { 0.0 } else { x / n as f64 };
     TargetStats {
         group,
         rollouts: n_rollouts,
         steps,
-        nonzero_share: share(nonzero, steps),
-        mean_target_norm: if nonzero == 0 {
-            0.0
-        } else {
-            sum_r / nonzero as f64
-        },
-        mean_base_norm: if nonzero == 0 {
-            0.0
-        } else {
-            sum_base / nonzero as f64
-        },
-        clipped_share: share(clipped, nonzero),
+        nonzero_share: per(nonzero as f64, steps),
+        mean_target_norm: per(sum_r, nonzero),
+        mean_base_norm: per(sum_base, nonzero),
+        clipped_share: per(clipped as f64, nonzero),
         tube_median_m: quantile(&mut tube, 0.5),
         tube_p90_m: quantile(&mut tube, 0.9),
     }
@@ -108,15 +98,9 @@ fn stats<'a>(
 
 /// The figures per locked joint, for all locks together, and for the fault-free references.
 pub fn target_stats(ds: &Dataset) -> Vec<TargetStats> {
-    let mut joints: BTreeMap<u8, ()> = BTreeMap::new();
-    for r in ds.kept_teacher() {
-        joints.insert(
-            r.joint.expect("BUG: kept teacher rollouts have a joint"),
-            (),
-        );
-    }
+    let joints: BTreeSet<u8> = ds.kept_teacher().filter_map(|r| r.joint).collect();
     let mut out: Vec<TargetStats> = joints
-        .keys()
+        .iter()
         .map(|&j| {
             let of_joint = ds.kept_teacher().filter(move |r| r.joint == Some(j));
             stats(ds, format!("lock:j{j}"), of_joint)

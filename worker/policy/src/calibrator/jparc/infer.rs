@@ -158,6 +158,17 @@ pub struct FastJparc {
     fault_head: Option<Dense>,
 }
 
+/// One gated forward ([`FastJparc::forward_gated`]).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Gated {
+    /// Residuals `[K][3]`: zero when `gated`.
+    pub residuals: Vec<[f32; 3]>,
+    /// The encoder's fault probability (`None` only for a checkpoint without a fault head).
+    pub fault_probability: Option<f32>,
+    /// Whether the checkpoint's gate held the residual back.
+    pub gated: bool,
+}
+
 impl FastJparc {
     /// From a model with a residual network (its [`JparcModel::tensors`]).
     pub fn new(model: &JparcModel) -> Result<FastJparc> {
@@ -219,28 +230,31 @@ impl FastJparc {
         })
     }
 
-    /// The encoder's fault probability for `batch`'s window: `sigmoid` of its BCE head on `u`.
-    fn fault_probability(&self, batch: &Batch, fault_head: &Dense) -> f32 {
+    /// [`FastJparc::forward`] behind the checkpoint's gate ([`super::model::JparcConfig::gate`]):
+    /// zero residuals where the encoder's fault probability is below it. The window is encoded
+    /// once, for the probability and the regime token alike.
+    pub fn forward_gated(&self, batch: &Batch) -> Gated {
+        let Some(head) = &self.fault_head else {
+            return Gated {
+                residuals: self.forward(batch),
+                fault_probability: None,
+                gated: false,
+            };
+        };
         let u = self.encode(&batch.dq);
         let mut logit = Vec::new();
-        fault_head.apply(&u, 1, &mut logit);
-        1.0 / (1.0 + (-logit[0]).exp())
-    }
-
-    /// [`FastJparc::forward`] behind the checkpoint's gate ([`super::model::JparcConfig::gate`]):
-    /// zero residuals where the encoder's fault probability is below it. Also returns that
-    /// probability (`None` only for a checkpoint without a fault head).
-    pub fn forward_gated(&self, batch: &Batch) -> (Vec<[f32; 3]>, Option<f32>) {
-        let p = self
-            .fault_head
-            .as_ref()
-            .map(|head| self.fault_probability(batch, head));
-        if let (Some(gate), Some(p)) = (self.gate, p)
-            && f64::from(p) < gate
-        {
-            return (vec![[0.0; 3]; self.chunk], Some(p));
+        head.apply(&u, 1, &mut logit);
+        let p = 1.0 / (1.0 + (-logit[0]).exp());
+        let gated = self.gate.is_some_and(|g| f64::from(p) < g);
+        Gated {
+            residuals: if gated {
+                vec![[0.0; 3]; self.chunk]
+            } else {
+                self.forward_with(batch, Some(&u))
+            },
+            fault_probability: Some(p),
+            gated,
         }
-        (self.forward(batch), p)
     }
 
     /// `u` for one normalised window `[window][7]`.
@@ -271,6 +285,11 @@ impl FastJparc {
 
     /// Residuals `[K][3]` for one context in `batch` (its only row).
     pub fn forward(&self, batch: &Batch) -> Vec<[f32; 3]> {
+        self.forward_with(batch, None)
+    }
+
+    /// [`FastJparc::forward`] with the window's `u` when the caller has it already.
+    fn forward_with(&self, batch: &Batch, encoded: Option<&[f32]>) -> Vec<[f32; 3]> {
         debug_assert_eq!(batch.len, 1);
         let d = self.d;
         let (h, k) = (self.hist, self.chunk);
@@ -296,7 +315,10 @@ impl FastJparc {
         slots.extend(1 + h..1 + h + k);
         masked.extend(std::iter::repeat_n(false, k));
         if self.use_regime {
-            let u = self.encode(&batch.dq);
+            let u = match encoded {
+                Some(u) => u.to_vec(),
+                None => self.encode(&batch.dq),
+            };
             self.regime.apply(&u, 1, &mut buf);
             tokens.extend_from_slice(&buf);
             slots.push(1 + h + k);

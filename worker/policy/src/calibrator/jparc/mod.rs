@@ -218,10 +218,9 @@ struct Usage {
 
 impl Usage {
     fn add(&mut self, base: &[Action], out: &[Action], p: Option<f32>, gated: bool) {
-        let n3 = |v: [f64; 3]| (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
         for (a, o) in base.iter().zip(out) {
-            self.residual += n3(std::array::from_fn(|i| o[i] - a[i]));
-            self.base += n3([a[0], a[1], a[2]]);
+            self.residual += teacher::norm(std::array::from_fn(|i| o[i] - a[i]));
+            self.base += teacher::norm([a[0], a[1], a[2]]);
         }
         self.actions += out.len() as u32;
         self.chunks += 1;
@@ -279,8 +278,8 @@ impl HistoryCalibrate for JParcEpisode {
         );
         let mut batch = Batch::default();
         batch.push(&ctx, &self.model.config.norm);
-        let (r, p) = self.fast.forward_gated(&batch);
-        let gated = matches!((self.model.config.gate, p), (Some(g), Some(p)) if f64::from(p) < g);
+        let gated = self.fast.forward_gated(&batch);
+        let r = &gated.residuals;
         let out = base[..execute]
             .iter()
             .enumerate()
@@ -294,7 +293,8 @@ impl HistoryCalibrate for JParcEpisode {
                 clip(out)
             })
             .collect::<Vec<Action>>();
-        self.usage.add(&base[..execute], &out, p, gated);
+        self.usage
+            .add(&base[..execute], &out, gated.fault_probability, gated.gated);
         Ok(out)
     }
 

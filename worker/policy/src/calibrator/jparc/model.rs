@@ -463,12 +463,23 @@ impl JparcModel {
 
     /// Load and validate the checkpoint in `dir`.
     pub fn load(dir: &Path) -> Result<JparcModel> {
+        let (config_bytes, weight_bytes) = Self::read(dir)?;
+        Self::from_bytes(dir, &config_bytes, &weight_bytes)
+    }
+
+    /// The bytes of the checkpoint in `dir`, or the error naming the pipeline that makes it.
+    fn read(dir: &Path) -> Result<(Vec<u8>, Vec<u8>)> {
+        checkpoint::read(dir, |dir, missing| WorkerError::CalibratorMissing {
+            dir,
+            missing,
+        })
+    }
+
+    /// [`JparcModel::load`] on a checkpoint's bytes, read from `dir`.
+    fn from_bytes(dir: &Path, config_bytes: &[u8], weight_bytes: &[u8]) -> Result<JparcModel> {
         let (config_path, weights_path) = (dir.join(CONFIG_FILE), dir.join(WEIGHTS_FILE));
-        let (config_bytes, weight_bytes) = checkpoint::read(dir, |dir, missing| {
-            WorkerError::CalibratorMissing { dir, missing }
-        })?;
         let config: JparcConfig =
-            serde_json::from_slice(&config_bytes).map_err(|e| WorkerError::CalibratorCorrupt {
+            serde_json::from_slice(config_bytes).map_err(|e| WorkerError::CalibratorCorrupt {
                 path: config_path.clone(),
                 why: e.to_string(),
             })?;
@@ -496,13 +507,13 @@ impl JparcModel {
             });
         }
         let tensors =
-            candle_core::safetensors::load_buffer(&weight_bytes, &Device::Cpu).map_err(|e| {
+            candle_core::safetensors::load_buffer(weight_bytes, &Device::Cpu).map_err(|e| {
                 WorkerError::CalibratorCorrupt {
                     path: weights_path.clone(),
                     why: e.to_string(),
                 }
             })?;
-        let hash = checkpoint_hash(&config_bytes, &weight_bytes);
+        let hash = checkpoint_hash(config_bytes, weight_bytes);
         JparcModel::from_tensors(config, tensors, hash, &weights_path)
     }
 
@@ -527,11 +538,9 @@ impl JparcModel {
                 "gate {g}: a fault probability threshold is in [0, 1] (the study's probe used 0.9)"
             )));
         }
-        let mut model = JparcModel::load(from)?;
+        let (config_bytes, weight_bytes) = Self::read(from)?;
+        let mut model = Self::from_bytes(from, &config_bytes, &weight_bytes)?;
         model.residual(&from.join(CONFIG_FILE))?;
-        let (_, weight_bytes) = checkpoint::read(from, |dir, missing| {
-            WorkerError::CalibratorMissing { dir, missing }
-        })?;
         model.config.gate = gate;
         let config_bytes =
             serde_json::to_vec_pretty(&model.config).expect("BUG: the config serialises");

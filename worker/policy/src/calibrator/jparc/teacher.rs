@@ -26,7 +26,8 @@ pub const TAU_DEMO: f64 = 0.02;
 /// The `ε` floor on the reference step length (m).
 pub const EPS: f64 = 1e-4;
 
-fn norm(v: [f64; 3]) -> f64 {
+/// The Euclidean norm of a 3-vector.
+pub fn norm(v: [f64; 3]) -> f64 {
     (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt()
 }
 
