@@ -35,7 +35,12 @@ enum Command {
     /// Orchestrators and workers on any host connect to it (`serve --zenoh-mode client
     /// --zenoh-connect tcp/ROUTER:7447`, `worker --connect tcp/ROUTER:7447`); several deployments
     /// share one router by using different `--namespace`s. `zenohd` itself works the same way.
+    /// With TLS or password flags it admits only authenticated processes and lets only the
+    /// `--orchestrator` names answer the worker protocol.
     Router(cmd::router::RouterArgs),
+    /// Make a CA and certificates (and optionally passwords) for a test deployment of the
+    /// secure bus.
+    Certs(cmd::certs::CertsArgs),
     /// Join a deployment over Zenoh: claim jobs, run their episodes, report every result.
     Worker(cmd::worker::WorkerArgs),
     /// Evaluate built-in backbones (policies) over suites; train `bc`.
@@ -58,6 +63,7 @@ fn main() -> anyhow::Result<()> {
         Command::Sweep(c) => cmd::sweep::run(c),
         Command::Results(c) => cmd::results::run(c),
         Command::Router(a) => cmd::router::run(a),
+        Command::Certs(a) => cmd::certs::run(a),
         Command::Worker(a) => cmd::worker::run(a),
         Command::Backbone(c) => cmd::backbone::run(c),
         Command::Calibrator(c) => cmd::calibrator::run(c),

@@ -139,8 +139,9 @@ async fn workers_in_other_namespaces_join_through_a_router_and_a_cut_worker_is_r
     let dir = tempfile::tempdir().unwrap();
     let (http, zport) = (free_port(), free_port());
     // The router listens on every interface of this host; each host reaches it at its link's
-    // far end.
-    let _router = router(&[], &format!("tcp/0.0.0.0:{zport}"));
+    // far end. Plain TCP, unauthenticated: the namespaces are the test's own (tests/secure_bus.rs
+    // runs the authenticated deployment).
+    let _router = router(&[], &format!("tcp/0.0.0.0:{zport}"), &["--insecure-bus"]);
     let via = |h: &Host| format!("tcp/{}:{zport}", h.host_addr);
     let ns = ["--namespace", "fgnetns"];
     let (x1, x2, x3) = (h1.exec(), h2.exec(), h3.exec());

@@ -17,6 +17,8 @@
 //! - `<ns>/rpc/release`   `LeaseRelease` → `ReleaseAck`
 //! - `<ns>/workers/<id>`  a worker's liveliness token: its disappearance re-queues its leases.
 //! - [`router`]: a bare Zenoh router (`faultgrid router`, what `zenohd` does).
+//! - [`security`]: the secure bus (TLS, mutual TLS, username/password, access control), and
+//!   [`certs`] the files of a test deployment of it (`faultgrid certs`).
 //!
 //! **Must not depend on** the scheduler, SQLite, the env or the policy runtime: it is the
 //! transport, shared by the orchestrator and the workers, and knows only `schemas`.
@@ -28,6 +30,11 @@ use std::time::Duration;
 use serde::Serialize;
 use serde::de::DeserializeOwned;
 use zenoh::Session;
+
+pub mod certs;
+pub mod security;
+
+pub use security::{AccessControl, Login, Security, Tls, check_exposure};
 
 /// Errors on the bus.
 #[derive(Debug, thiserror::Error)]
@@ -130,6 +137,8 @@ pub struct BusConfig {
     pub namespace: String,
     /// Multicast scouting (off by default: explicit endpoints are predictable in tests and LANs).
     pub multicast_scouting: bool,
+    /// TLS, authentication and access control; the default is the plain bus.
+    pub security: Security,
 }
 
 impl BusConfig {
@@ -141,6 +150,7 @@ impl BusConfig {
             connect: vec![],
             namespace: namespace.to_owned(),
             multicast_scouting: false,
+            security: Security::default(),
         }
     }
 
@@ -152,6 +162,7 @@ impl BusConfig {
             connect: vec![connect.to_owned()],
             namespace: namespace.to_owned(),
             multicast_scouting: false,
+            security: Security::default(),
         }
     }
 
@@ -179,6 +190,8 @@ impl BusConfig {
             set(&mut c, "connect/timeout_ms", "-1".into())?;
             set(&mut c, "connect/exit_on_failure", "false".into())?;
         }
+        security::check_connect(&self.connect, &self.security)?;
+        self.security.apply(&mut c, !self.listen.is_empty())?;
         Ok(c)
     }
 
@@ -192,10 +205,12 @@ impl BusConfig {
 
 /// A bare Zenoh router (what `zenohd` does) on `listen`, connected to the routers in `connect`,
 /// until `shutdown` resolves: orchestrators and workers on any host meet through it, several
-/// deployments apart by their namespaces. `ready` is called once it listens.
+/// deployments apart by their namespaces. `ready` is called once it listens. `security` secures
+/// its links and says whom it admits and what they may do (see [`security`]).
 pub async fn router(
     listen: Vec<String>,
     connect: Vec<String>,
+    security: Security,
     ready: impl FnOnce(&BusConfig),
     shutdown: impl std::future::Future<Output = ()>,
 ) -> Result<()> {
@@ -205,6 +220,7 @@ pub async fn router(
         connect,
         namespace: String::new(),
         multicast_scouting: false,
+        security,
     };
     let session = open(&config).await?;
     ready(&config);

@@ -103,16 +103,22 @@ async fn main() {
                 ..provenance.clone()
             };
             for &e in &g.episodes {
+                let fails = (e + g.job_id as u32).is_multiple_of(3);
                 reports.push(EpisodeReport {
                     lease_id: g.lease_id,
                     cell_id: g.cell_id.clone(),
                     episode: e,
-                    outcome: if (e + g.job_id as u32).is_multiple_of(3) {
+                    outcome: if fails {
                         EpisodeOutcome::TaskFailure
                     } else {
                         EpisodeOutcome::Success
                     },
-                    steps: 200,
+                    // A failure runs to the suite's budget: the store refuses anything else.
+                    steps: if fails {
+                        g.cell.task.suite.max_steps()
+                    } else {
+                        200
+                    },
                     wall_time_s: 3.5,
                     worker: "bench".into(),
                     provenance: provenance.clone(),

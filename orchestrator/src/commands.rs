@@ -27,8 +27,15 @@ impl ApiEndpoint {
 }
 
 /// `sweep launch`: launch the sweep of a TOML (or, by its `.json` extension, JSON) spec file
-/// and print what it made; with `follow`, show progress until the sweep ends.
-pub async fn sweep_launch(api: &ApiEndpoint, spec: &Path, follow: bool) -> Result<()> {
+/// and print what it made; with `follow`, show progress until the sweep ends; with `dry_run`,
+/// print what it would make and write nothing (an error when the orchestrator would refuse its
+/// size).
+pub async fn sweep_launch(
+    api: &ApiEndpoint,
+    spec: &Path,
+    follow: bool,
+    dry_run: bool,
+) -> Result<()> {
     let text = std::fs::read_to_string(spec).map_err(|source| Error::Io {
         path: spec.display().to_string(),
         source,
@@ -39,6 +46,22 @@ pub async fn sweep_launch(api: &ApiEndpoint, spec: &Path, follow: bool) -> Resul
         SweepSpec::from_toml_str(&text)
     }?;
     let c = api.client();
+    if dry_run {
+        let p = c.plan(&parsed).await?;
+        println!(
+            "dry run of `{}` (nothing written): {} cells, {} skipped, {} episodes, at most {} jobs; \
+             this orchestrator accepts up to {} episodes per launch",
+            p.name, p.cells, p.skipped_cells, p.episodes, p.jobs_at_most, p.max_launch_episodes
+        );
+        if !p.within_limit {
+            return Err(Error::BadRequest(format!(
+                "a launch of {} episodes would be refused (limit {}): shrink the grid, or start \
+                 `faultgrid serve` with --max-launch-episodes N",
+                p.episodes, p.max_launch_episodes
+            )));
+        }
+        return Ok(());
+    }
     let r = c.launch(&parsed).await?;
     println!(
         "sweep {} `{}`: {} cells ({} new, {} reused), {} skipped, {} jobs, {} episodes ({} already recorded)",

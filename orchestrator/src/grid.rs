@@ -52,6 +52,26 @@ impl Grid {
 /// `spec` is assumed valid ([`SweepSpec::validate`]).
 pub fn expand(spec: &SweepSpec, scene_pack: &str) -> Grid {
     let mut cells = Vec::new();
+    let skipped = walk(spec, |task, backbone, calibrator, fault| {
+        cells.push(plan(spec, scene_pack, task, backbone, calibrator, fault));
+    });
+    Grid { cells, skipped }
+}
+
+/// The number of cells [`expand`] makes of `spec`, and the skipped ones, without making them:
+/// what a launch checks against its size limit before it builds anything.
+pub fn count(spec: &SweepSpec) -> (u64, Vec<SkippedCells>) {
+    let mut n = 0u64;
+    let skipped = walk(spec, |_, _, _, _| n += 1);
+    (n, skipped)
+}
+
+/// Calls `cell` for every cell of `spec`'s grid, in [`Grid::cells`] order; returns the skipped
+/// ones.
+fn walk(
+    spec: &SweepSpec,
+    mut cell: impl FnMut(TaskId, &str, &CalibratorSpec, FaultSpec),
+) -> Vec<SkippedCells> {
     let mut skipped: BTreeMap<(String, &'static str), (u64, &'static str)> = BTreeMap::new();
     for &suite in &spec.suites {
         for index in spec.tasks.indices(suite) {
@@ -83,9 +103,7 @@ pub fn expand(spec: &SweepSpec, scene_pack: &str) -> Grid {
                                     },
                                     None => FaultSpec::NONE,
                                 };
-                                cells.push(plan(
-                                    spec, scene_pack, task, backbone, calibrator, fault,
-                                ));
+                                cell(task, backbone, calibrator, fault);
                             }
                         }
                     }
@@ -93,7 +111,7 @@ pub fn expand(spec: &SweepSpec, scene_pack: &str) -> Grid {
             }
         }
     }
-    let skipped = skipped
+    skipped
         .into_iter()
         .map(|((calibrator, fault), (cells, reason))| SkippedCells {
             calibrator,
@@ -101,8 +119,7 @@ pub fn expand(spec: &SweepSpec, scene_pack: &str) -> Grid {
             cells,
             reason: reason.to_owned(),
         })
-        .collect();
-    Grid { cells, skipped }
+        .collect()
 }
 
 fn plan(

@@ -7,7 +7,7 @@ use std::path::PathBuf;
 use std::sync::Arc;
 use std::time::Duration;
 
-use faultgrid_bus::{BusConfig, Mode, shutdown_signal};
+use faultgrid_bus::{AccessControl, BusConfig, Mode, Security, shutdown_signal};
 
 use crate::clock::SystemClock;
 use crate::error::{Error, Result};
@@ -37,6 +37,8 @@ pub struct ServeOptions {
     pub retry_backoff_max_ms: u64,
     /// Infrastructure errors in a row after which a backbone is paused (0: never).
     pub pause_backbone_after: u32,
+    /// The most episodes one launch may plan.
+    pub max_launch_episodes: u64,
     /// Where workers meet the orchestrator on Zenoh; `None` serves HTTP only.
     pub zenoh: Option<ZenohOptions>,
 }
@@ -53,12 +55,24 @@ pub struct ZenohOptions {
     pub connect: Vec<String>,
     /// Key-expression namespace, so several deployments can share one router.
     pub namespace: String,
+    /// TLS and authentication (see [`faultgrid_bus::security`]). In `router` mode with workers
+    /// authenticated, the session also enforces the orchestrator's access control: workers
+    /// may ask the RPC keys, nobody else may answer them.
+    pub security: Security,
+    /// Listen on a non-loopback address without authenticating workers.
+    pub insecure: bool,
 }
 
 impl ZenohOptions {
-    /// The bus configuration these options describe.
-    pub fn config(&self) -> BusConfig {
-        BusConfig {
+    /// The bus configuration these options describe, after the `--insecure-bus` guard.
+    pub fn config(&self) -> faultgrid_bus::Result<BusConfig> {
+        let mut security = self.security.clone();
+        if self.mode == Mode::Router && (security.authenticates() || security.tls.is_some()) {
+            security.acl = Some(AccessControl::Orchestrator {
+                namespace: self.namespace.clone(),
+            });
+        }
+        let config = BusConfig {
             mode: self.mode,
             listen: if self.mode == Mode::Client {
                 vec![]
@@ -68,13 +82,21 @@ impl ZenohOptions {
             connect: self.connect.clone(),
             namespace: self.namespace.clone(),
             multicast_scouting: false,
-        }
+            security,
+        };
+        faultgrid_bus::check_exposure(&config.listen, &config.security, self.insecure)?;
+        Ok(config)
     }
 }
 
 /// Runs the orchestrator on the current tokio runtime until SIGTERM or Ctrl-C, then drains the
 /// HTTP server and the bus.
 pub async fn serve(opts: ServeOptions) -> Result<()> {
+    // Refuse an exposed, unauthenticated bus (or a TLS typo) before anything starts.
+    let bus_config = match &opts.zenoh {
+        None => None,
+        Some(zenoh) => Some(zenoh.config().map_err(|e| Error::Bus(e.to_string()))?),
+    };
     if let Some(dir) = &opts.pack {
         // Fail at start, not at the first launch, when the pack is missing or unreadable.
         crate::scheduler::read_manifest(dir)?;
@@ -91,6 +113,7 @@ pub async fn serve(opts: ServeOptions) -> Result<()> {
             retry_backoff_ms: opts.retry_backoff_ms,
             retry_backoff_max_ms: opts.retry_backoff_max_ms,
             pause_after_failures: opts.pause_backbone_after,
+            max_launch_episodes: opts.max_launch_episodes,
             ..SchedulerConfig::default()
         },
     );
@@ -119,10 +142,9 @@ pub async fn serve(opts: ServeOptions) -> Result<()> {
     // One signal stops both the HTTP server and the bus; each drains on its own.
     let (stop_tx, stop) = faultgrid_bus::stop_signal();
     let stopped = || stop.wait();
-    let bus = match &opts.zenoh {
+    let bus = match bus_config {
         None => None,
-        Some(zenoh) => {
-            let bus_config = zenoh.config();
+        Some(bus_config) => {
             let keys = bus_config.keys();
             let opening = {
                 let bus_config = bus_config.clone();

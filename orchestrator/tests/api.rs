@@ -12,7 +12,8 @@ use faultgrid_orchestrator::clock::SystemClock;
 use faultgrid_orchestrator::server::{self, ServeConfig};
 use faultgrid_orchestrator::{Scheduler, SchedulerConfig, Store};
 use faultgrid_schemas::api::{
-    ApiError, EpisodePage, LaunchResponse, ResultsTable, SweepList, SweepStatus, WorkerList,
+    ApiError, EpisodePage, LaunchPlan, LaunchResponse, ResultsTable, SweepList, SweepStatus,
+    WorkerList,
 };
 use faultgrid_schemas::messages::{
     ClaimGrant, EpisodeOutcome, HeartbeatAck, ReportBatch, ReportBatchAck,
@@ -489,6 +490,71 @@ async fn worker_protocol_results_episodes_workers_and_metrics() {
     }
     let health: Value = s.get("/healthz").await.json().await.unwrap();
     assert_eq!(health, json!({ "status": "ok" }));
+    s.stop().await;
+}
+
+/// The issue's example, scaled to two tasks: 1,998 friction levels on every joint. The default
+/// limit refuses it with its size; a dry run shows the counts and writes nothing.
+#[tokio::test]
+async fn oversized_launches_are_refused_with_their_size_and_a_dry_run_writes_nothing() {
+    let s = TestServer::start(None).await;
+    let mut huge = small_json();
+    let levels: Vec<f64> = (0..1998).map(|i| 1.0 + f64::from(i)).collect();
+    huge["faults"] = json!([{ "kind": "friction", "scale": levels }]);
+    huge["joints"] = json!([0, 1, 2, 3, 4, 5, 6]);
+    huge["episodes"] = json!(50);
+    let r = s.post("/api/sweeps/plan", &huge).await;
+    assert_eq!(r.status(), StatusCode::OK);
+    let plan: LaunchPlan = r.json().await.unwrap();
+    assert_eq!(plan.cells, 2 * 1998 * 7);
+    assert_eq!(plan.episodes, 2 * 1998 * 7 * 50);
+    assert_eq!(plan.max_launch_episodes, 1_000_000);
+    assert!(!plan.within_limit);
+
+    let (status, e) = error_of(s.post("/api/sweeps", &huge).await).await;
+    assert_eq!(
+        (status, e.error.code.as_str()),
+        (StatusCode::UNPROCESSABLE_ENTITY, "invalid_spec")
+    );
+    let issue = &e.error.issues[0];
+    assert_eq!(issue.field, "episodes");
+    for needle in [
+        "27972 cells × 50 episodes = 1398600 episodes",
+        "limit of 1000000",
+        "--max-launch-episodes",
+    ] {
+        assert!(issue.reason.contains(needle), "{needle}: {}", issue.reason);
+    }
+
+    let small: LaunchPlan = s
+        .post("/api/sweeps/plan", &small_json())
+        .await
+        .json()
+        .await
+        .unwrap();
+    assert_eq!(
+        (small.cells, small.episodes, small.jobs_at_most),
+        (4, 16, 8)
+    );
+    assert!(small.within_limit);
+    let list: SweepList = s.get("/api/sweeps").await.json().await.unwrap();
+    assert!(
+        list.sweeps.is_empty(),
+        "a dry run or a refused launch created a sweep"
+    );
+    let metrics = s.get("/metrics").await.text().await.unwrap();
+    assert!(metrics.contains("faultgrid_cells 0"), "{metrics}");
+    // The plan is what the launch then makes.
+    let launched: LaunchResponse = s
+        .post("/api/sweeps", &small_json())
+        .await
+        .json()
+        .await
+        .unwrap();
+    assert_eq!(
+        (launched.cells, launched.episodes, launched.jobs),
+        (4, 16, 8)
+    );
     s.stop().await;
 }
 

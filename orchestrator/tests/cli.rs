@@ -97,7 +97,7 @@ async fn cli_write_commands_need_the_servers_token() {
     std::fs::write(&file, SMALL).unwrap();
     let launch = |token: Option<&str>| {
         let (api, file) = (s.api(token), file.clone());
-        async move { commands::sweep_launch(&api, &file, false).await }
+        async move { commands::sweep_launch(&api, &file, false, false).await }
     };
 
     // Without a token, and with a wrong one (also one that shares the right one's prefix):

@@ -72,8 +72,12 @@ pub fn report(
         lease_id: grant.lease_id,
         cell_id: grant.cell_id.clone(),
         episode,
+        // A failure runs to the suite's budget; the store refuses anything else.
+        steps: match outcome {
+            EpisodeOutcome::TaskFailure => grant.cell.task.suite.max_steps(),
+            _ => 100 + episode,
+        },
         outcome,
-        steps: 100 + episode,
         wall_time_s: 1.5,
         worker: worker.into(),
         provenance: Provenance {

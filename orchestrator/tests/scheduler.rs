@@ -7,9 +7,12 @@ mod support;
 
 use std::collections::HashSet;
 
+use faultgrid_orchestrator::scheduler::Rejection;
 use faultgrid_orchestrator::{Error, SchedulerConfig, SweepAction, grid};
 use faultgrid_schemas::api::{Axis, SweepState};
-use faultgrid_schemas::messages::{AckStatus, EpisodeOutcome, Heartbeat, JobGrant, LeaseRelease};
+use faultgrid_schemas::messages::{
+    AckStatus, EpisodeOutcome, EpisodeReport, Heartbeat, JobGrant, LeaseRelease,
+};
 use support::*;
 
 const PAPER: &str = r#"
@@ -211,54 +214,107 @@ async fn within_one_batch_the_first_report_of_an_episode_wins() {
 }
 
 #[tokio::test]
-async fn reports_that_do_not_match_their_lease_are_rejected() {
+async fn reports_that_do_not_match_their_lease_or_cannot_be_true_are_rejected_and_counted() {
     let dir = tempfile::tempdir().unwrap();
-    let (s, _) = scheduler(&dir).await;
+    let (s, _) = scheduler_with(
+        &dir,
+        SchedulerConfig {
+            scene_pack: "pack-1".into(),
+            lease_ttl_ms: TTL_MS,
+            ..SchedulerConfig::default()
+        },
+    )
+    .await;
     let sweep = s.launch(&spec(SMALL)).await.unwrap().id;
     let jobs = s.claim(&claim("a", 2)).await.unwrap().jobs;
     let (g, other) = (&jobs[0], &jobs[1]);
+    let with = |f: &dyn Fn(&mut EpisodeReport)| {
+        let mut r = report(g, "a", 0, EpisodeOutcome::Success);
+        f(&mut r);
+        r
+    };
     let cases = [
         (
-            {
-                let mut r = report(g, "a", 0, EpisodeOutcome::Success);
-                r.lease_id = 999;
-                r
-            },
+            with(&|r| r.lease_id = 999),
             "unknown lease 999",
+            Rejection::Lease,
         ),
         (
-            {
-                let mut r = report(g, "a", 0, EpisodeOutcome::Success);
-                r.cell_id = other.cell_id.clone();
-                r
-            },
+            with(&|r| r.cell_id = other.cell_id.clone()),
             "is not lease",
+            Rejection::Cell,
         ),
         (
             report(g, "intruder", 0, EpisodeOutcome::Success),
             "belongs to worker `a`",
+            Rejection::Lease,
         ),
         (
             report(g, "a", 2, EpisodeOutcome::Success),
             "episode 2 was not granted",
+            Rejection::Episode,
         ),
         (
-            {
-                let mut r = report(g, "a", 0, EpisodeOutcome::Success);
-                r.wall_time_s = f64::NAN;
-                r
-            },
+            with(&|r| r.provenance.scene_pack = "pack-2".into()),
+            "scene pack pack-2 is not the cell's pack-1",
+            Rejection::Provenance,
+        ),
+        (
+            with(&|r| r.provenance.backbone = "bc@1:abc".into()),
+            "backbone bc@1:abc is not the cell's scripted",
+            Rejection::Provenance,
+        ),
+        (
+            with(&|r| r.provenance.calibrator = "cik".into()),
+            "calibrator cik is not the cell's none",
+            Rejection::Provenance,
+        ),
+        (
+            with(&|r| {
+                r.outcome = EpisodeOutcome::TaskFailure;
+                r.steps = 1;
+            }),
+            "a task failure after 1 steps",
+            Rejection::Implausible,
+        ),
+        (
+            with(&|r| r.steps = 0),
+            "a success after 0 steps",
+            Rejection::Implausible,
+        ),
+        (
+            with(&|r| r.steps = 301),
+            "a success after 301 steps: libero_goal allows 1 to 300",
+            Rejection::Implausible,
+        ),
+        (
+            with(&|r| r.wall_time_s = 0.001),
+            "100 steps in 0.001 s",
+            Rejection::Implausible,
+        ),
+        (
+            with(&|r| r.wall_time_s = f64::NAN),
             "wall_time_s",
+            Rejection::Implausible,
         ),
     ];
-    for (r, needle) in cases {
-        match s.report(&r).await.unwrap().status {
+    let mut expected = std::collections::BTreeMap::new();
+    for (r, needle, kind) in &cases {
+        match s.report(r).await.unwrap().status {
             AckStatus::Rejected { reason } => {
                 assert!(reason.contains(needle), "{reason} lacks {needle}")
             }
             other => panic!("{needle}: {other:?}"),
         }
+        *expected.entry(kind.label()).or_insert(0u64) += 1;
     }
+    let counted: std::collections::BTreeMap<_, _> = s
+        .rejections()
+        .iter()
+        .filter(|(_, n)| *n > 0)
+        .map(|(k, n)| (k.label(), *n))
+        .collect();
+    assert_eq!(counted, expected);
     assert_eq!(
         s.views()
             .sweep_status(sweep)
@@ -266,8 +322,20 @@ async fn reports_that_do_not_match_their_lease_are_rejected() {
             .unwrap()
             .progress
             .recorded,
-        0
+        0,
+        "a rejected report records nothing"
     );
+    // The same episode, reported as it ran (a task hash instead of the pack's is fine too), is
+    // recorded: nothing was taken from it.
+    let honest = with(&|r| {
+        r.provenance.scene_pack = "a-pack-with-more-tasks".into();
+        r.metrics.task_hash = Some("pack-1".into());
+        r.provenance.backbone = "scripted@7".into();
+    });
+    assert_eq!(s.report(&honest).await.unwrap().status, AckStatus::Recorded);
+    let failed = report(g, "a", 1, EpisodeOutcome::TaskFailure);
+    assert_eq!(failed.steps, 300, "a failure runs libero_goal's budget");
+    assert_eq!(s.report(&failed).await.unwrap().status, AckStatus::Recorded);
 }
 
 #[tokio::test]

@@ -35,6 +35,29 @@ pub struct LaunchResponse {
     pub episodes_reused: u64,
 }
 
+/// `200` answer to `POST /api/sweeps/plan` (`sweep launch --dry-run`): what launching the spec
+/// would make, nothing written.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct LaunchPlan {
+    /// The spec's name.
+    pub name: String,
+    /// Cells in the grid (skipped cells not included).
+    pub cells: u64,
+    /// Cells left out because a calibrator does not apply to a fault kind.
+    pub skipped_cells: u64,
+    /// Why, grouped.
+    pub skipped: Vec<SkippedCells>,
+    /// Episodes in the sweep: `cells × episodes`.
+    pub episodes: u64,
+    /// Jobs a launch would create at most (fewer where earlier sweeps planned the cells).
+    pub jobs_at_most: u64,
+    /// The most episodes this orchestrator accepts in one launch (`serve
+    /// --max-launch-episodes`).
+    pub max_launch_episodes: u64,
+    /// Whether a launch would be accepted by size.
+    pub within_limit: bool,
+}
+
 /// Cells skipped for one (calibrator, fault kind).
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
 pub struct SkippedCells {

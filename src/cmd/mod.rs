@@ -5,6 +5,7 @@
 
 pub mod backbone;
 pub mod calibrator;
+pub mod certs;
 pub mod env;
 pub mod results;
 pub mod router;
@@ -172,17 +173,130 @@ pub struct BusArgs {
     /// Serve HTTP only (workers then use the HTTP worker protocol, if at all).
     #[arg(long)]
     pub no_zenoh: bool,
+    #[command(flatten)]
+    pub identity: BusIdentityArgs,
+    #[command(flatten)]
+    pub admission: BusAdmissionArgs,
 }
 
 impl BusArgs {
     /// The Zenoh side these flags describe; `None` with `--no-zenoh`.
-    pub fn zenoh(self) -> Option<ZenohOptions> {
-        (!self.no_zenoh).then_some(ZenohOptions {
+    pub fn zenoh(self) -> anyhow::Result<Option<ZenohOptions>> {
+        if self.no_zenoh {
+            return Ok(None);
+        }
+        Ok(Some(ZenohOptions {
             mode: self.zenoh_mode,
             listen: self.zenoh_listen,
             connect: self.zenoh_connect,
             namespace: self.namespace,
+            security: self.admission.security(&self.identity)?,
+            insecure: self.admission.insecure_bus,
+        }))
+    }
+}
+
+/// How a process proves who it is on the secure bus (see README, "A secure deployment").
+/// Secrets come from files or environment variables, never from the command line.
+#[derive(Args, Debug, Clone, Default)]
+pub struct BusIdentityArgs {
+    /// TLS: the CA certificate (PEM) that signed the deployment's certificates. Endpoints are
+    /// then `tls/HOST:PORT`. `faultgrid certs --out DIR` makes a test set.
+    #[arg(long, env = "FAULTGRID_TLS_CA", value_name = "FILE")]
+    pub tls_ca: Option<PathBuf>,
+    /// TLS: this process's certificate (PEM), signed by the CA: needed to listen, and to connect
+    /// to a listener that requires mutual TLS.
+    #[arg(
+        long,
+        env = "FAULTGRID_TLS_CERT",
+        value_name = "FILE",
+        requires = "tls_ca"
+    )]
+    pub tls_cert: Option<PathBuf>,
+    /// TLS: the private key (PEM) of `--tls-cert`.
+    #[arg(
+        long,
+        env = "FAULTGRID_TLS_KEY",
+        value_name = "FILE",
+        requires = "tls_cert"
+    )]
+    pub tls_key: Option<PathBuf>,
+    /// Username/password authentication: the user this process logs in as (its password from
+    /// `--bus-password-file` or `--bus-password-env`).
+    #[arg(long, env = "FAULTGRID_BUS_USER", value_name = "NAME")]
+    pub bus_user: Option<String>,
+    /// A file whose first line is the password of `--bus-user`.
+    #[arg(
+        long,
+        env = "FAULTGRID_BUS_PASSWORD_FILE",
+        value_name = "FILE",
+        requires = "bus_user"
+    )]
+    pub bus_password_file: Option<PathBuf>,
+    /// The environment variable holding the password of `--bus-user`.
+    #[arg(
+        long,
+        value_name = "VAR",
+        requires = "bus_user",
+        conflicts_with = "bus_password_file"
+    )]
+    pub bus_password_env: Option<String>,
+}
+
+impl BusIdentityArgs {
+    /// The connecting side's security: TLS files and login, no admission rules.
+    pub fn security(&self) -> anyhow::Result<faultgrid_bus::Security> {
+        let login = match (
+            &self.bus_user,
+            &self.bus_password_file,
+            &self.bus_password_env,
+        ) {
+            (None, _, _) => None,
+            (Some(user), Some(file), _) => Some(faultgrid_bus::Login::from_file(user, file)?),
+            (Some(user), None, Some(var)) => Some(faultgrid_bus::Login::from_env(user, var)?),
+            (Some(_), None, None) => anyhow::bail!(
+                "--bus-user needs its password: --bus-password-file FILE or --bus-password-env VAR"
+            ),
+        };
+        Ok(faultgrid_bus::Security {
+            tls: self.tls_ca.as_ref().map(|ca| faultgrid_bus::Tls {
+                ca: ca.clone(),
+                cert: self.tls_cert.clone(),
+                key: self.tls_key.clone(),
+                mutual: false,
+            }),
+            login,
+            ..faultgrid_bus::Security::default()
         })
+    }
+}
+
+/// Whom a listening process (the orchestrator, a router) admits on the secure bus.
+#[derive(Args, Debug, Clone, Default)]
+pub struct BusAdmissionArgs {
+    /// TLS: require every connecting process to present a certificate signed by `--tls-ca`
+    /// (mutual TLS).
+    #[arg(long, requires = "tls_cert")]
+    pub mtls: bool,
+    /// Username/password authentication: the file of `user:password` lines allowed to connect
+    /// (`faultgrid certs --passwords` writes one).
+    #[arg(long, env = "FAULTGRID_BUS_USERS", value_name = "FILE")]
+    pub bus_users: Option<PathBuf>,
+    /// Listen on a non-loopback address although nobody who connects is authenticated (anyone
+    /// who reaches the port could then join as a worker and report results).
+    #[arg(long)]
+    pub insecure_bus: bool,
+}
+
+impl BusAdmissionArgs {
+    /// The listening side's security: `identity`'s, plus whom it admits.
+    pub fn security(&self, identity: &BusIdentityArgs) -> anyhow::Result<faultgrid_bus::Security> {
+        let mut security = identity.security()?;
+        if let Some(tls) = &mut security.tls {
+            tls.mutual = self.mtls;
+        }
+        security.users_file = self.bus_users.clone();
+        Ok(security)
     }
 }
 

@@ -45,13 +45,18 @@ pub struct ServeArgs {
     /// failure between them): its cells are not handed out until `sweep resume` (0: never).
     #[arg(long, default_value_t = 10)]
     pause_backbone_after: u32,
+    /// The most episodes (cells × episodes) one launch may plan; a bigger grid is refused with
+    /// its size (`sweep launch --dry-run` shows it first).
+    #[arg(long, default_value_t = faultgrid_orchestrator::scheduler::MAX_LAUNCH_EPISODES)]
+    max_launch_episodes: u64,
     #[command(flatten)]
     bus: BusArgs,
 }
 
-impl From<ServeArgs> for ServeOptions {
-    fn from(a: ServeArgs) -> Self {
-        ServeOptions {
+impl TryFrom<ServeArgs> for ServeOptions {
+    type Error = anyhow::Error;
+    fn try_from(a: ServeArgs) -> anyhow::Result<Self> {
+        Ok(ServeOptions {
             db: a.db,
             http: a.http,
             token: a.token,
@@ -62,12 +67,13 @@ impl From<ServeArgs> for ServeOptions {
             retry_backoff_ms: a.retry_backoff_ms,
             retry_backoff_max_ms: a.retry_backoff_max_ms,
             pause_backbone_after: a.pause_backbone_after,
-            zenoh: a.bus.zenoh(),
-        }
+            max_launch_episodes: a.max_launch_episodes,
+            zenoh: a.bus.zenoh()?,
+        })
     }
 }
 
 /// Runs the orchestrator until SIGTERM / Ctrl-C.
 pub fn run(args: ServeArgs) -> anyhow::Result<()> {
-    block_on(serve(args.into()))
+    block_on(serve(args.try_into()?))
 }

@@ -16,8 +16,12 @@ pub enum SweepCommand {
         /// The spec file.
         spec: PathBuf,
         /// Stay and show progress until the sweep finishes.
-        #[arg(long)]
+        #[arg(long, conflicts_with = "dry_run")]
         follow: bool,
+        /// Print the grid's cells, episodes and jobs, and whether the orchestrator accepts its
+        /// size, without launching anything.
+        #[arg(long)]
+        dry_run: bool,
         #[command(flatten)]
         api: ApiArgs,
     },
@@ -60,9 +64,12 @@ pub enum SweepCommand {
 /// Runs a `sweep` command.
 pub fn run(cmd: SweepCommand) -> anyhow::Result<()> {
     match cmd {
-        SweepCommand::Launch { spec, follow, api } => {
-            block_on(sweep_launch(&api.into(), &spec, follow))
-        }
+        SweepCommand::Launch {
+            spec,
+            follow,
+            dry_run,
+            api,
+        } => block_on(sweep_launch(&api.into(), &spec, follow, dry_run)),
         SweepCommand::List { api } => block_on(sweep_list(&api.into())),
         SweepCommand::Status { id, api } => block_on(sweep_status(&api.into(), id)),
         SweepCommand::Resume { id, api } => {

@@ -5,18 +5,21 @@ use std::path::PathBuf;
 use clap::Args;
 use faultgrid_worker::service::{WorkerOptions, run_process};
 
-use super::PackArgs;
+use super::{BusIdentityArgs, PackArgs};
 
 /// `faultgrid worker`: join a deployment and run its episodes.
 ///
 /// Example (same host as `faultgrid serve`): `faultgrid worker --backbone scripted --envs 2`.
-/// Across hosts: start the orchestrator with `--zenoh-listen tcp/0.0.0.0:7447` (or run `zenohd`)
-/// and give workers `--connect tcp/ORCHESTRATOR:7447`.
+/// Across hosts: start the orchestrator with `--zenoh-listen tls/0.0.0.0:7447` and TLS or
+/// password flags (or run `faultgrid router`), and give workers `--connect tls/ORCHESTRATOR:7447`
+/// and their own certificate or login (README: "A secure deployment").
 #[derive(Debug, Clone, Args)]
 pub struct WorkerArgs {
     /// Zenoh endpoint of the orchestrator (or of a zenohd router).
     #[arg(long, default_value = "tcp/127.0.0.1:7447")]
     connect: Vec<String>,
+    #[command(flatten)]
+    identity: BusIdentityArgs,
     /// Zenoh mode: `client` (through the endpoint) or `peer`.
     #[arg(long, default_value = "client")]
     zenoh_mode: faultgrid_bus::Mode,
@@ -66,9 +69,11 @@ pub struct WorkerArgs {
     stats_out: Option<PathBuf>,
 }
 
-impl From<WorkerArgs> for WorkerOptions {
-    fn from(a: WorkerArgs) -> Self {
-        WorkerOptions {
+impl TryFrom<WorkerArgs> for WorkerOptions {
+    type Error = anyhow::Error;
+    fn try_from(a: WorkerArgs) -> anyhow::Result<Self> {
+        Ok(WorkerOptions {
+            security: a.identity.security()?,
             connect: a.connect,
             zenoh_mode: a.zenoh_mode,
             namespace: a.namespace,
@@ -83,12 +88,12 @@ impl From<WorkerArgs> for WorkerOptions {
             chunk: a.chunk,
             heartbeat_s: a.heartbeat_s,
             stats_out: a.stats_out,
-        }
+        })
     }
 }
 
 /// Runs `faultgrid worker` until SIGTERM / Ctrl-C.
 pub fn run(args: WorkerArgs) -> anyhow::Result<()> {
-    run_process(&args.into()).map_err(|e| anyhow::anyhow!(e))?;
+    run_process(&args.try_into()?).map_err(|e| anyhow::anyhow!(e))?;
     Ok(())
 }

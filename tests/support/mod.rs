@@ -74,11 +74,12 @@ pub fn serve_with(prefix: &[&str], db: &Path, http: &str, zenoh: &[&str], pack_h
     Proc(child)
 }
 
-/// `faultgrid router` (a Zenoh router) listening on `listen`, through `prefix`; returns once it
-/// listens.
-pub fn router(prefix: &[&str], listen: &str) -> Proc {
+/// `faultgrid router` (a Zenoh router) listening on `listen`, through `prefix`, with `extra`
+/// flags; returns once it listens.
+pub fn router(prefix: &[&str], listen: &str, extra: &[&str]) -> Proc {
     let mut cmd = command(prefix);
     cmd.args(["router", "--listen", listen])
+        .args(extra)
         .stdout(Stdio::piped())
         .stderr(Stdio::null());
     let mut child = cmd.spawn().unwrap();

@@ -14,8 +14,8 @@
 #![warn(missing_docs)]
 
 use faultgrid_schemas::api::{
-    ApiError, ApiErrorBody, EpisodePage, EpisodeRecord, FigureKind, LaunchResponse, ResultsTable,
-    SensitivityReport, SweepList, SweepStatus, WorkerList,
+    ApiError, ApiErrorBody, EpisodePage, EpisodeRecord, FigureKind, LaunchPlan, LaunchResponse,
+    ResultsTable, SensitivityReport, SweepList, SweepStatus, WorkerList,
 };
 use faultgrid_schemas::sweep::SweepSpec;
 
@@ -112,6 +112,12 @@ impl Client {
     /// `POST /api/sweeps`.
     pub async fn launch(&self, spec: &SweepSpec) -> Result<LaunchResponse> {
         self.json(self.request(Method::POST, "/api/sweeps").json(spec))
+            .await
+    }
+
+    /// `POST /api/sweeps/plan`: a dry run of [`Client::launch`].
+    pub async fn plan(&self, spec: &SweepSpec) -> Result<LaunchPlan> {
+        self.json(self.request(Method::POST, "/api/sweeps/plan").json(spec))
             .await
     }
 

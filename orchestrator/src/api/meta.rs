@@ -70,6 +70,21 @@ async fn metrics(State(ctx): State<ApiContext>) -> Result<Response, Error> {
             ("state=\"failed\"", c.jobs[3]),
         ],
     );
+    let rejected: Vec<(String, i64)> = ctx
+        .scheduler
+        .rejections()
+        .iter()
+        .map(|(kind, n)| (format!("reason=\"{}\"", kind.label()), *n as i64))
+        .collect();
+    let rejected: Vec<(&str, i64)> = rejected.iter().map(|(l, n)| (l.as_str(), *n)).collect();
+    family(
+        "faultgrid_reports_rejected_total",
+        "counter",
+        "Worker reports rejected since start, nothing recorded: lease (unknown or another \
+         worker's), cell (not the lease's), episode (not granted), provenance (another scene \
+         pack, backbone or calibrator), implausible (an outcome that cannot have happened).",
+        &rejected,
+    );
     family(
         "faultgrid_cells",
         "gauge",

@@ -4,8 +4,8 @@
 //! router serves is in the table and vice versa.
 
 use faultgrid_schemas::api::{
-    ApiError, EpisodePage, Health, LaunchResponse, ResultsTable, SensitivityReport, SweepList,
-    SweepStatus, WorkerList,
+    ApiError, EpisodePage, Health, LaunchPlan, LaunchResponse, ResultsTable, SensitivityReport,
+    SweepList, SweepStatus, WorkerList,
 };
 use faultgrid_schemas::messages::{
     ClaimGrant, ClaimRequest, EpisodeReport, Heartbeat, HeartbeatAck, LeaseRelease, ReleaseAck,
@@ -80,6 +80,15 @@ pub const ENDPOINTS: &[Endpoint] = &[
         query: &[],
         request: Some(schema::<SweepSpec>),
         ok: (201, Some(schema::<LaunchResponse>)),
+        content: "",
+    },
+    Endpoint {
+        method: "post",
+        path: "/api/sweeps/plan",
+        summary: "Dry run of a launch: its cells, episodes and jobs, and whether this orchestrator accepts its size; nothing is written",
+        query: &[],
+        request: Some(schema::<SweepSpec>),
+        ok: (200, Some(schema::<LaunchPlan>)),
         content: "",
     },
     Endpoint {
@@ -299,7 +308,7 @@ pub fn document() -> Value {
         }
         if let Some(request) = e.request {
             let mut content = json!({ "application/json": { "schema": request(&mut g) } });
-            if e.path == "/api/sweeps" {
+            if e.path == "/api/sweeps" || e.path == "/api/sweeps/plan" {
                 content["application/toml"] = json!({ "schema": { "type": "string", "description": "the same spec as TOML" } });
             }
             op.insert(

@@ -7,7 +7,8 @@ use axum::response::{IntoResponse, Response};
 use axum::routing::{get, post};
 use axum::{Json, Router};
 use faultgrid_schemas::api::{
-    Axis, EpisodePage, EpisodeQuery, LaunchResponse, ResultsTable, SweepList, SweepStatus,
+    Axis, EpisodePage, EpisodeQuery, LaunchPlan, LaunchResponse, ResultsTable, SweepList,
+    SweepStatus,
 };
 use faultgrid_schemas::sweep::SweepSpec;
 use serde::Deserialize;
@@ -20,6 +21,7 @@ use crate::scheduler::SweepAction;
 pub(super) fn router() -> Router<ApiContext> {
     Router::new()
         .route("/api/sweeps", post(launch).get(list))
+        .route("/api/sweeps/plan", post(plan))
         .route("/api/sweeps/{id}", get(status))
         .route("/api/sweeps/{id}/pause", post(pause))
         .route("/api/sweeps/{id}/resume", post(resume))
@@ -81,6 +83,14 @@ async fn launch(
     let launched = ctx.scheduler.launch(&spec).await?;
     tracing::info!(id = launched.id, name = %launched.name, cells = launched.cells, jobs = launched.jobs, "sweep launched");
     Ok((StatusCode::CREATED, Json(launched)))
+}
+
+/// A dry run: the launch's counts and whether its size is accepted; nothing is written.
+async fn plan(
+    State(ctx): State<ApiContext>,
+    SpecBody(spec): SpecBody,
+) -> Result<Json<LaunchPlan>, Error> {
+    Ok(Json(ctx.scheduler.plan(&spec)?))
 }
 
 async fn list(State(ctx): State<ApiContext>) -> Result<Json<SweepList>, Error> {

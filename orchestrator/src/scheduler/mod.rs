@@ -12,7 +12,7 @@ use std::collections::HashMap;
 use std::path::PathBuf;
 use std::sync::Arc;
 
-use faultgrid_schemas::api::{LaunchResponse, SweepState, SweepStatus};
+use faultgrid_schemas::api::{LaunchPlan, LaunchResponse, SweepState, SweepStatus};
 use faultgrid_schemas::messages::{
     CellDescription, CellId, ClaimGrant, ClaimRequest, Heartbeat, HeartbeatAck, JobGrant,
     LeaseRelease, ReleaseAck, WorkerAnnounce,
@@ -27,6 +27,8 @@ use crate::store::Store;
 use crate::views::Views;
 
 mod report;
+
+pub use report::{MIN_STEP_S, Rejection, Rejections};
 
 macro_rules! sql {
     ($name:literal) => {
@@ -79,7 +81,14 @@ pub struct SchedulerConfig {
     /// between) is paused: its cells are not handed out until a sweep using it is resumed
     /// (0: never pause).
     pub pause_after_failures: u32,
+    /// The most episodes (`cells × episodes`) one launch may plan; a bigger grid is refused
+    /// before anything is built or written.
+    pub max_launch_episodes: u64,
 }
+
+/// The default [`SchedulerConfig::max_launch_episodes`]: twice the study's full grid (two
+/// backbones × three calibrators × 86,000 episodes is about 516,000).
+pub const MAX_LAUNCH_EPISODES: u64 = 1_000_000;
 
 impl Default for SchedulerConfig {
     fn default() -> Self {
@@ -92,6 +101,7 @@ impl Default for SchedulerConfig {
             retry_backoff_ms: 2_000,
             retry_backoff_max_ms: 300_000,
             pause_after_failures: 10,
+            max_launch_episodes: MAX_LAUNCH_EPISODES,
         }
     }
 }
@@ -105,6 +115,8 @@ pub struct Scheduler {
     /// The read side over the same store and clock (launch and state changes answer with a
     /// sweep's status).
     views: Views,
+    /// Reports rejected since start, by kind (`/metrics`).
+    pub(crate) rejections: Arc<Rejections>,
 }
 
 /// The action of `POST /api/sweeps/{id}/{action}`.
@@ -128,7 +140,13 @@ impl Scheduler {
             clock,
             config: Arc::new(config),
             views,
+            rejections: Arc::default(),
         }
+    }
+
+    /// Reports rejected since start, by kind.
+    pub fn rejections(&self) -> [(Rejection, u64); 5] {
+        self.rejections.snapshot()
     }
 
     /// The read views over the same store and clock.
@@ -171,20 +189,121 @@ impl Scheduler {
         }
     }
 
+    /// What launching `spec` would make, by count only (nothing is built or written): a dry run.
+    pub fn plan(&self, spec: &SweepSpec) -> Result<LaunchPlan> {
+        Ok(self.plan_on_pack(spec)?.0)
+    }
+
+    /// [`Scheduler::plan`], and the scene pack hash the cells would be addressed with.
+    fn plan_on_pack(&self, spec: &SweepSpec) -> Result<(LaunchPlan, String)> {
+        spec.validate()?;
+        let scene_pack = self.scene_pack_for(spec)?;
+        let (cells, skipped) = grid::count(spec);
+        let episodes = cells.saturating_mul(u64::from(spec.episodes));
+        let shards = u64::from(spec.episodes.div_ceil(spec.shard_size().max(1)));
+        let plan = LaunchPlan {
+            name: spec.name.clone(),
+            cells,
+            skipped_cells: skipped.iter().map(|s| s.cells).sum(),
+            skipped,
+            episodes,
+            jobs_at_most: cells.saturating_mul(shards),
+            max_launch_episodes: self.config.max_launch_episodes,
+            within_limit: episodes <= self.config.max_launch_episodes,
+        };
+        Ok((plan, scene_pack))
+    }
+
     /// Validates `spec`, expands its grid, and persists the sweep, its cells and the jobs for
     /// episodes no earlier sweep already planned. Cells shared with earlier sweeps keep their jobs
     /// and recorded episodes.
     pub async fn launch(&self, spec: &SweepSpec) -> Result<LaunchResponse> {
-        spec.validate()?;
-        let scene_pack = self.scene_pack_for(spec)?;
+        let (plan, scene_pack) = self.plan_on_pack(spec)?;
+        if !plan.within_limit {
+            return Err(SpecError::Invalid(vec![SpecIssue {
+                field: "episodes".into(),
+                reason: format!(
+                    "the grid is {} cells × {} episodes = {} episodes (up to {} jobs), over this \
+                     orchestrator's limit of {} episodes per launch: launch a smaller grid (check \
+                     with `sweep launch --dry-run`), or start `faultgrid serve` with \
+                     --max-launch-episodes N",
+                    plan.cells,
+                    spec.episodes,
+                    plan.episodes,
+                    plan.jobs_at_most,
+                    plan.max_launch_episodes
+                ),
+            }])
+            .into());
+        }
         let grid = grid::expand(spec, &scene_pack);
-        let now = self.now_ms();
         let episodes = spec.episodes;
         let shard = spec.shard_size();
         let spec_json = serde_json::to_string(spec).expect("BUG: a SweepSpec serialises");
         let skipped_json =
             serde_json::to_string(&grid.skipped).expect("BUG: SkippedCells serialise");
 
+        // Cells and their jobs go in one bounded transaction per CELLS_PER_LAUNCH_TX cells, so
+        // claims and reports wait at most one of them however big the grid. Each raises its
+        // cells' `planned` in the same transaction, so concurrent launches never plan an episode
+        // twice. No sweep names the cells until the last transaction, so none of their jobs is
+        // handed out before the sweep exists; a launch cut short leaves cells and jobs that the
+        // next launch of the spec adopts.
+        let mut new_cells = 0u64;
+        let mut jobs = 0u64;
+        let mut cell_pks = Vec::with_capacity(grid.cells.len());
+        for chunk in grid.cells.chunks(CELLS_PER_LAUNCH_TX) {
+            let mut tx = self.store.writer.begin().await?;
+            let mut new_jobs: Vec<(i64, u32, u32)> = Vec::new();
+            let first = cell_pks.len();
+            for cell in chunk {
+                let description =
+                    serde_json::to_string(&cell.description).expect("BUG: a cell serialises");
+                let (pk, planned): (i64, u32) = sqlx::query_as(sql!("upsert_cell"))
+                    .bind(&cell.id.0)
+                    .bind(cell.suite.as_str())
+                    .bind(cell.description.task.to_string())
+                    .bind(cell.description.fault.to_string())
+                    .bind(cell.fault_kind)
+                    .bind(cell.joint)
+                    .bind(cell.level)
+                    .bind(&cell.description.backbone)
+                    .bind(cell.description.calibrator.to_string())
+                    .bind(&description)
+                    .bind(cell.release_at)
+                    .fetch_one(&mut *tx)
+                    .await?;
+                if planned == 0 {
+                    new_cells += 1;
+                }
+                new_jobs.extend(
+                    grid::shards(planned, episodes, shard).map(|(first, count)| (pk, first, count)),
+                );
+                cell_pks.push(pk);
+            }
+            for rows in new_jobs.chunks(ROWS_PER_INSERT) {
+                let text = multi_row_sql(
+                    sql!("insert_jobs_head"),
+                    "(?, ?, ?, 'queued')",
+                    rows.len(),
+                    "",
+                );
+                let mut q = sqlx::query(&text);
+                for &(pk, first, count) in rows {
+                    q = q.bind(pk).bind(first).bind(count);
+                }
+                q.execute(&mut *tx).await?;
+            }
+            let pks = serde_json::to_string(&cell_pks[first..]).expect("BUG: ids serialise");
+            sqlx::query(sql!("cells_planned"))
+                .bind(&pks)
+                .bind(episodes)
+                .execute(&mut *tx)
+                .await?;
+            tx.commit().await?;
+            jobs += new_jobs.len() as u64;
+        }
+        // The sweep and its membership: from this commit on, its jobs are handed out.
         let mut tx = self.store.writer.begin().await?;
         let (id,): (i64,) = sqlx::query_as(sql!("insert_sweep"))
             .bind(&spec.name)
@@ -192,51 +311,9 @@ impl Scheduler {
             .bind(&scene_pack)
             .bind(episodes)
             .bind(&skipped_json)
-            .bind(now)
+            .bind(self.now_ms())
             .fetch_one(&mut *tx)
             .await?;
-        let mut new_cells = 0u64;
-        let mut cell_pks = Vec::with_capacity(grid.cells.len());
-        let mut new_jobs: Vec<(i64, u32, u32)> = Vec::new();
-        for cell in &grid.cells {
-            let description =
-                serde_json::to_string(&cell.description).expect("BUG: a cell serialises");
-            let (pk, planned): (i64, u32) = sqlx::query_as(sql!("upsert_cell"))
-                .bind(&cell.id.0)
-                .bind(cell.suite.as_str())
-                .bind(cell.description.task.to_string())
-                .bind(cell.description.fault.to_string())
-                .bind(cell.fault_kind)
-                .bind(cell.joint)
-                .bind(cell.level)
-                .bind(&cell.description.backbone)
-                .bind(cell.description.calibrator.to_string())
-                .bind(&description)
-                .bind(cell.release_at)
-                .fetch_one(&mut *tx)
-                .await?;
-            if planned == 0 {
-                new_cells += 1;
-            }
-            new_jobs.extend(
-                grid::shards(planned, episodes, shard).map(|(first, count)| (pk, first, count)),
-            );
-            cell_pks.push(pk);
-        }
-        // Jobs and sweep membership, many rows per statement.
-        for chunk in new_jobs.chunks(ROWS_PER_INSERT) {
-            let text = multi_row_sql(
-                sql!("insert_jobs_head"),
-                "(?, ?, ?, 'queued')",
-                chunk.len(),
-                "",
-            );
-            let mut q = sqlx::query(&text);
-            for &(pk, first, count) in chunk {
-                q = q.bind(pk).bind(first).bind(count);
-            }
-            q.execute(&mut *tx).await?;
-        }
         for chunk in cell_pks.chunks(ROWS_PER_INSERT) {
             let text = multi_row_sql(sql!("insert_sweep_cells_head"), "(?, ?)", chunk.len(), "");
             let mut q = sqlx::query(&text);
@@ -245,12 +322,6 @@ impl Scheduler {
             }
             q.execute(&mut *tx).await?;
         }
-        sqlx::query(sql!("sweep_cells_planned"))
-            .bind(id)
-            .bind(episodes)
-            .execute(&mut *tx)
-            .await?;
-        let jobs = new_jobs.len() as u64;
         tx.commit().await?;
 
         let status = self.views.sweep_status(id).await?;
@@ -563,6 +634,10 @@ impl Scheduler {
 
 /// Rows per multi-row INSERT (at most 15 parameters each; SQLite allows 32766 per statement).
 pub(super) const ROWS_PER_INSERT: usize = 500;
+
+/// Cells (with their jobs) written per launch transaction: a few milliseconds of writing, the
+/// longest a launch makes claims and reports wait.
+pub(super) const CELLS_PER_LAUNCH_TX: usize = 256;
 
 /// `claim_jobs.sql`: job id, cell pk, first episode, episode count, done mask.
 type ClaimedJob = (i64, i64, u32, u32, i64);

@@ -3,7 +3,9 @@
 use std::collections::hash_map::Entry;
 use std::collections::{HashMap, HashSet};
 
-use faultgrid_schemas::messages::{AckStatus, CellId, EpisodeOutcome, EpisodeReport, ReportAck};
+use faultgrid_schemas::messages::{
+    AckStatus, CellDescription, CellId, EpisodeOutcome, EpisodeReport, ReportAck,
+};
 use sqlx::{Sqlite, Transaction};
 
 use super::{ROWS_PER_INSERT, Scheduler, SchedulerConfig, ms, multi_row_sql, sql};
@@ -31,6 +33,15 @@ impl Scheduler {
         let mut tx = self.store.writer.begin().await?;
         let mut batch = ReportBatchState::new(reports, now);
         let (outcomes, errors) = batch.check_leases(&mut tx).await?;
+        for (r, why) in reports.iter().zip(&batch.rejections) {
+            if let Some((kind, reason)) = why {
+                self.rejections.count(*kind);
+                tracing::warn!(
+                    worker = %r.worker, lease = r.lease_id, episode = r.episode,
+                    kind = kind.label(), reason = %reason, "report rejected, nothing recorded"
+                );
+            }
+        }
         batch.record_outcomes(&mut tx, &outcomes).await?;
         batch.log_infra_errors(&mut tx, &errors).await?;
         batch
@@ -45,6 +56,68 @@ impl Scheduler {
     }
 }
 
+/// Why a report was rejected: the `reason` label of `faultgrid_reports_rejected_total`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Rejection {
+    /// An unknown lease, or one another worker holds.
+    Lease,
+    /// A cell other than the lease's.
+    Cell,
+    /// An episode the lease did not grant.
+    Episode,
+    /// A scene pack, backbone or calibrator other than the cell's.
+    Provenance,
+    /// An outcome that cannot have happened as reported.
+    Implausible,
+}
+
+impl Rejection {
+    /// Every kind, in `/metrics` order.
+    pub const ALL: [Rejection; 5] = [
+        Rejection::Lease,
+        Rejection::Cell,
+        Rejection::Episode,
+        Rejection::Provenance,
+        Rejection::Implausible,
+    ];
+
+    /// The metric label.
+    pub fn label(self) -> &'static str {
+        match self {
+            Rejection::Lease => "lease",
+            Rejection::Cell => "cell",
+            Rejection::Episode => "episode",
+            Rejection::Provenance => "provenance",
+            Rejection::Implausible => "implausible",
+        }
+    }
+}
+
+/// Reports rejected since the orchestrator started, by kind (a Prometheus counter: it restarts
+/// at zero with the process).
+#[derive(Debug, Default)]
+pub struct Rejections([std::sync::atomic::AtomicU64; 5]);
+
+impl Rejections {
+    fn count(&self, kind: Rejection) {
+        let i = Rejection::ALL
+            .iter()
+            .position(|k| *k == kind)
+            .expect("BUG: listed");
+        self.0[i].fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+    }
+
+    /// (kind, count) for every kind.
+    pub fn snapshot(&self) -> [(Rejection, u64); 5] {
+        std::array::from_fn(|i| {
+            (
+                Rejection::ALL[i],
+                self.0[i].load(std::sync::atomic::Ordering::Relaxed),
+            )
+        })
+    }
+}
+
 /// What a lease's report is checked against, loaded once per lease per batch.
 struct LeaseCtx {
     job_id: i64,
@@ -55,6 +128,8 @@ struct LeaseCtx {
     cell_id: CellId,
     /// The cell's backbone, whose run of infrastructure errors the report extends or ends.
     backbone: String,
+    /// The cell as handed to workers: what a report's provenance must match.
+    cell: CellDescription,
     /// Episodes of this batch that count as reported for the lease.
     reported: u64,
 }
@@ -92,6 +167,8 @@ struct ReportBatchState<'r> {
     leases: HashMap<i64, Option<LeaseCtx>>,
     /// Each report's ack status so far, by report index.
     acks: Vec<Option<AckStatus>>,
+    /// Why each rejected report was rejected, by report index.
+    rejections: Vec<Option<(Rejection, String)>>,
     /// Per job: what the batch adds to its counters.
     jobs: HashMap<i64, JobDelta>,
     /// Per worker: episodes recorded and infrastructure errors logged.
@@ -106,6 +183,7 @@ impl<'r> ReportBatchState<'r> {
             metrics: Vec::new(),
             leases: HashMap::new(),
             acks: vec![None; reports.len()],
+            rejections: vec![None; reports.len()],
             jobs: HashMap::new(),
             workers: HashMap::new(),
         }
@@ -122,15 +200,18 @@ impl<'r> ReportBatchState<'r> {
             if let Entry::Vacant(slot) = self.leases.entry(r.lease_id) {
                 slot.insert(load_lease(tx, r.lease_id).await?);
             }
-            let Some(ctx) = self.leases.get(&r.lease_id).expect("BUG: inserted above") else {
-                self.acks[i] = Some(rejected(format!(
-                    "unknown lease {}: claim a job first",
-                    r.lease_id
-                )));
-                continue;
+            let why = match self.leases.get(&r.lease_id).expect("BUG: inserted above") {
+                None => Some((
+                    Rejection::Lease,
+                    format!("unknown lease {}: claim a job first", r.lease_id),
+                )),
+                Some(ctx) => check_report(ctx, r),
             };
-            if let Some(reason) = check_report(ctx, r) {
-                self.acks[i] = Some(rejected(reason));
+            if let Some((kind, reason)) = why {
+                self.acks[i] = Some(AckStatus::Rejected {
+                    reason: reason.clone(),
+                });
+                self.rejections[i] = Some((kind, reason));
                 continue;
             }
             match r.outcome {
@@ -457,13 +538,20 @@ impl<'r> ReportBatchState<'r> {
     }
 }
 
-fn rejected(reason: String) -> AckStatus {
-    AckStatus::Rejected { reason }
-}
-
 /// `lease_context.sql`: job, worker, granted mask, state, cell pk, first episode, count, cell id,
-/// backbone.
-type LeaseRow = (i64, String, i64, String, i64, u32, u32, String, String);
+/// backbone, cell description (JSON).
+type LeaseRow = (
+    i64,
+    String,
+    i64,
+    String,
+    i64,
+    u32,
+    u32,
+    String,
+    String,
+    String,
+);
 
 async fn load_lease(tx: &mut Transaction<'_, Sqlite>, lease_id: i64) -> Result<Option<LeaseCtx>> {
     let row: Option<LeaseRow> = sqlx::query_as(sql!("lease_context"))
@@ -471,7 +559,18 @@ async fn load_lease(tx: &mut Transaction<'_, Sqlite>, lease_id: i64) -> Result<O
         .fetch_optional(&mut **tx)
         .await?;
     Ok(row.map(
-        |(job_id, worker, granted, _state, cell_pk, first_episode, _count, cell_id, backbone)| {
+        |(
+            job_id,
+            worker,
+            granted,
+            _state,
+            cell_pk,
+            first_episode,
+            _count,
+            cell_id,
+            backbone,
+            desc,
+        )| {
             LeaseCtx {
                 job_id,
                 worker,
@@ -480,25 +579,38 @@ async fn load_lease(tx: &mut Transaction<'_, Sqlite>, lease_id: i64) -> Result<O
                 first_episode,
                 cell_id: CellId(cell_id),
                 backbone,
+                cell: serde_json::from_str(&desc).expect("BUG: cells store their description"),
                 reported: 0,
             }
         },
     ))
 }
 
-/// Why a report does not match its lease, if it does not.
-fn check_report(ctx: &LeaseCtx, r: &EpisodeReport) -> Option<String> {
+/// The fastest a control step can be (physics substeps, a policy query every few steps): a
+/// report whose wall time is below `steps × MIN_STEP_S` did not run those steps. Generous by
+/// design: the scripted backbone on a fast core takes about 1 ms a step.
+pub const MIN_STEP_S: f64 = 1e-4;
+
+/// Why a report does not match what its lease granted, or cannot be true, if so.
+fn check_report(ctx: &LeaseCtx, r: &EpisodeReport) -> Option<(Rejection, String)> {
+    let fail = |kind, why: String| Some((kind, why));
     if r.cell_id != ctx.cell_id {
-        return Some(format!(
-            "cell {} is not lease {}'s cell {}",
-            r.cell_id, r.lease_id, ctx.cell_id
-        ));
+        return fail(
+            Rejection::Cell,
+            format!(
+                "cell {} is not lease {}'s cell {}",
+                r.cell_id, r.lease_id, ctx.cell_id
+            ),
+        );
     }
     if r.worker != ctx.worker {
-        return Some(format!(
-            "lease {} belongs to worker `{}`, not `{}`",
-            r.lease_id, ctx.worker, r.worker
-        ));
+        return fail(
+            Rejection::Lease,
+            format!(
+                "lease {} belongs to worker `{}`, not `{}`",
+                r.lease_id, ctx.worker, r.worker
+            ),
+        );
     }
     let granted = r
         .episode
@@ -506,15 +618,104 @@ fn check_report(ctx: &LeaseCtx, r: &EpisodeReport) -> Option<String> {
         .filter(|&k| k < 64 && ctx.granted & (1 << k) != 0)
         .is_some();
     if !granted {
+        return fail(
+            Rejection::Episode,
+            format!(
+                "episode {} was not granted by lease {}",
+                r.episode, r.lease_id
+            ),
+        );
+    }
+    if let Some(why) = provenance_mismatch(&ctx.cell, r) {
+        return fail(Rejection::Provenance, why);
+    }
+    implausible(&ctx.cell, r).map(|why| (Rejection::Implausible, why))
+}
+
+/// Whether the report says it ran on something other than the cell: another scene pack (the
+/// pack's hash or the task's own), another backbone, another calibrator or checkpoint. A cell
+/// addressed with `unknown-pack` (an orchestrator started without `--pack`) cannot be checked
+/// for its pack.
+fn provenance_mismatch(cell: &CellDescription, r: &EpisodeReport) -> Option<String> {
+    let p = &r.provenance;
+    let task_hash = r.metrics.task_hash.as_deref();
+    if cell.scene_pack != "unknown-pack"
+        && p.scene_pack != cell.scene_pack
+        && task_hash != Some(cell.scene_pack.as_str())
+    {
         return Some(format!(
-            "episode {} was not granted by lease {}",
-            r.episode, r.lease_id
+            "scene pack {} is not the cell's {}: the worker runs another pack (export the cell's \
+             tasks with the same exporter on every host)",
+            p.scene_pack, cell.scene_pack
         ));
     }
+    let backbone = p
+        .backbone
+        .split_once('@')
+        .map_or(p.backbone.as_str(), |(n, _)| n);
+    if backbone != cell.backbone {
+        return Some(format!(
+            "backbone {} is not the cell's {}",
+            p.backbone, cell.backbone
+        ));
+    }
+    let calibrator = cell.calibrator.to_string();
+    let name = calibrator
+        .split_once(':')
+        .map_or(calibrator.as_str(), |(n, _)| n);
+    if p.calibrator != calibrator && p.calibrator != name {
+        return Some(format!(
+            "calibrator {} is not the cell's {calibrator}",
+            p.calibrator
+        ));
+    }
+    let outcome = !matches!(r.outcome, EpisodeOutcome::InfraError { .. });
+    if outcome
+        && cell.calibrator_checkpoint != "default"
+        && p.calibrator_checkpoint != cell.calibrator_checkpoint
+    {
+        return Some(format!(
+            "calibrator checkpoint {} is not the cell's {}",
+            p.calibrator_checkpoint, cell.calibrator_checkpoint
+        ));
+    }
+    None
+}
+
+/// Whether an outcome cannot have happened as reported: a task failure that stopped before the
+/// suite's step budget (faultgrid has no early termination yet), a success without a step,
+/// more steps than the budget, or a wall time that cannot hold the steps. Infrastructure errors
+/// are not outcomes and are not checked.
+fn implausible(cell: &CellDescription, r: &EpisodeReport) -> Option<String> {
     if !r.wall_time_s.is_finite() || r.wall_time_s < 0.0 {
         return Some(format!(
             "wall_time_s {} must be a finite number >= 0",
             r.wall_time_s
+        ));
+    }
+    let budget = cell.task.suite.max_steps();
+    match r.outcome {
+        EpisodeOutcome::InfraError { .. } => return None,
+        EpisodeOutcome::TaskFailure if r.steps != budget => {
+            return Some(format!(
+                "a task failure after {} steps: {} runs every failing episode to its budget of \
+                 {budget} steps",
+                r.steps, cell.task.suite
+            ));
+        }
+        EpisodeOutcome::Success if r.steps == 0 || r.steps > budget => {
+            return Some(format!(
+                "a success after {} steps: {} allows 1 to {budget}",
+                r.steps, cell.task.suite
+            ));
+        }
+        _ => {}
+    }
+    let least = f64::from(r.steps) * MIN_STEP_S;
+    if r.wall_time_s < least {
+        return Some(format!(
+            "{} steps in {} s: at least {least} s ({MIN_STEP_S} s a step)",
+            r.steps, r.wall_time_s
         ));
     }
     None

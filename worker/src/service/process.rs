@@ -18,6 +18,8 @@ pub struct WorkerOptions {
     pub connect: Vec<String>,
     /// Zenoh mode: `client` (through the endpoints) or `peer`.
     pub zenoh_mode: faultgrid_bus::Mode,
+    /// TLS files and login for the secure bus; the default is the plain bus.
+    pub security: faultgrid_bus::Security,
     /// Key-expression namespace of the deployment.
     pub namespace: String,
     /// Concurrent env slots; `None`: one per core.
@@ -91,6 +93,7 @@ impl WorkerOptions {
             connect: self.connect.clone(),
             namespace: self.namespace.clone(),
             multicast_scouting: false,
+            security: self.security.clone(),
         };
         Ok((cfg, bus))
     }
