@@ -171,6 +171,7 @@ async fn phase(max_batch: usize, pace: Option<Duration>, setup: &Setup) -> Phase
                     worker: worker.clone(),
                     max_jobs: 1,
                     backbones: vec!["scripted".into()],
+                    scene_packs: vec![],
                 };
                 let grant: ClaimGrant = call(&s, &keys.rpc("claim"), &req, Duration::from_secs(10))
                     .await

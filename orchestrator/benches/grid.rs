@@ -90,6 +90,7 @@ async fn main() {
             worker: "bench".into(),
             max_jobs: JOBS_PER_CLAIM,
             backbones: vec![],
+            scene_packs: vec![],
         };
         let grant = s.claim(&claim).await.expect("claim");
         if grant.jobs.is_empty() {

@@ -1,7 +1,8 @@
 -- One guarded statement: queued jobs that some running sweep needs (the sweep's episode range
 -- reaches the job), whose retry backoff has passed (?3: now), whose backbone is not paused,
--- optionally only of the worker's backbones (?2: JSON array, '[]' = any), earliest episodes
--- first across all cells.
+-- optionally only of the worker's backbones (?2: JSON array, '[]' = any) and only of cells
+-- addressed with one of the worker's scene packs or `unknown-pack` (?4: JSON array, '[]' = any),
+-- earliest episodes first across all cells.
 UPDATE jobs SET state = 'leased'
 WHERE id IN (
     SELECT j.id FROM jobs j
@@ -13,6 +14,11 @@ WHERE id IN (
       AND (?2 = '[]' OR EXISTS (
           SELECT 1 FROM cells c
           WHERE c.pk = j.cell_pk AND c.backbone IN (SELECT value FROM json_each(?2))))
+      AND (?4 = '[]' OR EXISTS (
+          SELECT 1 FROM cells c
+          WHERE c.pk = j.cell_pk
+            AND (json_extract(c.description, '$.scene_pack') = 'unknown-pack'
+                 OR json_extract(c.description, '$.scene_pack') IN (SELECT value FROM json_each(?4)))))
       AND NOT EXISTS (
           SELECT 1 FROM cells c JOIN backbone_health h ON h.backbone = c.backbone
           WHERE c.pk = j.cell_pk AND h.paused_at IS NOT NULL)

@@ -58,6 +58,7 @@ pub fn claim(worker: &str, max_jobs: u32) -> ClaimRequest {
         worker: worker.into(),
         max_jobs,
         backbones: vec![],
+        scene_packs: vec![],
     }
 }
 

@@ -11,7 +11,7 @@ use faultgrid_orchestrator::scheduler::Rejection;
 use faultgrid_orchestrator::{Error, SchedulerConfig, SweepAction, grid};
 use faultgrid_schemas::api::{Axis, SweepState};
 use faultgrid_schemas::messages::{
-    AckStatus, EpisodeOutcome, EpisodeReport, Heartbeat, JobGrant, LeaseRelease,
+    AckStatus, ClaimRequest, EpisodeOutcome, EpisodeReport, Heartbeat, JobGrant, LeaseRelease,
 };
 use support::*;
 
@@ -125,6 +125,7 @@ async fn duplicate_and_late_reports_are_recorded_once() {
     assert_eq!(s.report(&r0).await.unwrap().status, AckStatus::Duplicate);
     let mut r0_other = r0.clone();
     r0_other.outcome = EpisodeOutcome::TaskFailure;
+    r0_other.steps = g.cell.task.suite.max_steps();
     assert_eq!(
         s.report(&r0_other).await.unwrap().status,
         AckStatus::Duplicate,
@@ -336,6 +337,49 @@ async fn reports_that_do_not_match_their_lease_or_cannot_be_true_are_rejected_an
     let failed = report(g, "a", 1, EpisodeOutcome::TaskFailure);
     assert_eq!(failed.steps, 300, "a failure runs libero_goal's budget");
     assert_eq!(s.report(&failed).await.unwrap().status, AckStatus::Recorded);
+}
+
+#[tokio::test]
+async fn a_worker_on_another_scene_pack_is_never_granted_the_cells_jobs() {
+    let dir = tempfile::tempdir().unwrap();
+    let (s, _) = scheduler_with(
+        &dir,
+        SchedulerConfig {
+            scene_pack: "pack-1".into(),
+            ..SchedulerConfig::default()
+        },
+    )
+    .await;
+    s.launch(&spec(SMALL)).await.unwrap();
+    let on = |packs: &[&str]| ClaimRequest {
+        scene_packs: packs.iter().map(|p| (*p).to_owned()).collect(),
+        ..claim("w", 8)
+    };
+    assert!(
+        s.claim(&on(&["pack-2", "task-hash-x"]))
+            .await
+            .unwrap()
+            .jobs
+            .is_empty(),
+        "a worker on another pack was granted jobs"
+    );
+    // Its own pack's hash, or a task's own hash, is a match; an older worker names none.
+    assert_eq!(
+        s.claim(&on(&["pack-2", "pack-1"]))
+            .await
+            .unwrap()
+            .jobs
+            .len(),
+        8
+    );
+    let dir2 = tempfile::tempdir().unwrap();
+    let (s2, _) = scheduler_with(&dir2, SchedulerConfig::default()).await;
+    s2.launch(&spec(SMALL)).await.unwrap();
+    assert_eq!(
+        s2.claim(&on(&["pack-2"])).await.unwrap().jobs.len(),
+        8,
+        "cells addressed with unknown-pack go to any worker"
+    );
 }
 
 #[tokio::test]

@@ -98,6 +98,9 @@ impl BackboneSpec {
         "openvla-oft:http://HOST:PORT",
     ];
 
+    /// Every [`BackboneSpec::kind`]: what a backbone's identity is named after.
+    pub const KINDS: [&'static str; 4] = ["scripted", "bc", "openpi", "openvla-oft"];
+
     /// `scripted`, `bc`, `openpi` or `openvla-oft`.
     pub fn kind(&self) -> &'static str {
         match self {

@@ -127,6 +127,12 @@ pub struct ClaimRequest {
     /// Only jobs of these backbones; empty means any.
     #[serde(default)]
     pub backbones: Vec<String>,
+    /// The scene packs this worker runs on: its pack's hash and each of its tasks' own hashes.
+    /// Only cells addressed with one of them (or with `unknown-pack`) are granted, so a worker on
+    /// another pack is never handed work whose reports would be refused. Empty (older workers)
+    /// means any.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub scene_packs: Vec<String>,
 }
 
 /// The jobs granted to a claim; empty when nothing is runnable now (ask again later).

@@ -405,9 +405,10 @@ impl Scheduler {
         let wants = |r: &ClaimRequest| r.max_jobs.clamp(1, self.config.max_jobs_per_claim);
         let mut tx = self.store.writer.begin().await?;
 
-        // 1. Workers seen; consecutive requests with the same backbone filter form a group, so
-        //    the result is the same as answering them one by one in arrival order.
-        let mut groups: Vec<(String, Vec<usize>)> = Vec::new();
+        // 1. Workers seen; consecutive requests with the same backbone and scene-pack filters
+        //    form a group, so the result is the same as answering them one by one in arrival
+        //    order.
+        let mut groups: Vec<((String, String), Vec<usize>)> = Vec::new();
         let mut refused: HashMap<usize, Error> = HashMap::new();
         for (i, request) in requests.iter().enumerate() {
             if request.worker.is_empty() {
@@ -422,23 +423,26 @@ impl Scheduler {
                 .bind(now)
                 .execute(&mut *tx)
                 .await?;
-            let backbones =
-                serde_json::to_string(&request.backbones).expect("BUG: strings serialise");
+            let filters = (
+                serde_json::to_string(&request.backbones).expect("BUG: strings serialise"),
+                serde_json::to_string(&request.scene_packs).expect("BUG: strings serialise"),
+            );
             match groups.last_mut() {
-                Some((b, members)) if *b == backbones => members.push(i),
-                _ => groups.push((backbones, vec![i])),
+                Some((f, members)) if *f == filters => members.push(i),
+                _ => groups.push((filters, vec![i])),
             }
         }
 
         // 2. One queue query per group, its jobs dealt out in queue order (first_episode, id);
         //    the query takes exactly as many jobs as the group wants, so none is left unleased.
         let mut dealt: Vec<(usize, ClaimedJob)> = Vec::new();
-        for (backbones, members) in &groups {
+        for ((backbones, scene_packs), members) in &groups {
             let limit: u32 = members.iter().map(|&i| wants(&requests[i])).sum();
             let mut claimed: Vec<ClaimedJob> = sqlx::query_as(sql!("claim_jobs"))
                 .bind(limit)
                 .bind(backbones)
                 .bind(now)
+                .bind(scene_packs)
                 .fetch_all(&mut *tx)
                 .await?;
             // RETURNING order is unspecified.

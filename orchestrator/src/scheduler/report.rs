@@ -649,11 +649,16 @@ fn provenance_mismatch(cell: &CellDescription, r: &EpisodeReport) -> Option<Stri
             p.scene_pack, cell.scene_pack
         ));
     }
+    // An identity is named after the backbone's kind (`openpi@…` for a spec's `pi05`): a cell
+    // named after a kind must be run by that kind; one named in a spec by any kind.
     let backbone = p
         .backbone
         .split_once('@')
         .map_or(p.backbone.as_str(), |(n, _)| n);
-    if backbone != cell.backbone {
+    let kinds = faultgrid_schemas::BackboneSpec::KINDS;
+    let fits = backbone == cell.backbone
+        || (!kinds.contains(&cell.backbone.as_str()) && kinds.contains(&backbone));
+    if !fits {
         return Some(format!(
             "backbone {} is not the cell's {}",
             p.backbone, cell.backbone
@@ -675,7 +680,8 @@ fn provenance_mismatch(cell: &CellDescription, r: &EpisodeReport) -> Option<Stri
         && p.calibrator_checkpoint != cell.calibrator_checkpoint
     {
         return Some(format!(
-            "calibrator checkpoint {} is not the cell's {}",
+            "calibrator checkpoint {} is not the cell's {} (a spec's calibrator_checkpoint names \
+             the checkpoint's hash, as workers report it; leave it out for `default`)",
             p.calibrator_checkpoint, cell.calibrator_checkpoint
         ));
     }

@@ -147,6 +147,8 @@ pub(super) struct Shared {
     session: Session,
     keys: Keys,
     cfg: ServiceConfig,
+    /// What claims name as this worker's scene packs: the pack's hash and its tasks' hashes.
+    scene_packs: Vec<String>,
     pack: ScenePack,
     leases: Mutex<HashSet<i64>>,
     lost: Mutex<HashSet<i64>>,
@@ -203,17 +205,41 @@ pub async fn run(
         }
     }
     let pack = ScenePack::open_default(cfg.pack.as_deref())?;
-    let session = faultgrid_bus::open(&bus).await?;
+    // Zenoh keeps retrying a connection it cannot make (nobody listening, a refused TLS
+    // handshake or password) without a word: say so once, with what to check.
+    let waiting = {
+        let (connect, tls) = (bus.connect.clone(), bus.security.tls.is_some());
+        tokio::spawn(async move {
+            tokio::time::sleep(std::time::Duration::from_secs(15)).await;
+            eprintln!(
+                "worker: still not connected to {connect:?} after 15 s; is the orchestrator (or \
+                 router) up and reachable{}? RUST_LOG=zenoh=debug shows Zenoh's reason",
+                if tls {
+                    ", and was this worker's certificate signed by the CA the orchestrator trusts"
+                } else {
+                    ", and does it require TLS (tls/ endpoints) or a --bus-user login"
+                }
+            );
+        })
+    };
+    let opened = faultgrid_bus::open(&bus).await;
+    waiting.abort();
+    let session = opened?;
     let keys = bus.keys();
     let token = session
         .liveliness()
         .declare_token(keys.worker(&cfg.worker_id))
         .await
         .map_err(|e| BusError::Zenoh(e.to_string()))?;
+    let manifest = pack.manifest();
+    let scene_packs = std::iter::once(manifest.pack_hash.clone())
+        .chain(manifest.tasks.values().map(|t| t.hash.clone()))
+        .collect();
     let shared = Arc::new(Shared {
         session: session.clone(),
         keys,
         cfg,
+        scene_packs,
         pack,
         leases: Mutex::default(),
         lost: Mutex::default(),

@@ -40,6 +40,7 @@ pub(super) async fn slot_loop(shared: Arc<Shared>, slot: usize, stop: watch::Rec
             worker: shared.cfg.worker_id.clone(),
             max_jobs: 1,
             backbones: shared.cfg.backbones.clone(),
+            scene_packs: shared.scene_packs.clone(),
         };
         let asked = Instant::now();
         let grant = match shared.call::<_, ClaimGrant>("claim", &req).await {
