@@ -61,11 +61,12 @@ fn strs(v: &[String]) -> Vec<&str> {
 }
 
 /// Launches [`SPEC`], lets the intruders try for a while, checks they got nothing, then starts
-/// `worker` and checks that it alone records every episode.
+/// `worker-1` on `endpoint` with `flags` and checks that it alone records every episode.
 async fn intruders_get_nothing_and_the_worker_completes(
     api: &str,
     intruders: Vec<support::Proc>,
-    worker: impl FnOnce() -> support::Proc,
+    endpoint: &str,
+    flags: &[String],
 ) {
     let client = Client::new(api, None);
     let id = client
@@ -82,7 +83,7 @@ async fn intruders_get_nothing_and_the_worker_completes(
         "an intruder announced itself: {workers:?}"
     );
     drop(intruders);
-    let _worker = worker();
+    let _worker = worker_with(&[], endpoint, "worker-1", &strs(flags));
     wait_for(&client, id, 2, Duration::from_secs(240)).await;
     let rows = episodes(api, id).await;
     assert_eq!(rows.len(), 2);
@@ -124,14 +125,8 @@ async fn over_mutual_tls_only_the_deployments_own_worker_records_episodes() {
     intruders_get_nothing_and_the_worker_completes(
         &format!("http://127.0.0.1:{http}"),
         intruders,
-        || {
-            worker_with(
-                &[],
-                &endpoint,
-                "worker-1",
-                &strs(&tls(&ours, Some("worker-1"))),
-            )
-        },
+        &endpoint,
+        &tls(&ours, Some("worker-1")),
     )
     .await;
 }
@@ -172,14 +167,8 @@ async fn with_a_users_file_only_the_right_password_records_episodes() {
     intruders_get_nothing_and_the_worker_completes(
         &format!("http://127.0.0.1:{http}"),
         intruders,
-        || {
-            worker_with(
-                &[],
-                &endpoint,
-                "worker-1",
-                &strs(&login("worker-1", "worker-1")),
-            )
-        },
+        &endpoint,
+        &login("worker-1", "worker-1"),
     )
     .await;
 }

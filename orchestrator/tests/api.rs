@@ -72,6 +72,10 @@ impl TestServer {
             .unwrap()
     }
 
+    async fn post_json<T: serde::de::DeserializeOwned>(&self, path: &str, body: &Value) -> T {
+        self.post(path, body).await.json().await.unwrap()
+    }
+
     async fn get(&self, path: &str) -> reqwest::Response {
         self.http.get(self.url(path)).send().await.unwrap()
     }
@@ -322,12 +326,7 @@ async fn malformed_and_invalid_bodies_are_4xx_with_the_error_shape() {
 #[tokio::test]
 async fn worker_protocol_results_episodes_workers_and_metrics() {
     let s = TestServer::start(None).await;
-    let launched: LaunchResponse = s
-        .post("/api/sweeps", &small_json())
-        .await
-        .json()
-        .await
-        .unwrap();
+    let launched: LaunchResponse = s.post_json("/api/sweeps", &small_json()).await;
     let id = launched.id;
 
     let grant: ClaimGrant = s
@@ -526,12 +525,7 @@ async fn oversized_launches_are_refused_with_their_size_and_a_dry_run_writes_not
         assert!(issue.reason.contains(needle), "{needle}: {}", issue.reason);
     }
 
-    let small: LaunchPlan = s
-        .post("/api/sweeps/plan", &small_json())
-        .await
-        .json()
-        .await
-        .unwrap();
+    let small: LaunchPlan = s.post_json("/api/sweeps/plan", &small_json()).await;
     assert_eq!(
         (small.cells, small.episodes, small.jobs_at_most),
         (4, 16, 8)
@@ -545,12 +539,7 @@ async fn oversized_launches_are_refused_with_their_size_and_a_dry_run_writes_not
     let metrics = s.get("/metrics").await.text().await.unwrap();
     assert!(metrics.contains("faultgrid_cells 0"), "{metrics}");
     // The plan is what the launch then makes.
-    let launched: LaunchResponse = s
-        .post("/api/sweeps", &small_json())
-        .await
-        .json()
-        .await
-        .unwrap();
+    let launched: LaunchResponse = s.post_json("/api/sweeps", &small_json()).await;
     assert_eq!(
         (launched.cells, launched.episodes, launched.jobs),
         (4, 16, 8)
