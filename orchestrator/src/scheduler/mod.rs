@@ -26,9 +26,10 @@ use crate::grid::{self, full_mask};
 use crate::store::Store;
 use crate::views::Views;
 
+mod checks;
 mod report;
 
-pub use report::{MIN_STEP_S, Rejection, Rejections};
+pub use checks::{MIN_STEP_S, Rejection, Rejections};
 
 macro_rules! sql {
     ($name:literal) => {
@@ -641,7 +642,7 @@ pub(super) const ROWS_PER_INSERT: usize = 500;
 
 /// Cells (with their jobs) written per launch transaction: a few milliseconds of writing, the
 /// longest a launch makes claims and reports wait.
-pub(super) const CELLS_PER_LAUNCH_TX: usize = 256;
+pub(super) const CELLS_PER_LAUNCH_TX: usize = 64;
 
 /// `claim_jobs.sql`: job id, cell pk, first episode, episode count, done mask.
 type ClaimedJob = (i64, i64, u32, u32, i64);
