@@ -224,14 +224,6 @@ impl Security {
         self.users_file.is_some() || self.tls.as_ref().is_some_and(|t| t.mutual)
     }
 
-    /// Whether anything is configured beyond the plain bus.
-    pub fn is_plain(&self) -> bool {
-        self.tls.is_none()
-            && self.login.is_none()
-            && self.users_file.is_none()
-            && self.acl.is_none()
-    }
-
     /// Writes this configuration into `c` (the TLS files are checked for existence first, so a
     /// typo says which flag is wrong rather than failing inside the handshake). `listens`: the
     /// session has listen endpoints (Zenoh has one mutual-TLS switch for both directions: a

@@ -55,8 +55,8 @@ pub struct ZenohOptions {
     pub connect: Vec<String>,
     /// Key-expression namespace, so several deployments can share one router.
     pub namespace: String,
-    /// TLS and authentication (see [`faultgrid_bus::security`]). In `router` mode with workers
-    /// authenticated, the session also enforces the orchestrator's access control: workers
+    /// TLS and authentication (see [`faultgrid_bus::security`]). In `router` mode under TLS or
+    /// authentication, the session also enforces the orchestrator's access control: workers
     /// may ask the RPC keys, nobody else may answer them.
     pub security: Security,
     /// Listen on a non-loopback address without authenticating workers.
@@ -92,7 +92,7 @@ impl ZenohOptions {
 /// Runs the orchestrator on the current tokio runtime until SIGTERM or Ctrl-C, then drains the
 /// HTTP server and the bus.
 pub async fn serve(opts: ServeOptions) -> Result<()> {
-    // Refuse an exposed, unauthenticated bus (or a TLS typo) before anything starts.
+    // Refuse an exposed, unauthenticated bus before anything starts.
     let bus_config = match &opts.zenoh {
         None => None,
         Some(zenoh) => Some(zenoh.config().map_err(|e| Error::Bus(e.to_string()))?),
