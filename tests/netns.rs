@@ -1,7 +1,8 @@
-//! A deployment across hosts: the orchestrator and two workers each run in their own network
-//! namespace (their own interface and address, `ip netns` + veth) and meet through a Zenoh
-//! router (`faultgrid router`, what `zenohd` does) on this host, under a non-default key
-//! namespace. Cutting one worker's link mid-job re-queues its work, which the other worker
+//! A deployment across hosts, secured as the README's "A secure multi-host deployment" says: the
+//! orchestrator and two workers each run in their own network namespace (their own interface and
+//! address, `ip netns` + veth) and meet through a Zenoh router (`faultgrid router`, what `zenohd`
+//! does) on this host, under a non-default key namespace, over mutual TLS with certificates from
+//! `faultgrid certs`. Cutting one worker's link mid-job re-queues its work, which the other worker
 //! finishes: every episode recorded exactly once, none counted as a failure.
 //!
 //! Needs root (CAP_NET_ADMIN) for `ip netns`; CI runs as root. Elsewhere set
@@ -16,7 +17,7 @@ use std::time::Duration;
 use faultgrid_client::Client;
 use faultgrid_env::ScenePack;
 use faultgrid_schemas::sweep::SweepSpec;
-use support::{episodes, free_port, router, serve_with, wait_for, worker_with};
+use support::{certs, episodes, free_port, router, serve_with, strs, tls, wait_for, worker_with};
 
 const SPEC: &str = r#"
 name = "netns"
@@ -114,10 +115,6 @@ impl Host {
     }
 }
 
-fn strs(v: &[String]) -> Vec<&str> {
-    v.iter().map(String::as_str).collect()
-}
-
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn workers_in_other_namespaces_join_through_a_router_and_a_cut_worker_is_requeued() {
     let hosts = match (Host::new(1), Host::new(2), Host::new(3)) {
@@ -138,12 +135,22 @@ async fn workers_in_other_namespaces_join_through_a_router_and_a_cut_worker_is_r
     let hash = pack.manifest().pack_hash.clone();
     let dir = tempfile::tempdir().unwrap();
     let (http, zport) = (free_port(), free_port());
-    // The router listens on every interface of this host; each host reaches it at its link's
-    // far end. Plain TCP, unauthenticated: the namespaces are the test's own (tests/secure_bus.rs
-    // runs the authenticated deployment).
-    let _router = router(&[], &format!("tcp/0.0.0.0:{zport}"), &["--insecure-bus"]);
-    let via = |h: &Host| format!("tcp/{}:{zport}", h.host_addr);
-    let ns = ["--namespace", "fgnetns"];
+    // The router listens on every interface of this host, over TLS, and admits only holders of
+    // the deployment's certificates; each host reaches it at its link's far end, so the router's
+    // certificate names those addresses.
+    let certs_dir = dir.path().join("certs");
+    let addrs = [&h1.host_addr, &h2.host_addr, &h3.host_addr];
+    let host_flags: Vec<&str> = addrs.iter().flat_map(|a| ["--host", a.as_str()]).collect();
+    certs(&certs_dir, &host_flags);
+    let mut router_flags = vec!["--mtls".to_owned()];
+    router_flags.extend(tls(&certs_dir, Some("router")));
+    let _router = router(&[], &format!("tls/0.0.0.0:{zport}"), &strs(&router_flags));
+    let via = |h: &Host| format!("tls/{}:{zport}", h.host_addr);
+    let with_cert = |holder: &str| {
+        let mut v = vec!["--namespace".to_owned(), "fgnetns".to_owned()];
+        v.extend(tls(&certs_dir, Some(holder)));
+        v
+    };
     let (x1, x2, x3) = (h1.exec(), h2.exec(), h3.exec());
     let zenoh3 = via(h3);
     let _orch = serve_with(
@@ -151,13 +158,10 @@ async fn workers_in_other_namespaces_join_through_a_router_and_a_cut_worker_is_r
         &dir.path().join("netns.db"),
         &format!("{}:{http}", h3.addr),
         &[
-            "--zenoh-mode",
-            "client",
-            "--zenoh-connect",
-            &zenoh3,
-            ns[0],
-            ns[1],
-        ],
+            &["--zenoh-mode", "client", "--zenoh-connect", &zenoh3][..],
+            &strs(&with_cert("orchestrator")),
+        ]
+        .concat(),
         &hash,
     );
     let api = format!("http://{}:{http}", h3.addr);
@@ -172,10 +176,10 @@ async fn workers_in_other_namespaces_join_through_a_router_and_a_cut_worker_is_r
     // w1 joins from its host and starts a job (3 episodes); cut its link after its first
     // episode, mid-job. w2 joins from another host and must finish everything, w1's job
     // included.
-    let _w1 = worker_with(&strs(&x1), &via(h1), "w1", &ns);
+    let _w1 = worker_with(&strs(&x1), &via(h1), "w1", &strs(&with_cert("worker-1")));
     wait_for(&client, id, 1, Duration::from_secs(180)).await;
     h1.cut();
-    let _w2 = worker_with(&strs(&x2), &via(h2), "w2", &ns);
+    let _w2 = worker_with(&strs(&x2), &via(h2), "w2", &strs(&with_cert("worker-2")));
     wait_for(&client, id, total, Duration::from_secs(300)).await;
     let status = client.status(id).await.unwrap();
     assert_eq!(status.progress.recorded, total);

@@ -12,7 +12,9 @@ use std::process::Stdio;
 use std::time::{Duration, Instant};
 
 use faultgrid_client::{Client, EpisodeQuery};
-use faultgrid_schemas::messages::{AckStatus, ClaimGrant, ReportAck, ReportBatch, ReportBatchAck};
+use faultgrid_schemas::messages::{
+    AckStatus, ClaimGrant, ClaimRequest, ReportAck, ReportBatch, ReportBatchAck,
+};
 use support::{outcome_of, report};
 use tokio::io::{AsyncBufReadExt, BufReader};
 use tokio::process::{Child, Command};
@@ -31,7 +33,11 @@ backbones = ["scripted"]
 "#;
 const TOTAL: usize = 2 * 3 * 6;
 
-async fn start(db: &Path) -> (Child, String) {
+/// Fake workers, tasks beyond the test pack: one fixed address, not the pack's.
+const FIXED: &[&str] = &["--scene-pack", "resume-test"];
+
+/// `serve` on `db` over HTTP only, with `pack` (its scene pack flags).
+async fn start(db: &Path, pack: &[&str]) -> (Child, String) {
     let mut child = Command::new(BIN)
         .args(["serve", "--db"])
         .arg(db)
@@ -42,6 +48,7 @@ async fn start(db: &Path) -> (Child, String) {
             "300",
             "--no-zenoh",
         ])
+        .args(pack)
         .stdout(Stdio::piped())
         .stderr(Stdio::null())
         .kill_on_drop(true)
@@ -108,7 +115,7 @@ async fn slow_kill_9_mid_sweep_then_resume_loses_nothing_acknowledged() {
     let http = reqwest::Client::new();
 
     // 1. Launch through the CLI client against a real server.
-    let (mut server, base) = start(&db).await;
+    let (mut server, base) = start(&db, FIXED).await;
     let out = Command::new(BIN)
         .args(["sweep", "launch"])
         .arg(&spec_path)
@@ -193,7 +200,7 @@ async fn slow_kill_9_mid_sweep_then_resume_loses_nothing_acknowledged() {
     assert!(acked_before.len() >= 11);
 
     // 3. Restart on the same file: every acknowledged episode is there.
-    let (mut server, base) = start(&db).await;
+    let (mut server, base) = start(&db, FIXED).await;
     let present: HashSet<_> = recorded(&base, id).await.into_iter().collect();
     for ep in &acked_before {
         assert!(present.contains(ep), "acknowledged episode {ep:?} was lost");
@@ -313,4 +320,90 @@ async fn slow_kill_9_mid_sweep_then_resume_loses_nothing_acknowledged() {
         .unwrap()
         .unwrap();
     assert!(status.success(), "{status:?}");
+}
+
+/// An orchestrator that addressed cells with the whole pack's hash (`--scene-pack`, as earlier
+/// versions' `--pack` did), restarted on that pack: its cells are re-addressed with their tasks'
+/// hashes at start, keep their episodes, and stay the same cells when the pack gains a task; a
+/// worker whose copy of a task differs is granted none of that task's jobs.
+#[tokio::test]
+async fn restarting_on_the_pack_readdresses_old_cells_and_keeps_them_as_the_pack_grows() {
+    let dir = tempfile::tempdir().unwrap();
+    let db = dir.path().join("pack.db");
+    let pack = dir.path().join("pack");
+    let spec = faultgrid_schemas::SweepSpec::from_toml_str(SPEC).unwrap();
+    let http = reqwest::Client::new();
+
+    // Before: cells under `pack-a`; one job's episodes recorded.
+    let (mut server, base) = start(&db, &["--scene-pack", "pack-a"]).await;
+    let id = Client::new(&base, None).launch(&spec).await.unwrap().id;
+    let grants: ClaimGrant = post(
+        &http,
+        format!("{base}/api/worker/claim"),
+        &support::claim("w1", 1),
+    )
+    .await;
+    let g = &grants.jobs[0];
+    let reports = g
+        .episodes
+        .iter()
+        .map(|&e| report(g, "w1", e, outcome_of(e)));
+    let _: ReportBatchAck = post(
+        &http,
+        format!("{base}/api/worker/reports"),
+        &ReportBatch {
+            reports: reports.collect(),
+        },
+    )
+    .await;
+    let before = recorded(&base, id).await;
+    assert_eq!(before.len(), g.episodes.len());
+    server.kill().await.unwrap();
+
+    // Restarted on the pack whose hash that was: the episodes sit under the new addresses.
+    let tasks = [
+        ("libero_object/0", "task-o0"),
+        ("libero_object/1", "task-o1"),
+    ];
+    support::write_manifest(&pack, &tasks, "pack-a");
+    let pack_arg = ["--pack", pack.to_str().unwrap()];
+    let (mut server, base) = start(&db, &pack_arg).await;
+    let after = recorded(&base, id).await;
+    assert_eq!(after.len(), before.len());
+    let expected = faultgrid_orchestrator::grid::expand_with(&spec, |t| {
+        if t.index == 0 { "task-o0" } else { "task-o1" }
+    });
+    let ids: HashSet<&str> = expected.cells.iter().map(|c| c.id.0.as_str()).collect();
+    for (cell, _) in &after {
+        assert!(
+            ids.contains(cell.as_str()),
+            "{cell} is not a task-hash address"
+        );
+    }
+    server.kill().await.unwrap();
+
+    // The pack gains a task: a relaunch reuses every cell and episode.
+    support::write_manifest(
+        &pack,
+        &[tasks[0], tasks[1], ("libero_object/2", "task-o2")],
+        "pack-b",
+    );
+    let (mut server, base) = start(&db, &pack_arg).await;
+    let again = Client::new(&base, None).launch(&spec).await.unwrap();
+    assert_eq!((again.new_cells, again.reused_cells, again.jobs), (0, 6, 0));
+    assert_eq!(again.episodes_reused as usize, before.len());
+    // A worker whose copy of libero_object/1 differs is granted only libero_object/0's jobs.
+    let claim = ClaimRequest {
+        scene_packs: vec!["pack-c".into(), "task-o0".into(), "task-o1-edited".into()],
+        ..support::claim("w2", 100)
+    };
+    let grants: ClaimGrant = post(&http, format!("{base}/api/worker/claim"), &claim).await;
+    assert!(!grants.jobs.is_empty());
+    for g in &grants.jobs {
+        assert_eq!(
+            (g.cell.task.index, g.cell.scene_pack.as_str()),
+            (0, "task-o0")
+        );
+    }
+    server.kill().await.unwrap();
 }

@@ -6,14 +6,16 @@
 
 mod support;
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::process::Command;
 use std::time::Duration;
 
 use faultgrid_client::Client;
 use faultgrid_env::ScenePack;
 use faultgrid_schemas::sweep::SweepSpec;
-use support::{FAULTGRID, episodes, free_port, serve_with, wait_for, worker_with};
+use support::{
+    FAULTGRID, certs, episodes, free_port, serve_with, strs, tls, wait_for, worker_with,
+};
 
 const SPEC: &str = r#"
 name = "secure"
@@ -27,37 +29,8 @@ calibrators = ["none"]
 seed = 0
 "#;
 
-fn certs(out: &Path, extra: &[&str]) {
-    let status = Command::new(FAULTGRID)
-        .args(["certs", "--out"])
-        .arg(out)
-        .args(["--workers", "2"])
-        .args(extra)
-        .status()
-        .unwrap();
-    assert!(status.success(), "faultgrid certs failed");
-}
-
 fn path(p: PathBuf) -> String {
     p.display().to_string()
-}
-
-/// `--tls-ca`, `--tls-cert`, `--tls-key` for `holder` in `dir` (only the CA without a holder).
-fn tls(dir: &Path, holder: Option<&str>) -> Vec<String> {
-    let mut v = vec!["--tls-ca".to_owned(), path(dir.join("ca.pem"))];
-    if let Some(h) = holder {
-        v.extend([
-            "--tls-cert".to_owned(),
-            path(dir.join(format!("{h}.pem"))),
-            "--tls-key".to_owned(),
-            path(dir.join(format!("{h}.key"))),
-        ]);
-    }
-    v
-}
-
-fn strs(v: &[String]) -> Vec<&str> {
-    v.iter().map(String::as_str).collect()
 }
 
 /// Launches [`SPEC`], lets the intruders try for a while, checks they got nothing, then starts

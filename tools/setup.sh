@@ -6,7 +6,8 @@
 #   3. the exported LIBERO scene pack: `test` (make test's ten tasks), `all` (make setup-all: the
 #      four suites' 40), `demo` (the six of tools/demo-sweep.toml), `pack LIST` (make pack
 #      TASKS=LIST: tasks or whole suites, comma-separated), `base` (no pack: the rest only)
-#   4. the Python policy servers the remote-backbone tests launch (tools/requirements-servers.txt)
+#   4. the Python policy servers the remote-backbone tests launch (tools/requirements-servers.txt),
+#      and, for `test`, the API property tester (tools/requirements-apitest.txt, .venv-apitest)
 #   5. Mesa's EGL vendor (Debian: libegl1 libegl-mesa0 libgl1-mesa-dri) for headless camera rendering,
 #   6. Chromium (the dashboard test) and fonts-dejavu-core (text in PNG figures);
 #      Debian packages only when missing and only where apt-get exists
@@ -46,6 +47,21 @@ if [ ! -f "$VENV/.servers-$srv_hash" ] && { [ "$what" = test ] || [ "$what" = be
     || die "pip install of tools/requirements-servers.txt failed: check that PyPI is reachable, then rerun make setup"
   rm -f "$VENV"/.servers-*
   touch "$VENV/.servers-$srv_hash"
+fi
+# Test-only: the API property tester (schemathesis) in its own venv, pinned in full.
+if [ "$what" = test ]; then
+  api_hash=$(sha256sum tools/requirements-apitest.txt | cut -c1-12)
+  AVENV="$CACHE/venv-apitest-$api_hash"
+  if [ ! -f "$AVENV/.complete" ]; then
+    say "creating the API tester venv $AVENV (schemathesis, ~100 MB)"
+    rm -rf "$AVENV"
+    python3 -m venv "$AVENV" || die "python3 -m venv failed: install python3-venv (Debian: apt-get install python3-venv)"
+    "$AVENV/bin/pip" install --quiet --disable-pip-version-check -r tools/requirements-apitest.txt \
+      || die "pip install -r tools/requirements-apitest.txt failed: check that PyPI is reachable, then rerun make setup"
+    touch "$AVENV/.complete"
+  fi
+  [ -e .venv-apitest ] && [ ! -L .venv-apitest ] && die ".venv-apitest exists and is not a link into the cache: move it away and rerun make test"
+  ln -sfn "$AVENV" .venv-apitest
 fi
 [ -e .venv ] && [ ! -L .venv ] && die ".venv exists and is not a link into the cache: move it away and rerun make setup"
 ln -sfn "$VENV" .venv

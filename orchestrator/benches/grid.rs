@@ -5,7 +5,10 @@
 //!    skipped), in one `Scheduler::launch`;
 //! 2. ingest a result for every episode through the worker path (`claim` then `report_batch`, one
 //!    transaction per claim of 256 jobs);
-//! 3. time the grouped results query over the full table.
+//! 3. time the grouped results query over the full table;
+//! 4. move every cell from the whole pack's address to its task's (what `serve` does once when a
+//!    store made by a version before per-task addresses meets its pack), then relaunch the spec
+//!    on the pack: every cell and episode must be reused. Measured against the launch of step 1.
 //!
 //! Baseline, measured in the same run: bare `INSERT`s of two integers into a table with no
 //! index, in transactions of the same size, on the same kind of connection. The ratio says how
@@ -50,11 +53,13 @@ async fn main() {
     let store = Store::open(&dir.path().join("bench.db"))
         .await
         .expect("open the store");
+    // Addressed as before per-task addresses: every cell under the whole pack's hash.
     let config = SchedulerConfig {
         lease_ttl_ms: 3_600_000,
+        scene_pack: "bench-pack".into(),
         ..SchedulerConfig::default()
     };
-    let s = Scheduler::new(store, Arc::new(SystemClock), config);
+    let s = Scheduler::new(store.clone(), Arc::new(SystemClock), config.clone());
     let spec = SweepSpec::from_toml_str(PAPER).expect("the paper spec is valid");
 
     // 1. Expansion + persistence.
@@ -73,7 +78,7 @@ async fn main() {
 
     // 2. Ingestion through claim + report_batch.
     let provenance = Provenance {
-        scene_pack: "unknown-pack".into(),
+        scene_pack: "bench-pack".into(),
         mujoco_version: "3.3.0".into(),
         backbone: String::new(),
         calibrator: String::new(),
@@ -199,6 +204,65 @@ async fn main() {
     println!(
         "sweep status (progress counts): {:.1} ms",
         secs(t.elapsed()) * 1e3
+    );
+
+    // 4. Re-addressing, then a relaunch on the pack.
+    let pack = dir.path().join("pack");
+    std::fs::create_dir_all(&pack).expect("pack dir");
+    let tasks: serde_json::Map<String, serde_json::Value> = spec
+        .task_ids()
+        .into_iter()
+        .map(|t| {
+            let entry = serde_json::json!({ "hash": format!("task-{t}"), "language": "" });
+            (t.to_string(), entry)
+        })
+        .collect();
+    let manifest = serde_json::json!({
+        "format": faultgrid_schemas::pack::FORMAT,
+        "exporter_version": faultgrid_schemas::pack::EXPORTER_VERSION,
+        "versions": {},
+        "tasks": tasks,
+        "pack_hash": "bench-pack",
+    });
+    std::fs::write(pack.join("manifest.json"), manifest.to_string()).expect("manifest");
+    let manifest = faultgrid_schemas::PackManifest::from_json(&manifest.to_string())
+        .expect("BUG: a valid manifest");
+    let on_pack = Scheduler::new(
+        store,
+        Arc::new(SystemClock),
+        SchedulerConfig {
+            pack: Some(pack),
+            ..config
+        },
+    );
+    let t = Instant::now();
+    let moved = on_pack
+        .readdress_cells(&manifest)
+        .await
+        .expect("readdress")
+        .expect("first run");
+    let readdress = t.elapsed();
+    assert_eq!(moved.cells, launched.cells, "every cell moved");
+    println!(
+        "re-address {} cells to their tasks' hashes: {:.3} s ({:.1} µs a cell; {:.2}x the launch of step 1)",
+        moved.cells,
+        secs(readdress),
+        secs(readdress) * 1e6 / moved.cells as f64,
+        secs(readdress) / secs(launch)
+    );
+    let t = Instant::now();
+    let again = on_pack.launch(&spec).await.expect("relaunch");
+    println!(
+        "relaunch on the pack: {} cells reused, {} new, {} episodes reused, {:.3} s",
+        again.reused_cells,
+        again.new_cells,
+        again.episodes_reused,
+        secs(t.elapsed())
+    );
+    assert_eq!(
+        (again.new_cells, again.episodes_reused),
+        (0, launched.episodes),
+        "the re-addressed cells and their episodes are reused"
     );
 
     // Baseline: SQLite's floor for the same number of rows and transactions.

@@ -45,15 +45,28 @@ impl Grid {
     }
 }
 
-/// Expands `spec` into cells addressed under `scene_pack`.
+/// Expands `spec` into cells all addressed under `scene_pack` ([`expand_with`]).
+pub fn expand(spec: &SweepSpec, scene_pack: &str) -> Grid {
+    expand_with(spec, |_| scene_pack)
+}
+
+/// Expands `spec` into cells, each addressed under the scene pack `scene_pack` gives its task
+/// (the orchestrator's: the task's own hash from the pack's manifest).
 ///
 /// The fault-free cell exists once per (suite, task, backbone, calibrator), not once per joint;
 /// a (calibrator, fault kind) pair that [`CalibratorSpec::skip_reason`] rules out is skipped and counted.
 /// `spec` is assumed valid ([`SweepSpec::validate`]).
-pub fn expand(spec: &SweepSpec, scene_pack: &str) -> Grid {
+pub fn expand_with<'a>(spec: &SweepSpec, scene_pack: impl Fn(TaskId) -> &'a str) -> Grid {
     let mut cells = Vec::new();
     let skipped = walk(spec, |task, backbone, calibrator, fault| {
-        cells.push(plan(spec, scene_pack, task, backbone, calibrator, fault));
+        cells.push(plan(
+            spec,
+            scene_pack(task),
+            task,
+            backbone,
+            calibrator,
+            fault,
+        ));
     });
     Grid { cells, skipped }
 }

@@ -48,6 +48,6 @@ pub mod store;
 pub mod views;
 
 pub use error::{Error, Result};
-pub use scheduler::{Scheduler, SchedulerConfig, SweepAction};
+pub use scheduler::{Readdressed, Scheduler, SchedulerConfig, SweepAction};
 pub use store::Store;
 pub use views::Views;

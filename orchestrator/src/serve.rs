@@ -97,10 +97,11 @@ pub async fn serve(opts: ServeOptions) -> Result<()> {
         None => None,
         Some(zenoh) => Some(zenoh.config().map_err(|e| Error::Bus(e.to_string()))?),
     };
-    if let Some(dir) = &opts.pack {
-        // Fail at start, not at the first launch, when the pack is missing or unreadable.
-        crate::scheduler::read_manifest(dir)?;
-    }
+    // Fail at start, not at the first launch, when the pack is missing or unreadable.
+    let manifest = match &opts.pack {
+        Some(dir) => Some(crate::scheduler::read_manifest(dir)?),
+        None => None,
+    };
     let store = Store::open(&opts.db).await?;
     let scheduler = Scheduler::new(
         store,
@@ -117,6 +118,16 @@ pub async fn serve(opts: ServeOptions) -> Result<()> {
             ..SchedulerConfig::default()
         },
     );
+    if let Some(manifest) = &manifest
+        && let Some(done) = scheduler.readdress_cells(manifest).await?
+        && done.cells + done.kept > 0
+    {
+        eprintln!(
+            "re-addressed {} cells of scene pack {} with their tasks' own hashes ({} kept their \
+             address); their recorded episodes are reused",
+            done.cells, manifest.pack_hash, done.kept
+        );
+    }
     let listener = tokio::net::TcpListener::bind(opts.http)
         .await
         .map_err(|source| Error::Io {

@@ -767,3 +767,95 @@ fn garbage_bodies_get_4xx_never_5xx() {
     assert_eq!(health, StatusCode::OK);
     rt.block_on(s.stop());
 }
+
+/// The API keeps the contract its document states, checked from outside by a third-party
+/// property-based tester: schemathesis (pinned in `tools/requirements-apitest.txt`, installed in
+/// `.venv-apitest` by `make test`'s set-up) reads `/api/openapi.json` of a real server that
+/// requires a token and holds a sweep with episodes, generates requests for every operation, valid
+/// ones and ones the document forbids, and checks every answer: no 5xx, only documented statuses,
+/// bodies matching their schemas, valid requests accepted, invalid ones refused, no POST taken
+/// without the token. A fixed seed and example count make the run the same each time.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_api_keeps_the_contract_its_document_states() {
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let tester = root.join(".venv-apitest/bin/schemathesis");
+    assert!(
+        tester.is_file(),
+        "{} is missing: run `make setup` (tools/setup.sh test installs the API tester)",
+        tester.display()
+    );
+    let s = TestServer::start(Some("contract")).await;
+    let launched: LaunchResponse = s
+        .http
+        .post(s.url("/api/sweeps"))
+        .bearer_auth("contract")
+        .json(&small_json())
+        .send()
+        .await
+        .unwrap()
+        .json()
+        .await
+        .unwrap();
+    let grants: ClaimGrant = s
+        .http
+        .post(s.url("/api/worker/claim"))
+        .bearer_auth("contract")
+        .json(&support::claim("w", 2))
+        .send()
+        .await
+        .unwrap()
+        .json()
+        .await
+        .unwrap();
+    let reports = grants
+        .jobs
+        .iter()
+        .flat_map(|g| g.episodes.iter().map(|&e| report(g, "w", e, outcome_of(e))))
+        .collect();
+    let r = s
+        .http
+        .post(s.url("/api/worker/reports"))
+        .bearer_auth("contract")
+        .json(&ReportBatch { reports })
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), StatusCode::OK);
+
+    let work = tempfile::tempdir().unwrap();
+    let out = tokio::process::Command::new(&tester)
+        .arg("--config-file")
+        .arg(root.join("orchestrator/tests/schemathesis.toml"))
+        .arg("run")
+        .arg(s.url("/api/openapi.json"))
+        .args([
+            "--checks",
+            "all",
+            "--max-examples",
+            "25",
+            "--seed",
+            "20261217",
+        ])
+        .args([
+            "--workers",
+            "1",
+            "--generation-database",
+            "none",
+            "--no-color",
+        ])
+        .args(["--header", "Authorization: Bearer contract"])
+        .current_dir(work.path())
+        .output()
+        .await
+        .unwrap();
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "schemathesis found contract failures (sweep {}):\n{text}\n{}",
+        launched.id,
+        String::from_utf8_lossy(&out.stderr)
+    );
+    // It did test the operations: a run that tested nothing would pass too.
+    assert!(text.contains("passed"), "{text}");
+    s.stop().await;
+}

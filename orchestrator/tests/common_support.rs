@@ -122,3 +122,36 @@ pub async fn run_to_completion(s: &Scheduler, worker: &str) -> u64 {
         s.report_batch(&reports).await.unwrap();
     }
 }
+
+/// Writes a scene pack manifest into `dir` (the orchestrator reads nothing else of a pack) with
+/// `tasks` as (`<suite>/<index>`, hash) and the whole pack's hash `pack_hash`.
+pub fn write_manifest(
+    dir: &std::path::Path,
+    tasks: &[(&str, &str)],
+    pack_hash: &str,
+) -> faultgrid_schemas::PackManifest {
+    use faultgrid_schemas::pack::{EXPORTER_VERSION, FORMAT, ManifestTask};
+    let manifest = faultgrid_schemas::PackManifest {
+        format: FORMAT.into(),
+        exporter_version: EXPORTER_VERSION.into(),
+        versions: Default::default(),
+        tasks: tasks
+            .iter()
+            .map(|(task, hash)| {
+                let entry = ManifestTask {
+                    hash: (*hash).into(),
+                    language: format!("do {task}"),
+                };
+                ((*task).to_owned(), entry)
+            })
+            .collect(),
+        pack_hash: pack_hash.into(),
+    };
+    std::fs::create_dir_all(dir).unwrap();
+    std::fs::write(
+        dir.join("manifest.json"),
+        serde_json::to_string_pretty(&manifest).unwrap(),
+    )
+    .unwrap();
+    manifest
+}

@@ -8,7 +8,7 @@ mod support;
 use std::collections::HashSet;
 
 use faultgrid_orchestrator::scheduler::Rejection;
-use faultgrid_orchestrator::{Error, SchedulerConfig, SweepAction, grid};
+use faultgrid_orchestrator::{Error, Readdressed, SchedulerConfig, SweepAction, grid};
 use faultgrid_schemas::api::{Axis, SweepState};
 use faultgrid_schemas::messages::{
     AckStatus, ClaimRequest, EpisodeOutcome, EpisodeReport, Heartbeat, JobGrant, LeaseRelease,
@@ -379,6 +379,139 @@ async fn a_worker_on_another_scene_pack_is_never_granted_the_cells_jobs() {
         s2.claim(&on(&["pack-2"])).await.unwrap().jobs.len(),
         8,
         "cells addressed with unknown-pack go to any worker"
+    );
+}
+
+/// With a pack, each cell is addressed with its task's own hash: the cells of a spec keep their
+/// ids (and episodes) when the pack gains a task, a worker whose copy of a task differs gets none
+/// of that task's jobs, and cells an earlier version addressed with the whole pack's hash are
+/// moved to the same addresses, once, with their episodes.
+#[tokio::test]
+async fn cells_are_addressed_by_task_hash_and_keep_it_when_the_pack_grows() {
+    let dir = tempfile::tempdir().unwrap();
+    let pack = dir.path().join("pack");
+    let small = spec(SMALL); // libero_goal 0 and 1: 4 cells, 16 episodes
+    // An earlier version: every cell under the whole pack's hash `pack-a`.
+    let (old, _) = scheduler_with(
+        &dir,
+        SchedulerConfig {
+            scene_pack: "pack-a".into(),
+            ..SchedulerConfig::default()
+        },
+    )
+    .await;
+    let first = old.launch(&small).await.unwrap().id;
+    let g = old.claim(&claim("w", 1)).await.unwrap().jobs.remove(0);
+    for &e in &g.episodes {
+        old.report(&report(&g, "w", e, outcome_of(e)))
+            .await
+            .unwrap();
+    }
+    let old_ids: HashSet<String> = grid::expand(&small, "pack-a")
+        .cells
+        .into_iter()
+        .map(|c| c.id.0)
+        .collect();
+    old.store().close().await;
+
+    // Now: the same store, the pack `pack-a` on disk.
+    let tasks = [("libero_goal/0", "task-g0"), ("libero_goal/1", "task-g1")];
+    let manifest = write_manifest(&pack, &tasks, "pack-a");
+    let (s, _) = scheduler_with(
+        &dir,
+        SchedulerConfig {
+            pack: Some(pack.clone()),
+            ..SchedulerConfig::default()
+        },
+    )
+    .await;
+    let moved = s.readdress_cells(&manifest).await.unwrap().unwrap();
+    assert_eq!((moved.cells, moved.kept), (4, 0));
+    assert_eq!(
+        s.readdress_cells(&manifest).await.unwrap(),
+        None,
+        "runs once per pack"
+    );
+    let hash_of = |t: faultgrid_schemas::TaskId| manifest.task_hash(t).unwrap();
+    let new_ids: HashSet<String> = grid::expand_with(&small, hash_of)
+        .cells
+        .into_iter()
+        .map(|c| c.id.0)
+        .collect();
+    assert!(new_ids.is_disjoint(&old_ids), "the address changed");
+    // The old sweep's episodes now sit under the new addresses.
+    let recorded = s
+        .views()
+        .sweep_status(first)
+        .await
+        .unwrap()
+        .progress
+        .recorded;
+    assert_eq!(recorded, g.episodes.len() as u64);
+    let again = s.launch(&small).await.unwrap();
+    assert_eq!(
+        (
+            again.new_cells,
+            again.reused_cells,
+            again.jobs,
+            again.episodes_reused
+        ),
+        (0, 4, 0, recorded)
+    );
+
+    // The pack gains a task (a new whole-pack hash): the cells keep their addresses.
+    let grown = write_manifest(
+        &pack,
+        &[tasks[0], tasks[1], ("libero_goal/2", "task-g2")],
+        "pack-b",
+    );
+    assert_eq!(
+        s.readdress_cells(&grown).await.unwrap(),
+        Some(Readdressed {
+            at_ms: 1_000_000,
+            ..Readdressed::default()
+        }),
+        "no cell was under pack-b"
+    );
+    let grown_launch = s.launch(&small).await.unwrap();
+    assert_eq!((grown_launch.new_cells, grown_launch.reused_cells), (0, 4));
+    let status = s.views().sweep_status(grown_launch.id).await.unwrap();
+    assert_eq!(
+        status.scene_pack, "pack-b",
+        "the sweep records the whole pack"
+    );
+
+    // A worker whose libero_goal/0 differs gets only libero_goal/1's jobs, under that task's hash.
+    let on = |packs: &[&str]| ClaimRequest {
+        scene_packs: packs.iter().map(|p| (*p).to_owned()).collect(),
+        ..claim("w2", 64)
+    };
+    let grants = s
+        .claim(&on(&["pack-c", "task-g0-edited", "task-g1"]))
+        .await
+        .unwrap()
+        .jobs;
+    assert!(!grants.is_empty());
+    assert!(
+        grants
+            .iter()
+            .all(|g| g.cell.task.index == 1 && g.cell.scene_pack == "task-g1"),
+        "{grants:?}"
+    );
+    // Its reports name its own pack and the task's hash: recorded. A report from a copy of the
+    // task that is not the cell's is refused.
+    let g = &grants[0];
+    let mut honest = report(g, "w2", g.episodes[0], EpisodeOutcome::Success);
+    honest.provenance.scene_pack = "pack-c".into();
+    honest.metrics.task_hash = Some("task-g1".into());
+    let mut stale = report(g, "w2", g.episodes[1], EpisodeOutcome::Success);
+    stale.provenance.scene_pack = "pack-c".into();
+    stale.metrics.task_hash = Some("task-g1-old".into());
+    assert_eq!(s.report(&honest).await.unwrap().status, AckStatus::Recorded);
+    let ack = s.report(&stale).await.unwrap();
+    assert!(
+        matches!(&ack.status, AckStatus::Rejected { reason } if reason.contains("scene pack")),
+        "{ack:?}"
     );
 }
 

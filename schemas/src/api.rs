@@ -389,6 +389,9 @@ pub struct EpisodeQuery {
 }
 
 impl EpisodeQuery {
+    /// The parameters whose values are integers (`release_at` also takes `none`).
+    pub const INTEGERS: &[&str] = &["joint", "release_at", "after", "limit"];
+
     /// Page size when the query gives none.
     pub const DEFAULT_LIMIT: u32 = 100;
     /// Largest page.

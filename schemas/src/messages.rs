@@ -102,6 +102,7 @@ impl CellDescription {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct WorkerAnnounce {
     /// Stable, unique worker name, e.g. `host-a/1234`.
+    #[schemars(length(min = 1))]
     pub worker: String,
     /// Backbones it can run; empty means any.
     #[serde(default)]
@@ -121,6 +122,7 @@ pub struct WorkerAnnounce {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct ClaimRequest {
     /// Who claims.
+    #[schemars(length(min = 1))]
     pub worker: String,
     /// At most this many jobs (1..=256).
     pub max_jobs: u32,
@@ -236,6 +238,7 @@ pub struct EpisodeReport {
     /// Wall-clock seconds the episode took on the worker.
     pub wall_time_s: f64,
     /// Who ran it.
+    #[schemars(length(min = 1))]
     pub worker: String,
     /// What produced it.
     pub provenance: Provenance,
@@ -293,6 +296,7 @@ pub struct ReportBatchAck {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct Heartbeat {
     /// Who.
+    #[schemars(length(min = 1))]
     pub worker: String,
     /// The leases it is still working on.
     #[serde(default)]
@@ -316,6 +320,7 @@ pub struct HeartbeatAck {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct LeaseRelease {
     /// Who.
+    #[schemars(length(min = 1))]
     pub worker: String,
     /// The leases handed back; empty means all of the worker's.
     #[serde(default)]

@@ -47,7 +47,7 @@ pub struct Measurements {
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize, JsonSchema)]
 pub struct EpisodeMetrics {
     /// What the rollout measured; `None` in infra-error reports (nothing ran to the end).
-    #[serde(flatten, default)]
+    #[serde(flatten, default, deserialize_with = "all_or_none")]
     pub measurements: Option<Measurements>,
     /// Content hash of the task's scene (the pack's per-task hash) the episode ran on.
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -68,6 +68,65 @@ pub struct EpisodeMetrics {
     /// `jparc_teacher` rollouts) and fields this version does not know.
     #[serde(flatten)]
     pub extensions: BTreeMap<String, serde_json::Value>,
+}
+
+/// `EpisodeMetrics::measurements`: all of [`Measurements`]' fields or none of them. A flattened
+/// `Option` alone would read a malformed or partial set as `None` and drop what was sent.
+fn all_or_none<'de, D: serde::Deserializer<'de>>(d: D) -> Result<Option<Measurements>, D::Error> {
+    use serde::de::Error as _;
+    /// Every field optional, each with its own type: a wrong type is an error, an absent one
+    /// is not.
+    #[derive(Deserialize)]
+    struct Sent {
+        atoms: Option<Vec<bool>>,
+        goal_residual: Option<Vec<f64>>,
+        joint_min: Option<[f64; 7]>,
+        joint_max: Option<[f64; 7]>,
+        joint_range_used: Option<[f64; 7]>,
+        eef_path_m: Option<f64>,
+        final_eef_pos: Option<[f64; 3]>,
+        joint_span: Option<[f64; 7]>,
+        probe_jacobian_norm: Option<[f64; 7]>,
+    }
+    let s = Sent::deserialize(d)?;
+    match (
+        s.atoms,
+        s.goal_residual,
+        s.joint_min,
+        s.joint_max,
+        s.joint_range_used,
+        s.eef_path_m,
+        s.final_eef_pos,
+    ) {
+        (
+            Some(atoms),
+            Some(goal_residual),
+            Some(joint_min),
+            Some(joint_max),
+            Some(joint_range_used),
+            Some(eef_path_m),
+            Some(final_eef_pos),
+        ) => Ok(Some(Measurements {
+            atoms,
+            goal_residual,
+            joint_min,
+            joint_max,
+            joint_range_used,
+            eef_path_m,
+            final_eef_pos,
+            joint_span: s.joint_span,
+            probe_jacobian_norm: s.probe_jacobian_norm,
+        })),
+        (None, None, None, None, None, None, None)
+            if s.joint_span.is_none() && s.probe_jacobian_norm.is_none() =>
+        {
+            Ok(None)
+        }
+        _ => Err(D::Error::custom(
+            "measurements are all or nothing: atoms, goal_residual, joint_min, joint_max, \
+             joint_range_used, eef_path_m and final_eef_pos come together",
+        )),
+    }
 }
 
 #[cfg(test)]
@@ -92,6 +151,20 @@ mod tests {
             "max_steps": 300,
             "jparc_teacher": {"format": 1},
         })
+    }
+
+    #[test]
+    fn malformed_or_partial_measurements_are_refused_not_dropped() {
+        let mut bad = measured();
+        bad["probe_jacobian_norm"] = serde_json::json!({});
+        let e = serde_json::from_value::<EpisodeMetrics>(bad).unwrap_err();
+        assert!(e.to_string().contains("invalid type: map"), "{e}");
+        let mut partial = measured();
+        partial.as_object_mut().unwrap().remove("eef_path_m");
+        let e = serde_json::from_value::<EpisodeMetrics>(partial).unwrap_err();
+        assert!(e.to_string().contains("all or nothing"), "{e}");
+        let none: EpisodeMetrics = serde_json::from_str(r#"{"replans": 3}"#).unwrap();
+        assert_eq!(none.measurements, None);
     }
 
     #[test]

@@ -63,6 +63,11 @@ impl PackManifest {
         self.tasks.contains_key(&task.to_string())
     }
 
+    /// `task`'s content hash, if the pack holds it: what a cell of `task` is addressed with.
+    pub fn task_hash(&self, task: TaskId) -> Option<&str> {
+        self.tasks.get(&task.to_string()).map(|t| t.hash.as_str())
+    }
+
     /// The tasks of `wanted` the pack does not hold, sorted, each once.
     pub fn missing(&self, wanted: impl IntoIterator<Item = TaskId>) -> Vec<TaskId> {
         let mut out: Vec<TaskId> = wanted.into_iter().filter(|t| !self.contains(*t)).collect();

@@ -20,12 +20,17 @@ pub struct ServeArgs {
     /// Require `Authorization: Bearer <TOKEN>` on every mutating endpoint.
     #[arg(long, env = "FAULTGRID_TOKEN")]
     token: Option<String>,
-    /// Scene pack hash written into new cells' content addresses, when `--pack` is not given.
-    #[arg(long, default_value = "unknown-pack", conflicts_with = "pack")]
-    scene_pack: String,
-    /// The scene pack the sweeps run on (the directory `make setup` exports). Each launch reads
-    /// its manifest: the pack's hash goes into new cells' content addresses, and a spec naming a
+    /// One hash written into every new cell's content address, in place of a pack's task hashes
+    /// (for an orchestrator without the pack on its machine; reports' packs are then checked
+    /// against this hash only).
+    #[arg(long, conflicts_with = "pack")]
+    scene_pack: Option<String>,
+    /// The scene pack the sweeps run on [default: FAULTGRID_PACK, else the pack `make setup`
+    /// exports, ~/.cache/faultgrid/pack, when it is there]. Each launch reads its manifest: every
+    /// new cell is addressed with its task's own hash (a cell keeps its address when the pack
+    /// gains tasks), workers on another pack are granted none of its jobs, and a spec naming a
     /// task the pack lacks is rejected at once with the `make pack TASKS=...` that exports it.
+    /// Cells made under this pack's whole hash by earlier versions are re-addressed at start.
     #[arg(long)]
     pack: Option<PathBuf>,
     /// Lease length in milliseconds; workers heartbeat well within it.
@@ -60,8 +65,11 @@ impl TryFrom<ServeArgs> for ServeOptions {
             db: a.db,
             http: a.http,
             token: a.token,
-            scene_pack: a.scene_pack,
-            pack: a.pack,
+            pack: match (&a.scene_pack, a.pack) {
+                (None, None) => default_pack(),
+                (_, pack) => pack,
+            },
+            scene_pack: a.scene_pack.unwrap_or_else(|| "unknown-pack".to_owned()),
             lease_ttl_ms: a.lease_ttl_ms,
             max_attempts: a.max_attempts,
             retry_backoff_ms: a.retry_backoff_ms,
@@ -71,6 +79,22 @@ impl TryFrom<ServeArgs> for ServeOptions {
             zenoh: a.bus.zenoh()?,
         })
     }
+}
+
+/// The pack `serve` uses when neither `--pack` nor `--scene-pack` is given: the default pack
+/// directory when it holds a manifest; otherwise none, with a warning, because reports' scene
+/// packs cannot be checked against `unknown-pack` cells.
+fn default_pack() -> Option<PathBuf> {
+    let dir = faultgrid_schemas::pack::default_dir(None);
+    if dir.join("manifest.json").is_file() {
+        return Some(dir);
+    }
+    eprintln!(
+        "warning: no scene pack at {} (`make setup` exports one; or pass --pack DIR): new cells \
+         are addressed with `unknown-pack`, so workers' scene packs are not checked",
+        dir.display()
+    );
+    None
 }
 
 /// Runs the orchestrator until SIGTERM / Ctrl-C.

@@ -208,3 +208,36 @@ pub async fn wait_for(client: &Client, id: i64, recorded_at_least: u64, limit: D
         tokio::time::sleep(Duration::from_millis(100)).await;
     }
 }
+
+/// `faultgrid certs --out out --workers 2` with `extra` flags (`--host`, `--passwords`): a CA,
+/// `orchestrator`, `router`, `worker-1` and `worker-2`.
+pub fn certs(out: &Path, extra: &[&str]) {
+    let status = Command::new(FAULTGRID)
+        .args(["certs", "--out"])
+        .arg(out)
+        .args(["--workers", "2"])
+        .args(extra)
+        .status()
+        .unwrap();
+    assert!(status.success(), "faultgrid certs failed");
+}
+
+/// `--tls-ca`, `--tls-cert`, `--tls-key` for `holder` in `dir` (only the CA without a holder).
+pub fn tls(dir: &Path, holder: Option<&str>) -> Vec<String> {
+    let file = |name: String| dir.join(name).display().to_string();
+    let mut v = vec!["--tls-ca".to_owned(), file("ca.pem".into())];
+    if let Some(h) = holder {
+        v.extend([
+            "--tls-cert".to_owned(),
+            file(format!("{h}.pem")),
+            "--tls-key".to_owned(),
+            file(format!("{h}.key")),
+        ]);
+    }
+    v
+}
+
+/// Borrowed views of owned arguments.
+pub fn strs(v: &[String]) -> Vec<&str> {
+    v.iter().map(String::as_str).collect()
+}

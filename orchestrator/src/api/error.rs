@@ -8,6 +8,7 @@ use axum::response::{IntoResponse, Response};
 use faultgrid_client::ClientError;
 use faultgrid_schemas::api::{ApiError, ApiErrorBody};
 use faultgrid_schemas::sweep::SpecError;
+use schemars::JsonSchema;
 use serde::de::DeserializeOwned;
 
 use crate::error::Error;
@@ -130,7 +131,7 @@ impl IntoResponse for Error {
 /// answering 400 on malformed JSON, 413 on an oversized body and 415 on a non-JSON content type.
 pub struct ApiJson<T>(pub T);
 
-impl<S: Send + Sync, T: DeserializeOwned> FromRequest<S> for ApiJson<T> {
+impl<S: Send + Sync, T: DeserializeOwned + JsonSchema> FromRequest<S> for ApiJson<T> {
     type Rejection = HttpError;
 
     async fn from_request(req: Request, state: &S) -> Result<Self, Self::Rejection> {
@@ -162,8 +163,29 @@ pub async fn read_body<S: Send + Sync>(req: Request, state: &S) -> Result<Bytes,
     })
 }
 
-/// Parses JSON bytes with the failing field's path in the error.
-pub fn parse_json<T: DeserializeOwned>(bytes: &[u8]) -> Result<T, HttpError> {
+/// Parses JSON bytes with the failing field's path in the error. A body the type refuses only
+/// because it sends an integer as `2893.0` (which JSON Schema, and so the API document, counts as
+/// an integer) is read again with those numbers as integers.
+pub fn parse_json<T: DeserializeOwned + JsonSchema>(bytes: &[u8]) -> Result<T, HttpError> {
+    match parse_json_exact(bytes) {
+        Err(refused) => match integral_floats_fixed::<T>(bytes) {
+            Some(fixed) => parse_json_exact(&fixed),
+            None => Err(refused),
+        },
+        ok => ok,
+    }
+}
+
+/// `bytes` with every integral float that `T`'s schema declares `integer` written as an integer,
+/// if `bytes` is JSON and has one.
+pub fn integral_floats_fixed<T: JsonSchema>(bytes: &[u8]) -> Option<Vec<u8>> {
+    let mut value: serde_json::Value = serde_json::from_slice(bytes).ok()?;
+    let document = serde_json::to_value(schemars::schema_for!(T)).expect("BUG: a schema is JSON");
+    faultgrid_schemas::json_schema::integral_floats_as_integers(&mut value, &document)
+        .then(|| serde_json::to_vec(&value).expect("BUG: a value serialises"))
+}
+
+fn parse_json_exact<T: DeserializeOwned>(bytes: &[u8]) -> Result<T, HttpError> {
     let de = &mut serde_json::Deserializer::from_slice(bytes);
     let value: T = serde_path_to_error::deserialize(&mut *de).map_err(|e| {
         HttpError::new(

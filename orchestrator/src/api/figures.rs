@@ -11,7 +11,7 @@ use faultgrid_schemas::api::{FigureKind, SensitivityReport};
 use serde::Deserialize;
 
 use super::ApiContext;
-use super::sweeps::sweep_id;
+use super::sweeps::{parse_id, sweep_id};
 use crate::error::Error;
 use faultgrid_plot::Format;
 
@@ -23,7 +23,7 @@ pub(super) fn router() -> Router<ApiContext> {
 
 async fn sensitivity(
     State(ctx): State<ApiContext>,
-    id: Result<Path<i64>, PathRejection>,
+    id: Result<Path<String>, PathRejection>,
 ) -> Result<Json<SensitivityReport>, Error> {
     Ok(Json(ctx.views.sensitivity(sweep_id(id)?).await?))
 }
@@ -36,15 +36,12 @@ struct FigureQuery {
 
 async fn figure(
     State(ctx): State<ApiContext>,
-    path: Result<Path<(i64, String)>, PathRejection>,
+    path: Result<Path<(String, String)>, PathRejection>,
     query: Result<Query<FigureQuery>, QueryRejection>,
 ) -> Result<Response, Error> {
-    let Path((id, kind)) = path.map_err(|e| {
-        Error::BadRequest(format!(
-            "bad figure path: {} (sweep ids are integers)",
-            e.body_text()
-        ))
-    })?;
+    let Path((id, kind)) =
+        path.map_err(|e| Error::BadRequest(format!("bad figure path: {}", e.body_text())))?;
+    let id = parse_id(&id)?;
     let kind: FigureKind = kind.parse().map_err(Error::BadRequest)?;
     let Query(q) = query.map_err(|e| Error::BadRequest(e.body_text()))?;
     let format = Format::parse(q.format.as_deref().unwrap_or("svg"))?;

@@ -25,8 +25,8 @@ async fn workers(State(ctx): State<ApiContext>) -> Result<Json<WorkerList>, Erro
     Ok(Json(ctx.views.workers().await?))
 }
 
-async fn openapi() -> Json<serde_json::Value> {
-    Json(super::openapi::document())
+async fn openapi(State(ctx): State<ApiContext>) -> Json<serde_json::Value> {
+    Json(super::openapi::document(ctx.token.is_some()))
 }
 
 async fn healthz(State(ctx): State<ApiContext>) -> Result<Json<Health>, Error> {

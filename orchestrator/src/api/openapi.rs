@@ -31,44 +31,81 @@ pub struct Endpoint {
     pub path: &'static str,
     /// One line.
     pub summary: &'static str,
-    /// Query parameters: (name, description).
-    pub query: &'static [(&'static str, &'static str)],
+    /// Query parameters.
+    pub query: &'static [Param],
     /// JSON request body.
     pub request: Option<SchemaFn>,
     /// Success status and body (`None`: not JSON; `content` says what).
     pub ok: (u16, Option<SchemaFn>),
-    /// Content type of a non-JSON success body.
+    /// Content types of a non-JSON success body, comma-separated.
     pub content: &'static str,
 }
 
-const EPISODE_FILTERS: &[(&str, &str)] = &[
-    (
+/// A query parameter: its name, one line, and its JSON Schema (as JSON text), which says exactly
+/// what the handler accepts: a value outside it is a 400, a value inside it never is.
+pub struct Param {
+    /// Name.
+    pub name: &'static str,
+    /// One line.
+    pub description: &'static str,
+    /// JSON Schema of the value.
+    pub schema: &'static str,
+}
+
+const fn param(name: &'static str, description: &'static str, schema: &'static str) -> Param {
+    Param {
+        name,
+        description,
+        schema,
+    }
+}
+
+const ANY: &str = r#"{ "type": "string" }"#;
+
+const EPISODE_FILTERS: &[Param] = &[
+    param(
         "outcome",
         "success, task_failure or infra_error (lists logged errors)",
+        r#"{ "type": "string", "enum": ["success", "task_failure", "infra_error"] }"#,
     ),
-    ("suite", "suite name"),
-    ("task", "task id <suite>/<index>"),
-    ("fault", "fault kind: none, lock, range, friction"),
-    ("joint", "faulted joint 0..6"),
-    ("backbone", "backbone"),
-    ("calibrator", "calibrator"),
-    ("cell", "cell id"),
-    ("worker", "worker name"),
-    (
+    param("suite", "suite name", ANY),
+    param("task", "task id <suite>/<index>", ANY),
+    param("fault", "fault kind: none, lock, range, friction", ANY),
+    param(
+        "joint",
+        "faulted joint 0..6",
+        r#"{ "type": "integer", "minimum": 0, "maximum": 255 }"#,
+    ),
+    param("backbone", "backbone", ANY),
+    param("calibrator", "calibrator", ANY),
+    param("cell", "cell id", ANY),
+    param("worker", "worker name", ANY),
+    param(
         "level",
         "fault level (range ratio, friction scale), or `none` for the cells without one",
+        r#"{ "anyOf": [{ "type": "number" }, { "type": "string", "const": "none" }] }"#,
     ),
-    (
+    param(
         "release_at",
         "the step a fault is released at, or `none` for faults that last the whole episode",
+        r#"{ "anyOf": [{ "type": "integer", "minimum": 0, "maximum": 4294967295 }, { "type": "string", "const": "none" }] }"#,
     ),
-    ("after", "cursor: next_after of the previous page"),
-    ("limit", "page size 1..=1000 (default 100)"),
+    param(
+        "after",
+        "cursor: next_after of the previous page",
+        r#"{ "type": "integer", "format": "int64" }"#,
+    ),
+    param(
+        "limit",
+        "page size 1..=1000 (default 100)",
+        r#"{ "type": "integer", "minimum": 1, "maximum": 1000 }"#,
+    ),
 ];
 
-const GROUP_BY: &[(&str, &str)] = &[(
+const GROUP_BY: &[Param] = &[param(
     "group_by",
-    "comma-separated subset of suite, task, fault, level, joint, backbone, calibrator, release_at",
+    "comma-separated subset of suite, task, fault, level, joint, backbone, calibrator, release_at (each at most once)",
+    r#"{ "type": "array", "uniqueItems": true, "items": { "type": "string", "enum": ["suite", "task", "fault", "level", "joint", "backbone", "calibrator", "release_at"] } }"#,
 )];
 
 /// Every endpoint the router serves.
@@ -176,10 +213,14 @@ pub const ENDPOINTS: &[Endpoint] = &[
         method: "get",
         path: "/api/sweeps/{id}/figures/{kind}",
         summary: "A figure: heatmap, friction-curve, accumulation or sensitivity; every mark's numbers in data-* attributes",
-        query: &[("format", "svg (default) or png")],
+        query: &[param(
+            "format",
+            "svg (default) or png",
+            r#"{ "type": "string", "enum": ["svg", "png"] }"#,
+        )],
         request: None,
         ok: (200, None),
-        content: "image/svg+xml",
+        content: "image/svg+xml,image/png",
     },
     Endpoint {
         method: "get",
@@ -273,8 +314,9 @@ pub const ENDPOINTS: &[Endpoint] = &[
     },
 ];
 
-/// The OpenAPI document.
-pub fn document() -> Value {
+/// The OpenAPI document of a server that requires a bearer token on every POST (`token`), or on
+/// none.
+pub fn document(token: bool) -> Value {
     let mut g = SchemaSettings::draft2020_12()
         .with(|s| s.definitions_path = "/components/schemas".into())
         .into_generator();
@@ -284,17 +326,11 @@ pub fn document() -> Value {
         let mut op = Map::new();
         op.insert("summary".into(), json!(e.summary));
         op.insert("operationId".into(), json!(operation_id(e)));
-        let mut params: Vec<Value> = e
-            .query
-            .iter()
-            .map(|(name, description)| {
-                json!({ "name": name, "in": "query", "required": false, "description": description, "schema": { "type": "string" } })
-            })
-            .collect();
+        let mut params: Vec<Value> = e.query.iter().map(query_param).collect();
         if e.path.contains("{id}") {
             params.insert(
                 0,
-                json!({ "name": "id", "in": "path", "required": true, "description": "sweep id", "schema": { "type": "integer" } }),
+                json!({ "name": "id", "in": "path", "required": true, "description": "sweep id", "schema": { "type": "integer", "format": "int64" } }),
             );
         }
         if e.path.contains("{kind}") {
@@ -303,12 +339,10 @@ pub fn document() -> Value {
                 json!({ "name": "kind", "in": "path", "required": true, "description": "heatmap, friction-curve, accumulation or sensitivity", "schema": { "type": "string", "enum": ["heatmap", "friction-curve", "accumulation", "sensitivity"] } }),
             );
         }
-        if !params.is_empty() {
-            op.insert("parameters".into(), Value::Array(params));
-        }
+        let spec_body = e.path == "/api/sweeps" || e.path == "/api/sweeps/plan";
         if let Some(request) = e.request {
             let mut content = json!({ "application/json": { "schema": request(&mut g) } });
-            if e.path == "/api/sweeps" || e.path == "/api/sweeps/plan" {
+            if spec_body {
                 content["application/toml"] = json!({ "schema": { "type": "string", "description": "the same spec as TOML" } });
             }
             op.insert(
@@ -318,7 +352,12 @@ pub fn document() -> Value {
         }
         let ok_content = match e.ok.1 {
             Some(f) => json!({ "application/json": { "schema": f(&mut g) } }),
-            None => json!({ e.content: {} }),
+            None => Value::Object(
+                e.content
+                    .split(',')
+                    .map(|c| (c.into(), json!({})))
+                    .collect(),
+            ),
         };
         let mut responses = Map::new();
         responses.insert(
@@ -326,21 +365,43 @@ pub fn document() -> Value {
             json!({ "description": "success", "content": ok_content }),
         );
         let err = |d: &str| json!({ "description": d, "content": { "application/json": { "schema": error_ref.clone() } } });
-        if e.request.is_some() || e.method == "post" {
-            responses.insert("400".into(), err("malformed body or parameters"));
+        if e.request.is_some() || !params.is_empty() {
             responses.insert(
-                "401".into(),
-                err("a token is configured and the request lacks `Authorization: Bearer <token>`"),
+                "400".into(),
+                err("malformed body or parameters (`bad_request`)"),
             );
         }
-        if e.path == "/api/sweeps" && e.method == "post" {
+        if token && e.method == "post" {
+            responses.insert(
+                "401".into(),
+                err("the request lacks `Authorization: Bearer <token>` (`unauthorized`)"),
+            );
+        }
+        if e.request.is_some() {
+            let limit = super::BODY_LIMIT >> 20;
+            responses.insert(
+                "413".into(),
+                err(&format!(
+                    "the body is over {limit} MiB (`payload_too_large`)"
+                )),
+            );
+            responses.insert(
+                "415".into(),
+                err(if spec_body {
+                    "the content type is neither application/json nor application/toml"
+                } else {
+                    "the content type is not application/json"
+                }),
+            );
+        }
+        if spec_body {
             responses.insert(
                 "422".into(),
-                err("the spec breaks a rule; `issues` lists each"),
+                err("the spec is well-formed but breaks a rule that spans fields (a task index past its suite's last, a fault without joints, a kind listed twice, a grid over the launch limit); `issues` lists each with its field"),
             );
         }
         if e.path.contains("{id}") {
-            responses.insert("404".into(), err("no such sweep"));
+            responses.insert("404".into(), err("no such sweep (`not_found`)"));
         }
         if e.path.contains("/figures/") {
             responses.insert(
@@ -354,33 +415,50 @@ pub fn document() -> Value {
         }
         if e.path.ends_with("/pause") || e.path.ends_with("/resume") || e.path.ends_with("/cancel")
         {
-            responses.insert("409".into(), err("the sweep is cancelled"));
+            responses.insert("409".into(), err("the sweep is cancelled (`conflict`)"));
         }
         responses.insert(
             "500".into(),
             err("internal error (details in the orchestrator's log)"),
         );
+        if !params.is_empty() {
+            op.insert("parameters".into(), Value::Array(params));
+        }
         op.insert("responses".into(), Value::Object(responses));
-        if e.method == "post" {
-            op.insert("security".into(), json!([{ "bearer": [] }, {}]));
+        if token && e.method == "post" {
+            op.insert("security".into(), json!([{ "bearer": [] }]));
         }
         let item = paths.entry(e.path.to_owned()).or_insert_with(|| json!({}));
         item[e.method] = Value::Object(op);
     }
     let schemas = g.take_definitions(true);
-    json!({
+    let mut components = json!({ "schemas": schemas });
+    if token {
+        components["securitySchemes"] = json!({ "bearer": { "type": "http", "scheme": "bearer" } });
+    }
+    let mut document = json!({
         "openapi": "3.1.0",
         "info": {
             "title": "faultgrid orchestrator",
             "version": env!("CARGO_PKG_VERSION"),
-            "description": "Sweeps of LIBERO robot-manipulation episodes under joint faults: launch, steer, read results; and the worker protocol."
+            "description": "Sweeps of LIBERO robot-manipulation episodes under joint faults: launch, steer, read results; and the worker protocol. Integers may be sent as integral numbers (`3.0`)."
         },
         "paths": paths,
-        "components": {
-            "schemas": schemas,
-            "securitySchemes": { "bearer": { "type": "http", "scheme": "bearer" } }
-        }
-    })
+        "components": components
+    });
+    faultgrid_schemas::json_schema::bound_integers(&mut document);
+    document
+}
+
+/// A query parameter's OpenAPI object; a list is comma-separated (`group_by=suite,fault`).
+fn query_param(p: &Param) -> Value {
+    let schema: Value = serde_json::from_str(p.schema).expect("BUG: a parameter schema is JSON");
+    let mut param = json!({ "name": p.name, "in": "query", "required": false, "description": p.description, "schema": schema });
+    if schema["type"] == "array" {
+        param["style"] = json!("form");
+        param["explode"] = json!(false);
+    }
+    param
 }
 
 fn operation_id(e: &Endpoint) -> String {

@@ -1,7 +1,7 @@
 //! `/api/sweeps...`: launch, list, status, pause/resume/cancel, results (JSON and CSV), episodes.
 
 use axum::extract::rejection::{PathRejection, QueryRejection};
-use axum::extract::{FromRequest, Path, Query, Request, State};
+use axum::extract::{FromRequest, Path, Query, RawQuery, Request, State};
 use axum::http::{StatusCode, header};
 use axum::response::{IntoResponse, Response};
 use axum::routing::{get, post};
@@ -10,11 +10,11 @@ use faultgrid_schemas::api::{
     Axis, EpisodePage, EpisodeQuery, LaunchPlan, LaunchResponse, ResultsTable, SweepList,
     SweepStatus,
 };
-use faultgrid_schemas::sweep::SweepSpec;
+use faultgrid_schemas::sweep::{SpecError, SweepSpec};
 use serde::Deserialize;
 
 use super::ApiContext;
-use super::error::{HttpError, read_body};
+use super::error::{HttpError, integral_floats_fixed, read_body};
 use crate::error::Error;
 use crate::scheduler::SweepAction;
 
@@ -60,20 +60,35 @@ impl<S: Send + Sync> FromRequest<S> for SpecBody {
                 .map_err(|_| Error::BadRequest("TOML body is not UTF-8".into()).into_response())?;
             SweepSpec::from_toml_str(text)
         } else {
-            SweepSpec::from_json_slice(&bytes)
+            SweepSpec::from_json_slice(&bytes).or_else(|refused| {
+                match (&refused, integral_floats_fixed::<SweepSpec>(&bytes)) {
+                    (SpecError::Parse { .. }, Some(fixed)) => SweepSpec::from_json_slice(&fixed),
+                    _ => Err(refused),
+                }
+            })
         };
         spec.map(SpecBody)
             .map_err(|e| Error::Spec(e).into_response())
     }
 }
 
-pub(super) fn sweep_id(path: Result<Path<i64>, PathRejection>) -> Result<i64, Error> {
-    path.map(|Path(id)| id).map_err(|e| {
-        Error::BadRequest(format!(
-            "bad sweep id: {} (ids are integers)",
-            e.body_text()
-        ))
-    })
+pub(super) fn sweep_id(path: Result<Path<String>, PathRejection>) -> Result<i64, Error> {
+    let Path(id) =
+        path.map_err(|e| Error::BadRequest(format!("bad sweep id: {}", e.body_text())))?;
+    parse_id(&id)
+}
+
+/// A sweep id: an integer, also when written as an integral number (`404.0`), which the API
+/// document's `integer` allows.
+pub(super) fn parse_id(text: &str) -> Result<i64, Error> {
+    let integral = || {
+        let f: f64 = text.parse().ok()?;
+        (f.fract() == 0.0 && f >= i64::MIN as f64 && f < i64::MAX as f64).then_some(f as i64)
+    };
+    text.parse()
+        .ok()
+        .or_else(integral)
+        .ok_or_else(|| Error::BadRequest(format!("bad sweep id `{text}`: ids are integers")))
 }
 
 async fn launch(
@@ -99,14 +114,14 @@ async fn list(State(ctx): State<ApiContext>) -> Result<Json<SweepList>, Error> {
 
 async fn status(
     State(ctx): State<ApiContext>,
-    id: Result<Path<i64>, PathRejection>,
+    id: Result<Path<String>, PathRejection>,
 ) -> Result<Json<SweepStatus>, Error> {
     Ok(Json(ctx.views.sweep_status(sweep_id(id)?).await?))
 }
 
 async fn pause(
     State(ctx): State<ApiContext>,
-    id: Result<Path<i64>, PathRejection>,
+    id: Result<Path<String>, PathRejection>,
 ) -> Result<Json<SweepStatus>, Error> {
     Ok(Json(
         ctx.scheduler
@@ -117,7 +132,7 @@ async fn pause(
 
 async fn resume(
     State(ctx): State<ApiContext>,
-    id: Result<Path<i64>, PathRejection>,
+    id: Result<Path<String>, PathRejection>,
 ) -> Result<Json<SweepStatus>, Error> {
     Ok(Json(
         ctx.scheduler
@@ -128,7 +143,7 @@ async fn resume(
 
 async fn cancel(
     State(ctx): State<ApiContext>,
-    id: Result<Path<i64>, PathRejection>,
+    id: Result<Path<String>, PathRejection>,
 ) -> Result<Json<SweepStatus>, Error> {
     Ok(Json(
         ctx.scheduler
@@ -146,7 +161,7 @@ struct ResultsQuery {
 
 async fn grouped(
     ctx: &ApiContext,
-    id: Result<Path<i64>, PathRejection>,
+    id: Result<Path<String>, PathRejection>,
     query: Result<Query<ResultsQuery>, QueryRejection>,
 ) -> Result<ResultsTable, Error> {
     let id = sweep_id(id)?;
@@ -157,7 +172,7 @@ async fn grouped(
 
 async fn results(
     State(ctx): State<ApiContext>,
-    id: Result<Path<i64>, PathRejection>,
+    id: Result<Path<String>, PathRejection>,
     query: Result<Query<ResultsQuery>, QueryRejection>,
 ) -> Result<Json<ResultsTable>, Error> {
     Ok(Json(grouped(&ctx, id, query).await?))
@@ -165,7 +180,7 @@ async fn results(
 
 async fn results_csv(
     State(ctx): State<ApiContext>,
-    id: Result<Path<i64>, PathRejection>,
+    id: Result<Path<String>, PathRejection>,
     query: Result<Query<ResultsQuery>, QueryRejection>,
 ) -> Result<Response, Error> {
     let table = grouped(&ctx, id, query).await?;
@@ -224,13 +239,33 @@ fn csv_field(s: &str) -> String {
     }
 }
 
+/// `query` with each integral number (`limit=5.0`) of a parameter in `integers` written as an
+/// integer, as the API document's `integer` allows.
+fn integral_query(query: &str, integers: &[&str]) -> String {
+    let pairs = query.split('&').map(|pair| match pair.split_once('=') {
+        Some((name, value)) if integers.contains(&name) && value.contains(['.', 'e', 'E']) => {
+            match value.parse::<f64>() {
+                Ok(f) if f.fract() == 0.0 && f.abs() < 9.0e15 => format!("{name}={}", f as i64),
+                _ => pair.to_owned(),
+            }
+        }
+        _ => pair.to_owned(),
+    });
+    pairs.collect::<Vec<_>>().join("&")
+}
+
 async fn episodes(
     State(ctx): State<ApiContext>,
-    id: Result<Path<i64>, PathRejection>,
-    query: Result<Query<EpisodeQuery>, QueryRejection>,
+    id: Result<Path<String>, PathRejection>,
+    RawQuery(query): RawQuery,
 ) -> Result<Json<EpisodePage>, Error> {
     let id = sweep_id(id)?;
-    let Query(q) = query.map_err(|e| Error::BadRequest(e.body_text()))?;
+    let query = integral_query(query.as_deref().unwrap_or(""), EpisodeQuery::INTEGERS);
+    let uri: axum::http::Uri = format!("/?{query}")
+        .parse()
+        .map_err(|e| Error::BadRequest(format!("bad query string: {e}")))?;
+    let Query(q) =
+        Query::<EpisodeQuery>::try_from_uri(&uri).map_err(|e| Error::BadRequest(e.body_text()))?;
     if let Some(o) = &q.outcome
         && !["success", "task_failure", "infra_error"].contains(&o.as_str())
     {

@@ -125,9 +125,10 @@ fn provenance_mismatch(cell: &CellDescription, r: &EpisodeReport) -> Option<Stri
         && p.scene_pack != cell.scene_pack
         && task_hash != Some(cell.scene_pack.as_str())
     {
+        let task = task_hash.map_or(String::new(), |h| format!(" (task hash {h})"));
         return Some(format!(
-            "scene pack {} is not the cell's {}: the worker runs another pack (export the cell's \
-             tasks with the same exporter on every host)",
+            "scene pack {}{task} is not the cell's {}: the worker runs another copy of the task \
+             (export the cell's tasks with the same exporter on every host)",
             p.scene_pack, cell.scene_pack
         ));
     }

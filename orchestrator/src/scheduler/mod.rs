@@ -12,6 +12,7 @@ use std::collections::HashMap;
 use std::path::PathBuf;
 use std::sync::Arc;
 
+use faultgrid_schemas::TaskId;
 use faultgrid_schemas::api::{LaunchPlan, LaunchResponse, SweepState, SweepStatus};
 use faultgrid_schemas::messages::{
     CellDescription, CellId, ClaimGrant, ClaimRequest, Heartbeat, HeartbeatAck, JobGrant,
@@ -27,9 +28,11 @@ use crate::store::Store;
 use crate::views::Views;
 
 mod checks;
+mod readdress;
 mod report;
 
 pub use checks::{MIN_STEP_S, Rejection, Rejections};
+pub use readdress::Readdressed;
 
 macro_rules! sql {
     ($name:literal) => {
@@ -57,14 +60,54 @@ pub(crate) fn read_manifest(dir: &std::path::Path) -> Result<PackManifest> {
         .map_err(|why| Error::Corrupt(format!("{}: {why}", path.display())))
 }
 
+/// Refuses a message whose `worker` is empty: every worker has a name ([`WorkerAnnounce`]).
+pub(crate) fn named(worker: &str, what: &str) -> Result<()> {
+    if worker.is_empty() {
+        return Err(Error::BadRequest(format!(
+            "{what}: `worker` must not be empty"
+        )));
+    }
+    Ok(())
+}
+
+/// What a launch addresses its new cells with.
+#[derive(Debug)]
+enum CellPacks {
+    /// One hash for every cell (`serve --scene-pack`, or `unknown-pack`).
+    Fixed(String),
+    /// Each task's own hash from the orchestrator's pack.
+    PerTask(PackManifest),
+}
+
+impl CellPacks {
+    /// The scene pack `task`'s cells are addressed with.
+    fn for_task(&self, task: TaskId) -> &str {
+        match self {
+            CellPacks::Fixed(hash) => hash,
+            CellPacks::PerTask(manifest) => manifest
+                .task_hash(task)
+                .expect("BUG: the launch checked that the pack holds every task"),
+        }
+    }
+
+    /// What the sweep row records: the whole pack's hash, or the fixed one.
+    fn pack_hash(&self) -> &str {
+        match self {
+            CellPacks::Fixed(hash) => hash,
+            CellPacks::PerTask(manifest) => &manifest.pack_hash,
+        }
+    }
+}
+
 /// How the scheduler hands out and takes back work.
 #[derive(Debug, Clone)]
 pub struct SchedulerConfig {
     /// Scene pack hash put into every new cell's content address, when `pack` is not set.
     pub scene_pack: String,
-    /// The orchestrator's scene pack directory. When set, every launch reads its manifest: the
-    /// pack's hash goes into the new cells' content addresses (in place of `scene_pack`), and a
-    /// spec naming a task the pack lacks is rejected, naming the command that exports it.
+    /// The orchestrator's scene pack directory. When set, every launch reads its manifest: each
+    /// new cell is addressed with its task's own hash from it (in place of `scene_pack`), so a
+    /// cell keeps its address when the pack gains tasks, and a spec naming a task the pack lacks
+    /// is rejected, naming the command that exports it.
     pub pack: Option<PathBuf>,
     /// How long a lease lasts without a heartbeat.
     pub lease_ttl_ms: u64,
@@ -170,16 +213,17 @@ impl Scheduler {
         self.clock.now_ms()
     }
 
-    /// The scene pack hash for `spec`'s new cells: the configured pack's, after checking that it
-    /// holds every task the spec names (a spec that names one it lacks is rejected at `tasks`,
-    /// with the command that exports it), or the configured hash when there is no pack.
-    fn scene_pack_for(&self, spec: &SweepSpec) -> Result<String> {
+    /// What `spec`'s new cells are addressed with: with a configured pack, each task's own hash
+    /// from its manifest, after checking that it holds every task the spec names (a spec that
+    /// names one it lacks is rejected at `tasks`, with the command that exports it); without one,
+    /// the configured hash.
+    fn scene_pack_for(&self, spec: &SweepSpec) -> Result<CellPacks> {
         let Some(dir) = &self.config.pack else {
-            return Ok(self.config.scene_pack.clone());
+            return Ok(CellPacks::Fixed(self.config.scene_pack.clone()));
         };
         let manifest = read_manifest(dir)?;
         match manifest.missing_from(spec.task_ids(), dir) {
-            None => Ok(manifest.pack_hash),
+            None => Ok(CellPacks::PerTask(manifest)),
             Some(missing) => Err(SpecError::Invalid(vec![SpecIssue {
                 field: "tasks".into(),
                 reason: format!(
@@ -195,8 +239,8 @@ impl Scheduler {
         Ok(self.plan_on_pack(spec)?.0)
     }
 
-    /// [`Scheduler::plan`], and the scene pack hash the cells would be addressed with.
-    fn plan_on_pack(&self, spec: &SweepSpec) -> Result<(LaunchPlan, String)> {
+    /// [`Scheduler::plan`], and what the cells would be addressed with.
+    fn plan_on_pack(&self, spec: &SweepSpec) -> Result<(LaunchPlan, CellPacks)> {
         spec.validate()?;
         let scene_pack = self.scene_pack_for(spec)?;
         let (cells, skipped) = grid::count(spec);
@@ -237,7 +281,7 @@ impl Scheduler {
             }])
             .into());
         }
-        let grid = grid::expand(spec, &scene_pack);
+        let grid = grid::expand_with(spec, |task| scene_pack.for_task(task));
         let episodes = spec.episodes;
         let shard = spec.shard_size();
         let spec_json = serde_json::to_string(spec).expect("BUG: a SweepSpec serialises");
@@ -309,7 +353,7 @@ impl Scheduler {
         let (id,): (i64,) = sqlx::query_as(sql!("insert_sweep"))
             .bind(&spec.name)
             .bind(&spec_json)
-            .bind(&scene_pack)
+            .bind(scene_pack.pack_hash())
             .bind(episodes)
             .bind(&skipped_json)
             .bind(self.now_ms())
@@ -379,6 +423,7 @@ impl Scheduler {
 
     /// Records that a worker exists and what it can do.
     pub async fn announce(&self, announce: &WorkerAnnounce) -> Result<()> {
+        named(&announce.worker, "announce")?;
         let info = serde_json::to_string(announce).expect("BUG: WorkerAnnounce serialises");
         sqlx::query(sql!("announce_worker"))
             .bind(&announce.worker)
@@ -538,6 +583,7 @@ impl Scheduler {
 
     /// Extends the worker's active leases named in `heartbeat` by the lease TTL from now.
     pub async fn heartbeat(&self, heartbeat: &Heartbeat) -> Result<HeartbeatAck> {
+        named(&heartbeat.worker, "heartbeat")?;
         let now = self.now_ms();
         let ttl = self.config.lease_ttl_ms;
         let expires = now.saturating_add(i64::try_from(ttl).unwrap_or(i64::MAX));
@@ -572,6 +618,7 @@ impl Scheduler {
     /// Ends the worker's named (or all) active leases and re-queues their jobs at once, without
     /// counting a failed attempt: a draining worker hands work back.
     pub async fn release(&self, release: &LeaseRelease) -> Result<ReleaseAck> {
+        named(&release.worker, "release")?;
         self.end_leases(release, None).await
     }
 

@@ -30,6 +30,9 @@ impl Scheduler {
     ///   queue with the unrecorded episodes (or to `failed` after `max_attempts`).
     /// - A report that does not match its lease is `rejected` and changes nothing.
     pub async fn report_batch(&self, reports: &[EpisodeReport]) -> Result<Vec<ReportAck>> {
+        for r in reports {
+            super::named(&r.worker, "report")?;
+        }
         let now = self.now_ms();
         let mut tx = self.store.writer.begin().await?;
         let mut batch = ReportBatchState::new(reports, now);

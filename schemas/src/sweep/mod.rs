@@ -299,7 +299,7 @@ impl JsonSchema for TaskSelection {
             "description": "`\"all\"` or a list of 0-based task indices.",
             "oneOf": [
                 { "const": "all" },
-                { "type": "array", "items": { "type": "integer", "minimum": 0 } }
+                { "type": "array", "items": { "type": "integer", "format": "uint32", "minimum": 0, "maximum": u32::MAX } }
             ]
         })
     }
