@@ -23,7 +23,7 @@ use faultgrid_schemas::api::{
 };
 use faultgrid_schemas::fault::ARM_JOINTS;
 
-use crate::error::{Error, Result};
+use crate::error::Result;
 use crate::scheduler::sql;
 use crate::views::Views;
 
@@ -41,6 +41,13 @@ pub struct UsageSample {
 }
 
 impl UsageSample {
+    /// [`UsageSample::from_metrics`] of a stored row's metrics; a row whose metrics do not parse
+    /// (written by an older version) is no sample.
+    pub fn from_stored(metrics: &str) -> Option<UsageSample> {
+        let metrics: EpisodeMetrics = serde_json::from_str(metrics).ok()?;
+        UsageSample::from_metrics(&metrics)
+    }
+
     /// The sample in an episode's metrics; `None` when the worker did not record all three
     /// fields (an older worker), so the episode cannot count.
     pub fn from_metrics(metrics: &EpisodeMetrics) -> Option<UsageSample> {
@@ -107,10 +114,8 @@ impl Views {
             .await?;
         let mut samples: BTreeMap<(String, String), (Vec<UsageSample>, u64)> = BTreeMap::new();
         for (backbone, calibrator, metrics) in rows {
-            let metrics: EpisodeMetrics = serde_json::from_str(&metrics)
-                .map_err(|e| Error::Corrupt(format!("episode metrics: {e}")))?;
             let entry = samples.entry((backbone, calibrator)).or_default();
-            match UsageSample::from_metrics(&metrics) {
+            match UsageSample::from_stored(&metrics) {
                 Some(s) => entry.0.push(s),
                 None => entry.1 += 1,
             }
@@ -232,7 +237,7 @@ mod tests {
         // A stored row with a short array is not a sample (it does not parse as measurements).
         let mut short = serde_json::to_value(&with).unwrap();
         short["joint_span"] = serde_json::json!([2, 2]);
-        let short: EpisodeMetrics = serde_json::from_value(short).unwrap();
-        assert_eq!(UsageSample::from_metrics(&short), None);
+        assert_eq!(UsageSample::from_stored(&short.to_string()), None);
+        assert!(UsageSample::from_stored(&serde_json::to_string(&with).unwrap()).is_some());
     }
 }

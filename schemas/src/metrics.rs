@@ -45,6 +45,7 @@ pub struct Measurements {
 
 /// The `metrics` of an episode report and of a stored episode.
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize, JsonSchema)]
+#[schemars(transform = measurements_come_together)]
 pub struct EpisodeMetrics {
     /// What the rollout measured; `None` in infra-error reports (nothing ran to the end).
     #[serde(flatten, default, deserialize_with = "all_or_none")]
@@ -70,10 +71,28 @@ pub struct EpisodeMetrics {
     pub extensions: BTreeMap<String, serde_json::Value>,
 }
 
-/// `EpisodeMetrics::measurements`: all of [`Measurements`]' fields or none of them. A flattened
-/// `Option` alone would read a malformed or partial set as `None` and drop what was sent.
+/// The fields of [`Measurements`] that an episode that ran always has: one of them brings all.
+const TOGETHER: [&str; 7] = [
+    "atoms",
+    "goal_residual",
+    "joint_min",
+    "joint_max",
+    "joint_range_used",
+    "eef_path_m",
+    "final_eef_pos",
+];
+
+/// `EpisodeMetrics::measurements`: [`TOGETHER`] all or none (and `joint_span` or
+/// `probe_jacobian_norm`, even as `null`, only with them). A flattened `Option` alone would read
+/// a malformed or partial set as `None` and drop what was sent.
 fn all_or_none<'de, D: serde::Deserializer<'de>>(d: D) -> Result<Option<Measurements>, D::Error> {
     use serde::de::Error as _;
+    /// Present (`Some`, even as `Some(None)` for `null`) or absent (`None`).
+    fn present<'de, D: serde::Deserializer<'de>, T: Deserialize<'de>>(
+        d: D,
+    ) -> Result<Option<Option<T>>, D::Error> {
+        Option::<T>::deserialize(d).map(Some)
+    }
     /// Every field optional, each with its own type: a wrong type is an error, an absent one
     /// is not.
     #[derive(Deserialize)]
@@ -85,8 +104,10 @@ fn all_or_none<'de, D: serde::Deserializer<'de>>(d: D) -> Result<Option<Measurem
         joint_range_used: Option<[f64; 7]>,
         eef_path_m: Option<f64>,
         final_eef_pos: Option<[f64; 3]>,
-        joint_span: Option<[f64; 7]>,
-        probe_jacobian_norm: Option<[f64; 7]>,
+        #[serde(default, deserialize_with = "present")]
+        joint_span: Option<Option<[f64; 7]>>,
+        #[serde(default, deserialize_with = "present")]
+        probe_jacobian_norm: Option<Option<[f64; 7]>>,
     }
     let s = Sent::deserialize(d)?;
     match (
@@ -114,19 +135,33 @@ fn all_or_none<'de, D: serde::Deserializer<'de>>(d: D) -> Result<Option<Measurem
             joint_range_used,
             eef_path_m,
             final_eef_pos,
-            joint_span: s.joint_span,
-            probe_jacobian_norm: s.probe_jacobian_norm,
+            joint_span: s.joint_span.flatten(),
+            probe_jacobian_norm: s.probe_jacobian_norm.flatten(),
         })),
         (None, None, None, None, None, None, None)
             if s.joint_span.is_none() && s.probe_jacobian_norm.is_none() =>
         {
             Ok(None)
         }
-        _ => Err(D::Error::custom(
-            "measurements are all or nothing: atoms, goal_residual, joint_min, joint_max, \
-             joint_range_used, eef_path_m and final_eef_pos come together",
-        )),
+        _ => Err(D::Error::custom(format!(
+            "measurements are all or nothing: {} come together (joint_span and \
+             probe_jacobian_norm only with them)",
+            TOGETHER.join(", ")
+        ))),
     }
+}
+
+/// [`all_or_none`] in the schema: each measurement field requires [`TOGETHER`].
+fn measurements_come_together(schema: &mut schemars::Schema) {
+    let dependent: serde_json::Map<String, serde_json::Value> = TOGETHER
+        .iter()
+        .chain(&["joint_span", "probe_jacobian_norm"])
+        .map(|field| {
+            let others: Vec<&str> = TOGETHER.iter().copied().filter(|o| o != field).collect();
+            ((*field).to_owned(), serde_json::json!(others))
+        })
+        .collect();
+    schema.insert("dependentRequired".into(), dependent.into());
 }
 
 #[cfg(test)]
@@ -163,6 +198,11 @@ mod tests {
         partial.as_object_mut().unwrap().remove("eef_path_m");
         let e = serde_json::from_value::<EpisodeMetrics>(partial).unwrap_err();
         assert!(e.to_string().contains("all or nothing"), "{e}");
+        let alone = serde_json::from_str::<EpisodeMetrics>(r#"{"joint_span": null}"#);
+        assert!(
+            alone.is_err(),
+            "joint_span comes only with the measurements"
+        );
         let none: EpisodeMetrics = serde_json::from_str(r#"{"replans": 3}"#).unwrap();
         assert_eq!(none.measurements, None);
     }
