@@ -28,6 +28,24 @@ mkdir -p "$CACHE"
 say() { printf '\033[1m[setup]\033[0m %s\n' "$*" >&2; }
 die() { printf '\033[1;31m[setup] error:\033[0m %s\n' "$*" >&2; exit 1; }
 
+# side_venv NAME WHAT RERUN: a venv of its own for tools/requirements-NAME.txt, made once in the
+# cache (keyed by the file's hash) and linked as .venv-NAME.
+side_venv() {
+  local name=$1 what=$2 rerun=$3 req="tools/requirements-$1.txt"
+  local dir
+  dir="$CACHE/venv-$name-$(sha256sum "$req" | cut -c1-12)"
+  if [ ! -f "$dir/.complete" ]; then
+    say "creating the $name venv $dir ($what)"
+    rm -rf "$dir"
+    python3 -m venv "$dir" || die "python3 -m venv failed: install python3-venv (Debian: apt-get install python3-venv)"
+    "$dir/bin/pip" install --quiet --disable-pip-version-check -r "$req" \
+      || die "pip install -r $req failed: check that PyPI is reachable, then rerun $rerun"
+    touch "$dir/.complete"
+  fi
+  [ -e ".venv-$name" ] && [ ! -L ".venv-$name" ] && die ".venv-$name exists and is not a link into the cache: move it away and rerun $rerun"
+  ln -sfn "$dir" ".venv-$name"
+}
+
 # 1. Python venv
 if [ ! -f "$VENV/.complete" ]; then
   command -v python3 >/dev/null || die "python3 is missing: install it (Debian: apt-get install python3 python3-venv)"
@@ -49,20 +67,7 @@ if [ ! -f "$VENV/.servers-$srv_hash" ] && { [ "$what" = test ] || [ "$what" = be
   touch "$VENV/.servers-$srv_hash"
 fi
 # Test-only: the API property tester (schemathesis) in its own venv, pinned in full.
-if [ "$what" = test ]; then
-  api_hash=$(sha256sum tools/requirements-apitest.txt | cut -c1-12)
-  AVENV="$CACHE/venv-apitest-$api_hash"
-  if [ ! -f "$AVENV/.complete" ]; then
-    say "creating the API tester venv $AVENV (schemathesis, ~100 MB)"
-    rm -rf "$AVENV"
-    python3 -m venv "$AVENV" || die "python3 -m venv failed: install python3-venv (Debian: apt-get install python3-venv)"
-    "$AVENV/bin/pip" install --quiet --disable-pip-version-check -r tools/requirements-apitest.txt \
-      || die "pip install -r tools/requirements-apitest.txt failed: check that PyPI is reachable, then rerun make setup"
-    touch "$AVENV/.complete"
-  fi
-  [ -e .venv-apitest ] && [ ! -L .venv-apitest ] && die ".venv-apitest exists and is not a link into the cache: move it away and rerun make test"
-  ln -sfn "$AVENV" .venv-apitest
-fi
+if [ "$what" = test ]; then side_venv apitest "schemathesis, ~100 MB" "make test"; fi
 [ -e .venv ] && [ ! -L .venv ] && die ".venv exists and is not a link into the cache: move it away and rerun make setup"
 ln -sfn "$VENV" .venv
 
@@ -111,17 +116,7 @@ esac
 
 # 6. Bench-only: PyTorch for the J-PARC reference bench, in its own venv (never for make test).
 if [ "$what" = bench ]; then
-  bench_hash=$(sha256sum tools/requirements-bench.txt | cut -c1-12)
-  BVENV="$CACHE/venv-bench-$bench_hash"
-  if [ ! -f "$BVENV/.complete" ]; then
-    say "creating the bench venv $BVENV (PyTorch CPU reference; PyPI's wheel brings ~4 GB of CUDA libraries)"
-    rm -rf "$BVENV"
-    python3 -m venv "$BVENV" || die "python3 -m venv failed: install python3-venv"
-    "$BVENV/bin/pip" install --quiet --disable-pip-version-check -r tools/requirements-bench.txt \
-      || die "pip install -r tools/requirements-bench.txt failed: check that PyPI is reachable, then rerun make bench"
-    touch "$BVENV/.complete"
-  fi
-  ln -sfn "$BVENV" .venv-bench
+  side_venv bench "PyTorch CPU reference; PyPI's wheel brings ~4 GB of CUDA libraries" "make bench"
   what=test
 fi
 

@@ -72,6 +72,22 @@ impl TestServer {
             .unwrap()
     }
 
+    /// POST `body` to `path` with `Authorization: Bearer <token>`.
+    async fn post_as(
+        &self,
+        token: &str,
+        path: &str,
+        body: &impl serde::Serialize,
+    ) -> reqwest::Response {
+        self.http
+            .post(self.url(path))
+            .bearer_auth(token)
+            .json(body)
+            .send()
+            .await
+            .unwrap()
+    }
+
     async fn post_json<T: serde::de::DeserializeOwned>(&self, path: &str, body: &Value) -> T {
         self.post(path, body).await.json().await.unwrap()
     }
@@ -555,14 +571,7 @@ async fn mutating_endpoints_need_the_token_when_one_is_set() {
         (status, e.error.code.as_str()),
         (StatusCode::UNAUTHORIZED, "unauthorized")
     );
-    let r = s
-        .http
-        .post(s.url("/api/sweeps"))
-        .bearer_auth("wrong")
-        .json(&small_json())
-        .send()
-        .await
-        .unwrap();
+    let r = s.post_as("wrong", "/api/sweeps", &small_json()).await;
     assert_eq!(r.headers()["www-authenticate"], "Bearer");
     assert_eq!(r.status(), StatusCode::UNAUTHORIZED);
     for e in ENDPOINTS.iter().filter(|e| e.method == "post") {
@@ -574,14 +583,7 @@ async fn mutating_endpoints_need_the_token_when_one_is_set() {
             "POST {path} without a token"
         );
     }
-    let r = s
-        .http
-        .post(s.url("/api/sweeps"))
-        .bearer_auth("s3cret")
-        .json(&small_json())
-        .send()
-        .await
-        .unwrap();
+    let r = s.post_as("s3cret", "/api/sweeps", &small_json()).await;
     assert_eq!(r.status(), StatusCode::CREATED);
     // Reads stay open.
     assert_eq!(s.get("/api/sweeps").await.status(), StatusCode::OK);
@@ -786,24 +788,14 @@ async fn the_api_keeps_the_contract_its_document_states() {
     );
     let s = TestServer::start(Some("contract")).await;
     let launched: LaunchResponse = s
-        .http
-        .post(s.url("/api/sweeps"))
-        .bearer_auth("contract")
-        .json(&small_json())
-        .send()
+        .post_as("contract", "/api/sweeps", &small_json())
         .await
-        .unwrap()
         .json()
         .await
         .unwrap();
     let grants: ClaimGrant = s
-        .http
-        .post(s.url("/api/worker/claim"))
-        .bearer_auth("contract")
-        .json(&support::claim("w", 2))
-        .send()
+        .post_as("contract", "/api/worker/claim", &support::claim("w", 2))
         .await
-        .unwrap()
         .json()
         .await
         .unwrap();
@@ -813,13 +805,8 @@ async fn the_api_keeps_the_contract_its_document_states() {
         .flat_map(|g| g.episodes.iter().map(|&e| report(g, "w", e, outcome_of(e))))
         .collect();
     let r = s
-        .http
-        .post(s.url("/api/worker/reports"))
-        .bearer_auth("contract")
-        .json(&ReportBatch { reports })
-        .send()
-        .await
-        .unwrap();
+        .post_as("contract", "/api/worker/reports", &ReportBatch { reports })
+        .await;
     assert_eq!(r.status(), StatusCode::OK);
 
     let work = tempfile::tempdir().unwrap();
