@@ -173,6 +173,12 @@ pub fn integral_floats_as_integers(value: &mut Value, document: &Value) -> bool 
 /// 2^53: every integer up to it is exactly one f64.
 const MAX_EXACT: f64 = 9_007_199_254_740_992.0;
 
+/// The integer an integral number written as a float (`3.0`, `4e2`) stands for, up to 2^53;
+/// beyond that a float is no longer one integer (`-9223372036854775809` reads as -2^63).
+pub fn integral(f: f64) -> Option<i64> {
+    (f.fract() == 0.0 && f.abs() <= MAX_EXACT).then_some(f as i64)
+}
+
 fn integral_floats_under(value: &mut Value, schema: &Value, document: &Value, depth: u32) -> bool {
     let Value::Object(s) = schema else {
         return false; // `true`, `false`: no type to follow
@@ -203,15 +209,9 @@ fn integral_floats_under(value: &mut Value, schema: &Value, document: &Value, de
     };
     match value {
         Value::Number(n) if integer && n.is_f64() => {
-            let f = n.as_f64().expect("BUG: an f64 number");
-            // Beyond 2^53 a float is no longer one integer (`-9223372036854775809` reads as
-            // -2^63): left for the type to refuse.
-            if f.fract() == 0.0 && f.abs() <= MAX_EXACT {
-                *value = if f >= 0.0 {
-                    Value::from(f as u64)
-                } else {
-                    Value::from(f as i64)
-                };
+            // Past 2^53 it is left for the type to refuse.
+            if let Some(i) = integral(n.as_f64().expect("BUG: an f64 number")) {
+                *value = Value::from(i);
                 changed = true;
             }
         }
@@ -264,6 +264,15 @@ mod tests {
         assert!(!integral_floats_as_integers(&mut half, &document));
         assert_eq!(half["episode"], json!(2.5));
         assert_eq!(half["lease_id"], json!(-9.3e18));
+    }
+
+    #[test]
+    fn integral_numbers_stand_for_one_integer_up_to_2_pow_53() {
+        assert_eq!(integral(404.0), Some(404));
+        assert_eq!(integral(-3e2), Some(-300));
+        assert_eq!(integral(2.5), None);
+        assert_eq!(integral(-9_223_372_036_854_775_809.0), None);
+        assert_eq!(integral(f64::NAN), None);
     }
 
     #[test]

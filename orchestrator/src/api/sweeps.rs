@@ -10,6 +10,7 @@ use faultgrid_schemas::api::{
     Axis, EpisodePage, EpisodeQuery, LaunchPlan, LaunchResponse, ResultsTable, SweepList,
     SweepStatus,
 };
+use faultgrid_schemas::json_schema::integral;
 use faultgrid_schemas::sweep::{SpecError, SweepSpec};
 use serde::Deserialize;
 
@@ -81,13 +82,9 @@ pub(super) fn sweep_id(path: Result<Path<String>, PathRejection>) -> Result<i64,
 /// A sweep id: an integer, also when written as an integral number (`404.0`), which the API
 /// document's `integer` allows.
 pub(super) fn parse_id(text: &str) -> Result<i64, Error> {
-    let integral = || {
-        let f: f64 = text.parse().ok()?;
-        (f.fract() == 0.0 && f >= i64::MIN as f64 && f < i64::MAX as f64).then_some(f as i64)
-    };
     text.parse()
         .ok()
-        .or_else(integral)
+        .or_else(|| text.parse().ok().and_then(integral))
         .ok_or_else(|| Error::BadRequest(format!("bad sweep id `{text}`: ids are integers")))
 }
 
@@ -244,9 +241,9 @@ fn csv_field(s: &str) -> String {
 fn integral_query(query: &str, integers: &[&str]) -> String {
     let pairs = query.split('&').map(|pair| match pair.split_once('=') {
         Some((name, value)) if integers.contains(&name) && value.contains(['.', 'e', 'E']) => {
-            match value.parse::<f64>() {
-                Ok(f) if f.fract() == 0.0 && f.abs() < 9.0e15 => format!("{name}={}", f as i64),
-                _ => pair.to_owned(),
+            match value.parse().ok().and_then(integral) {
+                Some(i) => format!("{name}={i}"),
+                None => pair.to_owned(),
             }
         }
         _ => pair.to_owned(),
