@@ -29,6 +29,7 @@ use std::time::Duration;
 
 use serde::Serialize;
 use serde::de::DeserializeOwned;
+use serde_json::json;
 use zenoh::Session;
 
 pub mod certs;
@@ -168,27 +169,21 @@ impl BusConfig {
 
     fn zenoh_config(&self) -> Result<zenoh::Config> {
         let mut c = zenoh::Config::default();
-        let set = |c: &mut zenoh::Config, key: &str, value: String| {
-            c.insert_json5(key, &value).map_err(|e| BusError::Config {
-                what: format!("{key}={value}"),
-                why: e.to_string(),
-            })
-        };
-        let list = |v: &[String]| serde_json::to_string(v).expect("BUG: strings serialise");
-        set(&mut c, "mode", format!("\"{}\"", self.mode.as_str()))?;
+        let set = set_config;
+        set(&mut c, "mode", json!(self.mode.as_str()))?;
         set(
             &mut c,
             "scouting/multicast/enabled",
-            self.multicast_scouting.to_string(),
+            json!(self.multicast_scouting),
         )?;
         if !self.listen.is_empty() {
-            set(&mut c, "listen/endpoints", list(&self.listen))?;
+            set(&mut c, "listen/endpoints", json!(self.listen))?;
         }
         if !self.connect.is_empty() {
-            set(&mut c, "connect/endpoints", list(&self.connect))?;
+            set(&mut c, "connect/endpoints", json!(self.connect))?;
             // Keep trying: workers must reconnect on their own after an orchestrator restart.
-            set(&mut c, "connect/timeout_ms", "-1".into())?;
-            set(&mut c, "connect/exit_on_failure", "false".into())?;
+            set(&mut c, "connect/timeout_ms", json!(-1))?;
+            set(&mut c, "connect/exit_on_failure", json!(false))?;
         }
         security::check_connect(&self.connect, &self.security)?;
         self.security.apply(&mut c, !self.listen.is_empty())?;
@@ -201,6 +196,15 @@ impl BusConfig {
             ns: self.namespace.clone(),
         }
     }
+}
+
+/// Sets `key` of a Zenoh config to `value`. The error names the key only: values can be secrets.
+pub(crate) fn set_config(c: &mut zenoh::Config, key: &str, value: serde_json::Value) -> Result<()> {
+    c.insert_json5(key, &value.to_string())
+        .map_err(|e| BusError::Config {
+            what: key.to_owned(),
+            why: e.to_string(),
+        })
 }
 
 /// A bare Zenoh router (what `zenohd` does) on `listen`, connected to the routers in `connect`,

@@ -184,21 +184,14 @@ impl AccessControl {
                 &workers,
             ));
             // A name matches either way it can be proven: certificate or login.
+            let mut ids = Vec::new();
             for (i, name) in orchestrators.iter().enumerate() {
-                subjects.push(
-                    json!({ "id": format!("orchestrator-cert-{i}"), "cert_common_names": [name] }),
-                );
-                subjects
-                    .push(json!({ "id": format!("orchestrator-user-{i}"), "usernames": [name] }));
+                for (how, field) in [("cert", "cert_common_names"), ("user", "usernames")] {
+                    let id = format!("orchestrator-{how}-{i}");
+                    subjects.push(json!({ "id": id, field: [name] }));
+                    ids.push(id);
+                }
             }
-            let ids: Vec<String> = (0..orchestrators.len())
-                .flat_map(|i| {
-                    [
-                        format!("orchestrator-cert-{i}"),
-                        format!("orchestrator-user-{i}"),
-                    ]
-                })
-                .collect();
             if !ids.is_empty() {
                 policies.push(json!({
                     "id": "orchestrators",
@@ -230,13 +223,7 @@ impl Security {
     /// listener requires client certificates with it, a connecting session presents its own
     /// only with it).
     pub(crate) fn apply(&self, c: &mut zenoh::Config, listens: bool) -> Result<()> {
-        let set = |c: &mut zenoh::Config, key: &str, value: serde_json::Value| {
-            c.insert_json5(key, &value.to_string())
-                .map_err(|e| BusError::Config {
-                    what: key.to_owned(),
-                    why: e.to_string(),
-                })
-        };
+        let set = crate::set_config;
         if let Some(tls) = &self.tls {
             let file = |what: &str, p: &Path| -> Result<serde_json::Value> {
                 if !p.is_file() {

@@ -17,8 +17,7 @@ WHERE id IN (
       AND (?4 = '[]' OR EXISTS (
           SELECT 1 FROM cells c
           WHERE c.pk = j.cell_pk
-            AND (json_extract(c.description, '$.scene_pack') = 'unknown-pack'
-                 OR json_extract(c.description, '$.scene_pack') IN (SELECT value FROM json_each(?4)))))
+            AND (c.scene_pack = 'unknown-pack' OR c.scene_pack IN (SELECT value FROM json_each(?4)))))
       AND NOT EXISTS (
           SELECT 1 FROM cells c JOIN backbone_health h ON h.backbone = c.backbone
           WHERE c.pk = j.cell_pk AND h.paused_at IS NOT NULL)

@@ -69,7 +69,9 @@ impl TryFrom<ServeArgs> for ServeOptions {
                 (None, None) => default_pack(),
                 (_, pack) => pack,
             },
-            scene_pack: a.scene_pack.unwrap_or_else(|| "unknown-pack".to_owned()),
+            scene_pack: a
+                .scene_pack
+                .unwrap_or_else(|| faultgrid_orchestrator::scheduler::UNKNOWN_PACK.to_owned()),
             lease_ttl_ms: a.lease_ttl_ms,
             max_attempts: a.max_attempts,
             retry_backoff_ms: a.retry_backoff_ms,

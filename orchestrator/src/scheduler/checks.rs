@@ -50,11 +50,8 @@ pub struct Rejections([std::sync::atomic::AtomicU64; 5]);
 
 impl Rejections {
     pub(super) fn count(&self, kind: Rejection) {
-        let i = Rejection::ALL
-            .iter()
-            .position(|k| *k == kind)
-            .expect("BUG: listed");
-        self.0[i].fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+        // `ALL` lists the kinds in declaration order.
+        self.0[kind as usize].fetch_add(1, std::sync::atomic::Ordering::Relaxed);
     }
 
     /// (kind, count) for every kind.
@@ -121,7 +118,7 @@ pub(super) fn check_report(ctx: &LeaseCtx, r: &EpisodeReport) -> Option<(Rejecti
 fn provenance_mismatch(cell: &CellDescription, r: &EpisodeReport) -> Option<String> {
     let p = &r.provenance;
     let task_hash = r.metrics.task_hash.as_deref();
-    if cell.scene_pack != "unknown-pack"
+    if cell.scene_pack != super::UNKNOWN_PACK
         && p.scene_pack != cell.scene_pack
         && task_hash != Some(cell.scene_pack.as_str())
     {

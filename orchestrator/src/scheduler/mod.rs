@@ -60,6 +60,10 @@ pub(crate) fn read_manifest(dir: &std::path::Path) -> Result<PackManifest> {
         .map_err(|why| Error::Corrupt(format!("{}: {why}", path.display())))
 }
 
+/// The scene pack of cells launched on an orchestrator with no pack: reports' packs cannot be
+/// checked against it, and it matches every worker's (`claim_jobs.sql` spells it too).
+pub const UNKNOWN_PACK: &str = "unknown-pack";
+
 /// Refuses a message whose `worker` is empty: every worker has a name ([`WorkerAnnounce`]).
 pub(crate) fn named(worker: &str, what: &str) -> Result<()> {
     if worker.is_empty() {
@@ -137,7 +141,7 @@ pub const MAX_LAUNCH_EPISODES: u64 = 1_000_000;
 impl Default for SchedulerConfig {
     fn default() -> Self {
         SchedulerConfig {
-            scene_pack: "unknown-pack".to_owned(),
+            scene_pack: UNKNOWN_PACK.to_owned(),
             pack: None,
             lease_ttl_ms: 60_000,
             max_attempts: 5,
@@ -316,6 +320,7 @@ impl Scheduler {
                     .bind(cell.description.calibrator.to_string())
                     .bind(&description)
                     .bind(cell.release_at)
+                    .bind(&cell.description.scene_pack)
                     .fetch_one(&mut *tx)
                     .await?;
                 if planned == 0 {
@@ -457,11 +462,8 @@ impl Scheduler {
         let mut groups: Vec<((String, String), Vec<usize>)> = Vec::new();
         let mut refused: HashMap<usize, Error> = HashMap::new();
         for (i, request) in requests.iter().enumerate() {
-            if request.worker.is_empty() {
-                refused.insert(
-                    i,
-                    Error::BadRequest("claim: `worker` must not be empty".into()),
-                );
+            if let Err(e) = named(&request.worker, "claim") {
+                refused.insert(i, e);
                 continue;
             }
             sqlx::query(sql!("upsert_worker"))

@@ -60,6 +60,7 @@ impl Scheduler {
                 .bind(pk)
                 .bind(&cell.id().0)
                 .bind(serde_json::to_string(&cell).expect("BUG: a cell serialises"))
+                .bind(hash)
                 .execute(&mut *tx)
                 .await?
                 .rows_affected();
