@@ -13,7 +13,7 @@
 const POLL_MS = Number(new URLSearchParams(location.search).get("poll")) || 2000;
 const AXES = "fault,level,release_at,joint,backbone,calibrator";
 const FIGURES = ["heatmap", "friction-curve", "accumulation", "sensitivity"];
-const FAULT_ORDER = { none: 0, range: 1, lock: 2, friction: 3 };
+const FAULT_ORDER = { none: 0, range: 1, "range-stiff": 2, lock: 3, friction: 4 };
 const CALIBRATOR_ORDER = { none: 0, cik: 1, jparc: 2 };
 
 // ---------------------------------------------------------------- helpers
@@ -109,7 +109,7 @@ function condCompare(a, b) {
   if ((a.release_at === null) !== (b.release_at === null)) return a.release_at === null ? -1 : 1;
   if (a.release_at !== b.release_at) return a.release_at - b.release_at;
   // The study lists range ratios from mild (0.05) to severe (0.03) and friction scales upwards.
-  if (a.level !== b.level) return a.fault === "range" ? b.level - a.level : a.level - b.level;
+  if (a.level !== b.level) return a.fault.startsWith("range") ? b.level - a.level : a.level - b.level;
   return 0;
 }
 
@@ -286,7 +286,7 @@ function studyTable(sweep, m, title, conds, levelLabel) {
 
 function studyTables(sweep, m) {
   const panels = [];
-  const limit = m.conds.filter((c) => c.release_at === null && (c.fault === "range" || c.fault === "lock"));
+  const limit = m.conds.filter((c) => c.release_at === null && (c.fault.startsWith("range") || c.fault === "lock"));
   const friction = m.conds.filter((c) => c.release_at === null && c.fault === "friction");
   const released = m.conds.filter((c) => c.release_at !== null);
   if (limit.length) panels.push(studyTable(sweep, m, "Joint limit", limit, (c) => (c.fault === "lock" ? "Locked" : String(c.level))));

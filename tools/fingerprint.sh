@@ -51,7 +51,7 @@ PY
 # scripted: every test task, fault-free and three fault kinds.
 for task in libero_spatial/0 libero_spatial/3 libero_object/0 libero_object/4 libero_goal/0 \
   libero_goal/1 libero_goal/5 libero_10/0 libero_10/3 libero_10/8; do
-  for fault in none lock:j2 friction:j1:300 range:j0:0.05; do
+  for fault in none lock:j2 friction:j1:300 range-stiff:j0:0.05 range:j0:0.05; do
     episode "$task" 0 "$fault" scripted none
   done
 done
@@ -59,7 +59,7 @@ done
 episode libero_object/0 1 lock:j3@0..40 scripted none
 # bc, fault-free and locked, with every calibrator.
 for task in libero_spatial/0 libero_object/0 libero_goal/0; do
-  for fault in none lock:j2 range:j4:0.05; do
+  for fault in none lock:j2 range-stiff:j4:0.05; do
     for cal in none cik "jparc:$work/jparc"; do
       episode "$task" 1 "$fault" "bc:$work/bc" "$cal"
     done

@@ -12,7 +12,13 @@ use sqlx::sqlite::{
     SqliteConnectOptions, SqliteJournalMode, SqlitePool, SqlitePoolOptions, SqliteSynchronous,
 };
 
+use faultgrid_schemas::messages::CellDescription;
+
 use crate::error::{Error, Result};
+use crate::scheduler::sql;
+
+/// The `store_meta` key `migrations/0005_range_stiff.sql` leaves for [`recompute_range_stiff_ids`].
+const RANGE_STIFF_PENDING: &str = "pending/range-stiff-ids";
 
 /// The embedded migrations (`/migrations`).
 pub static MIGRATOR: sqlx::migrate::Migrator = sqlx::migrate!("../migrations");
@@ -47,6 +53,7 @@ impl Store {
             .connect_with(options.clone())
             .await?;
         MIGRATOR.run(&writer).await?;
+        recompute_range_stiff_ids(&writer).await?;
         let reader = SqlitePoolOptions::new()
             .max_connections(4)
             .idle_timeout(None)
@@ -73,4 +80,38 @@ impl Store {
         self.reader.close().await;
         self.writer.close().await;
     }
+}
+
+/// The second half of `migrations/0005_range_stiff.sql`: the cells it turned from `range` into
+/// `range-stiff` get the ids their new descriptions hash to, in one transaction with deleting its
+/// pending key, so it runs once. A lease granted before names the old id: its reports are refused
+/// (`cell`) and its job is redone when the lease lapses, never counted twice.
+async fn recompute_range_stiff_ids(writer: &SqlitePool) -> Result<()> {
+    let mut tx = writer.begin().await?;
+    let pending: Option<String> = sqlx::query_scalar(sql!("store_meta_get"))
+        .bind(RANGE_STIFF_PENDING)
+        .fetch_optional(&mut *tx)
+        .await?;
+    if pending.is_none() {
+        return Ok(());
+    }
+    let rows: Vec<(i64, String)> = sqlx::query_as(sql!("cells_of_fault_kind"))
+        .bind("range-stiff")
+        .fetch_all(&mut *tx)
+        .await?;
+    for (pk, description) in rows {
+        let cell: CellDescription = serde_json::from_str(&description)
+            .map_err(|e| Error::Corrupt(format!("cell {pk}'s description: {e}")))?;
+        sqlx::query(sql!("cell_set_id"))
+            .bind(pk)
+            .bind(&cell.id().0)
+            .execute(&mut *tx)
+            .await?;
+    }
+    sqlx::query(sql!("store_meta_delete"))
+        .bind(RANGE_STIFF_PENDING)
+        .execute(&mut *tx)
+        .await?;
+    tx.commit().await?;
+    Ok(())
 }

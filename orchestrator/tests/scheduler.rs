@@ -515,6 +515,87 @@ async fn cells_are_addressed_by_task_hash_and_keep_it_when_the_pack_grows() {
     );
 }
 
+/// `range` took the study's meaning in issue 15, and what it meant before is `range-stiff`: a store
+/// of an earlier version (`migrations/0005_range_stiff.sql` not yet applied) has its `range` cells
+/// turned into `range-stiff` cells on open, with the ids their new descriptions hash to and their
+/// episodes. A relaunch under `range-stiff` reuses them; one under `range` runs new cells.
+#[tokio::test]
+async fn range_cells_of_earlier_versions_become_range_stiff_with_their_episodes() {
+    const RANGE: &str = r#"
+name = "range"
+suites = ["libero_goal"]
+tasks = [0]
+episodes = 4
+shard_size = 4
+joints = [1, 2]
+faults = [{ kind = "none" }, { kind = "range", ratio = [0.05, 0.03] }]
+backbones = ["scripted"]
+"#;
+    let dir = tempfile::tempdir().unwrap();
+    let (old, _) = scheduler_with(&dir, SchedulerConfig::default()).await;
+    let first = old.launch(&spec(RANGE)).await.unwrap().id;
+    let recorded = run_to_completion(&old, "w").await;
+    assert_eq!(recorded, 5 * 4);
+    // Back to a store of the version before: migration 5 not applied.
+    sqlx::query("DELETE FROM _sqlx_migrations WHERE version = 5")
+        .execute(old.store().writer_pool())
+        .await
+        .unwrap();
+    old.store().close().await;
+
+    let (s, _) = scheduler_with(&dir, SchedulerConfig::default()).await;
+    let pending: Option<String> =
+        sqlx::query_scalar("SELECT value FROM store_meta WHERE key = 'pending/range-stiff-ids'")
+            .fetch_optional(s.store().writer_pool())
+            .await
+            .unwrap();
+    assert_eq!(pending, None, "the ids were recomputed on open");
+    let stiff = spec(&RANGE.replace(r#"kind = "range""#, r#"kind = "range-stiff""#));
+    let stored: HashSet<(String, String)> =
+        sqlx::query_as("SELECT id, fault FROM cells WHERE fault_kind = 'range-stiff'")
+            .fetch_all(s.store().writer_pool())
+            .await
+            .unwrap()
+            .into_iter()
+            .collect();
+    let expected: HashSet<(String, String)> = grid::expand(&stiff, "unknown-pack")
+        .cells
+        .into_iter()
+        .filter(|c| c.description.fault.kind.name() == "range-stiff")
+        .map(|c| (c.id.0, c.description.fault.to_string()))
+        .collect();
+    assert_eq!(expected.len(), 4);
+    assert_eq!(
+        stored, expected,
+        "each cell has the id of its new description"
+    );
+    // Nothing is lost or counted twice, and the old sweep still shows its episodes.
+    let status = s.views().sweep_status(first).await.unwrap();
+    assert_eq!(status.progress.recorded, recorded);
+    let again = s.launch(&stiff).await.unwrap();
+    assert_eq!(
+        (again.new_cells, again.reused_cells, again.episodes_reused),
+        (0, 5, recorded)
+    );
+    let study = s.launch(&spec(RANGE)).await.unwrap();
+    assert_eq!(
+        (study.new_cells, study.reused_cells, study.episodes_reused),
+        (4, 1, 4),
+        "only the fault-free cell is shared with the study's range"
+    );
+    s.store().close().await;
+    // Opening again changes nothing.
+    let (s, _) = scheduler_with(&dir, SchedulerConfig::default()).await;
+    let after: HashSet<(String, String)> =
+        sqlx::query_as("SELECT id, fault FROM cells WHERE fault_kind = 'range-stiff'")
+            .fetch_all(s.store().writer_pool())
+            .await
+            .unwrap()
+            .into_iter()
+            .collect();
+    assert_eq!(after, expected);
+}
+
 #[tokio::test]
 async fn infra_errors_are_retried_never_counted_and_fail_after_max_attempts() {
     let dir = tempfile::tempdir().unwrap();

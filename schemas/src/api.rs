@@ -195,7 +195,7 @@ pub enum Axis {
     Suite,
     /// Task (`<suite>/<index>`).
     Task,
-    /// Fault kind: none, lock, range, friction.
+    /// Fault kind: none, lock, range, range-stiff, friction.
     Fault,
     /// Fault level (range ratio or friction scale; null for none and lock).
     Level,

@@ -6,6 +6,7 @@
 //! body      := "none"
 //!            | "lock:" joint
 //!            | "range:" joint ":" ratio
+//!            | "range-stiff:" joint ":" ratio
 //!            | "friction:" joint ":" scale { ":" key "=" number }
 //! key       := "damping_scale" | "damping_offset" | "frictionloss_offset" | "forcerange_scale"
 //! ```
@@ -28,8 +29,16 @@ pub enum FaultKind {
     /// The joint holds its onset position.
     Lock,
     /// The joint's range shrinks to `ratio` of its original span, centred on its onset position
-    /// and clipped to the original limits.
+    /// and clipped to the original limits; nothing else changes, so the new limits keep the
+    /// model's own limit impedance. This is the study's definition (its appendix).
     Range {
+        /// Fraction of the original span left, in (0, 1].
+        ratio: f64,
+    },
+    /// [`FaultKind::Range`] with the limit also made as stiff as MuJoCo allows, so a narrow band
+    /// binds instead of springing. This is what `range` meant before issue 15
+    /// (`docs/COMPATIBILITY.md`).
+    RangeStiff {
         /// Fraction of the original span left, in (0, 1].
         ratio: f64,
     },
@@ -49,12 +58,13 @@ pub enum FaultKind {
 }
 
 impl FaultKind {
-    /// The kind's name: `none`, `lock`, `range` or `friction`.
+    /// The kind's name: `none`, `lock`, `range`, `range-stiff` or `friction`.
     pub fn name(&self) -> &'static str {
         match self {
             FaultKind::None => "none",
             FaultKind::Lock => "lock",
             FaultKind::Range { .. } => "range",
+            FaultKind::RangeStiff { .. } => "range-stiff",
             FaultKind::Friction { .. } => "friction",
         }
     }
@@ -124,7 +134,7 @@ impl FaultSpec {
     /// friction, none for lock and the healthy robot.
     pub fn level(&self) -> Option<f64> {
         match self.kind {
-            FaultKind::Range { ratio } => Some(ratio),
+            FaultKind::Range { ratio } | FaultKind::RangeStiff { ratio } => Some(ratio),
             FaultKind::Friction { scale, .. } => Some(scale),
             FaultKind::None | FaultKind::Lock => None,
         }
@@ -134,9 +144,9 @@ impl FaultSpec {
 /// Why a fault string was rejected.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum FaultSpecError {
-    /// The kind is not one of none, lock, range, friction.
+    /// The kind is not one of none, lock, range, range-stiff, friction.
     #[error(
-        "unknown fault kind `{0}`: expected none, lock:jK, range:jK:RATIO or friction:jK:SCALE"
+        "unknown fault kind `{0}`: expected none, lock:jK, range:jK:RATIO, range-stiff:jK:RATIO or friction:jK:SCALE"
     )]
     UnknownKind(String),
     /// Missing or extra `:`-separated fields.
@@ -239,7 +249,7 @@ impl FromStr for FaultSpec {
                 [j] => FaultSpec::new(FaultKind::Lock, parse_joint(j)?),
                 _ => return Err(shape("expected lock:jK")),
             },
-            "range" => match rest.as_slice() {
+            "range" | "range-stiff" => match rest.as_slice() {
                 [j, r] => {
                     let ratio = parse_number(
                         "range ratio",
@@ -247,9 +257,14 @@ impl FromStr for FaultSpec {
                         |v| v > 0.0 && v <= 1.0,
                         "must be in (0, 1]",
                     )?;
-                    FaultSpec::new(FaultKind::Range { ratio }, parse_joint(j)?)
+                    let kind = if kind == "range" {
+                        FaultKind::Range { ratio }
+                    } else {
+                        FaultKind::RangeStiff { ratio }
+                    };
+                    FaultSpec::new(kind, parse_joint(j)?)
                 }
-                _ => return Err(shape("expected range:jK:RATIO")),
+                _ => return Err(shape(&format!("expected {kind}:jK:RATIO"))),
             },
             "friction" => match rest.as_slice() {
                 [j, s, extras @ ..] => {
@@ -320,6 +335,7 @@ impl fmt::Display for FaultSpec {
             FaultKind::None => f.write_str("none")?,
             FaultKind::Lock => write!(f, "lock:j{j}")?,
             FaultKind::Range { ratio } => write!(f, "range:j{j}:{ratio}")?,
+            FaultKind::RangeStiff { ratio } => write!(f, "range-stiff:j{j}:{ratio}")?,
             FaultKind::Friction {
                 scale,
                 damping_scale,
@@ -376,6 +392,7 @@ mod tests {
             "lock:j0",
             "lock:j6@0..40",
             "range:j3:0.05",
+            "range-stiff:j3:0.05@0..40",
             "friction:j1:300",
             "friction:j1:300:damping_scale=2:forcerange_scale=0.5",
             "friction:j2:150@10..",
@@ -406,6 +423,8 @@ mod tests {
             ("range:j1:0", "(0, 1]"),
             ("range:j1:1.5", "(0, 1]"),
             ("range:j1", "expected range:jK:RATIO"),
+            ("range-stiff:j1", "expected range-stiff:jK:RATIO"),
+            ("range-stiff:j1:0", "(0, 1]"),
             ("friction:j1:-3", ">= 0"),
             ("friction:j1:abc", "not a number"),
             ("friction:j1:3:foo=1", "unknown friction option"),

@@ -165,15 +165,17 @@ impl Condition {
         s
     }
 
-    /// The study's order: fault-free, range (mild to severe), lock, friction (upwards); whole-
-    /// episode faults before released ones, released by step.
+    /// The study's order: fault-free, range (mild to severe; the stiff-limit variant after the
+    /// study's), lock, friction (upwards); whole-episode faults before released ones, released by
+    /// step.
     fn order(&self, other: &Condition) -> std::cmp::Ordering {
         let rank = |f: &str| match f {
             "none" => 0,
             "range" => 1,
-            "lock" => 2,
-            "friction" => 3,
-            _ => 4,
+            "range-stiff" => 2,
+            "lock" => 3,
+            "friction" => 4,
+            _ => 5,
         };
         let level = |c: &Condition| c.level.unwrap_or(0.0);
         rank(&self.fault)
@@ -181,7 +183,7 @@ impl Condition {
             .then(self.release_at.is_some().cmp(&other.release_at.is_some()))
             .then(self.release_at.cmp(&other.release_at))
             .then_with(|| {
-                if self.fault == "range" {
+                if self.fault.starts_with("range") {
                     level(other).total_cmp(&level(self))
                 } else {
                     level(self).total_cmp(&level(other))

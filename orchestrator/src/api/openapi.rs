@@ -70,7 +70,11 @@ const EPISODE_FILTERS: &[Param] = &[
     ),
     param("suite", "suite name", ANY),
     param("task", "task id <suite>/<index>", ANY),
-    param("fault", "fault kind: none, lock, range, friction", ANY),
+    param(
+        "fault",
+        "fault kind: none, lock, range, range-stiff, friction",
+        ANY,
+    ),
     param(
         "joint",
         "faulted joint 0..6",

@@ -14,6 +14,9 @@
 //! seed = 0
 //! ```
 //!
+//! `range` narrows the joint's limits only, as the study's appendix defines it; `range-stiff` also
+//! makes the narrowed limit as stiff as MuJoCo allows (what `range` meant before issue 15).
+//!
 //! Fault accumulation (the study's Sec. 2.2): `{ kind = "lock", release_at = [20, 40, 80] }` locks
 //! each joint for the first N steps and then releases it (the fault `lock:jK@0..N`); it may sit
 //! beside a plain `{ kind = "lock" }` entry, which locks for the whole episode.
@@ -319,8 +322,18 @@ pub enum FaultAxis {
         #[serde(default, skip_serializing_if = "Option::is_none")]
         release_at: Option<Vec<u32>>,
     },
-    /// The joint's range shrinks to `ratio` of its span.
+    /// The joint's range shrinks to `ratio` of its span (the study's definition: the limit keeps
+    /// the model's impedance).
     Range {
+        /// One ratio or a list, each in (0, 1].
+        ratio: Levels,
+        /// See [`FaultAxis::release_at`].
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        release_at: Option<Vec<u32>>,
+    },
+    /// As `range`, with the stiffest limit MuJoCo allows (what `range` meant before issue 15).
+    #[serde(rename = "range-stiff")]
+    RangeStiff {
         /// One ratio or a list, each in (0, 1].
         ratio: Levels,
         /// See [`FaultAxis::release_at`].
@@ -344,6 +357,7 @@ impl FaultAxis {
             FaultAxis::None {} => "none",
             FaultAxis::Lock { .. } => "lock",
             FaultAxis::Range { .. } => "range",
+            FaultAxis::RangeStiff { .. } => "range-stiff",
             FaultAxis::Friction { .. } => "friction",
         }
     }
@@ -357,6 +371,11 @@ impl FaultAxis {
                 .0
                 .iter()
                 .map(|&ratio| FaultKind::Range { ratio })
+                .collect(),
+            FaultAxis::RangeStiff { ratio, .. } => ratio
+                .0
+                .iter()
+                .map(|&ratio| FaultKind::RangeStiff { ratio })
                 .collect(),
             FaultAxis::Friction { scale, .. } => {
                 scale.0.iter().map(|&s| FaultKind::friction(s)).collect()
@@ -373,6 +392,7 @@ impl FaultAxis {
             FaultAxis::None {} => None,
             FaultAxis::Lock { release_at }
             | FaultAxis::Range { release_at, .. }
+            | FaultAxis::RangeStiff { release_at, .. }
             | FaultAxis::Friction { release_at, .. } => release_at.as_deref(),
         }
     }

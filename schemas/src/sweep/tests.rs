@@ -56,6 +56,40 @@ fn single_levels_and_task_lists_parse() {
     assert_eq!(spec.calibrators, vec![CalibratorSpec::None]);
 }
 
+/// `range-stiff` is its own fault kind beside the study's `range`: it expands to its own strings
+/// and its levels are checked under the same rule, at their own index.
+#[test]
+fn range_stiff_is_a_kind_of_its_own_with_ranges_rules() {
+    let with = |faults: &str| {
+        SweepSpec::from_toml_str(&format!(
+            "name='a'\nsuites=['libero_goal']\nepisodes=1\njoints=[2]\nfaults={faults}\nbackbones=['scripted']"
+        ))
+    };
+    let spec = with("[{kind='range',ratio=0.05},{kind='range-stiff',ratio=[0.05,0.03]}]").unwrap();
+    let kinds: Vec<Vec<FaultKind>> = spec.faults.iter().map(FaultAxis::kinds).collect();
+    assert_eq!(
+        kinds,
+        vec![
+            vec![FaultKind::Range { ratio: 0.05 }],
+            vec![
+                FaultKind::RangeStiff { ratio: 0.05 },
+                FaultKind::RangeStiff { ratio: 0.03 }
+            ],
+        ]
+    );
+    assert_eq!(spec.faults[1].name(), "range-stiff");
+    assert_eq!(
+        crate::FaultSpec::new(kinds[1][1], 2).to_string(),
+        "range-stiff:j2:0.03"
+    );
+    let err = with("[{kind='range-stiff',ratio=[0.05,0]}]")
+        .and_then(|s| s.validate().map(|()| s))
+        .unwrap_err();
+    let issues = err.issues();
+    assert_eq!(issues.len(), 1, "{err:?}");
+    assert_eq!(issues[0].field, "faults[0].ratio[1]", "{err:?}");
+}
+
 const REMOTE: &str = r#"
 name = "remote"
 suites = ["libero_spatial"]

@@ -397,7 +397,7 @@ fn check_release_at(i: usize, axis: &FaultAxis, bad: &mut impl FnMut(String, Str
 fn check_fault_levels(i: usize, axis: &FaultAxis, bad: &mut impl FnMut(String, String)) {
     let (field, levels, valid, rule): (&str, &Levels, fn(f64) -> bool, &str) = match axis {
         FaultAxis::None {} | FaultAxis::Lock { .. } => return,
-        FaultAxis::Range { ratio, .. } => (
+        FaultAxis::Range { ratio, .. } | FaultAxis::RangeStiff { ratio, .. } => (
             "ratio",
             ratio,
             |v| v > 0.0 && v <= 1.0,

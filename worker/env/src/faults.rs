@@ -4,7 +4,10 @@
 //!   allows (solref time constant 2·timestep, solimp close to hard) and heavy joint damping, so
 //!   the joint holds against full actuator torque.
 //! - `range`: the range becomes `[q − s·R/2, q + s·R/2] ∩ [lo, hi]` (q onset position, s the
-//!   original span), with the same stiff limit so a narrow range binds instead of springing.
+//!   original span, R the ratio), and nothing else changes: the new limits keep the model's own
+//!   limit impedance (LIBERO's Panda: solref 0.02, solimp 0.9/0.95), as the study defines it.
+//! - `range-stiff`: the same range with the lock's stiff limit, so a narrow range binds instead of
+//!   springing (what `range` meant before issue 15; `worker/JPARC.md` measures the difference).
 //! - `friction`: `frictionloss · scale + offset`, `damping · scale + offset`, and the actuator's
 //!   force range scaled (from its control range when it had none).
 //!
@@ -158,7 +161,9 @@ impl FaultInjector {
         }
         match self.spec.kind {
             FaultKind::Lock => Some([q, q]),
-            FaultKind::Range { ratio } => Some(range_around(orig.range, q, ratio)),
+            FaultKind::Range { ratio } | FaultKind::RangeStiff { ratio } => {
+                Some(range_around(orig.range, q, ratio))
+            }
             FaultKind::None | FaultKind::Friction { .. } => None,
         }
     }
@@ -193,6 +198,10 @@ impl FaultInjector {
                 stiff(&mut p);
             }
             FaultKind::Range { ratio } => {
+                p.range = range_around(orig.range, q, ratio);
+                p.limited = true;
+            }
+            FaultKind::RangeStiff { ratio } => {
                 p.range = range_around(orig.range, q, ratio);
                 stiff(&mut p);
             }

@@ -6,7 +6,7 @@
 //! - [`sim`]: a thin, allocation-free layer over the MuJoCo C API.
 //! - [`controller`]: robosuite's OSC_POSE controller and the Panda gripper, quirks included.
 //! - [`predicates`]: LIBERO's goal checks (On, In, Open, Close, TurnOn, TurnOff).
-//! - [`faults`]: lock, range and friction faults applied to the model, with schedules.
+//! - [`faults`]: lock, range (study or stiff limit) and friction faults applied to the model, with schedules.
 //! - [`render`]: MuJoCo's offscreen renderer in a headless EGL context (the LIBERO cameras).
 //! - [`replay`]: recorded actions applied open loop: `env replay` and `env compare`.
 //! - [`env`]: [`LiberoEnv`], which ties them together: reset to an init state, step 7-D actions,

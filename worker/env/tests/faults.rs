@@ -67,14 +67,17 @@ fn lock_holds_every_joint_against_full_actions() {
     }
 }
 
+/// `range` (the study's definition) only narrows the limits, which keep the model's soft limit
+/// impedance: under full actions a joint overshoots its band by up to 0.016 rad (measured on every
+/// joint at 0.05 and 0.03: `worker/JPARC.md`). `range-stiff` adds the lock's stiff limit and stays
+/// within 0.004 rad of it.
 #[test]
-fn range_binds_to_the_narrowed_band() {
+fn range_binds_to_the_narrowed_band_softly_and_range_stiff_tightly() {
     let mut env = env();
     env.reset(0, FaultSpec::NONE).unwrap();
     let start = env.arm_q();
     let healthy = run(&mut env, "none", 40);
-    for (j, ratio) in [(0usize, 0.05), (1, 0.03), (3, 0.05)] {
-        let traj = run(&mut env, &format!("range:j{j}:{ratio}"), 40);
+    for (j, ratio) in [(0usize, 0.05), (1, 0.03), (3, 0.05), (3, 0.03)] {
         let (lo, hi) = [
             (-2.8973, 2.8973),
             (-1.7628, 1.7628),
@@ -82,11 +85,24 @@ fn range_binds_to_the_narrowed_band() {
             (-3.0718, -0.0698),
         ][j.min(3)];
         let half = (hi - lo) * ratio / 2.0;
-        let worst = excursion(&traj, start, j);
-        // Limits are soft constraints: allow a small overshoot, far below the healthy excursion.
+        let soft = excursion(&run(&mut env, &format!("range:j{j}:{ratio}"), 40), start, j);
+        let stiff = excursion(
+            &run(&mut env, &format!("range-stiff:j{j}:{ratio}"), 40),
+            start,
+            j,
+        );
         assert!(
-            worst < half + 0.01,
-            "range:j{j}:{ratio}: excursion {worst}, band ±{half}"
+            soft < half + 0.02,
+            "range:j{j}:{ratio}: excursion {soft}, band ±{half}"
+        );
+        assert!(
+            stiff < half + 0.005,
+            "range-stiff:j{j}:{ratio}: excursion {stiff}, band ±{half}"
+        );
+        // The soft limit gives way where the stiff one holds: the two faults differ.
+        assert!(
+            soft > stiff + 0.005,
+            "j{j} at {ratio}: soft {soft} vs stiff {stiff}"
         );
         assert!(
             excursion(&healthy, start, j) > half + 0.05,
@@ -198,25 +214,27 @@ fn every_fault_is_undone_bit_for_bit_in_the_model() {
             "lock:j3",
             &["jnt_range", "jnt_solref", "jnt_solimp", "dof_damping"][..],
         ),
+        // The study's range replaces the range and nothing else.
+        ("range:j1:0.05", &["jnt_range"][..]),
         (
-            "range:j1:0.05",
+            "range-stiff:j1:0.05",
             &["jnt_range", "jnt_solref", "jnt_solimp"][..],
         ),
         ("friction:j5:300", &["dof_frictionloss"][..]),
         (
             "friction:j1:300:damping_scale=3:forcerange_scale=0.5",
-            &["dof_frictionloss", "dof_damping", "actuator_forcerange"][..],
+            &[
+                "dof_frictionloss",
+                "dof_damping",
+                "actuator_forcerange",
+                "actuator_forcelimited",
+            ][..],
         ),
     ] {
         let faulted = run(&mut env, fault, 10);
         let during = params(&env);
         let diff = changed(&untouched, &during);
-        for name in expect {
-            assert!(
-                diff.contains(name),
-                "{fault}: {name} unchanged while active ({diff:?})"
-            );
-        }
+        assert_eq!(diff, expect, "{fault}: what changed while active");
         assert_ne!(faulted, baseline[..10], "{fault} did not change the motion");
         assert_eq!(
             run(&mut env, "none", 25),

@@ -148,3 +148,91 @@ fn predicates_match_libero_on_every_probe() {
     );
     eprintln!("{probes} probes, {true_atoms} true atom values, all equal to LIBERO's");
 }
+
+/// LIBERO's own rollout of `actions` with joint `j`'s range replaced by the study's band
+/// (`exporter/libero_range.py`, run in the venv `make setup` makes).
+fn libero_with_range(
+    task: &str,
+    init: usize,
+    j: usize,
+    ratio: f64,
+    actions: &[[f64; 7]],
+) -> Vec<Vec<f64>> {
+    use std::io::Write;
+    use std::process::{Command, Stdio};
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+    let python = dir.join("../../.venv/bin/python");
+    let mut child = Command::new(&python)
+        .current_dir(dir.join("exporter"))
+        .args(["libero_range.py", task, &init.to_string(), &j.to_string()])
+        .arg(ratio.to_string())
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap_or_else(|e| panic!("{}: {e} (run `make setup`)", python.display()));
+    let input = serde_json::to_vec(actions).unwrap();
+    child.stdin.take().unwrap().write_all(&input).unwrap();
+    let out = child.wait_with_output().unwrap();
+    assert!(
+        out.status.success(),
+        "libero_range.py failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    #[derive(serde::Deserialize)]
+    struct Out {
+        qpos: Vec<Vec<f64>>,
+    }
+    serde_json::from_slice::<Out>(&out.stdout).unwrap().qpos
+}
+
+/// The study's range fault is LIBERO with only the joint's range replaced: `range` reproduces
+/// such a LIBERO rollout (qpos within 1e-6 at every step) on LIBERO's reference actions, where
+/// the band binds. `range-stiff` (the stiff limit of earlier versions) does not, which is how this
+/// test would catch `range` quietly stiffening again.
+#[test]
+fn the_studys_range_fault_matches_libero_with_only_the_range_replaced() {
+    let pack = pack();
+    let task = "libero_spatial/0";
+    let reference = pack.load_reference(task.parse().unwrap()).unwrap();
+    let r = &reference.rollouts[0];
+    let mut env = LiberoEnv::new(pack.load_task(task.parse().unwrap()).unwrap()).unwrap();
+    let mut run = |fault: &str| -> Vec<Vec<f64>> {
+        env.reset(r.init, fault.parse().unwrap()).unwrap();
+        r.actions
+            .iter()
+            .map(|a| {
+                env.step(a).unwrap();
+                env.qpos().to_vec()
+            })
+            .collect()
+    };
+    let worst = |a: &[Vec<f64>], b: &[Vec<f64>]| {
+        assert_eq!(a.len(), b.len());
+        a.iter()
+            .zip(b)
+            .map(|(x, y)| max_abs_diff(x, y))
+            .fold(0.0, f64::max)
+    };
+    let healthy = run("none");
+    for (j, ratio) in [(0usize, 0.01), (3, 0.05)] {
+        let libero = libero_with_range(task, r.init, j, ratio, &r.actions);
+        let study = run(&format!("range:j{j}:{ratio}"));
+        let stiff = run(&format!("range-stiff:j{j}:{ratio}"));
+        let (d_study, d_stiff, d_healthy) = (
+            worst(&study, &libero),
+            worst(&stiff, &libero),
+            worst(&healthy, &libero),
+        );
+        eprintln!("j{j} {ratio}: range {d_study:e}, range-stiff {d_stiff:e}, none {d_healthy:e}");
+        assert!(d_healthy > 1e-3, "the band never binds on j{j} at {ratio}");
+        assert!(
+            d_study < 1e-6,
+            "range:j{j}:{ratio} departs from LIBERO by {d_study}"
+        );
+        assert!(
+            d_stiff > 1e-5,
+            "range-stiff:j{j}:{ratio} is LIBERO's range ({d_stiff})"
+        );
+    }
+}
