@@ -71,7 +71,7 @@ async fn workers_show_what_they_run_and_whether_they_are_connected() {
         backbones: vec!["scripted".into()],
         env_slots: 2,
         version: "test".into(),
-        protocol: 1,
+        protocol: faultgrid_schemas::messages::PROTOCOL_VERSION,
     })
     .await
     .unwrap();

@@ -1190,3 +1190,39 @@ async fn coalesced_claims_deal_disjoint_jobs_in_arrival_order() {
     let ack = s.report(&foreign).await.unwrap();
     assert!(matches!(ack.status, AckStatus::Rejected { .. }), "{ack:?}");
 }
+
+/// A worker of an older protocol is refused at announce, saying what to do, and is not listed:
+/// it would run `range` cells with the stiff limit of protocol 1.
+#[tokio::test]
+async fn a_worker_of_an_older_protocol_is_refused_at_announce() {
+    use faultgrid_schemas::messages::{PROTOCOL_VERSION, WorkerAnnounce};
+    let dir = tempfile::tempdir().unwrap();
+    let (s, _) = scheduler(&dir).await;
+    let announce = |protocol| WorkerAnnounce {
+        worker: format!("w{protocol}"),
+        backbones: vec![],
+        env_slots: 1,
+        version: "0.1.0".into(),
+        protocol,
+    };
+    for old in [0, PROTOCOL_VERSION - 1] {
+        let e = s.announce(&announce(old)).await.unwrap_err();
+        assert!(matches!(e, Error::Conflict(_)), "{e:?}");
+        let m = e.to_string();
+        assert!(
+            m.contains("upgrade the worker") && m.contains("range"),
+            "{m}"
+        );
+    }
+    s.announce(&announce(PROTOCOL_VERSION)).await.unwrap();
+    let workers: Vec<String> = s
+        .views()
+        .workers()
+        .await
+        .unwrap()
+        .workers
+        .into_iter()
+        .map(|w| w.worker)
+        .collect();
+    assert_eq!(workers, [format!("w{PROTOCOL_VERSION}")]);
+}

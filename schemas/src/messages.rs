@@ -21,8 +21,14 @@ use crate::metrics::EpisodeMetrics;
 use crate::sweep::BackboneTable;
 use crate::task::TaskId;
 
-/// Version of this message set; bumped on an incompatible change.
-pub const PROTOCOL_VERSION: u32 = 1;
+/// Version of this message set; bumped on an incompatible change. The orchestrator refuses the
+/// announce of a worker that speaks an older one, so an old worker never runs a cell whose meaning
+/// it does not know.
+///
+/// - 1: the first.
+/// - 2: a `range` fault narrows the joint's limits only (the study's definition); workers of
+///   protocol 1 run it with the stiff limit that is `range-stiff` now (issue 15).
+pub const PROTOCOL_VERSION: u32 = 2;
 
 /// How a cell's episode index becomes an initial state and a seed. Part of every cell's content
 /// address, so changing the rule changes every cell id (and nothing is silently reused).

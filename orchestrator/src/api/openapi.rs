@@ -417,6 +417,12 @@ pub fn document(token: bool) -> Value {
                 err("PNG asked for and this host has no fonts (`unavailable`)"),
             );
         }
+        if e.path == "/api/worker/announce" {
+            responses.insert(
+                "409".into(),
+                err("the worker speaks an older protocol than the orchestrator (`conflict`): upgrade it"),
+            );
+        }
         if e.path.ends_with("/pause") || e.path.ends_with("/resume") || e.path.ends_with("/cancel")
         {
             responses.insert("409".into(), err("the sweep is cancelled (`conflict`)"));

@@ -16,7 +16,7 @@ use faultgrid_schemas::TaskId;
 use faultgrid_schemas::api::{LaunchPlan, LaunchResponse, SweepState, SweepStatus};
 use faultgrid_schemas::messages::{
     CellDescription, CellId, ClaimGrant, ClaimRequest, Heartbeat, HeartbeatAck, JobGrant,
-    LeaseRelease, ReleaseAck, WorkerAnnounce,
+    LeaseRelease, PROTOCOL_VERSION, ReleaseAck, WorkerAnnounce,
 };
 use faultgrid_schemas::pack::PackManifest;
 use faultgrid_schemas::sweep::{BackboneTable, SpecError, SpecIssue, SweepSpec};
@@ -429,6 +429,22 @@ impl Scheduler {
     /// Records that a worker exists and what it can do.
     pub async fn announce(&self, announce: &WorkerAnnounce) -> Result<()> {
         named(&announce.worker, "announce")?;
+        if announce.protocol < PROTOCOL_VERSION {
+            return Err(Error::Conflict(format!(
+                "worker {} speaks protocol {} and this orchestrator speaks {PROTOCOL_VERSION}: \
+                 upgrade the worker to this faultgrid ({} reported {}); since protocol 2 a `range` \
+                 fault has the study's meaning, which older workers do not run \
+                 (docs/COMPATIBILITY.md)",
+                announce.worker,
+                announce.protocol,
+                announce.worker,
+                if announce.version.is_empty() {
+                    "no version"
+                } else {
+                    &announce.version
+                },
+            )));
+        }
         let info = serde_json::to_string(announce).expect("BUG: WorkerAnnounce serialises");
         sqlx::query(sql!("announce_worker"))
             .bind(&announce.worker)

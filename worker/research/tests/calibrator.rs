@@ -589,3 +589,111 @@ fn a_gate_zeroes_the_residual_below_the_encoders_fault_probability_and_changes_n
     let err = JparcModel::configure(dir.path(), never.path(), Some(1.5)).unwrap_err();
     assert!(err.to_string().contains("[0, 1]"), "{err}");
 }
+
+/// The teacher step by step, against an independent replay of its own rollout: before step `i`
+/// it logged the grip site the env really had, compared it with waypoint `i + 1` of the fault-free
+/// reference while there is one and with where a fault-free twin synchronised to the faulted
+/// state went under the base action after that, and executed `clip` of the redirect rule (Eq. 4)
+/// with rotation and gripper left as the base's. Every branch is taken: inside the tube, outside
+/// it, at the ±1 clip, and past the reference's end.
+#[test]
+fn the_teacher_logs_what_it_compared_and_executes_the_clipped_redirect_step_by_step() {
+    use faultgrid_policy::calibrator::clip;
+    use faultgrid_policy::calibrator::jparc::teacher::{EPS, TAU_DEMO, teacher_xyz};
+    use faultgrid_policy::collect::{reference_rollout, teacher_rollout, waypoints};
+    use faultgrid_policy::episode::WAIT_ACTION;
+    use std::sync::{Arc, Mutex};
+
+    let (init, joint) = (0, 2);
+    let mut e = env();
+    let backbone = scripted();
+    let (r, rows) = reference_rollout(&mut e, backbone.as_ref(), init, ChunkConfig::STUDY);
+    assert!(r.outcome.is_success(), "the reference succeeds");
+    let reference = waypoints(&rows, r.metrics.final_eef_pos);
+    assert_eq!(reference.len(), rows.len() + 1);
+    let twin = Arc::new(Mutex::new(env()));
+    let (t, rows) = teacher_rollout(
+        &mut e,
+        &twin,
+        backbone.as_ref(),
+        init,
+        ChunkConfig::STUDY,
+        joint,
+        &reference,
+        TAU_DEMO,
+    )
+    .unwrap();
+    assert!(
+        rows.len() >= reference.len(),
+        "the teacher rollout outlasts its reference ({} rows, {} waypoints, {:?})",
+        rows.len(),
+        reference.len(),
+        t.outcome
+    );
+
+    // Replay what ran, with a twin of our own.
+    let mut replay = env();
+    let mut mine = env();
+    replay
+        .reset(init, FaultSpec::new(FaultKind::Lock, joint))
+        .unwrap();
+    mine.reset(init, FaultSpec::NONE).unwrap();
+    for _ in 0..replay.task().meta.wait_steps {
+        replay.step(&WAIT_ACTION).unwrap();
+    }
+    let (mut inside, mut outside, mut clipped, mut past) = (0, 0, 0, 0);
+    for (i, row) in rows.iter().enumerate() {
+        let x = replay.eef_pos();
+        assert_eq!(row.eef, x, "step {i}: the logged grip site is the env's");
+        let (cur, next) = if i + 1 < reference.len() {
+            (reference[i], reference[i + 1])
+        } else {
+            past += 1;
+            mine.sync_from(&replay).unwrap();
+            mine.step(&row.base).unwrap();
+            (x, mine.eef_pos())
+        };
+        assert_eq!(row.reference, next, "step {i}: the waypoint compared with");
+        let xyz = teacher_xyz(
+            [row.base[0], row.base[1], row.base[2]],
+            x,
+            cur,
+            next,
+            TAU_DEMO,
+            EPS,
+        );
+        let mut want = row.base;
+        want[..3].copy_from_slice(&xyz);
+        let want = clip(want);
+        assert_eq!(row.exec, want, "step {i}: what ran");
+        assert_eq!(
+            row.exec[3..],
+            row.base[3..],
+            "step {i}: rotation and gripper"
+        );
+        let d =
+            ((x[0] - next[0]).powi(2) + (x[1] - next[1]).powi(2) + (x[2] - next[2]).powi(2)).sqrt();
+        if d <= TAU_DEMO {
+            inside += 1;
+            assert_eq!(row.exec[..3], row.base[..3], "step {i}: inside the tube");
+        } else {
+            outside += 1;
+            if xyz.iter().any(|v| v.abs() > 1.0) {
+                clipped += 1;
+            }
+        }
+        replay.step(&row.exec).unwrap();
+    }
+    eprintln!(
+        "{} steps: {inside} inside the tube, {outside} outside ({clipped} clipped), {past} past the reference",
+        rows.len()
+    );
+    for (what, n) in [
+        ("inside the tube", inside),
+        ("outside it", outside),
+        ("at the clip", clipped),
+        ("past the reference", past),
+    ] {
+        assert!(n > 0, "no step {what}");
+    }
+}

@@ -41,7 +41,7 @@ pub use faultgrid_bus::shutdown_signal;
 pub use process::{WorkerOptions, run_process};
 
 /// Wire protocol version this worker speaks.
-pub const PROTOCOL: u32 = 1;
+pub use faultgrid_schemas::messages::PROTOCOL_VERSION as PROTOCOL;
 
 /// How a worker runs.
 #[derive(Debug, Clone)]
