@@ -551,13 +551,15 @@ backbones = ["scripted"]
             .unwrap();
     assert_eq!(pending, None, "the ids were recomputed on open");
     let stiff = spec(&RANGE.replace(r#"kind = "range""#, r#"kind = "range-stiff""#));
-    let stored: HashSet<(String, String)> =
+    async fn stiff_cells(s: &faultgrid_orchestrator::Scheduler) -> HashSet<(String, String)> {
         sqlx::query_as("SELECT id, fault FROM cells WHERE fault_kind = 'range-stiff'")
             .fetch_all(s.store().writer_pool())
             .await
             .unwrap()
             .into_iter()
-            .collect();
+            .collect()
+    }
+    let stored = stiff_cells(&s).await;
     let expected: HashSet<(String, String)> = grid::expand(&stiff, "unknown-pack")
         .cells
         .into_iter()
@@ -586,14 +588,7 @@ backbones = ["scripted"]
     s.store().close().await;
     // Opening again changes nothing.
     let (s, _) = scheduler_with(&dir, SchedulerConfig::default()).await;
-    let after: HashSet<(String, String)> =
-        sqlx::query_as("SELECT id, fault FROM cells WHERE fault_kind = 'range-stiff'")
-            .fetch_all(s.store().writer_pool())
-            .await
-            .unwrap()
-            .into_iter()
-            .collect();
-    assert_eq!(after, expected);
+    assert_eq!(stiff_cells(&s).await, expected);
 }
 
 #[tokio::test]

@@ -431,18 +431,16 @@ impl Scheduler {
         named(&announce.worker, "announce")?;
         if announce.protocol < PROTOCOL_VERSION {
             return Err(Error::Conflict(format!(
-                "worker {} speaks protocol {} and this orchestrator speaks {PROTOCOL_VERSION}: \
-                 upgrade the worker to this faultgrid ({} reported {}); since protocol 2 a `range` \
-                 fault has the study's meaning, which older workers do not run \
-                 (docs/COMPATIBILITY.md)",
-                announce.worker,
-                announce.protocol,
+                "worker {} (faultgrid {}) speaks protocol {} and this orchestrator speaks \
+                 {PROTOCOL_VERSION}: upgrade the worker; since protocol 2 a `range` fault has the \
+                 study's meaning, which older workers do not run (docs/COMPATIBILITY.md)",
                 announce.worker,
                 if announce.version.is_empty() {
-                    "no version"
+                    "unknown"
                 } else {
                     &announce.version
                 },
+                announce.protocol,
             )));
         }
         let info = serde_json::to_string(announce).expect("BUG: WorkerAnnounce serialises");
