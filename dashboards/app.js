@@ -289,7 +289,7 @@ function studyTables(sweep, m) {
   const limit = m.conds.filter((c) => c.release_at === null && (c.fault.startsWith("range") || c.fault === "lock"));
   const friction = m.conds.filter((c) => c.release_at === null && c.fault === "friction");
   const released = m.conds.filter((c) => c.release_at !== null);
-  if (limit.length) panels.push(studyTable(sweep, m, "Joint limit", limit, (c) => (c.fault === "lock" ? "Locked" : String(c.level))));
+  if (limit.length) panels.push(studyTable(sweep, m, "Joint limit", limit, (c) => (c.fault === "lock" ? "Locked" : c.fault === "range-stiff" ? `${c.level} (stiff)` : String(c.level))));
   if (friction.length) panels.push(studyTable(sweep, m, "Friction", friction, (c) => String(c.level)));
   if (released.length) panels.push(studyTable(sweep, m, "Fault accumulation (released at step)", released,
     (c) => `${c.fault}${c.level === null ? "" : " " + c.level} @0..${c.release_at}`));
