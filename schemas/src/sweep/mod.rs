@@ -367,19 +367,11 @@ impl FaultAxis {
         match self {
             FaultAxis::None {} => vec![FaultKind::None],
             FaultAxis::Lock { .. } => vec![FaultKind::Lock],
-            FaultAxis::Range { ratio, .. } => ratio
-                .0
-                .iter()
-                .map(|&ratio| FaultKind::Range { ratio })
-                .collect(),
-            FaultAxis::RangeStiff { ratio, .. } => ratio
-                .0
-                .iter()
-                .map(|&ratio| FaultKind::RangeStiff { ratio })
-                .collect(),
-            FaultAxis::Friction { scale, .. } => {
-                scale.0.iter().map(|&s| FaultKind::friction(s)).collect()
+            FaultAxis::Range { ratio, .. } => ratio.kinds(|ratio| FaultKind::Range { ratio }),
+            FaultAxis::RangeStiff { ratio, .. } => {
+                ratio.kinds(|ratio| FaultKind::RangeStiff { ratio })
             }
+            FaultAxis::Friction { scale, .. } => scale.kinds(FaultKind::friction),
         }
     }
 
@@ -417,6 +409,13 @@ impl FaultAxis {
 /// One number or a list of numbers; written back as a list.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct Levels(pub Vec<f64>);
+
+impl Levels {
+    /// One fault kind per level, in order.
+    fn kinds(&self, kind: impl Fn(f64) -> FaultKind) -> Vec<FaultKind> {
+        self.0.iter().map(|&v| kind(v)).collect()
+    }
+}
 
 impl<'de> Deserialize<'de> for Levels {
     fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {

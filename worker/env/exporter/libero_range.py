@@ -7,9 +7,10 @@ The Rust env's parity test (`worker/env/tests/parity.rs`) runs this beside its o
 and compares qpos step for step. The fault starts where the Rust env starts it: right after the
 init state is set, before the first action.
 
-Usage: libero_range.py SUITE/INDEX INIT JOINT RATIO < actions.json > qpos.json
-  actions.json: a JSON list of 7-D actions; qpos.json: {"qpos": [[...] per action]}.
-  JOINT is 0-based (j0..j6); RATIO 1 leaves the range as it is.
+Usage: libero_range.py SUITE/INDEX INIT JOINT:RATIO [JOINT:RATIO ...] < actions.json > qpos.json
+  actions.json: a JSON list of 7-D actions; qpos.json: {"qpos": [[[...] per action] per case]}.
+  Each JOINT:RATIO is one rollout from INIT (LIBERO is imported once for all of them). JOINT is
+  0-based (j0..j6); RATIO 1 leaves the range as it is.
 """
 import contextlib
 import json
@@ -27,7 +28,9 @@ def band(limits: np.ndarray, q: float, ratio: float) -> np.ndarray:
     return np.array([max(lo, q - half), min(hi, q + half)])
 
 
-def rollout(task: str, init: int, joint: int, ratio: float, actions: list[list[float]]) -> list[list[float]]:
+def rollouts(
+    task: str, init: int, cases: list[tuple[int, float]], actions: list[list[float]]
+) -> list[list[list[float]]]:
     import mujoco
 
     ex._init_libero()
@@ -47,27 +50,33 @@ def rollout(task: str, init: int, joint: int, ratio: float, actions: list[list[f
         bid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, f.root_body)
         ex.FIXTURE_POSES[f.root_body] = (model.body_pos[bid].copy(), model.body_quat[bid].copy())
 
-    ex.fresh_episode(env, init_states[init])
-    model, data = env.env.sim.model._model, env.env.sim.data._data
-    jid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, f"robot0_joint{joint + 1}")
-    if jid < 0:
-        raise SystemExit(f"no joint robot0_joint{joint + 1} in {task}")
-    q = float(data.qpos[model.jnt_qposadr[jid]])
-    model.jnt_range[jid] = band(model.jnt_range[jid].copy(), q, ratio)
     out = []
-    for a in actions:
-        env.step(np.asarray(a, dtype=np.float64))
-        out.append(ex.fl(data.qpos))
+    for joint, ratio in cases:
+        ex.fresh_episode(env, init_states[init])
+        model, data = env.env.sim.model._model, env.env.sim.data._data
+        jid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, f"robot0_joint{joint + 1}")
+        if jid < 0:
+            raise SystemExit(f"no joint robot0_joint{joint + 1} in {task}")
+        original = model.jnt_range[jid].copy()
+        q = float(data.qpos[model.jnt_qposadr[jid]])
+        model.jnt_range[jid] = band(original, q, ratio)
+        qpos = []
+        for a in actions:
+            env.step(np.asarray(a, dtype=np.float64))
+            qpos.append(ex.fl(data.qpos))
+        model.jnt_range[jid] = original
+        out.append(qpos)
     return out
 
 
 def main() -> None:
-    if len(sys.argv) != 5:
+    if len(sys.argv) < 4:
         raise SystemExit(__doc__)
-    task, init, joint, ratio = sys.argv[1], int(sys.argv[2]), int(sys.argv[3]), float(sys.argv[4])
+    task, init = sys.argv[1], int(sys.argv[2])
+    cases = [(int(j), float(r)) for j, r in (c.split(":") for c in sys.argv[3:])]
     actions = json.load(sys.stdin)
     with contextlib.redirect_stdout(sys.stderr):  # LIBERO prints to stdout
-        qpos = rollout(task, init, joint, ratio, actions)
+        qpos = rollouts(task, init, cases, actions)
     json.dump({"qpos": qpos}, sys.stdout)
 
 

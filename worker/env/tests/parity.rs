@@ -149,23 +149,23 @@ fn predicates_match_libero_on_every_probe() {
     eprintln!("{probes} probes, {true_atoms} true atom values, all equal to LIBERO's");
 }
 
-/// LIBERO's own rollout of `actions` with joint `j`'s range replaced by the study's band
-/// (`exporter/libero_range.py`, run in the venv `make setup` makes).
+/// LIBERO's own rollouts of `actions` from `init`, one per (joint, ratio) case, each with that
+/// joint's range replaced by the study's band (`exporter/libero_range.py`, run once in the venv
+/// `make setup` makes).
 fn libero_with_range(
     task: &str,
     init: usize,
-    j: usize,
-    ratio: f64,
+    cases: &[(usize, f64)],
     actions: &[[f64; 7]],
-) -> Vec<Vec<f64>> {
+) -> Vec<Vec<Vec<f64>>> {
     use std::io::Write;
     use std::process::{Command, Stdio};
     let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
     let python = dir.join("../../.venv/bin/python");
     let mut child = Command::new(&python)
         .current_dir(dir.join("exporter"))
-        .args(["libero_range.py", task, &init.to_string(), &j.to_string()])
-        .arg(ratio.to_string())
+        .args(["libero_range.py", task, &init.to_string()])
+        .args(cases.iter().map(|(j, r)| format!("{j}:{r}")))
         .stdin(Stdio::piped())
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
@@ -181,9 +181,11 @@ fn libero_with_range(
     );
     #[derive(serde::Deserialize)]
     struct Out {
-        qpos: Vec<Vec<f64>>,
+        qpos: Vec<Vec<Vec<f64>>>,
     }
-    serde_json::from_slice::<Out>(&out.stdout).unwrap().qpos
+    let qpos = serde_json::from_slice::<Out>(&out.stdout).unwrap().qpos;
+    assert_eq!(qpos.len(), cases.len());
+    qpos
 }
 
 /// The study's range fault is LIBERO with only the joint's range replaced: `range` reproduces
@@ -215,14 +217,15 @@ fn the_studys_range_fault_matches_libero_with_only_the_range_replaced() {
             .fold(0.0, f64::max)
     };
     let healthy = run("none");
-    for (j, ratio) in [(0usize, 0.01), (3, 0.05)] {
-        let libero = libero_with_range(task, r.init, j, ratio, &r.actions);
+    let cases = [(0usize, 0.01), (3, 0.05)];
+    let libero_runs = libero_with_range(task, r.init, &cases, &r.actions);
+    for (&(j, ratio), libero) in cases.iter().zip(&libero_runs) {
         let study = run(&format!("range:j{j}:{ratio}"));
         let stiff = run(&format!("range-stiff:j{j}:{ratio}"));
         let (d_study, d_stiff, d_healthy) = (
-            worst(&study, &libero),
-            worst(&stiff, &libero),
-            worst(&healthy, &libero),
+            worst(&study, libero),
+            worst(&stiff, libero),
+            worst(&healthy, libero),
         );
         eprintln!("j{j} {ratio}: range {d_study:e}, range-stiff {d_stiff:e}, none {d_healthy:e}");
         assert!(d_healthy > 1e-3, "the band never binds on j{j} at {ratio}");

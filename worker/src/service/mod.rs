@@ -26,7 +26,7 @@ use faultgrid_env::ScenePack;
 use faultgrid_policy::backbone::ChunkConfig;
 use faultgrid_policy::registry::{self, BackboneOptions};
 use faultgrid_schemas::BackboneSpec;
-use faultgrid_schemas::messages::{Heartbeat, HeartbeatAck, WorkerAnnounce};
+use faultgrid_schemas::messages::{Heartbeat, HeartbeatAck, PROTOCOL_VERSION, WorkerAnnounce};
 use tokio::sync::watch;
 use zenoh::Session;
 
@@ -39,9 +39,6 @@ use slot::slot_loop;
 
 pub use faultgrid_bus::shutdown_signal;
 pub use process::{WorkerOptions, run_process};
-
-/// Wire protocol version this worker speaks.
-pub use faultgrid_schemas::messages::PROTOCOL_VERSION as PROTOCOL;
 
 /// How a worker runs.
 #[derive(Debug, Clone)]
@@ -257,7 +254,7 @@ pub async fn run(
         backbones: shared.cfg.backbones.clone(),
         env_slots: shared.cfg.envs as u32,
         version: env!("CARGO_PKG_VERSION").into(),
-        protocol: PROTOCOL,
+        protocol: PROTOCOL_VERSION,
     };
     loop {
         if *stop_rx.borrow() {
