@@ -137,6 +137,20 @@ impl Sim {
         unsafe { std::slice::from_raw_parts(d.geom_xmat, 9 * m.ngeom as usize) }
     }
 
+    /// Joint axes in the world, 3 per joint (read-only; a fixture's slide or hinge direction).
+    pub fn xaxis(&self) -> &[f64] {
+        let (m, d) = (self.m(), self.d());
+        // SAFETY: MuJoCo allocates xaxis with 3 × njnt entries for this model.
+        unsafe { std::slice::from_raw_parts(d.xaxis, 3 * m.njnt as usize) }
+    }
+
+    /// Joint anchors in the world, 3 per joint (read-only; a hinge's pivot).
+    pub fn xanchor(&self) -> &[f64] {
+        let (m, d) = (self.m(), self.d());
+        // SAFETY: MuJoCo allocates xanchor with 3 × njnt entries for this model.
+        unsafe { std::slice::from_raw_parts(d.xanchor, 3 * m.njnt as usize) }
+    }
+
     /// Simulation time.
     pub fn time(&self) -> f64 {
         self.d().time
@@ -316,6 +330,24 @@ pub mod model_arrays {
     pub fn jnt_qposadr(m: &mjModel) -> &[i32] {
         // SAFETY: njnt entries.
         unsafe { std::slice::from_raw_parts(m.jnt_qposadr, m.njnt as usize) }
+    }
+
+    /// Joint types (`mjtJoint`: 0 free, 1 ball, 2 slide, 3 hinge).
+    pub fn jnt_type(m: &mjModel) -> &[i32] {
+        // SAFETY: njnt entries.
+        unsafe { std::slice::from_raw_parts(m.jnt_type, m.njnt as usize) }
+    }
+
+    /// Joint ranges, 2 per joint, read-only (faults write them through [`jnt_range`]).
+    pub fn jnt_bounds(m: &mjModel) -> &[f64] {
+        // SAFETY: 2 × njnt entries.
+        unsafe { std::slice::from_raw_parts(m.jnt_range, 2 * m.njnt as usize) }
+    }
+
+    /// Site → the body it is attached to.
+    pub fn site_bodyid(m: &mjModel) -> &[i32] {
+        // SAFETY: nsite entries.
+        unsafe { std::slice::from_raw_parts(m.site_bodyid, m.nsite as usize) }
     }
 
     /// Joint dof addresses.

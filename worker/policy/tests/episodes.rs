@@ -134,6 +134,46 @@ fn locked_shoulder_breaks_a_task_that_needs_vertical_motion() {
     assert!(m.goal_residual[0] > 0.03, "{:?}", m.goal_residual);
 }
 
+/// Where the middle drawer of libero_goal/0's cabinet stands (0 closed, −0.16 fully out).
+fn middle_drawer(env: &LiberoEnv) -> f64 {
+    let sim = env.sim();
+    let j = sim
+        .id(
+            mujoco_rs::mujoco_c::mjtObj::mjOBJ_JOINT,
+            "wooden_cabinet_1_middle_level",
+        )
+        .unwrap();
+    env.qpos()[faultgrid_env::sim::model_arrays::jnt_qposadr(sim.m())[j] as usize]
+}
+
+#[test]
+fn scripted_pulls_a_drawer_open_by_its_handle_and_a_locked_elbow_stops_it() {
+    let mut env = env("libero_goal/0");
+    for init in [0, 1, 2] {
+        let r = scripted(&mut env, init, "none");
+        assert_eq!(r.outcome, EpisodeOutcome::Success, "init {init}: {r:?}");
+        assert_eq!(r.metrics.atoms, vec![true]);
+        // LIBERO's Open is q < −0.14; the pull goes a centimetre past it.
+        let q = middle_drawer(&env);
+        assert!(q < -0.14, "init {init}: drawer at {q}");
+    }
+    // The elbow (j3) carries the reach out to the bar: locked, the hand never gets there and the
+    // drawer is never touched.
+    let locked = scripted(&mut env, 0, "lock:j3");
+    assert_eq!(locked.outcome, EpisodeOutcome::TaskFailure, "{locked:?}");
+    assert_eq!(locked.steps, locked.max_steps, "it keeps trying to the end");
+    assert!(
+        locked.metrics.joint_range_used[3] < 0.01,
+        "{:?}",
+        locked.metrics.joint_range_used
+    );
+    assert!(
+        middle_drawer(&env) > -0.01,
+        "drawer at {}",
+        middle_drawer(&env)
+    );
+}
+
 #[test]
 fn runner_accounts_wait_steps_budget_and_chunks() {
     let mut env = env("libero_spatial/0");

@@ -14,12 +14,13 @@
 //!
 //! Deterministic: the same state gives the same chunk (no randomness, no clocks).
 
+mod articulate;
 mod model;
 mod scene;
 mod skill;
 
 use faultgrid_env::LiberoEnv;
-use nalgebra::{Matrix3, Rotation3, Vector3};
+use nalgebra::{Matrix3, Vector3};
 
 use crate::backbone::{Action, Backbone, BackboneEpisode, BackboneIdentity, EpisodeStart, Query};
 use crate::error::{Result, WorkerError};
@@ -35,7 +36,7 @@ impl Scripted {
     /// Registry name.
     pub const NAME: &'static str = "scripted";
     /// Bumped whenever a change can change an action.
-    pub const VERSION: &'static str = "1";
+    pub const VERSION: &'static str = "2";
 }
 
 impl Backbone for Scripted {
@@ -65,8 +66,8 @@ pub(crate) struct Segment {
     pub stage: Stage,
     /// Grip-site target.
     pub target: Vector3<f64>,
-    /// Yaw about world z relative to the home (pointing-down) orientation.
-    pub yaw: f64,
+    /// Grip-site orientation to reach (world frame; see [`Scene::down`] for the usual one).
+    pub rot: Matrix3<f64>,
     /// Gripper state to reach: −1 fully open, +1 closed, in between partly open (the env's
     /// gripper integrates the sign of the command, so 0 holds the opening).
     pub grip: f64,
@@ -110,13 +111,11 @@ impl ScriptedEpisode {
     fn new(env: &LiberoEnv) -> Result<ScriptedEpisode> {
         let task = env.task();
         let scene = Scene::new(task, env)?;
-        let skills = task
-            .meta
-            .goal
-            .iter()
-            .enumerate()
-            .map(|(i, atom)| Skill::for_atom(i, atom, &scene, env))
-            .collect::<Result<Vec<_>>>()?;
+        let mut skills = Vec::new();
+        for (i, atom) in task.meta.goal.iter().enumerate() {
+            skills.extend(Skill::precondition(atom, env)?);
+            skills.push(Skill::for_atom(i, atom, &scene, env)?);
+        }
         let c = &task.meta.controller;
         let nv = task.meta.nv;
         Ok(ScriptedEpisode {
@@ -177,7 +176,7 @@ impl BackboneEpisode for ScriptedEpisode {
             _ => self.bias *= 0.7,
         }
         // Skip atoms that already hold (finished earlier, or true from the start).
-        while self.current < self.skills.len() && self.skills[self.current].finished(&atoms) {
+        while self.current < self.skills.len() && self.skills[self.current].finished(sim, &atoms) {
             self.current += 1;
         }
         let segments = match self.skills.get_mut(self.current) {
@@ -189,7 +188,7 @@ impl BackboneEpisode for ScriptedEpisode {
             vec![Segment {
                 stage: Stage::Idle,
                 target: eff.pos,
-                yaw: yaw_of(&self.scene.home_rot, &eff.rot),
+                rot: self.scene.down(yaw_of(&self.scene.home_rot, &eff.rot)),
                 grip: -1.0,
                 vmax: 1.0,
                 done: Done::Steps(u32::MAX),
@@ -214,7 +213,6 @@ impl BackboneEpisode for ScriptedEpisode {
             &biased,
             start_count,
             query.chunk_len,
-            &self.scene.home_rot,
             (self.grip_state, self.grip_rate),
         );
         self.last = Some((query.step, actions.clone()));
@@ -235,18 +233,13 @@ impl BackboneEpisode for ScriptedEpisode {
 /// Largest integral correction (m).
 const MAX_BIAS: f64 = 0.03;
 
-/// The target orientation for a yaw relative to home.
-fn oriented(home: &Matrix3<f64>, yaw: f64) -> Matrix3<f64> {
-    Rotation3::from_axis_angle(&Vector3::z_axis(), yaw).into_inner() * home
-}
-
 /// The yaw (about world z) of `rot` relative to `home`.
 fn yaw_of(home: &Matrix3<f64>, rot: &Matrix3<f64>) -> f64 {
     let (a, b) = (home.column(0), rot.column(0));
     b.y.atan2(b.x) - a.y.atan2(a.x)
 }
 
-fn done(seg: &Segment, m: &SiteModel, count: u32, home: &Matrix3<f64>) -> bool {
+fn done(seg: &Segment, m: &SiteModel, count: u32) -> bool {
     match seg.done {
         Done::Steps(n) => count >= n,
         Done::Reached {
@@ -255,19 +248,19 @@ fn done(seg: &Segment, m: &SiteModel, count: u32, home: &Matrix3<f64>) -> bool {
             speed,
         } => {
             (seg.target - m.pos).norm() < tol
-                && rotation_between(&m.rot, &oriented(home, seg.yaw)).norm() < rot_tol
+                && rotation_between(&m.rot, &seg.rot).norm() < rot_tol
                 && m.vel.norm() < speed
         }
     }
 }
 
-fn action(seg: &Segment, m: &SiteModel, home: &Matrix3<f64>, grip: f64, rate: f64) -> Action {
+fn action(seg: &Segment, m: &SiteModel, grip: f64, rate: f64) -> Action {
     let mut dp = (seg.target - m.pos) / POS_SCALE;
     let n = dp.norm();
     if n > seg.vmax {
         dp *= seg.vmax / n;
     }
-    let mut dr = rotation_between(&m.rot, &oriented(home, seg.yaw)) / ROT_SCALE;
+    let mut dr = rotation_between(&m.rot, &seg.rot) / ROT_SCALE;
     let n = dr.norm();
     if n > 1.0 {
         dr /= n;
@@ -292,24 +285,23 @@ fn rollout(
     segments: &[Segment],
     start_count: u32,
     n: usize,
-    home: &Matrix3<f64>,
     (mut grip, rate): (f64, f64),
 ) -> (Vec<Action>, usize, u32) {
     let (mut i, mut count) = (0, start_count);
     let mut actions = Vec::with_capacity(n);
     for _ in 0..n {
-        while i < segments.len() && done(&segments[i], m, count, home) {
+        while i < segments.len() && done(&segments[i], m, count) {
             i += 1;
             count = 0;
         }
         let seg = &segments[i.min(segments.len() - 1)];
-        let a = action(seg, m, home, grip, rate);
+        let a = action(seg, m, grip, rate);
         grip = grip_after(grip, a[6], rate);
         m.step(&a);
         count += 1;
         actions.push(a);
     }
-    while i < segments.len() && done(&segments[i], m, count, home) {
+    while i < segments.len() && done(&segments[i], m, count) {
         i += 1;
         count = 0;
     }

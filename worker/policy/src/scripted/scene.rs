@@ -7,7 +7,7 @@ use std::collections::BTreeMap;
 use faultgrid_env::sim::{Sim, model_arrays as ma};
 use faultgrid_env::{LiberoEnv, TaskData};
 use mujoco_rs::mujoco_c::mjtObj;
-use nalgebra::{Matrix3, UnitQuaternion, Vector2, Vector3};
+use nalgebra::{Matrix3, Rotation3, UnitQuaternion, Vector2, Vector3};
 
 use crate::error::Result;
 
@@ -132,6 +132,11 @@ impl Scene {
         }
     }
 
+    /// The hand pointing down, turned by `yaw` about world z from home.
+    pub fn down(&self, yaw: f64) -> Matrix3<f64> {
+        Rotation3::from_axis_angle(&Vector3::z_axis(), yaw).into_inner() * self.home_rot
+    }
+
     pub fn entity(&self, name: &str) -> Option<&Entity> {
         self.entities.get(name)
     }
@@ -168,6 +173,12 @@ impl Scene {
             lo: c - h,
             hi: c + h,
         }
+    }
+
+    /// World centre of one geom's bounding box.
+    pub fn geom_center(sim: &Sim, g: usize) -> Vector3<f64> {
+        let b = Self::geom_box(sim, g);
+        (b.lo + b.hi) / 2.0
     }
 
     /// Whether geom `g`'s oriented box, grown by `r` horizontally, lies over or under the point

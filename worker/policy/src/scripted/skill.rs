@@ -4,10 +4,11 @@
 
 use faultgrid_env::LiberoEnv;
 use faultgrid_env::pack::GoalAtom;
-use faultgrid_env::sim::Sim;
+use faultgrid_env::sim::{Sim, model_arrays as ma};
 use mujoco_rs::mujoco_c::mjtObj;
 use nalgebra::{Matrix3, Vector2, Vector3};
 
+use super::articulate::{Drawer, FixtureJoint, Want};
 use super::scene::{Effector, Entity, Scene};
 use super::{Done, Segment};
 use crate::error::Result;
@@ -33,7 +34,10 @@ const HAND_HALF_WIDTH: f64 = 0.03;
 const HAND_CLEARANCE: f64 = 0.03;
 /// Gripper state for pinching a wall or rim: half open (fingers 2 cm from the grip site), so the
 /// outer finger fits between a bowl and a drawer's wall.
-const PINCH_OPENING: f64 = 0.0;
+pub(crate) const PINCH_OPENING: f64 = 0.0;
+/// How far short of a drawer's far end counts as open for an implicit precondition (m): the
+/// drawers' slides span 0.17 m and LIBERO calls them open 0.02 m short of the end.
+const OPEN_ENOUGH: f64 = 0.015;
 /// Where the fingers' outer faces sit at that opening.
 const PINCH_REACH: f64 = 0.044;
 
@@ -80,6 +84,8 @@ enum Target {
 pub(crate) enum Skill {
     /// Pick an object and place it (boxed: it is large and skills are few).
     PickPlace(Box<PickPlace>),
+    /// Pull a drawer open (a goal atom, or a drawer that must open before something goes in).
+    Drawer(Box<Drawer>),
     /// An atom this expert has no skill for: it holds still (the episode fails honestly).
     Unsupported { atom: usize },
 }
@@ -143,6 +149,17 @@ impl Skill {
             GoalAtom::Turnon(x) | GoalAtom::Turnoff(x) => {
                 return Ok(Self::twist(atom, x, scene, sim)?.unwrap_or(Skill::Unsupported { atom }));
             }
+            GoalAtom::Open(x) => {
+                let robot = &env.task().meta.robot;
+                let drawer = match x.joints.first() {
+                    Some(j) => FixtureJoint::resolve(sim, j, robot)?
+                        .and_then(|joint| Drawer::new(sim, Some(atom), joint, Want::of_rule(x))),
+                    None => None,
+                };
+                return Ok(
+                    drawer.map_or(Skill::Unsupported { atom }, |d| Skill::Drawer(Box::new(d)))
+                );
+            }
             _ => return Ok(Skill::Unsupported { atom }),
         };
         if scene.entity(&object).is_none() {
@@ -193,9 +210,35 @@ impl Skill {
         }))))
     }
 
+    /// An implicit precondition of a goal atom: the drawer its region lies in is closed and must
+    /// be opened first (LIBERO's "open the top drawer and put the bowl inside" names only the
+    /// `In`). "Open" is [`FixtureJoint::open_end`], give or take [`OPEN_ENOUGH`].
+    pub fn precondition(goal: &GoalAtom, env: &LiberoEnv) -> Result<Option<Skill>> {
+        let sim = env.sim();
+        let site = match goal {
+            GoalAtom::InRegion { site, .. } | GoalAtom::OnRegion { site, .. } => site,
+            _ => return Ok(None),
+        };
+        let body = ma::site_bodyid(sim.m())[sim.id(mjtObj::mjOBJ_SITE, site)?] as usize;
+        let Some(joint) = FixtureJoint::carrying(sim, body, &env.task().meta.robot) else {
+            return Ok(None);
+        };
+        let (q, end) = (joint.q(sim), joint.open_end());
+        if (q - end).abs() < 2.0 * OPEN_ENOUGH {
+            return Ok(None);
+        }
+        let want = if end < q {
+            Want::Below(end + OPEN_ENOUGH)
+        } else {
+            Want::Above(end - OPEN_ENOUGH)
+        };
+        Ok(Drawer::new(sim, None, joint, want).map(|d| Skill::Drawer(Box::new(d))))
+    }
+
     /// The atom holds and the skill is not in the middle of moving the object.
-    pub fn finished(&self, atoms: &[bool]) -> bool {
+    pub fn finished(&self, sim: &Sim, atoms: &[bool]) -> bool {
         match self {
+            Skill::Drawer(d) => d.finished(sim, atoms),
             Skill::PickPlace(p) => {
                 atoms[p.atom] && matches!(p.stage, Stage::Approach | Stage::Check | Stage::Idle)
             }
@@ -213,6 +256,7 @@ impl Skill {
     ) -> Vec<Segment> {
         match self {
             Skill::PickPlace(p) => p.plan(scene, sim, eff, atoms),
+            Skill::Drawer(d) => d.plan(scene, sim, eff),
             Skill::Unsupported { .. } => Vec::new(),
         }
     }
@@ -221,31 +265,43 @@ impl Skill {
     pub fn count_in(&self, stage: Stage) -> u32 {
         match self {
             Skill::PickPlace(p) if p.stage == stage => p.count,
+            Skill::Drawer(d) => d.count_in(stage),
             _ => 0,
         }
     }
 
     /// Record where the chunk's rollout left the plan.
     pub fn advance(&mut self, stage: Stage, count: u32) {
-        if let Skill::PickPlace(p) = self {
-            p.stage = stage;
-            p.count = count;
+        match self {
+            Skill::PickPlace(p) => {
+                p.stage = stage;
+                p.count = count;
+            }
+            Skill::Drawer(d) => d.advance(stage, count),
+            Skill::Unsupported { .. } => {}
         }
     }
 }
 
-fn seg(stage: Stage, target: Vector3<f64>, yaw: f64, grip: f64, vmax: f64, done: Done) -> Segment {
+pub(crate) fn seg(
+    stage: Stage,
+    target: Vector3<f64>,
+    rot: Matrix3<f64>,
+    grip: f64,
+    vmax: f64,
+    done: Done,
+) -> Segment {
     Segment {
         stage,
         target,
-        yaw,
+        rot,
         grip,
         vmax,
         done,
     }
 }
 
-fn reached(tol: f64, rot_tol: f64, speed: f64) -> Done {
+pub(crate) fn reached(tol: f64, rot_tol: f64, speed: f64) -> Done {
     Done::Reached {
         tol,
         rot_tol,
@@ -360,7 +416,7 @@ impl PickPlace {
                 Stage::Close => out.push(seg(
                     Stage::Close,
                     grasp,
-                    yaw,
+                    scene.down(yaw),
                     1.0,
                     0.3,
                     Done::Steps(CLOSE_STEPS),
@@ -372,7 +428,7 @@ impl PickPlace {
                     out.push(seg(
                         Stage::Transport,
                         grasp,
-                        yaw + turn,
+                        scene.down(yaw + turn),
                         1.0,
                         0.3,
                         reached(0.03, 0.06, 1.0),
@@ -394,7 +450,7 @@ impl PickPlace {
                 Stage::Release => out.push(seg(
                     Stage::Release,
                     release,
-                    yaw_after,
+                    scene.down(yaw_after),
                     -1.0,
                     0.3,
                     Done::Steps(RELEASE_STEPS),
@@ -402,7 +458,7 @@ impl PickPlace {
                 Stage::Retreat => out.push(seg(
                     Stage::Retreat,
                     release + Vector3::new(0.0, 0.0, 0.08),
-                    yaw_after,
+                    scene.down(yaw_after),
                     -1.0,
                     0.6,
                     reached(0.02, 0.3, 1.0),
@@ -410,7 +466,7 @@ impl PickPlace {
                 Stage::Settle => out.push(seg(
                     Stage::Settle,
                     release + Vector3::new(0.0, 0.0, 0.08),
-                    yaw_after,
+                    scene.down(yaw_after),
                     -1.0,
                     0.6,
                     Done::Steps(SETTLE_STEPS),
@@ -451,7 +507,7 @@ impl PickPlace {
                 out.push(seg(
                     Stage::Approach,
                     Vector3::new(eff.pos.x, eff.pos.y, hover),
-                    yaw,
+                    scene.down(yaw),
                     opening,
                     1.0,
                     reached(0.03, 10.0, 10.0),
@@ -461,7 +517,7 @@ impl PickPlace {
                 out.push(seg(
                     Stage::Approach,
                     Vector3::new(grasp.x, grasp.y, hover),
-                    yaw,
+                    scene.down(yaw),
                     opening,
                     1.0,
                     reached(0.015, 0.1, 0.15),
@@ -471,7 +527,7 @@ impl PickPlace {
             out.push(seg(
                 Stage::Approach,
                 Vector3::new(grasp.x, grasp.y, g.above),
-                yaw,
+                scene.down(yaw),
                 opening,
                 0.6,
                 reached(g.tol, 0.05, 0.05),
@@ -480,7 +536,7 @@ impl PickPlace {
         out.push(seg(
             Stage::Approach,
             grasp,
-            yaw,
+            scene.down(yaw),
             opening,
             0.5,
             reached(0.006, 0.05, 0.03),
@@ -520,7 +576,7 @@ impl PickPlace {
                 out.push(seg(
                     Stage::Transport,
                     Vector3::new(eef.x, eef.y, carry_z),
-                    yaw,
+                    scene.down(yaw),
                     1.0,
                     0.8,
                     reached(0.02, 10.0, 10.0),
@@ -529,7 +585,7 @@ impl PickPlace {
             out.push(seg(
                 Stage::Transport,
                 over,
-                yaw,
+                scene.down(yaw),
                 1.0,
                 1.0,
                 reached(0.01, 0.3, 0.1),
@@ -538,7 +594,7 @@ impl PickPlace {
         out.push(seg(
             Stage::Transport,
             lower,
-            yaw,
+            scene.down(yaw),
             1.0,
             0.5,
             reached(0.006, 0.3, 0.05),

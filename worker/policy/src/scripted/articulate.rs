@@ -1,0 +1,474 @@
+//! Articulated fixtures: drawers on slide joints. A drawer is opened by grasping its handle bar
+//! with the hand horizontal (pointing into the drawer, fingers above and below the bar) and
+//! pulling along the slide; the same skill serves a goal atom (`Open(cabinet_top_region)`) and an
+//! implicit precondition the goal never names (a bowl goes *into* a closed drawer).
+//!
+//! The joint is read, never written: [`FixtureJoint::resolve`] refuses the robot's own joints,
+//! whose ranges and damping the faults edit, so nothing here can learn the fault.
+
+use faultgrid_env::pack::{ArticulationAtom, RobotMeta};
+use faultgrid_env::sim::{Sim, model_arrays as ma};
+use mujoco_rs::mujoco_c::mjtObj;
+use nalgebra::{Matrix3, Vector3};
+
+use super::model::rotation_between;
+use super::scene::{Effector, Entity, Scene};
+use super::skill::{PINCH_OPENING, Stage, reached, seg};
+use super::{Done, Segment};
+use crate::error::Result;
+
+/// `mjtJoint::mjJNT_SLIDE`.
+const SLIDE: i32 = 2;
+/// `mjtJoint::mjJNT_HINGE`.
+const HINGE: i32 = 3;
+/// Steps the gripper closes on the bar.
+const CLOSE_STEPS: u32 = 10;
+/// Steps the gripper opens before backing off.
+const RELEASE_STEPS: u32 = 6;
+/// Attempts before giving up.
+const MAX_ATTEMPTS: u32 = 4;
+/// How far in front of the bar the hand lines up before sliding onto it (m).
+const PRE_GRASP: f64 = 0.10;
+/// The hand's pitch below horizontal while it holds a bar (rad): lifts the bottom of the palm,
+/// which spans ±10 cm along the (then nearly vertical) finger axis, off what stands under the
+/// drawer while it is pulled.
+const PITCH: f64 = 0.26;
+/// Largest action norm while pulling: the drawers' slides are damped (50 N·s/m), so a slow
+/// goal barely moves them; at this the pads still hold the bar.
+const PULL_SPEED: f64 = 0.5;
+/// How far the hand backs away from the bar before anything else (m): turning back to pointing
+/// down swings the palm's ends (10 cm along the finger axis) through an arc, which must miss
+/// the drawer's front.
+const BACK_OFF: f64 = 0.16;
+/// How far past a threshold the skill drives the joint (joint units).
+const MARGIN: f64 = 0.01;
+
+/// A fixture's joint, read-only.
+#[derive(Debug, Clone)]
+pub(crate) struct FixtureJoint {
+    pub jnt: usize,
+    qadr: usize,
+    pub slide: bool,
+    /// The joint's range (the fixture's, which no fault touches).
+    pub range: [f64; 2],
+    /// The body it moves.
+    pub body: usize,
+}
+
+impl FixtureJoint {
+    /// The joint by name, `None` for the robot's own joints and for joints that are neither
+    /// slides nor hinges.
+    pub fn resolve(sim: &Sim, name: &str, robot: &RobotMeta) -> Result<Option<FixtureJoint>> {
+        Ok(Self::by_id(sim, sim.id(mjtObj::mjOBJ_JOINT, name)?, robot))
+    }
+
+    fn by_id(sim: &Sim, jnt: usize, robot: &RobotMeta) -> Option<FixtureJoint> {
+        let m = sim.m();
+        let name = sim.name(mjtObj::mjOBJ_JOINT, jnt).unwrap_or_default();
+        if robot
+            .arm_joints
+            .iter()
+            .chain(&robot.gripper_joints)
+            .any(|j| *j == name)
+        {
+            return None;
+        }
+        let kind = ma::jnt_type(m)[jnt];
+        (kind == SLIDE || kind == HINGE).then(|| FixtureJoint {
+            jnt,
+            qadr: ma::jnt_qposadr(m)[jnt] as usize,
+            slide: kind == SLIDE,
+            range: [ma::jnt_bounds(m)[2 * jnt], ma::jnt_bounds(m)[2 * jnt + 1]],
+            body: ma::jnt_bodyid(m)[jnt] as usize,
+        })
+    }
+
+    /// The fixture joint that carries `body` (the body itself or its nearest ancestor with one).
+    pub fn carrying(sim: &Sim, mut body: usize, robot: &RobotMeta) -> Option<FixtureJoint> {
+        let (jb, parents) = (ma::jnt_bodyid(sim.m()), ma::body_parentid(sim.m()));
+        while body != 0 {
+            if let Some(j) = (0..jb.len()).find(|&j| jb[j] as usize == body) {
+                return Self::by_id(sim, j, robot);
+            }
+            body = parents[body] as usize;
+        }
+        None
+    }
+
+    pub fn q(&self, sim: &Sim) -> f64 {
+        sim.qpos()[self.qadr]
+    }
+
+    /// The joint axis in the world.
+    pub fn axis(&self, sim: &Sim) -> Vector3<f64> {
+        Vector3::from_column_slice(&sim.xaxis()[3 * self.jnt..3 * self.jnt + 3])
+    }
+
+    /// Where "open" is: the range end farther from the joint's reference position q = 0, the pose
+    /// a fixture is authored in, which is closed for LIBERO's cabinets (range [−0.16, 0.01]) and
+    /// microwave ([−2.09, 0]).
+    pub fn open_end(&self) -> f64 {
+        let [lo, hi] = self.range;
+        if lo.abs() > hi.abs() { lo } else { hi }
+    }
+}
+
+/// Which side of a threshold the joint must end on.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) enum Want {
+    Below(f64),
+    Above(f64),
+}
+
+impl Want {
+    /// From an exported rule (`lt`, `gt`, `ge`).
+    pub fn of_rule(atom: &ArticulationAtom) -> Want {
+        match atom.rule.op.as_str() {
+            "lt" | "le" => Want::Below(atom.rule.value),
+            _ => Want::Above(atom.rule.value),
+        }
+    }
+
+    pub fn holds(self, q: f64) -> bool {
+        match self {
+            Want::Below(v) => q < v,
+            Want::Above(v) => q > v,
+        }
+    }
+
+    /// Where to drive the joint: past the threshold by [`MARGIN`], inside the range.
+    fn goal(self, range: [f64; 2]) -> f64 {
+        match self {
+            Want::Below(v) => (v - MARGIN).max(range[0] + 0.002),
+            Want::Above(v) => (v + MARGIN).min(range[1] - 0.002),
+        }
+    }
+
+    /// +1 when the joint must increase.
+    fn sign(self) -> f64 {
+        match self {
+            Want::Below(_) => -1.0,
+            Want::Above(_) => 1.0,
+        }
+    }
+}
+
+/// Open (or pull out) a drawer: grasp its handle, pull along the slide.
+pub(crate) struct Drawer {
+    /// The goal atom this serves, or `None` for an implicit precondition of another atom.
+    atom: Option<usize>,
+    joint: FixtureJoint,
+    want: Want,
+    /// The drawer's moving collision geoms and its handle bar among them.
+    moving: Entity,
+    handle: usize,
+    stage: Stage,
+    count: u32,
+    attempts: u32,
+    /// Grasp point and hand orientation, fixed at the approach.
+    grasp: Option<(Vector3<f64>, Matrix3<f64>)>,
+    release_at: Option<Vector3<f64>>,
+}
+
+impl Drawer {
+    /// A drawer skill for a slide joint, or `None` when the joint is not a slide or its body has
+    /// no collision geoms to grasp.
+    pub fn new(sim: &Sim, atom: Option<usize>, joint: FixtureJoint, want: Want) -> Option<Drawer> {
+        if !joint.slide {
+            return None;
+        }
+        let moving = Scene::body_entity(sim, joint.body, f64::INFINITY);
+        // The handle: the moving geom farthest along the pull direction.
+        let d = want.sign() * joint.axis(sim);
+        let handle = *moving.geoms.iter().max_by(|&&a, &&b| {
+            let c = |g| Scene::geom_center(sim, g).dot(&d);
+            c(a).total_cmp(&c(b))
+        })?;
+        Some(Drawer {
+            atom,
+            joint,
+            want,
+            moving,
+            handle,
+            stage: Stage::Approach,
+            count: 0,
+            attempts: 0,
+            grasp: None,
+            release_at: None,
+        })
+    }
+
+    fn holds(&self, sim: &Sim) -> bool {
+        self.want.holds(self.joint.q(sim))
+    }
+
+    /// Done: the joint is past its threshold and the hand has let go and backed off.
+    pub fn finished(&self, sim: &Sim, atoms: &[bool]) -> bool {
+        let holds = self.atom.map_or_else(|| self.holds(sim), |a| atoms[a]);
+        holds && matches!(self.stage, Stage::Approach | Stage::Check | Stage::Idle)
+    }
+
+    pub fn count_in(&self, stage: Stage) -> u32 {
+        if self.stage == stage { self.count } else { 0 }
+    }
+
+    pub fn advance(&mut self, stage: Stage, count: u32) {
+        self.stage = stage;
+        self.count = count;
+    }
+
+    fn retry(&mut self) {
+        self.attempts += 1;
+        self.stage = Stage::Approach;
+        self.count = 0;
+        self.release_at = None;
+    }
+
+    /// The hand pointing into the drawer (against `d`, pitched down by [`PITCH`]) with the finger
+    /// axis in the vertical plane through `d`, its sign the one nearer the hand's current pose.
+    fn hand_rot(d: Vector3<f64>, now: &Matrix3<f64>) -> Matrix3<f64> {
+        let h = Vector3::new(d.x, d.y, 0.0).normalize();
+        let point = (-h * PITCH.cos() - Vector3::z() * PITCH.sin()).normalize();
+        let up = (Vector3::z() - point * point.z).normalize();
+        [up, -up]
+            .into_iter()
+            .map(|f| Matrix3::from_columns(&[f, point.cross(&f), point]))
+            .min_by(|a, b| {
+                rotation_between(now, a)
+                    .norm()
+                    .total_cmp(&rotation_between(now, b).norm())
+            })
+            .expect("BUG: two candidates")
+    }
+
+    pub fn plan(&mut self, scene: &Scene, sim: &Sim, eff: &Effector) -> Vec<Segment> {
+        let held = scene.held(sim, &self.moving);
+        let q = self.joint.q(sim);
+        match self.stage {
+            Stage::Close
+                if self.count < CLOSE_STEPS / 2
+                    && self
+                        .grasp
+                        .is_some_and(|(g, _)| (eff.pos - g).norm() > 0.012) =>
+            {
+                self.stage = Stage::Approach;
+                self.count = 0;
+            }
+            Stage::Transport if self.holds(sim) => {
+                self.stage = Stage::Release;
+                self.count = 0;
+                self.release_at = Some(eff.pos);
+            }
+            Stage::Transport if !held => self.retry(),
+            Stage::Check => {
+                if self.holds(sim) {
+                    self.stage = Stage::Idle;
+                } else {
+                    self.retry();
+                }
+            }
+            _ => {}
+        }
+        if self.attempts > MAX_ATTEMPTS || self.stage == Stage::Idle {
+            return Vec::new();
+        }
+        let d = self.want.sign() * self.joint.axis(sim);
+        if self.stage == Stage::Approach || self.grasp.is_none() {
+            let g = Scene::geom_center(sim, self.handle);
+            self.grasp = Some((g, Self::hand_rot(d, &eff.rot)));
+        }
+        let (g, rot) = self.grasp.expect("BUG: set above");
+        tracing::debug!(stage = ?self.stage, count = self.count, attempts = self.attempts, held, q,
+            eef = ?eff.pos.as_slice(), grasp = ?g.as_slice(), "scripted drawer plan");
+        let stages = [
+            Stage::Approach,
+            Stage::Close,
+            Stage::Transport,
+            Stage::Release,
+            Stage::Retreat,
+        ];
+        let from = stages
+            .iter()
+            .position(|s| *s == self.stage)
+            .unwrap_or(stages.len());
+        let pull = (self.want.goal(self.joint.range) - q).abs();
+        let mut out = Vec::new();
+        let mut release = self.release_at.unwrap_or(eff.pos);
+        for stage in &stages[from..] {
+            match stage {
+                Stage::Approach => {
+                    let pre = g + d * PRE_GRASP;
+                    let along = (eff.pos - g).dot(&d);
+                    let lined_up = (-0.01..PRE_GRASP + 0.01).contains(&along)
+                        && (eff.pos - g - d * along).norm() < 0.008
+                        && rotation_between(&eff.rot, &rot).norm() < 0.05;
+                    if !lined_up {
+                        out.push(seg(
+                            Stage::Approach,
+                            pre,
+                            rot,
+                            PINCH_OPENING,
+                            1.0,
+                            reached(0.008, 0.08, 0.1),
+                        ));
+                    }
+                    out.push(seg(
+                        Stage::Approach,
+                        g,
+                        rot,
+                        PINCH_OPENING,
+                        0.3,
+                        reached(0.005, 0.05, 0.03),
+                    ));
+                }
+                Stage::Close => out.push(seg(
+                    Stage::Close,
+                    g,
+                    rot,
+                    1.0,
+                    0.3,
+                    Done::Steps(CLOSE_STEPS),
+                )),
+                Stage::Transport => {
+                    let from = if self.stage == Stage::Transport {
+                        eff.pos
+                    } else {
+                        g
+                    };
+                    release = from + d * pull;
+                    self.release_at = Some(release);
+                    out.push(seg(
+                        Stage::Transport,
+                        release,
+                        rot,
+                        1.0,
+                        PULL_SPEED,
+                        reached(0.008, 0.1, 0.05),
+                    ));
+                }
+                Stage::Release => out.push(seg(
+                    Stage::Release,
+                    release,
+                    rot,
+                    PINCH_OPENING,
+                    0.3,
+                    Done::Steps(RELEASE_STEPS),
+                )),
+                Stage::Retreat => out.push(seg(
+                    Stage::Retreat,
+                    release + d * BACK_OFF + Vector3::new(0.0, 0.0, 0.04),
+                    rot,
+                    PINCH_OPENING,
+                    0.6,
+                    reached(0.02, 0.3, 1.0),
+                )),
+                _ => unreachable!("BUG: only the stages listed above"),
+            }
+        }
+        out
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::scripted::skill::Skill;
+    use faultgrid_env::{LiberoEnv, ScenePack};
+    use faultgrid_schemas::FaultSpec;
+
+    fn env(task: &str) -> LiberoEnv {
+        let pack = ScenePack::open_default(None).unwrap_or_else(|e| panic!("{e}"));
+        let mut env = LiberoEnv::new(pack.load_task(task.parse().unwrap()).unwrap()).unwrap();
+        env.reset(0, FaultSpec::NONE).unwrap();
+        env
+    }
+
+    #[test]
+    fn the_hand_points_into_the_drawer_pitched_down_with_a_proper_rotation() {
+        let d = Vector3::new(0.0, 1.0, 0.0);
+        for now in [
+            Matrix3::identity(),
+            Matrix3::from_diagonal(&Vector3::new(1.0, -1.0, -1.0)),
+        ] {
+            let r = Drawer::hand_rot(d, &now);
+            assert!((r.transpose() * r - Matrix3::identity()).norm() < 1e-12);
+            assert!((r.determinant() - 1.0).abs() < 1e-12);
+            let point = r.column(2);
+            assert!((point.dot(&-d) - PITCH.cos()).abs() < 1e-12, "{point}");
+            assert!((point.z + PITCH.sin()).abs() < 1e-12, "{point}");
+            // The fingers close across the bar: the finger axis has no component along it.
+            assert!(r.column(0).x.abs() < 1e-12);
+        }
+    }
+
+    #[test]
+    fn thresholds_are_passed_inside_the_range() {
+        let (open, close) = (Want::Below(-0.14), Want::Above(0.0));
+        assert!((open.goal([-0.16, 0.01]) + 0.15).abs() < 1e-12);
+        // A limit closer than the margin: stop just short of it.
+        assert!((close.goal([-0.16, 0.005]) - 0.003).abs() < 1e-12);
+        assert!(open.holds(-0.141) && !open.holds(-0.139));
+        assert!(close.holds(0.001) && !close.holds(0.0));
+    }
+
+    #[test]
+    fn fixture_joints_resolve_and_the_robots_own_are_refused() {
+        let env = env("libero_goal/0");
+        let (sim, robot) = (env.sim(), &env.task().meta.robot);
+        for j in robot.arm_joints.iter().chain(&robot.gripper_joints) {
+            assert!(
+                FixtureJoint::resolve(sim, j, robot).unwrap().is_none(),
+                "{j}"
+            );
+        }
+        let drawer = FixtureJoint::resolve(sim, "wooden_cabinet_1_middle_level", robot)
+            .unwrap()
+            .expect("the middle drawer's slide");
+        assert!(drawer.slide);
+        assert_eq!(drawer.range, [-0.16, 0.01]);
+        assert_eq!(drawer.open_end(), -0.16);
+        // Opening moves the drawer toward world +y (the cabinet is turned by π).
+        assert!((Want::Below(-0.14).sign() * drawer.axis(sim) - Vector3::y()).norm() < 1e-6);
+    }
+
+    #[test]
+    fn a_closed_drawer_the_goal_puts_something_in_is_opened_first_and_an_open_one_is_not() {
+        let mut env = env("libero_10/3");
+        let goal = env.task().meta.goal.clone();
+        let into = goal
+            .iter()
+            .find(|g| matches!(g, faultgrid_env::pack::GoalAtom::InRegion { .. }))
+            .expect("In(bowl, bottom drawer)");
+        // LIBERO starts this drawer open: nothing to do first.
+        if let Some(Skill::Drawer(d)) = Skill::precondition(into, &env).unwrap() {
+            panic!(
+                "an open drawer needs no opening: {} at {} (want {:?})",
+                env.sim()
+                    .name(mjtObj::mjOBJ_JOINT, d.joint.jnt)
+                    .unwrap_or_default(),
+                d.joint.q(env.sim()),
+                d.want
+            );
+        }
+        // Closed, it must be opened before the bowl can go in.
+        let j = FixtureJoint::resolve(
+            env.sim(),
+            "white_cabinet_1_bottom_level",
+            &env.task().meta.robot,
+        )
+        .unwrap()
+        .unwrap();
+        let mut qpos = env.qpos().to_vec();
+        qpos[j.qadr] = 0.0;
+        let qvel = env.qvel().to_vec();
+        env.set_state(&qpos, &qvel).unwrap();
+        match Skill::precondition(into, &env).unwrap() {
+            Some(Skill::Drawer(d)) => {
+                assert_eq!(d.atom, None);
+                assert_eq!(d.want, Want::Below(j.range[0] + 0.015));
+                assert!(!d.holds(env.sim()));
+            }
+            _ => panic!("expected an implicit drawer opening"),
+        }
+    }
+}
