@@ -298,10 +298,15 @@ impl Drawer {
             match stage {
                 Stage::Approach => {
                     let pre = g + d * PRE_GRASP;
+                    // In the corridor in front of the bar: the fingers clear it vertically
+                    // (pads ±2 cm around a 1.6 cm bar) and land on its 8.9 cm length; the slide
+                    // onto the bar corrects the rest.
                     let along = (eff.pos - g).dot(&d);
+                    let off = eff.pos - g - d * along;
                     let lined_up = (-0.01..PRE_GRASP + 0.01).contains(&along)
-                        && (eff.pos - g - d * along).norm() < 0.008
-                        && rotation_between(&eff.rot, &rot).norm() < 0.05;
+                        && off.z.abs() < 0.008
+                        && off.xy().norm() < 0.025
+                        && rotation_between(&eff.rot, &rot).norm() < 0.1;
                     if !lined_up {
                         out.push(seg(
                             Stage::Approach,
@@ -317,7 +322,7 @@ impl Drawer {
                         g,
                         rot,
                         PINCH_OPENING,
-                        0.3,
+                        0.6,
                         reached(0.005, 0.05, 0.03),
                     ));
                 }
