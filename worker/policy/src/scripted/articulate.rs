@@ -40,6 +40,8 @@ const PULL_SPEED: f64 = 0.5;
 /// down swings the palm's ends (10 cm along the finger axis) through an arc, which must miss
 /// the drawer's front.
 const BACK_OFF: f64 = 0.16;
+/// How close to the grasp point the hand must be for the pads to close on the bar (m).
+const ON_BAR: f64 = 0.007;
 /// How far past a threshold the skill drives the joint (joint units).
 const MARGIN: f64 = 0.01;
 
@@ -245,11 +247,12 @@ impl Drawer {
         let held = scene.held(sim, &self.moving);
         let q = self.joint.q(sim);
         match self.stage {
+            // Not on the bar yet (the arm lags the model): keep sliding before the pads close.
             Stage::Close
                 if self.count < CLOSE_STEPS / 2
                     && self
                         .grasp
-                        .is_some_and(|(g, _)| (eff.pos - g).norm() > 0.012) =>
+                        .is_some_and(|(g, _)| (eff.pos - g).norm() > ON_BAR) =>
             {
                 self.stage = Stage::Approach;
                 self.count = 0;

@@ -255,6 +255,20 @@ impl Scene {
         radius: f64,
         exclude: &[&str],
     ) -> Option<f64> {
+        self.clearance_below(sim, a, b, radius, exclude, f64::INFINITY)
+    }
+
+    /// [`Scene::clearance`] counting only geoms whose bottom is below `ceiling`: what hangs
+    /// higher (an open drawer over a bowl) passes over a hand whose top is at `ceiling`.
+    pub fn clearance_below(
+        &self,
+        sim: &Sim,
+        a: Vector2<f64>,
+        b: Vector2<f64>,
+        radius: f64,
+        exclude: &[&str],
+        ceiling: f64,
+    ) -> Option<f64> {
         let n = ((b - a).norm() / 0.01).ceil().max(1.0) as usize;
         let mut top: Option<f64> = None;
         for (name, e) in &self.entities {
@@ -262,6 +276,9 @@ impl Scene {
                 continue;
             }
             for &g in &e.geoms {
+                if ceiling < f64::INFINITY && Self::geom_box(sim, g).lo.z >= ceiling {
+                    continue;
+                }
                 let hit = (0..=n)
                     .filter_map(|i| {
                         Self::geom_top_at(sim, g, a + (b - a) * (i as f64 / n as f64), radius)
@@ -273,6 +290,33 @@ impl Scene {
             }
         }
         top
+    }
+
+    /// The lowest bottom, above `z`, of any geom (except `exclude`) whose footprint grown by
+    /// `radius` meets the segment `a`–`b`: the underside of what hangs over a hand there.
+    pub fn overhang(
+        &self,
+        sim: &Sim,
+        (a, b): (Vector2<f64>, Vector2<f64>),
+        radius: f64,
+        z: f64,
+        exclude: &[&str],
+    ) -> Option<f64> {
+        let n = ((b - a).norm() / 0.01).ceil().max(1.0) as usize;
+        self.entities
+            .iter()
+            .filter(|(name, _)| !exclude.contains(&name.as_str()))
+            .flat_map(|(_, e)| e.geoms.iter())
+            .filter_map(|&g| {
+                let lo = Self::geom_box(sim, g).lo.z;
+                let over = lo > z
+                    && (0..=n).any(|i| {
+                        Self::geom_top_at(sim, g, a + (b - a) * (i as f64 / n as f64), radius)
+                            .is_some()
+                    });
+                over.then_some(lo)
+            })
+            .reduce(f64::min)
     }
 
     /// Whether any geom of `a` touches any geom of `b`.
@@ -302,4 +346,43 @@ fn is_descendant(sim: &Sim, mut b: usize, ancestor: usize) -> bool {
         b = parents[b] as usize;
     }
     false
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use faultgrid_env::ScenePack;
+    use faultgrid_schemas::FaultSpec;
+
+    /// libero_goal/0 with its middle drawer pulled out over the table in front of the cabinet.
+    #[test]
+    fn an_open_drawer_hangs_over_the_table_and_a_low_hand_passes_under_it() {
+        let pack = ScenePack::open_default(None).unwrap_or_else(|e| panic!("{e}"));
+        let mut env =
+            LiberoEnv::new(pack.load_task("libero_goal/0".parse().unwrap()).unwrap()).unwrap();
+        env.reset(0, FaultSpec::NONE).unwrap();
+        let j = env
+            .sim()
+            .id(mjtObj::mjOBJ_JOINT, "wooden_cabinet_1_middle_level")
+            .unwrap();
+        let adr = ma::jnt_qposadr(env.sim().m())[j] as usize;
+        let (mut qpos, qvel) = (env.qpos().to_vec(), env.qvel().to_vec());
+        let scene = Scene::new(env.task(), &env).unwrap();
+        // Closed: the drawer's front (y ≈ −0.16) is 5 cm short of this strip.
+        let strip = (Vector2::new(-0.0, -0.10), Vector2::new(0.08, -0.10));
+        assert_eq!(scene.overhang(env.sim(), strip, 0.01, 0.95, &[]), None);
+        qpos[adr] = -0.15;
+        env.set_state(&qpos, &qvel).unwrap();
+        let sim = env.sim();
+        let under = scene
+            .overhang(sim, strip, 0.01, 0.95, &[])
+            .expect("the pulled-out drawer is over the strip");
+        assert!((0.97..1.0).contains(&under), "drawer bottom at {under}");
+        // Everything counts for a tall hand; for a hand whose top is under the drawer, nothing above
+        // the table is in the way (the table itself is no entity).
+        let tall = scene.clearance(sim, strip.0, strip.1, 0.01, &[]).unwrap();
+        assert!(tall > under, "{tall} vs {under}");
+        let low = scene.clearance_below(sim, strip.0, strip.1, 0.01, &[], under - 0.001);
+        assert!(low.is_none_or(|t| t < 0.95), "under the drawer: {low:?}");
+    }
 }

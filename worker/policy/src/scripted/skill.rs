@@ -32,6 +32,10 @@ const HAND_REACH: f64 = 0.105;
 const HAND_HALF_WIDTH: f64 = 0.03;
 /// The hand's underside above the grip site (m).
 const HAND_CLEARANCE: f64 = 0.03;
+/// The top of the hand's palm above the grip site (m); the wrist above it is narrower.
+const PALM_TOP: f64 = 0.123;
+/// The deepest a wall is pinched below its top (m): the pads are 1.6 cm tall.
+const MAX_PINCH_DEPTH: f64 = 0.03;
 /// Gripper state for pinching a wall or rim: half open (fingers 2 cm from the grip site), so the
 /// outer finger fits between a bowl and a drawer's wall.
 pub(crate) const PINCH_OPENING: f64 = 0.0;
@@ -737,7 +741,15 @@ impl PickPlace {
             };
             for (u, half) in dirs {
                 let xy = ob.center.xy() + u * (half - 0.006);
-                let p = Vector3::new(xy.x, xy.y, top - 0.012);
+                let mut p = Vector3::new(xy.x, xy.y, top - 0.012);
+                // Something hanging over the hand (a drawer pulled out above a bowl): pinch the
+                // wall lower so the top of the palm passes under it.
+                let footprint = (xy - u * HAND_REACH, xy + u * HAND_REACH);
+                if let Some(under) =
+                    scene.overhang(sim, footprint, HAND_HALF_WIDTH, p.z, &[&self.object])
+                {
+                    p.z = p.z.min(under - PALM_TOP - 0.004).max(top - MAX_PINCH_DEPTH);
+                }
                 let near = (eff.pos.xy() - xy).norm();
                 cands.push((p, align_yaw(f0, u), u, 0.3 * near, 0.005));
             }
@@ -752,7 +764,14 @@ impl PickPlace {
                 // The hand is long along the finger axis and starts a few cm above the pads.
                 let (h0, h1) = (p.xy() + u * (*s * reach), p.xy() + u * (*s * HAND_REACH));
                 let hand = scene
-                    .clearance(sim, h0, h1, HAND_HALF_WIDTH, &[&self.object])
+                    .clearance_below(
+                        sim,
+                        h0,
+                        h1,
+                        HAND_HALF_WIDTH,
+                        &[&self.object],
+                        p.z + PALM_TOP,
+                    )
                     .is_some_and(|t| t > p.z + HAND_CLEARANCE);
                 fingers || hand
             })
