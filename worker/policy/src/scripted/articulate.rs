@@ -13,7 +13,7 @@ use nalgebra::{Matrix3, Vector3};
 
 use super::model::rotation_between;
 use super::scene::{Effector, Entity, Scene};
-use super::skill::{PINCH_OPENING, Stage, reached, seg};
+use super::skill::{GRASP_STAGES, PINCH_OPENING, Stage, reached, seg, stages_from};
 use super::{Done, Segment};
 use crate::error::Result;
 
@@ -283,21 +283,11 @@ impl Drawer {
         let (g, rot) = self.grasp.expect("BUG: set above");
         tracing::debug!(stage = ?self.stage, count = self.count, attempts = self.attempts, held, q,
             eef = ?eff.pos.as_slice(), grasp = ?g.as_slice(), "scripted drawer plan");
-        let stages = [
-            Stage::Approach,
-            Stage::Close,
-            Stage::Transport,
-            Stage::Release,
-            Stage::Retreat,
-        ];
-        let from = stages
-            .iter()
-            .position(|s| *s == self.stage)
-            .unwrap_or(stages.len());
         let pull = (self.want.goal(self.joint.range) - q).abs();
         let mut out = Vec::new();
         let mut release = self.release_at.unwrap_or(eff.pos);
-        for stage in &stages[from..] {
+        // No settling: nothing was put down.
+        for stage in stages_from(self.stage, &GRASP_STAGES[..5]) {
             match stage {
                 Stage::Approach => {
                     let pre = g + d * PRE_GRASP;

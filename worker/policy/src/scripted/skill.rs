@@ -66,6 +66,25 @@ pub(crate) enum Stage {
     Idle,
 }
 
+/// The stages of a skill that grasps something, in order.
+pub(crate) const GRASP_STAGES: [Stage; 6] = [
+    Stage::Approach,
+    Stage::Close,
+    Stage::Transport,
+    Stage::Release,
+    Stage::Retreat,
+    Stage::Settle,
+];
+
+/// `stages` from `stage` on; none when `stage` is not among them (`Check`, `Idle`).
+pub(crate) fn stages_from(stage: Stage, stages: &[Stage]) -> &[Stage] {
+    let from = stages
+        .iter()
+        .position(|s| *s == stage)
+        .unwrap_or(stages.len());
+    &stages[from..]
+}
+
 /// What an object must end up on or in.
 #[derive(Debug, Clone)]
 enum Target {
@@ -390,18 +409,6 @@ impl PickPlace {
         } else {
             (obj_pos - grasp, obj_box.lo.z - grasp.z)
         };
-        let stages = [
-            Stage::Approach,
-            Stage::Close,
-            Stage::Transport,
-            Stage::Release,
-            Stage::Retreat,
-            Stage::Settle,
-        ];
-        let from = stages
-            .iter()
-            .position(|s| *s == self.stage)
-            .expect("BUG: Idle and Check are handled above");
         tracing::debug!(
             stage = ?self.stage,
             count = self.count,
@@ -414,7 +421,7 @@ impl PickPlace {
             "scripted plan"
         );
         let mut release = self.release_at.unwrap_or(eff.pos);
-        for stage in &stages[from..] {
+        for stage in stages_from(self.stage, &GRASP_STAGES) {
             match stage {
                 Stage::Approach => self.approach(scene, sim, eff, &chosen, &mut out),
                 Stage::Close => out.push(seg(
