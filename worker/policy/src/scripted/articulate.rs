@@ -13,7 +13,10 @@ use nalgebra::{Matrix3, Vector3};
 
 use super::model::rotation_between;
 use super::scene::{Effector, Entity, Scene};
-use super::skill::{GRASP_STAGES, PINCH_OPENING, Stage, reached, seg, stages_from};
+use super::skill::{
+    CLOSE_STEPS, GRASP_STAGES, PINCH_OPENING, Progress, RELEASE_STEPS, Stage, reached, seg,
+    stages_from,
+};
 use super::{Done, Segment};
 use crate::error::Result;
 
@@ -21,12 +24,6 @@ use crate::error::Result;
 const SLIDE: i32 = 2;
 /// `mjtJoint::mjJNT_HINGE`.
 const HINGE: i32 = 3;
-/// Steps the gripper closes on the bar.
-const CLOSE_STEPS: u32 = 10;
-/// Steps the gripper opens before backing off.
-const RELEASE_STEPS: u32 = 6;
-/// Attempts before giving up.
-const MAX_ATTEMPTS: u32 = 4;
 /// How far in front of the bar the hand lines up before sliding onto it (m).
 const PRE_GRASP: f64 = 0.10;
 /// The hand's pitch below horizontal while it holds a bar (rad): lifts the bottom of the palm,
@@ -164,12 +161,9 @@ pub(crate) struct Drawer {
     /// The drawer's moving collision geoms and its handle bar among them.
     moving: Entity,
     handle: usize,
-    stage: Stage,
-    count: u32,
-    attempts: u32,
+    pub at: Progress,
     /// Grasp point and hand orientation, fixed at the approach.
     grasp: Option<(Vector3<f64>, Matrix3<f64>)>,
-    release_at: Option<Vector3<f64>>,
 }
 
 impl Drawer {
@@ -192,11 +186,8 @@ impl Drawer {
             want,
             moving,
             handle,
-            stage: Stage::Approach,
-            count: 0,
-            attempts: 0,
+            at: Progress::new(),
             grasp: None,
-            release_at: None,
         })
     }
 
@@ -207,23 +198,7 @@ impl Drawer {
     /// Done: the joint is past its threshold and the hand has let go and backed off.
     pub fn finished(&self, sim: &Sim, atoms: &[bool]) -> bool {
         let holds = self.atom.map_or_else(|| self.holds(sim), |a| atoms[a]);
-        holds && matches!(self.stage, Stage::Approach | Stage::Check | Stage::Idle)
-    }
-
-    pub fn count_in(&self, stage: Stage) -> u32 {
-        if self.stage == stage { self.count } else { 0 }
-    }
-
-    pub fn advance(&mut self, stage: Stage, count: u32) {
-        self.stage = stage;
-        self.count = count;
-    }
-
-    fn retry(&mut self) {
-        self.attempts += 1;
-        self.stage = Stage::Approach;
-        self.count = 0;
-        self.release_at = None;
+        holds && self.at.at_rest()
     }
 
     /// The hand pointing into the drawer (against `d`, pitched down by [`PITCH`]) with the finger
@@ -246,48 +221,37 @@ impl Drawer {
     pub fn plan(&mut self, scene: &Scene, sim: &Sim, eff: &Effector) -> Vec<Segment> {
         let held = scene.held(sim, &self.moving);
         let q = self.joint.q(sim);
-        match self.stage {
+        match self.at.stage {
             // Not on the bar yet (the arm lags the model): keep sliding before the pads close.
             Stage::Close
-                if self.count < CLOSE_STEPS / 2
+                if self.at.count < CLOSE_STEPS / 2
                     && self
                         .grasp
                         .is_some_and(|(g, _)| (eff.pos - g).norm() > ON_BAR) =>
             {
-                self.stage = Stage::Approach;
-                self.count = 0;
+                self.at.reapproach()
             }
-            Stage::Transport if self.holds(sim) => {
-                self.stage = Stage::Release;
-                self.count = 0;
-                self.release_at = Some(eff.pos);
-            }
-            Stage::Transport if !held => self.retry(),
-            Stage::Check => {
-                if self.holds(sim) {
-                    self.stage = Stage::Idle;
-                } else {
-                    self.retry();
-                }
-            }
+            Stage::Transport if self.holds(sim) => self.at.release(eff.pos),
+            Stage::Transport if !held => self.at.retry(),
+            Stage::Check => self.at.judge(self.holds(sim)),
             _ => {}
         }
-        if self.attempts > MAX_ATTEMPTS || self.stage == Stage::Idle {
+        if self.at.over() {
             return Vec::new();
         }
         let d = self.want.sign() * self.joint.axis(sim);
-        if self.stage == Stage::Approach || self.grasp.is_none() {
+        if self.at.stage == Stage::Approach || self.grasp.is_none() {
             let g = Scene::geom_center(sim, self.handle);
             self.grasp = Some((g, Self::hand_rot(d, &eff.rot)));
         }
         let (g, rot) = self.grasp.expect("BUG: set above");
-        tracing::debug!(stage = ?self.stage, count = self.count, attempts = self.attempts, held, q,
+        tracing::debug!(stage = ?self.at.stage, count = self.at.count, attempts = self.at.attempts, held, q,
             eef = ?eff.pos.as_slice(), grasp = ?g.as_slice(), "scripted drawer plan");
         let pull = (self.want.goal(self.joint.range) - q).abs();
         let mut out = Vec::new();
-        let mut release = self.release_at.unwrap_or(eff.pos);
+        let mut release = self.at.release_at.unwrap_or(eff.pos);
         // No settling: nothing was put down.
-        for stage in stages_from(self.stage, &GRASP_STAGES[..5]) {
+        for stage in stages_from(self.at.stage, &GRASP_STAGES[..5]) {
             match stage {
                 Stage::Approach => {
                     let pre = g + d * PRE_GRASP;
@@ -328,13 +292,13 @@ impl Drawer {
                     Done::Steps(CLOSE_STEPS),
                 )),
                 Stage::Transport => {
-                    let from = if self.stage == Stage::Transport {
+                    let from = if self.at.stage == Stage::Transport {
                         eff.pos
                     } else {
                         g
                     };
                     release = from + d * pull;
-                    self.release_at = Some(release);
+                    self.at.release_at = Some(release);
                     out.push(seg(
                         Stage::Transport,
                         release,

@@ -12,38 +12,24 @@ use super::articulate::{Drawer, FixtureJoint, Want};
 use super::scene::{Effector, Entity, Scene};
 use super::{Done, Segment};
 use crate::error::Result;
+use grasp::Grasp;
+
+mod grasp;
 
 /// Steps the gripper closes before lifting (the command needs 8 to go from open to closed).
-const CLOSE_STEPS: u32 = 10;
+pub(crate) const CLOSE_STEPS: u32 = 10;
 /// Steps the gripper opens before retreating.
-const RELEASE_STEPS: u32 = 6;
+pub(crate) const RELEASE_STEPS: u32 = 6;
 /// Steps to let a released object settle before judging the atom.
 const SETTLE_STEPS: u32 = 6;
 /// Grasp attempts before giving up on an atom.
 const MAX_ATTEMPTS: u32 = 4;
-/// Widest object (m) the Panda's fingers close around; wider ones are grasped by a wall or rim.
-const MAX_GRASP_WIDTH: f64 = 0.07;
-/// The outer faces of fully open fingers are about this far from the grip site along the finger
-/// axis (the finger bodies are 2.4 cm thicker than their pads).
-const FINGER_REACH: f64 = 0.064;
-/// The hand's ends along the finger axis, from the grip site (m).
-const HAND_REACH: f64 = 0.105;
-/// The hand's half width across the finger axis (m).
-const HAND_HALF_WIDTH: f64 = 0.03;
-/// The hand's underside above the grip site (m).
-const HAND_CLEARANCE: f64 = 0.03;
-/// The top of the hand's palm above the grip site (m); the wrist above it is narrower.
-const PALM_TOP: f64 = 0.123;
-/// The deepest a wall is pinched below its top (m): the pads are 1.6 cm tall.
-const MAX_PINCH_DEPTH: f64 = 0.03;
 /// Gripper state for pinching a wall or rim: half open (fingers 2 cm from the grip site), so the
 /// outer finger fits between a bowl and a drawer's wall.
 pub(crate) const PINCH_OPENING: f64 = 0.0;
 /// How far short of a drawer's far end counts as open for an implicit precondition (m): the
 /// drawers' slides span 0.17 m and LIBERO calls them open 0.02 m short of the end.
 const OPEN_ENOUGH: f64 = 0.015;
-/// Where the fingers' outer faces sit at that opening.
-const PINCH_REACH: f64 = 0.044;
 
 /// Where a pick-and-place skill stands.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -64,6 +50,76 @@ pub(crate) enum Stage {
     Check,
     /// Nothing to do.
     Idle,
+}
+
+/// Where a grasping skill stands, kept between chunks: its stage, the steps spent in it, the
+/// attempts so far and where the last transport (or pull) planned to let go.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct Progress {
+    pub stage: Stage,
+    pub count: u32,
+    pub attempts: u32,
+    pub release_at: Option<Vector3<f64>>,
+}
+
+impl Progress {
+    pub fn new() -> Progress {
+        Progress {
+            stage: Stage::Approach,
+            count: 0,
+            attempts: 0,
+            release_at: None,
+        }
+    }
+
+    /// Back to the approach for another attempt.
+    pub fn retry(&mut self) {
+        self.attempts += 1;
+        self.stage = Stage::Approach;
+        self.count = 0;
+        self.release_at = None;
+    }
+
+    /// Back to the approach within the same attempt (the descent was not over yet).
+    pub fn reapproach(&mut self) {
+        self.stage = Stage::Approach;
+        self.count = 0;
+    }
+
+    /// Let go here.
+    pub fn release(&mut self, at: Vector3<f64>) {
+        self.stage = Stage::Release;
+        self.count = 0;
+        self.release_at = Some(at);
+    }
+
+    /// The judging stage: done if the atom holds, else another attempt.
+    pub fn judge(&mut self, holds: bool) {
+        if holds {
+            self.stage = Stage::Idle;
+        } else {
+            self.retry();
+        }
+    }
+
+    /// Nothing more to plan: done, or out of attempts.
+    pub fn over(&self) -> bool {
+        self.attempts > MAX_ATTEMPTS || self.stage == Stage::Idle
+    }
+
+    /// Not in the middle of moving something.
+    pub fn at_rest(&self) -> bool {
+        matches!(self.stage, Stage::Approach | Stage::Check | Stage::Idle)
+    }
+
+    pub fn count_in(&self, stage: Stage) -> u32 {
+        if self.stage == stage { self.count } else { 0 }
+    }
+
+    pub fn advance(&mut self, stage: Stage, count: u32) {
+        self.stage = stage;
+        self.count = count;
+    }
 }
 
 /// The stages of a skill that grasps something, in order.
@@ -121,29 +177,9 @@ pub(crate) struct PickPlace {
     /// The part actually grasped when it is not the whole entity (a fixture's knob).
     handle: Option<Entity>,
     target: Target,
-    stage: Stage,
-    count: u32,
-    attempts: u32,
+    at: Progress,
     /// Grasp chosen in the last approach.
     grasp: Option<Grasp>,
-    /// Where the last transport planned to release (grip site).
-    release_at: Option<Vector3<f64>>,
-}
-
-/// A grasp candidate: point, yaw, finger axis, cost, centring tolerance.
-type Candidate = (Vector3<f64>, f64, Vector2<f64>, f64, f64);
-
-/// A grasp: where the grip site goes, turned how, with the fingers open how far.
-#[derive(Debug, Clone, Copy)]
-struct Grasp {
-    point: Vector3<f64>,
-    yaw: f64,
-    /// Gripper state while approaching (−1 fully open).
-    opening: f64,
-    /// A height just above the object's top: the last stop before the final descent.
-    above: f64,
-    /// How well the fingers must be centred before going down (the room either side).
-    tol: f64,
 }
 
 impl Skill {
@@ -193,11 +229,8 @@ impl Skill {
             object,
             handle: None,
             target,
-            stage: Stage::Approach,
-            count: 0,
-            attempts: 0,
+            at: Progress::new(),
             grasp: None,
-            release_at: None,
         })))
     }
 
@@ -225,11 +258,8 @@ impl Skill {
             object: owner.clone(),
             handle: Some(Scene::body_entity(sim, body, 0.02)),
             target: Target::Twist { turn },
-            stage: Stage::Approach,
-            count: 0,
-            attempts: 0,
+            at: Progress::new(),
             grasp: None,
-            release_at: None,
         }))))
     }
 
@@ -262,9 +292,7 @@ impl Skill {
     pub fn finished(&self, sim: &Sim, atoms: &[bool]) -> bool {
         match self {
             Skill::Drawer(d) => d.finished(sim, atoms),
-            Skill::PickPlace(p) => {
-                atoms[p.atom] && matches!(p.stage, Stage::Approach | Stage::Check | Stage::Idle)
-            }
+            Skill::PickPlace(p) => atoms[p.atom] && p.at.at_rest(),
             Skill::Unsupported { atom } => atoms[*atom],
         }
     }
@@ -287,8 +315,8 @@ impl Skill {
     /// Steps already spent in `stage` (for timed stages carried across chunks).
     pub fn count_in(&self, stage: Stage) -> u32 {
         match self {
-            Skill::PickPlace(p) if p.stage == stage => p.count,
-            Skill::Drawer(d) => d.count_in(stage),
+            Skill::PickPlace(p) => p.at.count_in(stage),
+            Skill::Drawer(d) => d.at.count_in(stage),
             _ => 0,
         }
     }
@@ -296,11 +324,8 @@ impl Skill {
     /// Record where the chunk's rollout left the plan.
     pub fn advance(&mut self, stage: Stage, count: u32) {
         match self {
-            Skill::PickPlace(p) => {
-                p.stage = stage;
-                p.count = count;
-            }
-            Skill::Drawer(d) => d.advance(stage, count),
+            Skill::PickPlace(p) => p.at.advance(stage, count),
+            Skill::Drawer(d) => d.at.advance(stage, count),
             Skill::Unsupported { .. } => {}
         }
     }
@@ -332,18 +357,6 @@ pub(crate) fn reached(tol: f64, rot_tol: f64, speed: f64) -> Done {
     }
 }
 
-/// The yaw that turns the home finger axis `f0` parallel to `u` (either sign), in (−π/2, π/2].
-fn align_yaw(f0: Vector2<f64>, u: Vector2<f64>) -> f64 {
-    let mut d = u.y.atan2(u.x) - f0.y.atan2(f0.x);
-    while d > std::f64::consts::FRAC_PI_2 {
-        d -= std::f64::consts::PI;
-    }
-    while d <= -std::f64::consts::FRAC_PI_2 {
-        d += std::f64::consts::PI;
-    }
-    d
-}
-
 impl PickPlace {
     fn entity<'s>(&'s self, scene: &'s Scene) -> &'s Entity {
         self.handle.as_ref().unwrap_or_else(|| {
@@ -361,37 +374,29 @@ impl PickPlace {
         let far_from_grasp = self
             .grasp
             .is_some_and(|g| (eff.pos - g.point).norm() > 0.012);
-        match self.stage {
+        match self.at.stage {
             // The model thought the descent was over; the arm is not there yet.
-            Stage::Close if self.count < CLOSE_STEPS / 2 && far_from_grasp => {
-                self.stage = Stage::Approach;
-                self.count = 0;
+            Stage::Close if self.at.count < CLOSE_STEPS / 2 && far_from_grasp => {
+                self.at.reapproach()
             }
-            Stage::Transport if !held => self.retry(),
+            Stage::Transport if !held => self.at.retry(),
             // Lowered as far as it goes (resting on the support sooner than planned): let go.
             Stage::Transport
                 if self
+                    .at
                     .release_at
                     .is_some_and(|r| (eff.pos - r).norm() < 0.025 && eff.vel.norm() < 0.02) =>
             {
-                self.stage = Stage::Release;
-                self.count = 0;
-                self.release_at = Some(eff.pos);
+                self.at.release(eff.pos)
             }
-            Stage::Check => {
-                if atoms[self.atom] {
-                    self.stage = Stage::Idle;
-                } else {
-                    self.retry();
-                }
-            }
+            Stage::Check => self.at.judge(atoms[self.atom]),
             _ => {}
         }
-        if self.attempts > MAX_ATTEMPTS || self.stage == Stage::Idle {
+        if self.at.over() {
             return Vec::new();
         }
         let mut out = Vec::new();
-        if matches!(self.stage, Stage::Approach) || self.grasp.is_none() {
+        if matches!(self.at.stage, Stage::Approach) || self.grasp.is_none() {
             self.grasp = Some(self.choose_grasp(scene, sim, eff));
         }
         let chosen = self.grasp.expect("BUG: set above when missing");
@@ -404,15 +409,15 @@ impl PickPlace {
         let obj_pos = Scene::pos(sim, obj);
         let obj_box = Scene::aabb(sim, obj);
         // The object relative to the grip site: measured when held, predicted from the grasp.
-        let (offset, bottom) = if held && self.stage != Stage::Approach {
+        let (offset, bottom) = if held && self.at.stage != Stage::Approach {
             (obj_pos - eff.pos, obj_box.lo.z - eff.pos.z)
         } else {
             (obj_pos - grasp, obj_box.lo.z - grasp.z)
         };
         tracing::debug!(
-            stage = ?self.stage,
-            count = self.count,
-            attempts = self.attempts,
+            stage = ?self.at.stage,
+            count = self.at.count,
+            attempts = self.at.attempts,
             held,
             eef = ?eff.pos.as_slice(),
             obj = ?obj_pos.as_slice(),
@@ -420,8 +425,8 @@ impl PickPlace {
             yaw,
             "scripted plan"
         );
-        let mut release = self.release_at.unwrap_or(eff.pos);
-        for stage in stages_from(self.stage, &GRASP_STAGES) {
+        let mut release = self.at.release_at.unwrap_or(eff.pos);
+        for stage in stages_from(self.at.stage, &GRASP_STAGES) {
             match stage {
                 Stage::Approach => self.approach(scene, sim, eff, &chosen, &mut out),
                 Stage::Close => out.push(seg(
@@ -445,10 +450,10 @@ impl PickPlace {
                         reached(0.03, 0.06, 1.0),
                     ));
                     release = grasp;
-                    self.release_at = Some(release);
+                    self.at.release_at = Some(release);
                 }
                 Stage::Transport => {
-                    let start = if self.stage == Stage::Transport {
+                    let start = if self.at.stage == Stage::Transport {
                         eff.pos
                     } else {
                         grasp
@@ -456,7 +461,7 @@ impl PickPlace {
                     let obj_now = start + offset;
                     release =
                         self.transport(scene, sim, start, obj_now, offset, bottom, yaw, &mut out);
-                    self.release_at = Some(release);
+                    self.at.release_at = Some(release);
                 }
                 Stage::Release => out.push(seg(
                     Stage::Release,
@@ -486,13 +491,6 @@ impl PickPlace {
             }
         }
         out
-    }
-
-    fn retry(&mut self) {
-        self.attempts += 1;
-        self.stage = Stage::Approach;
-        self.count = 0;
-        self.release_at = None;
     }
 
     /// Rise if low, move above the grasp point at a safe height while turning to the grasp yaw,
@@ -670,154 +668,5 @@ impl PickPlace {
                 (c.xy(), (floor + 0.015).max(c.z - 0.5 * h.z), rim - 0.04)
             }
         }
-    }
-
-    /// Grasp point and yaw from the object's box: straddle it across a side narrow enough for
-    /// the fingers, or, for wide objects (bowls, plates), pinch the wall on one side. Candidates
-    /// whose open fingers would land on something are avoided; then the least yaw wins.
-    fn choose_grasp(&self, scene: &Scene, sim: &Sim, eff: &Effector) -> Grasp {
-        let obj = self.entity(scene);
-        let ob = Scene::oriented_box(sim, obj);
-        let aabb = Scene::aabb(sim, obj);
-        let up = (0..3)
-            .max_by(|&a, &b| {
-                ob.axes
-                    .column(a)
-                    .z
-                    .abs()
-                    .total_cmp(&ob.axes.column(b).z.abs())
-            })
-            .expect("BUG: three axes");
-        let f0 = scene.home_rot.column(0).xy().normalize();
-        let (top, low) = (aabb.hi.z, aabb.lo.z);
-        let mut cands: Vec<Candidate> = Vec::new();
-        let mut pinch = false;
-        let horizontal: Vec<(Vector2<f64>, f64)> = (0..3)
-            .filter(|&k| k != up)
-            .map(|k| {
-                let d = ob.axes.column(k).xy();
-                let n = d.norm().max(1e-9);
-                (d / n, ob.half[k] * n.max(0.0))
-            })
-            .collect();
-        // Across each horizontal side, and turned up to 30° off it where the object still fits
-        // between the fingers (lets the hand's long ends miss a neighbour).
-        // Also off centre along the other side (a long box held near one end keeps the hand
-        // clear of a neighbour).
-        for (k, &(u, half)) in horizontal.iter().enumerate() {
-            let (v, other) = horizontal[1 - k];
-            let slide = (other - 0.015).max(0.0);
-            for (shift, tilt) in [-1.0f64, -0.5, 0.0, 0.5, 1.0].into_iter().flat_map(|s| {
-                [0.0f64, 0.17, -0.17, 0.35, -0.35, 0.52, -0.52]
-                    .into_iter()
-                    .map(move |t| (s * slide, t))
-            }) {
-                let width = 2.0 * (half * tilt.cos().abs() + other * tilt.sin().abs());
-                if width > MAX_GRASP_WIDTH {
-                    continue;
-                }
-                let d = nalgebra::Rotation2::new(tilt) * u;
-                let z = (top - 0.025).max(low + 0.012).min(top - 0.004);
-                let c = ob.center.xy() + v * shift;
-                let p = Vector3::new(c.x, c.y, z);
-                let room = 0.5 * (MAX_GRASP_WIDTH + 0.002 - width);
-                if room < 0.005 && tilt != 0.0 {
-                    continue;
-                }
-                let tol = (0.6 * room).clamp(0.003, 0.01);
-                let cost = 0.3 * tilt.abs() + 3.0 * shift.abs();
-                cands.push((p, align_yaw(f0, d), d, cost, tol));
-            }
-        }
-        if cands.is_empty() {
-            pinch = true;
-            let (h1, h2) = (horizontal[0].1, horizontal[1].1);
-            // Round (bowls, plates): any direction, at the inscribed radius. Otherwise the sides.
-            let dirs: Vec<(Vector2<f64>, f64)> = if (h1 - h2).abs() < 0.01 {
-                (0..16)
-                    .map(|k| {
-                        let a = f0.y.atan2(f0.x) + k as f64 * std::f64::consts::PI / 8.0;
-                        (Vector2::new(a.cos(), a.sin()), h1.min(h2))
-                    })
-                    .collect()
-            } else {
-                horizontal
-                    .iter()
-                    .flat_map(|&(u, h)| [(u, h), (-u, h)])
-                    .collect()
-            };
-            for (u, half) in dirs {
-                let xy = ob.center.xy() + u * (half - 0.006);
-                let mut p = Vector3::new(xy.x, xy.y, top - 0.012);
-                // Something hanging over the hand (a drawer pulled out above a bowl): pinch the
-                // wall lower so the top of the palm passes under it.
-                let footprint = (xy - u * HAND_REACH, xy + u * HAND_REACH);
-                if let Some(under) =
-                    scene.overhang(sim, footprint, HAND_HALF_WIDTH, p.z, &[&self.object])
-                {
-                    p.z = p.z.min(under - PALM_TOP - 0.004).max(top - MAX_PINCH_DEPTH);
-                }
-                let near = (eff.pos.xy() - xy).norm();
-                cands.push((p, align_yaw(f0, u), u, 0.3 * near, 0.005));
-            }
-        }
-        let reach = if pinch { PINCH_REACH } else { FINGER_REACH };
-        let blocked = |p: &Vector3<f64>, u: &Vector2<f64>| -> bool {
-            [1.0, -1.0].iter().any(|s| {
-                let (inner, outer) = (p.xy() + u * (*s * 0.02), p.xy() + u * (*s * reach));
-                let fingers = scene
-                    .clearance(sim, inner, outer, 0.01, &[&self.object])
-                    .is_some_and(|t| t > p.z - 0.012);
-                // The hand is long along the finger axis and starts a few cm above the pads.
-                let (h0, h1) = (p.xy() + u * (*s * reach), p.xy() + u * (*s * HAND_REACH));
-                let hand = scene
-                    .clearance_below(
-                        sim,
-                        h0,
-                        h1,
-                        HAND_HALF_WIDTH,
-                        &[&self.object],
-                        p.z + PALM_TOP,
-                    )
-                    .is_some_and(|t| t > p.z + HAND_CLEARANCE);
-                fingers || hand
-            })
-        };
-        cands
-            .into_iter()
-            .map(|(p, yaw, u, cost, tol)| {
-                let b = blocked(&p, &u);
-                let score = cost + 0.2 * yaw.abs() + if b { 10.0 } else { 0.0 };
-                tracing::trace!(p = ?p.as_slice(), yaw, blocked = b, score, "grasp candidate");
-                (p, yaw, score, tol)
-            })
-            .min_by(|a, b| a.2.total_cmp(&b.2))
-            .map(|(point, yaw, _, tol)| Grasp {
-                point,
-                yaw,
-                opening: if pinch { PINCH_OPENING } else { -1.0 },
-                above: top + 0.015,
-                tol,
-            })
-            .expect("BUG: an object has two horizontal axes, so there are candidates")
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn align_yaw_takes_the_shorter_turn_either_sign() {
-        let f0 = Vector2::new(0.0, 1.0);
-        let close = |a: f64, b: f64| (a - b).abs() < 1e-12;
-        assert!(close(align_yaw(f0, Vector2::new(0.0, 1.0)), 0.0));
-        assert!(close(align_yaw(f0, Vector2::new(0.0, -1.0)), 0.0));
-        assert!(close(
-            align_yaw(f0, Vector2::new(-1.0, 0.0)).abs(),
-            std::f64::consts::FRAC_PI_2
-        ));
-        let d = align_yaw(f0, Vector2::new(1.0, 1.0).normalize());
-        assert!(close(d, -std::f64::consts::FRAC_PI_4), "{d}");
     }
 }
