@@ -39,6 +39,17 @@ const PULL_SPEED: f64 = 0.5;
 const BACK_OFF: f64 = 0.16;
 /// How close to the grasp point the hand must be for the pads to close on the bar (m).
 const ON_BAR: f64 = 0.007;
+/// The hand's tilt from pointing down, toward the push, while it pushes a drawer shut (rad).
+const PUSH_TILT: f64 = 0.785;
+/// How far out from the handle's front face the grip site is when the tilted fingertips touch
+/// it (m).
+const PUSH_LEAD: f64 = 0.015;
+/// Where a push starts, in front of the handle (m).
+const PUSH_START: f64 = 0.06;
+/// How far past the wanted joint position the hand pushes (m): it presses on the handle.
+const PUSH_PAST: f64 = 0.01;
+/// Largest action norm while pushing.
+const PUSH_SPEED: f64 = 0.4;
 /// How far past a threshold the skill drives the joint (joint units).
 const MARGIN: f64 = 0.01;
 
@@ -110,6 +121,11 @@ impl FixtureJoint {
         let [lo, hi] = self.range;
         if lo.abs() > hi.abs() { lo } else { hi }
     }
+
+    /// The world direction a slide's body moves in as it opens.
+    pub fn open_dir(&self, sim: &Sim) -> Vector3<f64> {
+        self.open_end().signum() * self.axis(sim)
+    }
 }
 
 /// Which side of a threshold the joint must end on.
@@ -152,7 +168,8 @@ impl Want {
     }
 }
 
-/// Open (or pull out) a drawer: grasp its handle, pull along the slide.
+/// Open a drawer (grasp its handle, pull along the slide) or close it (push the handle in with
+/// the fingertips).
 pub(crate) struct Drawer {
     /// The goal atom this serves, or `None` for an implicit precondition of another atom.
     atom: Option<usize>,
@@ -174,8 +191,8 @@ impl Drawer {
             return None;
         }
         let moving = Scene::body_entity(sim, joint.body, f64::INFINITY);
-        // The handle: the moving geom farthest along the pull direction.
-        let d = want.sign() * joint.axis(sim);
+        // The handle: the moving geom farthest out.
+        let d = joint.open_dir(sim);
         let handle = *moving.geoms.iter().max_by(|&&a, &&b| {
             let c = |g| Scene::geom_center(sim, g).dot(&d);
             c(a).total_cmp(&c(b))
@@ -218,7 +235,15 @@ impl Drawer {
             .expect("BUG: two candidates")
     }
 
+    /// Whether the skill closes the drawer (moves it against its opening direction).
+    fn closes(&self, sim: &Sim) -> bool {
+        (self.want.sign() * self.joint.axis(sim)).dot(&self.joint.open_dir(sim)) < 0.0
+    }
+
     pub fn plan(&mut self, scene: &Scene, sim: &Sim, eff: &Effector) -> Vec<Segment> {
+        if self.closes(sim) {
+            return self.plan_push(sim, eff);
+        }
         let held = scene.held(sim, &self.moving);
         let q = self.joint.q(sim);
         match self.at.stage {
@@ -328,6 +353,106 @@ impl Drawer {
             }
         }
         out
+    }
+}
+
+impl Drawer {
+    /// The hand pointing down and tilted by [`PUSH_TILT`] toward `motion` (fingertips first), the
+    /// finger axis horizontal across it (along the bar), its sign the one nearer `now`.
+    fn push_rot(motion: Vector3<f64>, now: &Matrix3<f64>) -> Matrix3<f64> {
+        let m = Vector3::new(motion.x, motion.y, 0.0).normalize();
+        let point = (m * PUSH_TILT.sin() - Vector3::z() * PUSH_TILT.cos()).normalize();
+        let across = Vector3::z().cross(&m).normalize();
+        [across, -across]
+            .into_iter()
+            .map(|f| Matrix3::from_columns(&[f, point.cross(&f), point]))
+            .min_by(|a, b| {
+                rotation_between(now, a)
+                    .norm()
+                    .total_cmp(&rotation_between(now, b).norm())
+            })
+            .expect("BUG: two candidates")
+    }
+
+    /// Close the drawer: the closed fingertips against the front of the handle, pushed in along
+    /// the slide to the threshold and a little past it, re-planned from the measured q every
+    /// chunk. Nothing is grasped, so a hand that slipped off simply lines up again.
+    ///
+    /// Pushing with the hand pointing straight down does not reach the end: its palm leads the
+    /// fingers by 2 cm and meets the drawer above before the pushed one is shut. Tilted, the
+    /// fingertips lead.
+    fn plan_push(&mut self, sim: &Sim, eff: &Effector) -> Vec<Segment> {
+        let q = self.joint.q(sim);
+        let out = self.joint.open_dir(sim);
+        let motion = -out;
+        let bar = Scene::geom_box(sim, self.handle);
+        let depth = ((bar.hi - bar.lo) / 2.0).dot(&out.abs());
+        let contact = (bar.lo + bar.hi) / 2.0 + out * (depth + PUSH_LEAD);
+        let along = (eff.pos - contact).dot(&out);
+        let off = eff.pos - contact - out * along;
+        let lined_up = (-0.01..PUSH_START + 0.01).contains(&along) && off.norm() < 0.012;
+        match self.at.stage {
+            Stage::Transport if self.holds(sim) => self.at.advance(Stage::Retreat, 0),
+            // Slipped off the handle (or pushed past it): line up again.
+            Stage::Transport if !lined_up && along > -0.01 => self.at.reapproach(),
+            Stage::Check => self.at.judge(self.holds(sim)),
+            _ => {}
+        }
+        if self.at.over() {
+            return Vec::new();
+        }
+        let rot = match self.grasp {
+            Some((_, r)) if self.at.stage != Stage::Approach => r,
+            _ => Self::push_rot(motion, &eff.rot),
+        };
+        self.grasp = Some((contact, rot));
+        tracing::debug!(stage = ?self.at.stage, count = self.at.count, attempts = self.at.attempts, q,
+            eef = ?eff.pos.as_slice(), contact = ?contact.as_slice(), "scripted drawer push");
+        let push = (self.want.goal(self.joint.range) - q).abs() + PUSH_PAST;
+        let mut out_segs = Vec::new();
+        for stage in stages_from(self.at.stage, &[Stage::Approach, Stage::Transport, Stage::Retreat])
+        {
+            match stage {
+                Stage::Approach => {
+                    if !lined_up {
+                        out_segs.push(seg(
+                            Stage::Approach,
+                            contact + out * PUSH_START,
+                            rot,
+                            1.0,
+                            1.0,
+                            reached(0.008, 0.08, 0.1),
+                        ));
+                    }
+                    out_segs.push(seg(
+                        Stage::Approach,
+                        contact,
+                        rot,
+                        1.0,
+                        0.5,
+                        reached(0.006, 0.06, 0.05),
+                    ));
+                }
+                Stage::Transport => out_segs.push(seg(
+                    Stage::Transport,
+                    contact + motion * push,
+                    rot,
+                    1.0,
+                    PUSH_SPEED,
+                    reached(0.006, 0.1, 0.03),
+                )),
+                Stage::Retreat => out_segs.push(seg(
+                    Stage::Retreat,
+                    eff.pos + out * 0.08 + Vector3::new(0.0, 0.0, 0.06),
+                    rot,
+                    1.0,
+                    0.6,
+                    reached(0.02, 0.3, 1.0),
+                )),
+                _ => unreachable!("BUG: only the stages listed above"),
+            }
+        }
+        out_segs
     }
 }
 

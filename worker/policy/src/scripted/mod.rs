@@ -4,7 +4,8 @@
 //! only because the arm does not go where it is told.
 //!
 //! # How it plans
-//! The goal's atoms are handled in order, one skill per atom ([`skill`]). A skill turns the current
+//! The goal's atoms are handled in order (the goal's, except that a fixture is closed after what
+//! goes into it), one skill per atom ([`skill`]). A skill turns the current
 //! state into a short list of [`Segment`]s (move to a point with a given yaw and gripper command,
 //! or hold for some steps). A chunk is produced by rolling a model of the OSC_POSE controller
 //! ([`model::SiteModel`]) through those segments open-loop, so one chunk can finish a descent and
@@ -112,7 +113,8 @@ impl ScriptedEpisode {
         let task = env.task();
         let scene = Scene::new(task, env)?;
         let mut skills = Vec::new();
-        for (i, atom) in task.meta.goal.iter().enumerate() {
+        for i in Skill::order(&task.meta.goal, env)? {
+            let atom = &task.meta.goal[i];
             skills.extend(Skill::precondition(atom, env)?);
             skills.push(Skill::for_atom(i, atom, &scene, env)?);
         }

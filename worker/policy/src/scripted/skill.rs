@@ -163,7 +163,8 @@ enum Target {
 pub(crate) enum Skill {
     /// Pick an object and place it (boxed: it is large and skills are few).
     PickPlace(Box<PickPlace>),
-    /// Pull a drawer open (a goal atom, or a drawer that must open before something goes in).
+    /// Pull a drawer open or push it shut (a goal atom, or a drawer that must open before
+    /// something goes in).
     Drawer(Box<Drawer>),
     /// An atom this expert has no skill for: it holds still (the episode fails honestly).
     Unsupported { atom: usize },
@@ -208,7 +209,7 @@ impl Skill {
             GoalAtom::Turnon(x) | GoalAtom::Turnoff(x) => {
                 return Ok(Self::twist(atom, x, scene, sim)?.unwrap_or(Skill::Unsupported { atom }));
             }
-            GoalAtom::Open(x) => {
+            GoalAtom::Open(x) | GoalAtom::Close(x) => {
                 let robot = &env.task().meta.robot;
                 let drawer = match x.joints.first() {
                     Some(j) => FixtureJoint::resolve(sim, j, robot)?
@@ -219,7 +220,6 @@ impl Skill {
                     drawer.map_or(Skill::Unsupported { atom }, |d| Skill::Drawer(Box::new(d)))
                 );
             }
-            _ => return Ok(Skill::Unsupported { atom }),
         };
         if scene.entity(&object).is_none() {
             return Ok(Skill::Unsupported { atom });
@@ -261,6 +261,44 @@ impl Skill {
             at: Progress::new(),
             grasp: None,
         }))))
+    }
+
+    /// The order the goal's atoms are worked on: the goal's own, except that closing a fixture
+    /// (`Close`, `Turnoff`) whose joint moves another atom's region comes after that atom
+    /// (libero_10/3 names "close the drawer" first and "the bowl in the drawer" second).
+    pub fn order(goal: &[GoalAtom], env: &LiberoEnv) -> Result<Vec<usize>> {
+        let sim = env.sim();
+        let robot = &env.task().meta.robot;
+        let moves_region = |g: &GoalAtom| -> Result<Option<usize>> {
+            let site = match g {
+                GoalAtom::InRegion { site, .. } | GoalAtom::OnRegion { site, .. } => site,
+                _ => return Ok(None),
+            };
+            let body = ma::site_bodyid(sim.m())[sim.id(mjtObj::mjOBJ_SITE, site)?] as usize;
+            Ok(FixtureJoint::carrying(sim, body, robot).map(|j| j.jnt))
+        };
+        let carriers = goal.iter().map(moves_region).collect::<Result<Vec<_>>>()?;
+        let mut key = Vec::with_capacity(goal.len());
+        for (i, g) in goal.iter().enumerate() {
+            let after = match g {
+                GoalAtom::Close(x) | GoalAtom::Turnoff(x) => {
+                    let joints = x
+                        .joints
+                        .iter()
+                        .map(|j| sim.id(mjtObj::mjOBJ_JOINT, j))
+                        .collect::<std::result::Result<Vec<_>, _>>()?;
+                    (0..goal.len())
+                        .filter(|&k| carriers[k].is_some_and(|j| joints.contains(&j)))
+                        .max()
+                        .filter(|&k| k > i)
+                }
+                _ => None,
+            };
+            key.push(after.map_or((i, 0), |k| (k, 1)));
+        }
+        let mut order: Vec<usize> = (0..goal.len()).collect();
+        order.sort_by_key(|&i| key[i]);
+        Ok(order)
     }
 
     /// An implicit precondition of a goal atom: the drawer its region lies in is closed and must
