@@ -134,16 +134,18 @@ fn locked_shoulder_breaks_a_task_that_needs_vertical_motion() {
     assert!(m.goal_residual[0] > 0.03, "{:?}", m.goal_residual);
 }
 
-/// Where the middle drawer of libero_goal/0's cabinet stands (0 closed, −0.16 fully out).
-fn middle_drawer(env: &LiberoEnv) -> f64 {
+/// Where a fixture joint stands (a drawer: 0 closed, −0.16 fully out).
+fn joint_q(env: &LiberoEnv, name: &str) -> f64 {
     let sim = env.sim();
     let j = sim
-        .id(
-            mujoco_rs::mujoco_c::mjtObj::mjOBJ_JOINT,
-            "wooden_cabinet_1_middle_level",
-        )
+        .id(mujoco_rs::mujoco_c::mjtObj::mjOBJ_JOINT, name)
         .unwrap();
     env.qpos()[faultgrid_env::sim::model_arrays::jnt_qposadr(sim.m())[j] as usize]
+}
+
+/// The middle drawer of libero_goal/0's cabinet.
+fn middle_drawer(env: &LiberoEnv) -> f64 {
+    joint_q(env, "wooden_cabinet_1_middle_level")
 }
 
 #[test]
@@ -171,6 +173,31 @@ fn scripted_pulls_a_drawer_open_by_its_handle_and_a_locked_elbow_stops_it() {
         middle_drawer(&env) > -0.01,
         "drawer at {}",
         middle_drawer(&env)
+    );
+}
+
+/// libero_10/3 names "close the drawer" before "the bowl in the drawer", and the drawer starts
+/// open: the bowl goes in first, then the drawer is pushed shut by its handle. With the shoulder
+/// locked the arm never gets the bowl there and the drawer stays open.
+#[test]
+fn scripted_puts_the_bowl_in_the_open_drawer_then_pushes_it_shut_and_a_locked_shoulder_stops_it() {
+    let mut env = env("libero_10/3");
+    let drawer = "white_cabinet_1_bottom_level";
+    for init in [0, 1, 3] {
+        let r = scripted(&mut env, init, "none");
+        assert_eq!(r.outcome, EpisodeOutcome::Success, "init {init}: {r:?}");
+        assert_eq!(r.metrics.atoms, vec![true, true]);
+        // LIBERO's Close is q > 0 (the end stop is at 0.01).
+        let q = joint_q(&env, drawer);
+        assert!(q > 0.0, "init {init}: drawer at {q}");
+    }
+    let locked = scripted(&mut env, 0, "lock:j1");
+    assert_eq!(locked.outcome, EpisodeOutcome::TaskFailure, "{locked:?}");
+    assert_eq!(locked.steps, locked.max_steps, "it keeps trying to the end");
+    assert!(
+        joint_q(&env, drawer) < -0.1,
+        "drawer at {}",
+        joint_q(&env, drawer)
     );
 }
 

@@ -414,10 +414,24 @@ impl Drawer {
         {
             match stage {
                 Stage::Approach => {
+                    // Over the drawer (just let go of something in it): out in front of it above
+                    // its walls first, then down.
+                    let pre = contact + out * PUSH_START;
+                    let top = Scene::aabb(sim, &self.moving).hi.z + 0.05;
+                    if !lined_up && along < 0.0 && eff.pos.z < top {
+                        out_segs.push(seg(
+                            Stage::Approach,
+                            Vector3::new(eff.pos.x, eff.pos.y, top) + out * (PUSH_START - along),
+                            rot,
+                            1.0,
+                            1.0,
+                            reached(0.02, 0.3, 10.0),
+                        ));
+                    }
                     if !lined_up {
                         out_segs.push(seg(
                             Stage::Approach,
-                            contact + out * PUSH_START,
+                            pre,
                             rot,
                             1.0,
                             1.0,

@@ -203,6 +203,29 @@ impl Scene {
         inside.then(|| c.z + (rg.abs() * h).z)
     }
 
+    /// Horizontal distance from `p` to geom `g`'s oriented footprint (0 inside it), and the
+    /// height of its top.
+    pub fn footprint_distance(sim: &Sim, g: usize, p: Vector2<f64>) -> (f64, f64) {
+        let aabb = &ma::geom_aabb(sim.m())[6 * g..6 * g + 6];
+        let rg = Matrix3::from_row_slice(&sim.geom_xmat()[9 * g..9 * g + 9]);
+        let h = Vector3::from_column_slice(&aabb[3..]);
+        let c = Vector3::from_column_slice(&sim.geom_xpos()[3 * g..3 * g + 3])
+            + rg * Vector3::from_column_slice(&aabb[..3]);
+        let up = (0..3)
+            .max_by(|&a, &b| rg.column(a).z.abs().total_cmp(&rg.column(b).z.abs()))
+            .expect("BUG: three axes");
+        let d = Vector3::new(p.x - c.x, p.y - c.y, 0.0);
+        let out: f64 = (0..3)
+            .filter(|&k| k != up)
+            .map(|k| {
+                let axis = rg.column(k);
+                let n = axis.xy().norm().max(1e-9);
+                ((d.dot(&axis) / n).abs() - h[k]).max(0.0).powi(2)
+            })
+            .sum();
+        (out.sqrt(), c.z + (rg.abs() * h).z)
+    }
+
     /// World AABB of an entity's collision geoms.
     pub fn aabb(sim: &Sim, e: &Entity) -> Aabb {
         let mut b = Aabb::empty();

@@ -20,6 +20,9 @@ mod grasp;
 pub(crate) const CLOSE_STEPS: u32 = 10;
 /// Steps the gripper opens before retreating.
 pub(crate) const RELEASE_STEPS: u32 = 6;
+/// Grid step and margin of the search for a free release point in a region (m).
+const SLOT_STEP: f64 = 0.005;
+const SLOT_MARGIN: f64 = 0.005;
 /// Steps to let a released object settle before judging the atom.
 const SETTLE_STEPS: u32 = 6;
 /// Grasp attempts before giving up on an atom.
@@ -355,7 +358,7 @@ impl Skill {
         match self {
             Skill::PickPlace(p) => p.at.count_in(stage),
             Skill::Drawer(d) => d.at.count_in(stage),
-            _ => 0,
+            Skill::Unsupported { .. } => 0,
         }
     }
 
@@ -367,6 +370,57 @@ impl Skill {
             Skill::Unsupported { .. } => {}
         }
     }
+}
+
+/// Where in a region (centre `c`, half extents `half`) to let the object go with its bottom
+/// at `bottom`: it is lowered from above, so nothing may reach above `bottom` within its
+/// footprint (a drawer's front wall, the cabinet front over a drawer pulled out from under
+/// it, what is already in a basket). The point with the most room, up to the object's
+/// radius and a margin, nearest the centre.
+pub(crate) fn slot(
+    scene: &Scene,
+    sim: &Sim,
+    (object, entity): (&str, &Entity),
+    c: Vector2<f64>,
+    half: Vector2<f64>,
+    bottom: f64,
+) -> Vector2<f64> {
+    let b = Scene::aabb(sim, entity);
+    let want = 0.5 * (b.hi - b.lo).xy().max() + SLOT_MARGIN;
+    let reach = half.max() + want;
+    // What stands in the way somewhere over the region.
+    let walls: Vec<usize> = scene
+        .entities()
+        .filter(|(n, _)| n.as_str() != object)
+        .flat_map(|(_, e)| e.geoms.iter().copied())
+        .filter(|&g| {
+            let (d, top) = Scene::footprint_distance(sim, g, c);
+            top > bottom && d < reach
+        })
+        .collect();
+    let room = |p: Vector2<f64>| {
+        walls
+            .iter()
+            .map(|&g| Scene::footprint_distance(sim, g, p).0)
+            .fold(want, f64::min)
+    };
+    let steps = |h: f64| (h / SLOT_STEP).floor().max(0.0) as i32;
+    let (nx, ny) = (steps(half.x), steps(half.y));
+    let mut slots: Vec<Vector2<f64>> = (-nx..=nx)
+        .flat_map(|i| (-ny..=ny).map(move |j| Vector2::new(i as f64, j as f64) * SLOT_STEP))
+        .collect();
+    slots.sort_by(|a, b| a.norm().total_cmp(&b.norm()));
+    let mut best = (c, room(c));
+    for o in slots {
+        if best.1 >= want {
+            break;
+        }
+        let r = room(c + o);
+        if r > best.1 + 1e-9 {
+            best = (c + o, r);
+        }
+    }
+    best.0
 }
 
 pub(crate) fn seg(
@@ -649,6 +703,11 @@ impl PickPlace {
         lower
     }
 
+    /// [`PickPlace::place`] for skills that put the object somewhere (not a twist).
+    fn release_height(&self, scene: &Scene, sim: &Sim) -> Option<(Vector2<f64>, f64, f64)> {
+        (!matches!(self.target, Target::Twist { .. })).then(|| self.place(scene, sim))
+    }
+
     /// Where the object goes: target point (horizontal), the height its bottom is released at,
     /// and the lowest the grip site may go (keeps the hand above a container's rim).
     fn place(&self, scene: &Scene, sim: &Sim) -> (Vector2<f64>, f64, f64) {
@@ -699,11 +758,28 @@ impl PickPlace {
                 let (c, r) = site(*s);
                 let h = (r * size).abs();
                 let floor = support(c.xy(), c.z).unwrap_or(c.z - h.z);
-                let rim = parent
+                // The container's rim: the parent's top, or, where the region lies on a part of
+                // it with a body of its own (a drawer), that part's top.
+                let body = ma::site_bodyid(sim.m())[*s] as usize;
+                let container = parent.as_ref().and_then(|p| scene.entity(p));
+                let part = container
+                    .filter(|e| e.body != body)
+                    .map(|_| Scene::body_entity(sim, body, f64::INFINITY))
+                    .filter(|part| !part.geoms.is_empty());
+                let rim = part
                     .as_ref()
-                    .and_then(|p| scene.entity(p))
+                    .or(container)
                     .map_or(f64::NEG_INFINITY, |e| Scene::aabb(sim, e).hi.z);
-                (c.xy(), (floor + 0.015).max(c.z - 0.5 * h.z), rim - 0.04)
+                let bottom = (floor + 0.015).max(c.z - 0.5 * h.z);
+                // Into a drawer: where the cabinet over it and its front wall leave room.
+                let at = match part {
+                    Some(_) => {
+                        let obj = (self.object.as_str(), self.entity(scene));
+                        slot(scene, sim, obj, c.xy(), h.xy(), bottom)
+                    }
+                    None => c.xy(),
+                };
+                (at, bottom, rim - 0.04)
             }
         }
     }

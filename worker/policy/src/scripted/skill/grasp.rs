@@ -1,8 +1,8 @@
 //! Where to grasp an object: candidate grips across a narrow side or on a wall, scored by what
 //! the open fingers and the long hand would land on.
 
-use faultgrid_env::sim::Sim;
-use nalgebra::{Vector2, Vector3};
+use faultgrid_env::sim::{Sim, model_arrays as ma};
+use nalgebra::{Matrix3, Vector2, Vector3};
 
 use super::super::scene::{Effector, Scene};
 use super::{PINCH_OPENING, PickPlace};
@@ -22,6 +22,8 @@ const HAND_CLEARANCE: f64 = 0.03;
 const PALM_TOP: f64 = 0.123;
 /// The deepest a wall is pinched below its top (m): the pads are 1.6 cm tall.
 const MAX_PINCH_DEPTH: f64 = 0.03;
+/// The thickest wall pinched as a wall (m).
+const MAX_WALL: f64 = 0.012;
 /// Where the fingers' outer faces sit at that opening.
 const PINCH_REACH: f64 = 0.044;
 
@@ -128,6 +130,19 @@ impl PickPlace {
                     .flat_map(|&(u, h)| [(u, h), (-u, h)])
                     .collect()
             };
+            // Not round, with walls of its own (a mug): pinch a wall at its top instead of the
+            // box's sides, which lie off the wall on a mug's handle side.
+            let walls = if (h1 - h2).abs() < 0.01 {
+                Vec::new()
+            } else {
+                Self::walls(sim, &obj.geoms, top, top - low)
+            };
+            for (xy, u) in &walls {
+                let p = Vector3::new(xy.x, xy.y, top - 0.012);
+                let near = (eff.pos.xy() - xy).norm();
+                cands.push((p, align_yaw(f0, *u), *u, 0.3 * near, 0.005));
+            }
+            let dirs = if walls.is_empty() { dirs } else { Vec::new() };
             for (u, half) in dirs {
                 let xy = ob.center.xy() + u * (half - 0.006);
                 let mut p = Vector3::new(xy.x, xy.y, top - 0.012);
@@ -144,6 +159,28 @@ impl PickPlace {
             }
         }
         let reach = if pinch { PINCH_REACH } else { FINGER_REACH };
+        // Where the hand will be when it lets go (the object carried at the same yaw): it comes
+        // down from above, so nothing may hang over its footprint there (the cabinet over a
+        // drawer pulled out from under it).
+        let release = self.release_height(scene, sim).map(|(target, bottom, min_z)| {
+            let obj_pos = Scene::pos(sim, obj).xy();
+            (target - obj_pos, bottom - low, min_z)
+        });
+        let release_blocked = |p: &Vector3<f64>, u: &Vector2<f64>| -> bool {
+            release.is_some_and(|(shift, lift, min_z)| {
+                let g = p.xy() + shift;
+                let z = (p.z + lift).max(min_z);
+                scene
+                    .overhang(
+                        sim,
+                        (g - u * HAND_REACH, g + u * HAND_REACH),
+                        HAND_HALF_WIDTH,
+                        z,
+                        &[&self.object],
+                    )
+                    .is_some()
+            })
+        };
         let blocked = |p: &Vector3<f64>, u: &Vector2<f64>| -> bool {
             [1.0, -1.0].iter().any(|s| {
                 let (inner, outer) = (p.xy() + u * (*s * 0.02), p.xy() + u * (*s * reach));
@@ -169,8 +206,12 @@ impl PickPlace {
             .into_iter()
             .map(|(p, yaw, u, cost, tol)| {
                 let b = blocked(&p, &u);
-                let score = cost + 0.2 * yaw.abs() + if b { 10.0 } else { 0.0 };
-                tracing::trace!(p = ?p.as_slice(), yaw, blocked = b, score, "grasp candidate");
+                let r = release_blocked(&p, &u);
+                let score = cost
+                    + 0.2 * yaw.abs()
+                    + if b { 10.0 } else { 0.0 }
+                    + if r { 5.0 } else { 0.0 };
+                tracing::trace!(p = ?p.as_slice(), yaw, blocked = b, release_blocked = r, score, "grasp candidate");
                 (p, yaw, score, tol)
             })
             .min_by(|a, b| a.2.total_cmp(&b.2))
@@ -182,6 +223,41 @@ impl PickPlace {
                 tol,
             })
             .expect("BUG: an object has two horizontal axes, so there are candidates")
+    }
+}
+
+impl PickPlace {
+    /// The object's walls that reach its top: thin (at most [`MAX_WALL`] thick), as tall as most
+    /// of the object (so not a handle's bars), their top within 2 cm of the object's. Each as the
+    /// wall's centre (horizontal) and its thin axis, which the fingers close along.
+    fn walls(sim: &Sim, geoms: &[usize], top: f64, height: f64) -> Vec<(Vector2<f64>, Vector2<f64>)> {
+        geoms
+            .iter()
+            .filter_map(|&g| {
+                let aabb = &ma::geom_aabb(sim.m())[6 * g..6 * g + 6];
+                let r = Matrix3::from_row_slice(&sim.geom_xmat()[9 * g..9 * g + 9]);
+                let h = Vector3::from_column_slice(&aabb[3..]);
+                let c = Vector3::from_column_slice(&sim.geom_xpos()[3 * g..3 * g + 3])
+                    + r * Vector3::from_column_slice(&aabb[..3]);
+                let up = (0..3)
+                    .max_by(|&a, &b| r.column(a).z.abs().total_cmp(&r.column(b).z.abs()))
+                    .expect("BUG: three axes");
+                let (a, b) = match up {
+                    0 => (1, 2),
+                    1 => (0, 2),
+                    _ => (0, 1),
+                };
+                let (thin, wide) = if h[a] <= h[b] { (a, b) } else { (b, a) };
+                let ext_z = (r.abs() * h).z;
+                let u = r.column(thin).xy();
+                (h[thin] <= MAX_WALL / 2.0
+                    && h[wide] >= h[thin]
+                    && 2.0 * ext_z >= 0.6 * height
+                    && c.z + ext_z >= top - 0.02
+                    && u.norm() > 0.5)
+                    .then(|| (c.xy(), u.normalize()))
+            })
+            .collect()
     }
 }
 
