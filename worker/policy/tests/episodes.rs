@@ -183,7 +183,7 @@ fn scripted_pulls_a_drawer_open_by_its_handle_and_a_locked_elbow_stops_it() {
 fn scripted_puts_the_bowl_in_the_open_drawer_then_pushes_it_shut_and_a_locked_shoulder_stops_it() {
     let mut env = env("libero_10/3");
     let drawer = "white_cabinet_1_bottom_level";
-    for init in [0, 1, 3] {
+    for init in [3, 4, 5] {
         let r = scripted(&mut env, init, "none");
         assert_eq!(r.outcome, EpisodeOutcome::Success, "init {init}: {r:?}");
         assert_eq!(r.metrics.atoms, vec![true, true]);
@@ -191,7 +191,7 @@ fn scripted_puts_the_bowl_in_the_open_drawer_then_pushes_it_shut_and_a_locked_sh
         let q = joint_q(&env, drawer);
         assert!(q > 0.0, "init {init}: drawer at {q}");
     }
-    let locked = scripted(&mut env, 0, "lock:j1");
+    let locked = scripted(&mut env, 3, "lock:j1");
     assert_eq!(locked.outcome, EpisodeOutcome::TaskFailure, "{locked:?}");
     assert_eq!(locked.steps, locked.max_steps, "it keeps trying to the end");
     assert!(

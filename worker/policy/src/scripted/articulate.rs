@@ -410,8 +410,10 @@ impl Drawer {
             eef = ?eff.pos.as_slice(), contact = ?contact.as_slice(), "scripted drawer push");
         let push = (self.want.goal(self.joint.range) - q).abs() + PUSH_PAST;
         let mut out_segs = Vec::new();
-        for stage in stages_from(self.at.stage, &[Stage::Approach, Stage::Transport, Stage::Retreat])
-        {
+        for stage in stages_from(
+            self.at.stage,
+            &[Stage::Approach, Stage::Transport, Stage::Retreat],
+        ) {
             match stage {
                 Stage::Approach => {
                     // Over the drawer (just let go of something in it): out in front of it above
@@ -503,6 +505,28 @@ mod tests {
     }
 
     #[test]
+    fn the_pushing_hand_leads_with_its_fingertips_and_closes_along_the_handle() {
+        let motion = Vector3::new(0.0, 1.0, 0.0);
+        for now in [
+            Matrix3::identity(),
+            Matrix3::from_diagonal(&Vector3::new(1.0, -1.0, -1.0)),
+        ] {
+            let r = Drawer::push_rot(motion, &now);
+            assert!((r.transpose() * r - Matrix3::identity()).norm() < 1e-12);
+            assert!((r.determinant() - 1.0).abs() < 1e-12);
+            let point = r.column(2);
+            // Down and forward by the tilt: the fingertips lead the palm into the push.
+            assert!(
+                (point.dot(&motion) - PUSH_TILT.sin()).abs() < 1e-12,
+                "{point}"
+            );
+            assert!((point.z + PUSH_TILT.cos()).abs() < 1e-12, "{point}");
+            // The finger axis is horizontal and across the push (along the handle bar).
+            assert!(r.column(0).z.abs() < 1e-12 && r.column(0).dot(&motion).abs() < 1e-12);
+        }
+    }
+
+    #[test]
     fn thresholds_are_passed_inside_the_range() {
         let (open, close) = (Want::Below(-0.14), Want::Above(0.0));
         assert!((open.goal([-0.16, 0.01]) + 0.15).abs() < 1e-12);
@@ -530,6 +554,22 @@ mod tests {
         assert_eq!(drawer.open_end(), -0.16);
         // Opening moves the drawer toward world +y (the cabinet is turned by π).
         assert!((Want::Below(-0.14).sign() * drawer.axis(sim) - Vector3::y()).norm() < 1e-6);
+    }
+
+    #[test]
+    fn a_drawer_is_closed_after_what_goes_into_it_and_other_goals_keep_their_order() {
+        // libero_10/3: `Close(bottom drawer)` first, `In(bowl, bottom drawer)` second.
+        let env = env("libero_10/3");
+        let goal = &env.task().meta.goal;
+        assert!(matches!(goal[0], faultgrid_env::pack::GoalAtom::Close(_)));
+        assert_eq!(Skill::order(goal, &env).unwrap(), vec![1, 0]);
+        // Two moka pots and a stove that is already on: nothing is closed, nothing moves.
+        let env = self::env("libero_10/8");
+        let n = env.task().meta.goal.len();
+        assert_eq!(
+            Skill::order(&env.task().meta.goal, &env).unwrap(),
+            (0..n).collect::<Vec<_>>()
+        );
     }
 
     #[test]

@@ -37,7 +37,7 @@ impl Scripted {
     /// Registry name.
     pub const NAME: &'static str = "scripted";
     /// Bumped whenever a change can change an action.
-    pub const VERSION: &'static str = "2";
+    pub const VERSION: &'static str = "3";
 }
 
 impl Backbone for Scripted {

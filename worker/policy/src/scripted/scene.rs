@@ -181,49 +181,48 @@ impl Scene {
         (b.lo + b.hi) / 2.0
     }
 
-    /// Whether geom `g`'s oriented box, grown by `r` horizontally, lies over or under the point
-    /// `p`, and if so the height of its top. Oriented rather than axis-aligned: a fixture turned
-    /// by 25° has walls whose world AABBs cover the whole drawer between them.
-    pub fn geom_top_at(sim: &Sim, g: usize, p: Vector2<f64>, r: f64) -> Option<f64> {
+    /// Geom `g`'s oriented bounding box in the world: centre, axes (columns), half extents, and
+    /// which axis is closest to vertical (it spans the height; the other two the footprint).
+    pub fn geom_obb(sim: &Sim, g: usize) -> (Vector3<f64>, Matrix3<f64>, Vector3<f64>, usize) {
         let aabb = &ma::geom_aabb(sim.m())[6 * g..6 * g + 6];
         let rg = Matrix3::from_row_slice(&sim.geom_xmat()[9 * g..9 * g + 9]);
         let h = Vector3::from_column_slice(&aabb[3..]);
         let c = Vector3::from_column_slice(&sim.geom_xpos()[3 * g..3 * g + 3])
             + rg * Vector3::from_column_slice(&aabb[..3]);
-        // The box axis closest to vertical spans the height; the other two span the footprint.
         let up = (0..3)
             .max_by(|&a, &b| rg.column(a).z.abs().total_cmp(&rg.column(b).z.abs()))
             .expect("BUG: three axes");
+        (c, rg, h, up)
+    }
+
+    /// Where `p` lies against geom `g`'s footprint: along each horizontal box axis, its distance
+    /// from the box's centre and the box's half extent; and the height of the geom's top.
+    fn footprint_offsets(sim: &Sim, g: usize, p: Vector2<f64>) -> ([(f64, f64); 2], f64) {
+        let (c, rg, h, up) = Self::geom_obb(sim, g);
         let d = Vector3::new(p.x - c.x, p.y - c.y, 0.0);
-        let inside = (0..3).filter(|&k| k != up).all(|k| {
+        let mut out = [(0.0, 0.0); 2];
+        for (i, k) in (0..3).filter(|&k| k != up).enumerate() {
             let axis = rg.column(k);
             let n = axis.xy().norm().max(1e-9);
-            (d.dot(&axis) / n).abs() <= h[k] + r
-        });
-        inside.then(|| c.z + (rg.abs() * h).z)
+            out[i] = ((d.dot(&axis) / n).abs(), h[k]);
+        }
+        (out, c.z + (rg.abs() * h).z)
+    }
+
+    /// Whether geom `g`'s oriented box, grown by `r` horizontally, lies over or under the point
+    /// `p`, and if so the height of its top. Oriented rather than axis-aligned: a fixture turned
+    /// by 25° has walls whose world AABBs cover the whole drawer between them.
+    pub fn geom_top_at(sim: &Sim, g: usize, p: Vector2<f64>, r: f64) -> Option<f64> {
+        let (off, top) = Self::footprint_offsets(sim, g, p);
+        off.iter().all(|&(d, h)| d <= h + r).then_some(top)
     }
 
     /// Horizontal distance from `p` to geom `g`'s oriented footprint (0 inside it), and the
     /// height of its top.
     pub fn footprint_distance(sim: &Sim, g: usize, p: Vector2<f64>) -> (f64, f64) {
-        let aabb = &ma::geom_aabb(sim.m())[6 * g..6 * g + 6];
-        let rg = Matrix3::from_row_slice(&sim.geom_xmat()[9 * g..9 * g + 9]);
-        let h = Vector3::from_column_slice(&aabb[3..]);
-        let c = Vector3::from_column_slice(&sim.geom_xpos()[3 * g..3 * g + 3])
-            + rg * Vector3::from_column_slice(&aabb[..3]);
-        let up = (0..3)
-            .max_by(|&a, &b| rg.column(a).z.abs().total_cmp(&rg.column(b).z.abs()))
-            .expect("BUG: three axes");
-        let d = Vector3::new(p.x - c.x, p.y - c.y, 0.0);
-        let out: f64 = (0..3)
-            .filter(|&k| k != up)
-            .map(|k| {
-                let axis = rg.column(k);
-                let n = axis.xy().norm().max(1e-9);
-                ((d.dot(&axis) / n).abs() - h[k]).max(0.0).powi(2)
-            })
-            .sum();
-        (out.sqrt(), c.z + (rg.abs() * h).z)
+        let (off, top) = Self::footprint_offsets(sim, g, p);
+        let out: f64 = off.iter().map(|&(d, h)| (d - h).max(0.0).powi(2)).sum();
+        (out.sqrt(), top)
     }
 
     /// World AABB of an entity's collision geoms.

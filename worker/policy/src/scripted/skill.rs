@@ -381,8 +381,7 @@ pub(crate) fn slot(
     scene: &Scene,
     sim: &Sim,
     (object, entity): (&str, &Entity),
-    c: Vector2<f64>,
-    half: Vector2<f64>,
+    (c, half): (Vector2<f64>, Vector2<f64>),
     bottom: f64,
 ) -> Vector2<f64> {
     let b = Scene::aabb(sim, entity);
@@ -703,11 +702,6 @@ impl PickPlace {
         lower
     }
 
-    /// [`PickPlace::place`] for skills that put the object somewhere (not a twist).
-    fn release_height(&self, scene: &Scene, sim: &Sim) -> Option<(Vector2<f64>, f64, f64)> {
-        (!matches!(self.target, Target::Twist { .. })).then(|| self.place(scene, sim))
-    }
-
     /// Where the object goes: target point (horizontal), the height its bottom is released at,
     /// and the lowest the grip site may go (keeps the hand above a container's rim).
     fn place(&self, scene: &Scene, sim: &Sim) -> (Vector2<f64>, f64, f64) {
@@ -775,7 +769,7 @@ impl PickPlace {
                 let at = match part {
                     Some(_) => {
                         let obj = (self.object.as_str(), self.entity(scene));
-                        slot(scene, sim, obj, c.xy(), h.xy(), bottom)
+                        slot(scene, sim, obj, (c.xy(), h.xy()), bottom)
                     }
                     None => c.xy(),
                 };

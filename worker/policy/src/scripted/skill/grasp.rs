@@ -1,8 +1,8 @@
 //! Where to grasp an object: candidate grips across a narrow side or on a wall, scored by what
 //! the open fingers and the long hand would land on.
 
-use faultgrid_env::sim::{Sim, model_arrays as ma};
-use nalgebra::{Matrix3, Vector2, Vector3};
+use faultgrid_env::sim::Sim;
+use nalgebra::{Vector2, Vector3};
 
 use super::super::scene::{Effector, Scene};
 use super::{PINCH_OPENING, PickPlace};
@@ -24,6 +24,10 @@ const PALM_TOP: f64 = 0.123;
 const MAX_PINCH_DEPTH: f64 = 0.03;
 /// The thickest wall pinched as a wall (m).
 const MAX_WALL: f64 = 0.012;
+/// The thickest bar closed around (m), and what holding one costs against a wall (a handle
+/// holds the object off centre).
+const MAX_BAR: f64 = 0.04;
+const BAR_COST: f64 = 0.5;
 /// Where the fingers' outer faces sit at that opening.
 const PINCH_REACH: f64 = 0.044;
 
@@ -75,7 +79,8 @@ impl PickPlace {
         let f0 = scene.home_rot.column(0).xy().normalize();
         let (top, low) = (aabb.hi.z, aabb.lo.z);
         let mut cands: Vec<Candidate> = Vec::new();
-        let mut pinch = false;
+        // The gripper state each pinch-stage candidate approaches with (by index).
+        let mut opening: Vec<f64> = Vec::new();
         let horizontal: Vec<(Vector2<f64>, f64)> = (0..3)
             .filter(|&k| k != up)
             .map(|k| {
@@ -114,7 +119,6 @@ impl PickPlace {
             }
         }
         if cands.is_empty() {
-            pinch = true;
             let (h1, h2) = (horizontal[0].1, horizontal[1].1);
             // Round (bowls, plates): any direction, at the inscribed radius. Otherwise the sides.
             let dirs: Vec<(Vector2<f64>, f64)> = if (h1 - h2).abs() < 0.01 {
@@ -130,20 +134,30 @@ impl PickPlace {
                     .flat_map(|&(u, h)| [(u, h), (-u, h)])
                     .collect()
             };
-            // Not round, with walls of its own (a mug): pinch a wall at its top instead of the
-            // box's sides, which lie off the wall on a mug's handle side.
-            let walls = if (h1 - h2).abs() < 0.01 {
+            // Not round, with parts of its own (a mug's walls, a moka pot's handle): pinch a
+            // wall at its top, or close around a bar, instead of the box's sides, which lie off
+            // the walls on a mug's handle side. A part whose fingers would meet the object's own
+            // other geoms (a moka pot's wall, lined inside by its core) is avoided.
+            let parts = if (h1 - h2).abs() < 0.01 {
                 Vec::new()
             } else {
-                Self::walls(sim, &obj.geoms, top, top - low)
+                Self::parts(sim, &obj.geoms, top, top - low)
             };
-            for (xy, u) in &walls {
-                let p = Vector3::new(xy.x, xy.y, top - 0.012);
-                let near = (eff.pos.xy() - xy).norm();
-                cands.push((p, align_yaw(f0, *u), *u, 0.3 * near, 0.005));
+            for part in &parts {
+                let p = Vector3::new(part.center.x, part.center.y, part.top - 0.012);
+                let near = (eff.pos.xy() - part.center).norm();
+                let reach = if part.bar { FINGER_REACH } else { PINCH_REACH };
+                let own = Self::own_blocked(sim, &obj.geoms, part, p, reach);
+                let cost = 0.3 * near
+                    + if part.bar { BAR_COST } else { 0.0 }
+                    + if own { 10.0 } else { 0.0 };
+                cands.push((p, align_yaw(f0, part.across), part.across, cost, 0.005));
+                opening.push(if part.bar { -1.0 } else { PINCH_OPENING });
             }
+            let walls = &parts;
             let dirs = if walls.is_empty() { dirs } else { Vec::new() };
             for (u, half) in dirs {
+                opening.push(PINCH_OPENING);
                 let xy = ob.center.xy() + u * (half - 0.006);
                 let mut p = Vector3::new(xy.x, xy.y, top - 0.012);
                 // Something hanging over the hand (a drawer pulled out above a bowl): pinch the
@@ -158,30 +172,7 @@ impl PickPlace {
                 cands.push((p, align_yaw(f0, u), u, 0.3 * near, 0.005));
             }
         }
-        let reach = if pinch { PINCH_REACH } else { FINGER_REACH };
-        // Where the hand will be when it lets go (the object carried at the same yaw): it comes
-        // down from above, so nothing may hang over its footprint there (the cabinet over a
-        // drawer pulled out from under it).
-        let release = self.release_height(scene, sim).map(|(target, bottom, min_z)| {
-            let obj_pos = Scene::pos(sim, obj).xy();
-            (target - obj_pos, bottom - low, min_z)
-        });
-        let release_blocked = |p: &Vector3<f64>, u: &Vector2<f64>| -> bool {
-            release.is_some_and(|(shift, lift, min_z)| {
-                let g = p.xy() + shift;
-                let z = (p.z + lift).max(min_z);
-                scene
-                    .overhang(
-                        sim,
-                        (g - u * HAND_REACH, g + u * HAND_REACH),
-                        HAND_HALF_WIDTH,
-                        z,
-                        &[&self.object],
-                    )
-                    .is_some()
-            })
-        };
-        let blocked = |p: &Vector3<f64>, u: &Vector2<f64>| -> bool {
+        let blocked = |p: &Vector3<f64>, u: &Vector2<f64>, reach: f64| -> bool {
             [1.0, -1.0].iter().any(|s| {
                 let (inner, outer) = (p.xy() + u * (*s * 0.02), p.xy() + u * (*s * reach));
                 let fingers = scene
@@ -202,23 +193,31 @@ impl PickPlace {
                 fingers || hand
             })
         };
+        let straddles = cands.len() - opening.len();
         cands
             .into_iter()
-            .map(|(p, yaw, u, cost, tol)| {
-                let b = blocked(&p, &u);
-                let r = release_blocked(&p, &u);
-                let score = cost
-                    + 0.2 * yaw.abs()
-                    + if b { 10.0 } else { 0.0 }
-                    + if r { 5.0 } else { 0.0 };
-                tracing::trace!(p = ?p.as_slice(), yaw, blocked = b, release_blocked = r, score, "grasp candidate");
-                (p, yaw, score, tol)
+            .enumerate()
+            .map(|(i, (p, yaw, u, cost, tol))| {
+                let open = if i < straddles {
+                    -1.0
+                } else {
+                    opening[i - straddles]
+                };
+                let reach = if open < 0.0 {
+                    FINGER_REACH
+                } else {
+                    PINCH_REACH
+                };
+                let b = blocked(&p, &u, reach);
+                let score = cost + 0.2 * yaw.abs() + if b { 10.0 } else { 0.0 };
+                tracing::trace!(p = ?p.as_slice(), yaw, blocked = b, score, "grasp candidate");
+                (p, yaw, score, tol, open)
             })
             .min_by(|a, b| a.2.total_cmp(&b.2))
-            .map(|(point, yaw, _, tol)| Grasp {
+            .map(|(point, yaw, _, tol, opening)| Grasp {
                 point,
                 yaw,
-                opening: if pinch { PINCH_OPENING } else { -1.0 },
+                opening,
                 above: top + 0.015,
                 tol,
             })
@@ -226,22 +225,29 @@ impl PickPlace {
     }
 }
 
+/// A part of an object the fingers can hold by itself.
+struct Part {
+    /// The part's geom.
+    geom: usize,
+    /// Its centre (horizontal), top and half thickness along `across`.
+    center: Vector2<f64>,
+    top: f64,
+    half: f64,
+    /// The horizontal axis the fingers close along.
+    across: Vector2<f64>,
+    /// A bar (closed around, fingers fully open) rather than a wall (pinched at its top).
+    bar: bool,
+}
+
 impl PickPlace {
-    /// The object's walls that reach its top: thin (at most [`MAX_WALL`] thick), as tall as most
-    /// of the object (so not a handle's bars), their top within 2 cm of the object's. Each as the
-    /// wall's centre (horizontal) and its thin axis, which the fingers close along.
-    fn walls(sim: &Sim, geoms: &[usize], top: f64, height: f64) -> Vec<(Vector2<f64>, Vector2<f64>)> {
+    /// The object's parts: walls (thin, at most [`MAX_WALL`], as tall as most of the object, their
+    /// top within 2 cm of the object's) and bars (at most [`MAX_BAR`] thick, the rest: a
+    /// handle's).
+    fn parts(sim: &Sim, geoms: &[usize], top: f64, height: f64) -> Vec<Part> {
         geoms
             .iter()
             .filter_map(|&g| {
-                let aabb = &ma::geom_aabb(sim.m())[6 * g..6 * g + 6];
-                let r = Matrix3::from_row_slice(&sim.geom_xmat()[9 * g..9 * g + 9]);
-                let h = Vector3::from_column_slice(&aabb[3..]);
-                let c = Vector3::from_column_slice(&sim.geom_xpos()[3 * g..3 * g + 3])
-                    + r * Vector3::from_column_slice(&aabb[..3]);
-                let up = (0..3)
-                    .max_by(|&a, &b| r.column(a).z.abs().total_cmp(&r.column(b).z.abs()))
-                    .expect("BUG: three axes");
+                let (c, r, h, up) = Scene::geom_obb(sim, g);
                 let (a, b) = match up {
                     0 => (1, 2),
                     1 => (0, 2),
@@ -250,14 +256,46 @@ impl PickPlace {
                 let (thin, wide) = if h[a] <= h[b] { (a, b) } else { (b, a) };
                 let ext_z = (r.abs() * h).z;
                 let u = r.column(thin).xy();
-                (h[thin] <= MAX_WALL / 2.0
-                    && h[wide] >= h[thin]
+                if u.norm() < 0.5 || h[wide] < h[thin] {
+                    return None;
+                }
+                let wall = h[thin] <= MAX_WALL / 2.0
                     && 2.0 * ext_z >= 0.6 * height
-                    && c.z + ext_z >= top - 0.02
-                    && u.norm() > 0.5)
-                    .then(|| (c.xy(), u.normalize()))
+                    && c.z + ext_z >= top - 0.02;
+                let bar = !wall && h[thin] <= MAX_BAR / 2.0 && ext_z >= 0.01;
+                (wall || bar).then(|| Part {
+                    geom: g,
+                    center: c.xy(),
+                    top: c.z + ext_z,
+                    half: h[thin],
+                    across: u.normalize(),
+                    bar,
+                })
             })
             .collect()
+    }
+
+    /// Whether the fingers holding `part` at `p` (outer faces `reach` out along its axis) or the
+    /// palm above them would meet another geom of the same object.
+    fn own_blocked(sim: &Sim, geoms: &[usize], part: &Part, p: Vector3<f64>, reach: f64) -> bool {
+        let u = part.across;
+        let samples = |a: Vector2<f64>, b: Vector2<f64>| {
+            (0..=8).map(move |i| a + (b - a) * (f64::from(i) / 8.0))
+        };
+        geoms.iter().filter(|&&g| g != part.geom).any(|&g| {
+            [1.0, -1.0].iter().any(|s| {
+                let fingers = samples(
+                    p.xy() + u * (*s * (part.half + 0.004)),
+                    p.xy() + u * (*s * reach),
+                )
+                .filter_map(|x| Scene::geom_top_at(sim, g, x, 0.003))
+                .any(|t| t > p.z - 0.02);
+                let palm = samples(p.xy(), p.xy() + u * (*s * HAND_REACH))
+                    .filter_map(|x| Scene::geom_top_at(sim, g, x, HAND_HALF_WIDTH))
+                    .any(|t| t > p.z + HAND_CLEARANCE);
+                fingers || palm
+            })
+        })
     }
 }
 
