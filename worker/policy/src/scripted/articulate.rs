@@ -224,7 +224,13 @@ impl Drawer {
         let h = Vector3::new(d.x, d.y, 0.0).normalize();
         let point = (-h * PITCH.cos() - Vector3::z() * PITCH.sin()).normalize();
         let up = (Vector3::z() - point * point.z).normalize();
-        [up, -up]
+        Self::pose(point, up, now)
+    }
+
+    /// The hand pointing along `point` with its finger axis along `finger` or against it,
+    /// whichever is nearer `now` (no half turn of the wrist).
+    fn pose(point: Vector3<f64>, finger: Vector3<f64>, now: &Matrix3<f64>) -> Matrix3<f64> {
+        [finger, -finger]
             .into_iter()
             .map(|f| Matrix3::from_columns(&[f, point.cross(&f), point]))
             .min_by(|a, b| {
@@ -264,7 +270,7 @@ impl Drawer {
         if self.at.over() {
             return Vec::new();
         }
-        let d = self.want.sign() * self.joint.axis(sim);
+        let d = self.joint.open_dir(sim);
         if self.at.stage == Stage::Approach || self.grasp.is_none() {
             let g = Scene::geom_center(sim, self.handle);
             self.grasp = Some((g, Self::hand_rot(d, &eff.rot)));
@@ -363,15 +369,7 @@ impl Drawer {
         let m = Vector3::new(motion.x, motion.y, 0.0).normalize();
         let point = (m * PUSH_TILT.sin() - Vector3::z() * PUSH_TILT.cos()).normalize();
         let across = Vector3::z().cross(&m).normalize();
-        [across, -across]
-            .into_iter()
-            .map(|f| Matrix3::from_columns(&[f, point.cross(&f), point]))
-            .min_by(|a, b| {
-                rotation_between(now, a)
-                    .norm()
-                    .total_cmp(&rotation_between(now, b).norm())
-            })
-            .expect("BUG: two candidates")
+        Self::pose(point, across, now)
     }
 
     /// Close the drawer: the closed fingertips against the front of the handle, pushed in along
@@ -486,6 +484,11 @@ mod tests {
         env
     }
 
+    fn assert_proper_rotation(r: &Matrix3<f64>) {
+        assert!((r.transpose() * r - Matrix3::identity()).norm() < 1e-12);
+        assert!((r.determinant() - 1.0).abs() < 1e-12);
+    }
+
     #[test]
     fn the_hand_points_into_the_drawer_pitched_down_with_a_proper_rotation() {
         let d = Vector3::new(0.0, 1.0, 0.0);
@@ -494,8 +497,7 @@ mod tests {
             Matrix3::from_diagonal(&Vector3::new(1.0, -1.0, -1.0)),
         ] {
             let r = Drawer::hand_rot(d, &now);
-            assert!((r.transpose() * r - Matrix3::identity()).norm() < 1e-12);
-            assert!((r.determinant() - 1.0).abs() < 1e-12);
+            assert_proper_rotation(&r);
             let point = r.column(2);
             assert!((point.dot(&-d) - PITCH.cos()).abs() < 1e-12, "{point}");
             assert!((point.z + PITCH.sin()).abs() < 1e-12, "{point}");
@@ -512,8 +514,7 @@ mod tests {
             Matrix3::from_diagonal(&Vector3::new(1.0, -1.0, -1.0)),
         ] {
             let r = Drawer::push_rot(motion, &now);
-            assert!((r.transpose() * r - Matrix3::identity()).norm() < 1e-12);
-            assert!((r.determinant() - 1.0).abs() < 1e-12);
+            assert_proper_rotation(&r);
             let point = r.column(2);
             // Down and forward by the tilt: the fingertips lead the palm into the push.
             assert!(

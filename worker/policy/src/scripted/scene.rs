@@ -164,11 +164,8 @@ impl Scene {
 
     /// World AABB of one geom (from its local bounding box).
     pub fn geom_box(sim: &Sim, g: usize) -> Aabb {
-        let aabb = &ma::geom_aabb(sim.m())[6 * g..6 * g + 6];
-        let r = Matrix3::from_row_slice(&sim.geom_xmat()[9 * g..9 * g + 9]);
-        let c = Vector3::from_column_slice(&sim.geom_xpos()[3 * g..3 * g + 3])
-            + r * Vector3::from_column_slice(&aabb[..3]);
-        let h = r.abs() * Vector3::from_column_slice(&aabb[3..]);
+        let (c, r, h, _) = Self::geom_obb(sim, g);
+        let h = r.abs() * h;
         Aabb {
             lo: c - h,
             hi: c + h,

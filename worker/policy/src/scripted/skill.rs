@@ -409,7 +409,7 @@ pub(crate) fn slot(
         .flat_map(|i| (-ny..=ny).map(move |j| Vector2::new(i as f64, j as f64) * SLOT_STEP))
         .collect();
     slots.sort_by(|a, b| a.norm().total_cmp(&b.norm()));
-    let mut best = (c, room(c));
+    let mut best = (c, f64::NEG_INFINITY);
     for o in slots {
         if best.1 >= want {
             break;
