@@ -8,25 +8,26 @@ setup:
 
 ## The full scene pack: all 40 tasks of the four suites (exported in parallel, one per core).
 setup-all:
-	@tools/setup.sh all
+	@tools/setup.sh pack libero_spatial,libero_object,libero_goal,libero_10
 
 ## Export tasks into the scene pack: make pack TASKS=libero_goal/3,libero_10 (tasks or suites).
 pack:
 	@tools/setup.sh pack "$(TASKS)"
 
 ## The default `bc` checkpoint (what `bc` in a spec resolves to), trained when missing, with
-## progress bars: exports libero_spatial and libero_object, builds, trains (worker/BC.md; about
-## 16 min of training on 2 cores). FAULTGRID_BC or FAULTGRID_CACHE move it, as they move `bc`.
+## progress bars: exports the four suites (as make setup-all does), builds, collects 2,000
+## demonstration episodes and trains (worker/BC.md: about 13 + 9 min on 2 cores). FAULTGRID_BC
+## or FAULTGRID_CACHE move it, as they move `bc`.
 bc:
-	@tools/setup.sh pack libero_spatial,libero_object
+	@tools/setup.sh pack libero_spatial,libero_object,libero_goal,libero_10
 	$(CARGO) build --release --bin faultgrid
 	@out="$${FAULTGRID_BC:-$${FAULTGRID_CACHE:-$$HOME/.cache/faultgrid}/bc/default}"; \
 	  if [ -f "$$out/config.json" ] && [ -f "$$out/model.safetensors" ]; then \
 	    echo "bc checkpoint already at $$out"; \
 	  else \
 	    "$${CARGO_TARGET_DIR:-target}/release/faultgrid" backbone train-bc \
-	      --suites libero_spatial,libero_object --episodes 50 --inits 25..50 --noise 0.1 \
-	      --epochs 100 --seed 0 --jobs 2 --out "$$out"; \
+	      --suites libero_spatial,libero_object,libero_goal,libero_10 --episodes 50 --inits 25..50 \
+	      --noise 0.1 --epochs 100 --hidden 512,512,512 --seed 0 --jobs 2 --out "$$out"; \
 	  fi
 
 ## The main job: a small real sweep on the real LIBERO scenes (tools/demo.sh). It exports only

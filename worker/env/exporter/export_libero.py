@@ -41,12 +41,13 @@ EXPORTER_VERSION = "2"
 SUITES = ["libero_spatial", "libero_object", "libero_goal", "libero_10"]
 
 # The tasks `make test` needs: together they cover every goal predicate of the four suites
-# (On object/region, In region, Open, Close, TurnOn) and every suite's scene family.
+# (On object/region, In region, Open, Close, TurnOn: libero_10/2 turns a knob, in libero_10/8 it
+# is already on) and every suite's scene family.
 TEST_TASKS = [
     "libero_spatial/0", "libero_spatial/3",
     "libero_object/0", "libero_object/4",
     "libero_goal/0", "libero_goal/1", "libero_goal/5",
-    "libero_10/0", "libero_10/3", "libero_10/8",
+    "libero_10/0", "libero_10/2", "libero_10/3", "libero_10/8",
 ]
 
 SUITE_SIZES = {"libero_spatial": 10, "libero_object": 10, "libero_goal": 10, "libero_10": 10, "libero_90": 90}

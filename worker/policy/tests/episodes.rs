@@ -201,6 +201,80 @@ fn scripted_puts_the_bowl_in_the_open_drawer_then_pushes_it_shut_and_a_locked_sh
     );
 }
 
+/// An object body's world position.
+fn body_pos(env: &LiberoEnv, name: &str) -> [f64; 3] {
+    let sim = env.sim();
+    let b = sim
+        .id(mujoco_rs::mujoco_c::mjtObj::mjOBJ_BODY, name)
+        .unwrap();
+    [
+        sim.xpos()[3 * b],
+        sim.xpos()[3 * b + 1],
+        sim.xpos()[3 * b + 2],
+    ]
+}
+
+/// libero_10/2: the stove's knob is turned first (held by its handle, turned on although one
+/// finger slips off as it turns), then the moka pot is carried onto the stove by its handle bar.
+/// With the elbow locked the hand never reaches down to the knob.
+#[test]
+fn scripted_turns_the_stove_on_then_puts_the_moka_pot_on_it_and_a_locked_elbow_stops_it() {
+    let mut env = env("libero_10/2");
+    let knob = "flat_stove_1_button";
+    for init in [0, 1, 2] {
+        let r = scripted(&mut env, init, "none");
+        assert_eq!(r.outcome, EpisodeOutcome::Success, "init {init}: {r:?}");
+        assert_eq!(r.metrics.atoms, vec![true, true]);
+        // LIBERO's TurnOn is q >= 0.5 (the knob starts at 0).
+        let q = joint_q(&env, knob);
+        assert!(q >= 0.5, "init {init}: knob at {q}");
+    }
+    let locked = scripted(&mut env, 0, "lock:j3");
+    assert_eq!(locked.outcome, EpisodeOutcome::TaskFailure, "{locked:?}");
+    assert_eq!(locked.steps, locked.max_steps, "it keeps trying to the end");
+    let q = joint_q(&env, knob);
+    assert!(q < 0.5, "the knob stayed off: {q}");
+}
+
+/// libero_10/8: two moka pots (8.1 cm bodies) on one 15 cm region. Each gets a slot of its own,
+/// side by side, so the first one placed leaves the second room: both end up on the stove, a
+/// pot's width apart. With the shoulder locked neither leaves the table.
+#[test]
+fn scripted_puts_two_moka_pots_side_by_side_on_the_stove_and_a_locked_shoulder_stops_it() {
+    let mut env = env("libero_10/8");
+    let start = |env: &mut LiberoEnv, init: usize| {
+        env.reset(init, FaultSpec::NONE).unwrap();
+        (
+            body_pos(env, "moka_pot_1_main"),
+            body_pos(env, "moka_pot_2_main"),
+        )
+    };
+    for init in [0, 1, 2] {
+        let r = scripted(&mut env, init, "none");
+        assert_eq!(r.outcome, EpisodeOutcome::Success, "init {init}: {r:?}");
+        assert_eq!(r.metrics.atoms, vec![true, true, true]);
+        let (a, b) = (
+            body_pos(&env, "moka_pot_1_main"),
+            body_pos(&env, "moka_pot_2_main"),
+        );
+        let apart = ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sqrt();
+        assert!(apart > 0.08, "init {init}: pots {apart} m apart");
+    }
+    let (a0, b0) = start(&mut env, 0);
+    let locked = scripted(&mut env, 0, "lock:j1");
+    assert_eq!(locked.outcome, EpisodeOutcome::TaskFailure, "{locked:?}");
+    assert_eq!(locked.steps, locked.max_steps, "it keeps trying to the end");
+    assert_eq!(&locked.metrics.atoms[..2], &[false, false]);
+    let (a, b) = (
+        body_pos(&env, "moka_pot_1_main"),
+        body_pos(&env, "moka_pot_2_main"),
+    );
+    for (p, p0) in [(a, a0), (b, b0)] {
+        let moved = ((p[0] - p0[0]).powi(2) + (p[1] - p0[1]).powi(2)).sqrt();
+        assert!(moved < 0.05, "a pot moved {moved} m");
+    }
+}
+
 #[test]
 fn runner_accounts_wait_steps_budget_and_chunks() {
     let mut env = env("libero_spatial/0");

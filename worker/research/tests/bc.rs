@@ -123,7 +123,7 @@ fn demonstrations_come_from_successful_real_episodes() {
         assert_eq!(s.chunk.len(), 8);
         assert!(s.features.iter().all(|v| v.is_finite()));
     }
-    assert_eq!(t.demos.expert, "scripted@scripted-v3");
+    assert_eq!(t.demos.expert, "scripted@scripted-v4");
 }
 
 #[test]
@@ -320,4 +320,94 @@ fn a_task_outside_the_training_set_is_refused_at_episode_start() {
         reason.contains("not trained on libero_spatial/3"),
         "{reason}"
     );
+}
+
+/// A body's position in the robot base frame, computed here from the simulation; `joint:NAME`
+/// names the body a joint moves.
+fn in_base(env: &LiberoEnv, body: &str) -> [f64; 3] {
+    use nalgebra::{Point3, Quaternion, UnitQuaternion, Vector3};
+    let sim = env.sim();
+    let pose = |b: usize| {
+        let p = &sim.xpos()[3 * b..3 * b + 3];
+        let q = &sim.xquat()[4 * b..4 * b + 4];
+        nalgebra::Isometry3::from_parts(
+            Vector3::new(p[0], p[1], p[2]).into(),
+            UnitQuaternion::from_quaternion(Quaternion::new(q[0], q[1], q[2], q[3])),
+        )
+    };
+    use mujoco_rs::mujoco_c::mjtObj;
+    let id = |n: &str| match n.strip_prefix("joint:") {
+        Some(j) => faultgrid_env::sim::model_arrays::jnt_bodyid(sim.m())
+            [sim.id(mjtObj::mjOBJ_JOINT, j).unwrap()] as usize,
+        None => sim.id(mjtObj::mjOBJ_BODY, n).unwrap(),
+    };
+    let p = pose(id("robot0_base"))
+        .inverse()
+        .transform_point(&Point3::from(pose(id(body)).translation.vector));
+    [p.x, p.y, p.z]
+}
+
+/// One task of every suite, each goal predicate the suites use: the features name the active goal
+/// atom's object (the first atom that does not hold) and the task, on the real scenes. In
+/// libero_10/2 the knob comes first; once it is turned, the moka pot is the target.
+#[test]
+fn features_follow_the_active_goal_atom_on_every_suite() {
+    let tasks = [
+        ("libero_spatial/0", "akita_black_bowl_1_main"),
+        ("libero_object/0", "alphabet_soup_1_main"),
+        ("libero_goal/0", "joint:wooden_cabinet_1_middle_level"),
+        ("libero_goal/1", "akita_black_bowl_1_main"),
+        ("libero_10/2", "joint:flat_stove_1_button"),
+        // Its `TurnOn` is already true at init; the first pot is the first atom not holding.
+        ("libero_10/8", "moka_pot_1_main"),
+    ];
+    let layout = faultgrid_policy::bc::features::ObsLayout {
+        tasks: tasks.iter().map(|(t, _)| t.parse().unwrap()).collect(),
+    };
+    let names = layout.names();
+    let at = |n: &str| names.iter().position(|x| x == n).unwrap();
+    let (tx, done) = (at("target_pos.x"), at("goal.atoms_done"));
+    let close = |f: &[f64], want: [f64; 3], what: &str| {
+        for k in 0..3 {
+            assert!(
+                (f[tx + k] - want[k]).abs() < 1e-9,
+                "{what}: {f:?} vs {want:?}"
+            );
+        }
+    };
+    for (slot, (task, body)) in tasks.iter().enumerate() {
+        let mut env = env(task);
+        env.reset(0, "none".parse().unwrap()).unwrap();
+        let fx = FeatureExtractor::new(&layout, &env).unwrap_or_else(|e| panic!("{task}: {e}"));
+        let f = fx.features(&env.observation(), &env);
+        assert_eq!(f.len(), layout.dim());
+        close(&f, in_base(&env, body), task);
+        let hot: Vec<usize> = (0..tasks.len())
+            .filter(|&i| f[f.len() - tasks.len() + i] == 1.0)
+            .collect();
+        assert_eq!(hot, vec![slot], "{task}: one-hot");
+        let holds = env.atoms();
+        let share = holds.iter().filter(|h| **h).count() as f64 / holds.len() as f64;
+        assert_eq!(f[done], share, "{task}");
+    }
+    // Turn libero_10/2's knob on by hand: the first atom holds and the pot becomes the target.
+    let mut env = env("libero_10/2");
+    env.reset(0, "none".parse().unwrap()).unwrap();
+    let sim = env.sim();
+    let j = sim
+        .id(
+            mujoco_rs::mujoco_c::mjtObj::mjOBJ_JOINT,
+            "flat_stove_1_button",
+        )
+        .unwrap();
+    let adr = faultgrid_env::sim::model_arrays::jnt_qposadr(sim.m())[j] as usize;
+    let mut qpos = env.qpos().to_vec();
+    qpos[adr] = 0.8;
+    let qvel = env.qvel().to_vec();
+    env.set_state(&qpos, &qvel).unwrap();
+    assert_eq!(env.atoms(), vec![true, false]);
+    let fx = FeatureExtractor::new(&layout, &env).unwrap();
+    let f = fx.features(&env.observation(), &env);
+    close(&f, in_base(&env, "moka_pot_1_main"), "libero_10/2, knob on");
+    assert_eq!(f[done], 0.5);
 }

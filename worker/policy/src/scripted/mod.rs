@@ -37,7 +37,7 @@ impl Scripted {
     /// Registry name.
     pub const NAME: &'static str = "scripted";
     /// Bumped whenever a change can change an action.
-    pub const VERSION: &'static str = "3";
+    pub const VERSION: &'static str = "4";
 }
 
 impl Backbone for Scripted {
@@ -118,6 +118,7 @@ impl ScriptedEpisode {
             skills.extend(Skill::precondition(atom, env)?);
             skills.push(Skill::for_atom(i, atom, &scene, env)?);
         }
+        Skill::share_regions(&mut skills, &scene, env.sim());
         let c = &task.meta.controller;
         let nv = task.meta.nv;
         Ok(ScriptedEpisode {

@@ -346,6 +346,13 @@ impl Scene {
         })
     }
 
+    /// At least one finger touches the entity.
+    pub fn touched(&self, sim: &Sim, e: &Entity) -> bool {
+        self.fingers
+            .iter()
+            .any(|f| Self::touching(sim, f, &e.geoms))
+    }
+
     /// Both fingers touch the entity: it is in the hand.
     pub fn held(&self, sim: &Sim, e: &Entity) -> bool {
         self.fingers

@@ -6,6 +6,8 @@ use faultgrid_env::LiberoEnv;
 use faultgrid_env::pack::GoalAtom;
 use faultgrid_env::sim::{Sim, model_arrays as ma};
 use mujoco_rs::mujoco_c::mjtObj;
+use std::collections::BTreeMap;
+
 use nalgebra::{Matrix3, Vector2, Vector3};
 
 use super::articulate::{Drawer, FixtureJoint, Want};
@@ -23,6 +25,10 @@ pub(crate) const RELEASE_STEPS: u32 = 6;
 /// Grid step and margin of the search for a free release point in a region (m).
 const SLOT_STEP: f64 = 0.005;
 const SLOT_MARGIN: f64 = 0.005;
+/// Room left between the footprints of objects that share a region.
+const SHARE_GAP: f64 = 0.01;
+/// How far inside a shared region's edge an object's body position must stay.
+const SHARE_MARGIN: f64 = 0.01;
 /// Steps to let a released object settle before judging the atom.
 const SETTLE_STEPS: u32 = 6;
 /// Grasp attempts before giving up on an atom.
@@ -149,8 +155,14 @@ pub(crate) fn stages_from(stage: Stage, stages: &[Stage]) -> &[Stage] {
 enum Target {
     /// On another object (`On(a, b)`, b an object): b's name.
     Object(String),
-    /// On a region (`On(a, region)`): whatever is under the region's centre is the support.
-    OnRegion { site: usize },
+    /// On a region (`On(a, region)`): whatever is under the release point is the support. The
+    /// release point is the region's centre moved by `slot` (world, horizontal; zero unless
+    /// several objects share the region, [`Skill::share_regions`]).
+    OnRegion {
+        site: usize,
+        size: Vector2<f64>,
+        slot: Vector2<f64>,
+    },
     /// Turn a knob (`TurnOn`/`TurnOff` of a hinge about the vertical): grasp it, twist the hand
     /// by this yaw (rad), let go.
     Twist { turn: f64 },
@@ -192,9 +204,16 @@ impl Skill {
         let site = |name: &str| sim.id(mjtObj::mjOBJ_SITE, name);
         let (object, target) = match goal {
             GoalAtom::OnObject { a, b, .. } => (a.name.clone(), Target::Object(b.name.clone())),
-            GoalAtom::OnRegion { a, site: s, .. } => {
-                (a.name.clone(), Target::OnRegion { site: site(s)? })
-            }
+            GoalAtom::OnRegion {
+                a, site: s, size, ..
+            } => (
+                a.name.clone(),
+                Target::OnRegion {
+                    site: site(s)?,
+                    size: Vector2::new(size[0], size[1]),
+                    slot: Vector2::zeros(),
+                },
+            ),
             GoalAtom::InRegion {
                 a,
                 site: s,
@@ -264,6 +283,83 @@ impl Skill {
             at: Progress::new(),
             grasp: None,
         }))))
+    }
+
+    /// Objects put on one region (libero_10/8's two moka pots on the stove) get a slot each, so
+    /// that the first one placed leaves the next room: side by side along the region axis where
+    /// their footprints take the smallest share of the region, [`SHARE_GAP`] apart, each on the
+    /// side it starts from. A group that does not fit keeps the centre.
+    pub fn share_regions(skills: &mut [Skill], scene: &Scene, sim: &Sim) {
+        let mut by_site: BTreeMap<usize, Vec<usize>> = BTreeMap::new();
+        for (i, skill) in skills.iter().enumerate() {
+            if let Skill::PickPlace(p) = skill
+                && let Target::OnRegion { site, .. } = p.target
+            {
+                by_site.entry(site).or_default().push(i);
+            }
+        }
+        for (site, group) in by_site.into_iter().filter(|(_, g)| g.len() > 1) {
+            let rot = Matrix3::from_row_slice(&sim.site_xmat()[9 * site..9 * site + 9]);
+            let objects: Vec<(usize, Entity, Vector2<f64>)> = group
+                .iter()
+                .filter_map(|&i| match &skills[i] {
+                    Skill::PickPlace(p) => {
+                        let e = p.entity(scene).clone();
+                        let Target::OnRegion { size, .. } = p.target else {
+                            return None;
+                        };
+                        Some((i, e, size))
+                    }
+                    _ => None,
+                })
+                .collect();
+            let size = objects[0].2;
+            let best = (0..2)
+                .filter_map(|k| {
+                    let axis = rot.column(k).xy();
+                    let u = axis.try_normalize(1e-9)?;
+                    // Each object's footprint along u, relative to its body position.
+                    let mut spans: Vec<(f64, f64, f64, usize)> = objects
+                        .iter()
+                        .map(|(i, e, _)| {
+                            let b = Scene::aabb(sim, e);
+                            let at = Scene::pos(sim, e).xy().dot(&u);
+                            let corners = [
+                                Vector2::new(b.lo.x, b.lo.y),
+                                Vector2::new(b.lo.x, b.hi.y),
+                                Vector2::new(b.hi.x, b.lo.y),
+                                Vector2::new(b.hi.x, b.hi.y),
+                            ];
+                            let along = corners.map(|c| c.dot(&u));
+                            let lo = along.iter().copied().fold(f64::INFINITY, f64::min) - at;
+                            let hi = along.iter().copied().fold(f64::NEG_INFINITY, f64::max) - at;
+                            (at, lo, hi, *i)
+                        })
+                        .collect();
+                    spans.sort_by(|a, b| a.0.total_cmp(&b.0));
+                    let total: f64 = spans.iter().map(|(_, lo, hi, _)| hi - lo).sum::<f64>()
+                        + SHARE_GAP * (spans.len() - 1) as f64;
+                    let mut edge = -total / 2.0;
+                    let mut slots = Vec::with_capacity(spans.len());
+                    for &(_, lo, hi, i) in &spans {
+                        let off = edge - lo;
+                        if off.abs() > size[k] - SHARE_MARGIN {
+                            return None;
+                        }
+                        slots.push((i, u * off));
+                        edge += hi - lo + SHARE_GAP;
+                    }
+                    Some((total / (2.0 * size[k]), slots))
+                })
+                .min_by(|a, b| a.0.total_cmp(&b.0));
+            for (i, off) in best.map(|b| b.1).unwrap_or_default() {
+                if let Skill::PickPlace(p) = &mut skills[i]
+                    && let Target::OnRegion { slot, .. } = &mut p.target
+                {
+                    *slot = off;
+                }
+            }
+        }
     }
 
     /// The order the goal's atoms are worked on: the goal's own, except that closing a fixture
@@ -449,6 +545,11 @@ pub(crate) fn reached(tol: f64, rot_tol: f64, speed: f64) -> Done {
 }
 
 impl PickPlace {
+    /// A knob to turn rather than an object to move.
+    fn twists(&self) -> bool {
+        matches!(self.target, Target::Twist { .. })
+    }
+
     fn entity<'s>(&'s self, scene: &'s Scene) -> &'s Entity {
         self.handle.as_ref().unwrap_or_else(|| {
             scene
@@ -470,7 +571,11 @@ impl PickPlace {
             Stage::Close if self.at.count < CLOSE_STEPS / 2 && far_from_grasp => {
                 self.at.reapproach()
             }
-            Stage::Transport if !held => self.at.retry(),
+            // A knob is turned, not carried: one finger still on it keeps turning it (both
+            // touch when the twist starts; one slips off as it turns, libero_10/2).
+            Stage::Transport if !held && !(self.twists() && scene.touched(sim, obj)) => {
+                self.at.retry()
+            }
             // Lowered as far as it goes (resting on the support sooner than planned): let go.
             Stage::Transport
                 if self
@@ -528,7 +633,7 @@ impl PickPlace {
                     0.3,
                     Done::Steps(CLOSE_STEPS),
                 )),
-                Stage::Transport if matches!(self.target, Target::Twist { .. }) => {
+                Stage::Transport if self.twists() => {
                     let Target::Twist { turn } = self.target else {
                         unreachable!("BUG: matched above")
                     };
@@ -739,10 +844,11 @@ impl PickPlace {
                     .unwrap_or_else(|| Scene::aabb(sim, e).hi.z);
                 (p, top + 0.012, f64::NEG_INFINITY)
             }
-            Target::OnRegion { site: s } => {
+            Target::OnRegion { site: s, slot, .. } => {
                 let (c, _) = site(*s);
-                let top = support(c.xy(), c.z + 0.3).unwrap_or(c.z).max(c.z);
-                (c.xy(), top + 0.012, f64::NEG_INFINITY)
+                let p = c.xy() + slot;
+                let top = support(p, c.z + 0.3).unwrap_or(c.z).max(c.z);
+                (p, top + 0.012, f64::NEG_INFINITY)
             }
             Target::InRegion {
                 site: s,

@@ -31,6 +31,9 @@ const BAR_COST: f64 = 0.5;
 /// Where the fingers' outer faces sit at that opening.
 const PINCH_REACH: f64 = 0.044;
 
+/// What pinching a wall on the +f0 side costs over the -f0 side (0.01: 3.3 cm of nearness).
+const SIDE_COST: f64 = 0.01;
+
 /// A grasp candidate: point, yaw, finger axis, cost, centring tolerance.
 type Candidate = (Vector3<f64>, f64, Vector2<f64>, f64, f64);
 
@@ -169,7 +172,12 @@ impl PickPlace {
                     p.z = p.z.min(under - PALM_TOP - 0.004).max(top - MAX_PINCH_DEPTH);
                 }
                 let near = (eff.pos.xy() - xy).norm();
-                cands.push((p, align_yaw(f0, u), u, 0.3 * near, 0.005));
+                // Both ends of the finger axis need no turn; without a preference the nearer
+                // wins and flips with the object's position between init states, and a policy
+                // cloned from this expert averages the two (libero_spatial/2). Prefer the wall on
+                // the -f0 side unless the other is [`SIDE_COST`] / 0.3 nearer.
+                let side = SIDE_COST * u.dot(&f0);
+                cands.push((p, align_yaw(f0, u), u, 0.3 * near + side, 0.005));
             }
         }
         let blocked = |p: &Vector3<f64>, u: &Vector2<f64>, reach: f64| -> bool {
