@@ -562,6 +562,9 @@ impl PickPlace {
         let obj = self.entity(scene).clone();
         let obj = &obj;
         let held = scene.held(sim, obj);
+        // A knob is turned, not carried: one finger still on it keeps turning it (both touch
+        // when the twist starts; one slips off as it turns, libero_10/2).
+        let in_hand = held || (self.twists() && scene.touched(sim, obj));
         // Re-check the stage against the state.
         let far_from_grasp = self
             .grasp
@@ -571,11 +574,7 @@ impl PickPlace {
             Stage::Close if self.at.count < CLOSE_STEPS / 2 && far_from_grasp => {
                 self.at.reapproach()
             }
-            // A knob is turned, not carried: one finger still on it keeps turning it (both
-            // touch when the twist starts; one slips off as it turns, libero_10/2).
-            Stage::Transport if !held && !(self.twists() && scene.touched(sim, obj)) => {
-                self.at.retry()
-            }
+            Stage::Transport if !in_hand => self.at.retry(),
             // Lowered as far as it goes (resting on the support sooner than planned): let go.
             Stage::Transport
                 if self
