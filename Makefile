@@ -16,7 +16,7 @@ pack:
 
 ## The default `bc` checkpoint (what `bc` in a spec resolves to), trained when missing, with
 ## progress bars: exports the four suites (as make setup-all does), builds, collects 2,000
-## demonstration episodes and trains (worker/BC.md: about 13 + 9 min on 2 cores). FAULTGRID_BC
+## demonstration episodes and trains (worker/BC.md: about 12 + 18 min on 2 cores). FAULTGRID_BC
 ## or FAULTGRID_CACHE move it, as they move `bc`.
 bc:
 	@tools/setup.sh pack libero_spatial,libero_object,libero_goal,libero_10
@@ -27,7 +27,7 @@ bc:
 	  else \
 	    "$${CARGO_TARGET_DIR:-target}/release/faultgrid" backbone train-bc \
 	      --suites libero_spatial,libero_object,libero_goal,libero_10 --episodes 50 --inits 25..50 \
-	      --noise 0.1 --epochs 100 --hidden 512,512,512 --seed 0 --jobs 2 --out "$$out"; \
+	      --noise 0.1 --epochs 200 --hidden 512,512,512 --seed 0 --jobs 2 --out "$$out"; \
 	  fi
 
 ## The main job: a small real sweep on the real LIBERO scenes (tools/demo.sh). It exports only
