@@ -120,9 +120,7 @@ fn locked_shoulder_breaks_a_task_that_needs_vertical_motion() {
     let mut env = env("libero_spatial/0");
     let healthy = scripted(&mut env, 0, "none");
     assert!(healthy.success);
-    let locked = scripted(&mut env, 0, "lock:j1");
-    assert_eq!(locked.outcome, EpisodeOutcome::TaskFailure, "{locked:?}");
-    assert_eq!(locked.steps, locked.max_steps, "it keeps trying to the end");
+    let locked = fails_at_budget(&mut env, 0, "lock:j1");
     let m = &locked.metrics;
     assert!(
         m.joint_range_used[1] < 0.01,
@@ -132,6 +130,22 @@ fn locked_shoulder_breaks_a_task_that_needs_vertical_motion() {
     assert!(healthy.metrics.joint_range_used[1] > 0.1);
     // The bowl never reached the plate.
     assert!(m.goal_residual[0] > 0.03, "{:?}", m.goal_residual);
+}
+
+/// A fault-free episode that must succeed with every goal atom holding (`atoms` of them).
+fn solved(env: &mut LiberoEnv, init: usize, atoms: usize) -> EpisodeResult {
+    let r = scripted(env, init, "none");
+    assert_eq!(r.outcome, EpisodeOutcome::Success, "init {init}: {r:?}");
+    assert_eq!(r.metrics.atoms, vec![true; atoms]);
+    r
+}
+
+/// A faulted episode that must fail after trying to the end of the budget.
+fn fails_at_budget(env: &mut LiberoEnv, init: usize, fault: &str) -> EpisodeResult {
+    let r = scripted(env, init, fault);
+    assert_eq!(r.outcome, EpisodeOutcome::TaskFailure, "{r:?}");
+    assert_eq!(r.steps, r.max_steps, "it keeps trying to the end");
+    r
 }
 
 /// Where a fixture joint stands (a drawer: 0 closed, −0.16 fully out).
@@ -152,18 +166,14 @@ fn middle_drawer(env: &LiberoEnv) -> f64 {
 fn scripted_pulls_a_drawer_open_by_its_handle_and_a_locked_elbow_stops_it() {
     let mut env = env("libero_goal/0");
     for init in [0, 1, 2] {
-        let r = scripted(&mut env, init, "none");
-        assert_eq!(r.outcome, EpisodeOutcome::Success, "init {init}: {r:?}");
-        assert_eq!(r.metrics.atoms, vec![true]);
+        solved(&mut env, init, 1);
         // LIBERO's Open is q < −0.14; the pull goes a centimetre past it.
         let q = middle_drawer(&env);
         assert!(q < -0.14, "init {init}: drawer at {q}");
     }
     // The elbow (j3) carries the reach out to the bar: locked, the hand never gets there and the
     // drawer is never touched.
-    let locked = scripted(&mut env, 0, "lock:j3");
-    assert_eq!(locked.outcome, EpisodeOutcome::TaskFailure, "{locked:?}");
-    assert_eq!(locked.steps, locked.max_steps, "it keeps trying to the end");
+    let locked = fails_at_budget(&mut env, 0, "lock:j3");
     assert!(
         locked.metrics.joint_range_used[3] < 0.01,
         "{:?}",
@@ -184,16 +194,12 @@ fn scripted_puts_the_bowl_in_the_open_drawer_then_pushes_it_shut_and_a_locked_sh
     let mut env = env("libero_10/3");
     let drawer = "white_cabinet_1_bottom_level";
     for init in [3, 4, 5] {
-        let r = scripted(&mut env, init, "none");
-        assert_eq!(r.outcome, EpisodeOutcome::Success, "init {init}: {r:?}");
-        assert_eq!(r.metrics.atoms, vec![true, true]);
+        solved(&mut env, init, 2);
         // LIBERO's Close is q > 0 (the end stop is at 0.01).
         let q = joint_q(&env, drawer);
         assert!(q > 0.0, "init {init}: drawer at {q}");
     }
-    let locked = scripted(&mut env, 3, "lock:j1");
-    assert_eq!(locked.outcome, EpisodeOutcome::TaskFailure, "{locked:?}");
-    assert_eq!(locked.steps, locked.max_steps, "it keeps trying to the end");
+    fails_at_budget(&mut env, 3, "lock:j1");
     assert!(
         joint_q(&env, drawer) < -0.1,
         "drawer at {}",
@@ -222,16 +228,12 @@ fn scripted_turns_the_stove_on_then_puts_the_moka_pot_on_it_and_a_locked_elbow_s
     let mut env = env("libero_10/2");
     let knob = "flat_stove_1_button";
     for init in [0, 1, 2] {
-        let r = scripted(&mut env, init, "none");
-        assert_eq!(r.outcome, EpisodeOutcome::Success, "init {init}: {r:?}");
-        assert_eq!(r.metrics.atoms, vec![true, true]);
+        solved(&mut env, init, 2);
         // LIBERO's TurnOn is q >= 0.5 (the knob starts at 0).
         let q = joint_q(&env, knob);
         assert!(q >= 0.5, "init {init}: knob at {q}");
     }
-    let locked = scripted(&mut env, 0, "lock:j3");
-    assert_eq!(locked.outcome, EpisodeOutcome::TaskFailure, "{locked:?}");
-    assert_eq!(locked.steps, locked.max_steps, "it keeps trying to the end");
+    fails_at_budget(&mut env, 0, "lock:j3");
     let q = joint_q(&env, knob);
     assert!(q < 0.5, "the knob stayed off: {q}");
 }
@@ -250,9 +252,7 @@ fn scripted_puts_two_moka_pots_side_by_side_on_the_stove_and_a_locked_shoulder_s
         )
     };
     for init in [0, 1, 2] {
-        let r = scripted(&mut env, init, "none");
-        assert_eq!(r.outcome, EpisodeOutcome::Success, "init {init}: {r:?}");
-        assert_eq!(r.metrics.atoms, vec![true, true, true]);
+        solved(&mut env, init, 3);
         let (a, b) = (
             body_pos(&env, "moka_pot_1_main"),
             body_pos(&env, "moka_pot_2_main"),
@@ -261,9 +261,7 @@ fn scripted_puts_two_moka_pots_side_by_side_on_the_stove_and_a_locked_shoulder_s
         assert!(apart > 0.08, "init {init}: pots {apart} m apart");
     }
     let (a0, b0) = start(&mut env, 0);
-    let locked = scripted(&mut env, 0, "lock:j1");
-    assert_eq!(locked.outcome, EpisodeOutcome::TaskFailure, "{locked:?}");
-    assert_eq!(locked.steps, locked.max_steps, "it keeps trying to the end");
+    let locked = fails_at_budget(&mut env, 0, "lock:j1");
     assert_eq!(&locked.metrics.atoms[..2], &[false, false]);
     let (a, b) = (
         body_pos(&env, "moka_pot_1_main"),

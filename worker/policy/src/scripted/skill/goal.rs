@@ -19,36 +19,26 @@ const SHARE_GAP: f64 = 0.01;
 /// How far inside a shared region's edge an object's body position must stay.
 const SHARE_MARGIN: f64 = 0.01;
 
+/// A region's half size, and the skills putting something on it with their objects.
+type Shared = (Vector2<f64>, Vec<(usize, Entity)>);
+
 impl Skill {
     /// Objects put on one region (libero_10/8's two moka pots on the stove) get a slot each, so
     /// that the first one placed leaves the next room: side by side along the region axis where
     /// their footprints take the smallest share of the region, [`SHARE_GAP`] apart, each on the
     /// side it starts from. A group that does not fit keeps the centre.
     pub fn share_regions(skills: &mut [Skill], scene: &Scene, sim: &Sim) {
-        let mut by_site: BTreeMap<usize, Vec<usize>> = BTreeMap::new();
+        let mut by_site: BTreeMap<usize, Shared> = BTreeMap::new();
         for (i, skill) in skills.iter().enumerate() {
             if let Skill::PickPlace(p) = skill
-                && let Target::OnRegion { site, .. } = p.target
+                && let Target::OnRegion { site, size, .. } = p.target
             {
-                by_site.entry(site).or_default().push(i);
+                let group = &mut by_site.entry(site).or_insert((size, Vec::new())).1;
+                group.push((i, p.entity(scene).clone()));
             }
         }
-        for (site, group) in by_site.into_iter().filter(|(_, g)| g.len() > 1) {
+        for (site, (size, objects)) in by_site.into_iter().filter(|(_, g)| g.1.len() > 1) {
             let rot = Matrix3::from_row_slice(&sim.site_xmat()[9 * site..9 * site + 9]);
-            let objects: Vec<(usize, Entity, Vector2<f64>)> = group
-                .iter()
-                .filter_map(|&i| match &skills[i] {
-                    Skill::PickPlace(p) => {
-                        let e = p.entity(scene).clone();
-                        let Target::OnRegion { size, .. } = p.target else {
-                            return None;
-                        };
-                        Some((i, e, size))
-                    }
-                    _ => None,
-                })
-                .collect();
-            let size = objects[0].2;
             let best = (0..2)
                 .filter_map(|k| {
                     let axis = rot.column(k).xy();
@@ -56,7 +46,7 @@ impl Skill {
                     // Each object's footprint along u, relative to its body position.
                     let mut spans: Vec<(f64, f64, f64, usize)> = objects
                         .iter()
-                        .map(|(i, e, _)| {
+                        .map(|(i, e)| {
                             let b = Scene::aabb(sim, e);
                             let at = Scene::pos(sim, e).xy().dot(&u);
                             let corners = [
@@ -102,16 +92,10 @@ impl Skill {
     /// (libero_10/3 names "close the drawer" first and "the bowl in the drawer" second).
     pub fn order(goal: &[GoalAtom], env: &LiberoEnv) -> Result<Vec<usize>> {
         let sim = env.sim();
-        let robot = &env.task().meta.robot;
-        let moves_region = |g: &GoalAtom| -> Result<Option<usize>> {
-            let site = match g {
-                GoalAtom::InRegion { site, .. } | GoalAtom::OnRegion { site, .. } => site,
-                _ => return Ok(None),
-            };
-            let body = ma::site_bodyid(sim.m())[sim.id(mjtObj::mjOBJ_SITE, site)?] as usize;
-            Ok(FixtureJoint::carrying(sim, body, robot).map(|j| j.jnt))
-        };
-        let carriers = goal.iter().map(moves_region).collect::<Result<Vec<_>>>()?;
+        let carriers = goal
+            .iter()
+            .map(|g| Ok(carrier(g, env)?.map(|j| j.jnt)))
+            .collect::<Result<Vec<_>>>()?;
         let mut key = Vec::with_capacity(goal.len());
         for (i, g) in goal.iter().enumerate() {
             let after = match g {
@@ -140,12 +124,7 @@ impl Skill {
     /// `In`). "Open" is [`FixtureJoint::open_end`], give or take [`OPEN_ENOUGH`].
     pub fn precondition(goal: &GoalAtom, env: &LiberoEnv) -> Result<Option<Skill>> {
         let sim = env.sim();
-        let site = match goal {
-            GoalAtom::InRegion { site, .. } | GoalAtom::OnRegion { site, .. } => site,
-            _ => return Ok(None),
-        };
-        let body = ma::site_bodyid(sim.m())[sim.id(mjtObj::mjOBJ_SITE, site)?] as usize;
-        let Some(joint) = FixtureJoint::carrying(sim, body, &env.task().meta.robot) else {
+        let Some(joint) = carrier(goal, env)? else {
             return Ok(None);
         };
         let (q, end) = (joint.q(sim), joint.open_end());
@@ -159,4 +138,15 @@ impl Skill {
         };
         Ok(Drawer::new(sim, None, joint, want).map(|d| Skill::Drawer(Box::new(d))))
     }
+}
+
+/// The fixture joint that moves an atom's region (a drawer's slide), for `On`/`In` atoms.
+fn carrier(goal: &GoalAtom, env: &LiberoEnv) -> Result<Option<FixtureJoint>> {
+    let sim = env.sim();
+    let site = match goal {
+        GoalAtom::InRegion { site, .. } | GoalAtom::OnRegion { site, .. } => site,
+        _ => return Ok(None),
+    };
+    let body = ma::site_bodyid(sim.m())[sim.id(mjtObj::mjOBJ_SITE, site)?] as usize;
+    Ok(FixtureJoint::carrying(sim, body, &env.task().meta.robot))
 }
