@@ -355,3 +355,114 @@ fn embedding_figure_shows_every_latent_of_every_rollout() {
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     assert_eq!(std::fs::read_to_string(&again).unwrap(), text);
 }
+
+/// `calibrator eval` prints success per fault with family averages and pairs each calibrator
+/// with the base on the same episodes; `calibrator compare` prints the same tables from the
+/// eval's result file, and refuses the same episodes given twice. A zero-residual J-PARC is
+/// `none` episode for episode, so every one of its pairs is concordant.
+#[test]
+fn eval_pairs_each_calibrator_with_the_base_and_compare_reprints_it_from_the_results() {
+    let dir = tempfile::tempdir().unwrap();
+    let ckpt = dir.path().join("zero");
+    zero_checkpoint(&ckpt);
+    let out = dir.path().join("eval.jsonl");
+    let o = std::process::Command::new(support::FAULTGRID)
+        .args(["calibrator", "eval", "--tasks", "libero_object/0"])
+        .args(["--backbone", "scripted", "--inits", "0..2", "--jobs", "2"])
+        .args(["--faults", "none,lock:j2,lock:j4", "--calibrators"])
+        .arg(format!("none,cik,jparc:{}", ckpt.display()))
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let table = String::from_utf8(o.stdout).unwrap();
+    let rows: Vec<serde_json::Value> = std::fs::read_to_string(&out)
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert_eq!(rows.len(), 3 * 3 * 2);
+    let solved = |cal: &str, fault: &str| {
+        rows.iter()
+            .filter(|r| {
+                r["fault"] == fault
+                    && r["calibrator_spec"].as_str().unwrap().starts_with(cal)
+                    && r["success"] == true
+            })
+            .count()
+    };
+    let line = |label: &str| {
+        table
+            .lines()
+            .find(|l| l.starts_with(&format!("| {label} |")))
+            .unwrap_or_else(|| panic!("no `{label}` row in:\n{table}"))
+            .to_owned()
+    };
+    // The success table's lock average pools both lock rows (4 episodes per calibrator).
+    let avg = line("lock — average");
+    let k = solved("none", "lock:j2") + solved("none", "lock:j4");
+    assert!(avg.contains(&format!("({k}/4)")), "{avg}");
+    // The paired table: the zero residual changes no episode; CIK's discordant pairs are the
+    // episodes where exactly one of it and `none` succeeded.
+    let paired = table.split("Paired against `none`").nth(1).expect(&table);
+    for label in ["none", "lock:j2", "lock:j4", "lock — average"] {
+        let row = paired
+            .lines()
+            .find(|l| l.starts_with(&format!("| {label} |")))
+            .unwrap();
+        let cols: Vec<&str> = row.split(" | ").collect();
+        assert_eq!(
+            cols[2].trim_end_matches(" |"),
+            "+0.0 (+0 −0, p = 1.000)",
+            "{row}"
+        );
+    }
+    let by_episode = |cal: &str| -> BTreeMap<(String, u64), bool> {
+        rows.iter()
+            .filter(|r| r["calibrator_spec"].as_str().unwrap().starts_with(cal))
+            .map(|r| {
+                let key = (
+                    r["fault"].as_str().unwrap().to_owned(),
+                    r["init"].as_u64().unwrap(),
+                );
+                (key, r["success"] == true)
+            })
+            .collect()
+    };
+    let (none, cik) = (by_episode("none"), by_episode("cik"));
+    for (label, faults) in [
+        ("none", &["none"][..]),
+        ("lock — average", &["lock:j2", "lock:j4"][..]),
+    ] {
+        let keys: Vec<(String, u64)> = faults
+            .iter()
+            .flat_map(|f| (0..2).map(move |i| (f.to_string(), i)))
+            .collect();
+        let gained = keys.iter().filter(|k| !none[*k] && cik[*k]).count();
+        let lost = keys.iter().filter(|k| none[*k] && !cik[*k]).count();
+        let row = paired
+            .lines()
+            .find(|l| l.starts_with(&format!("| {label} |")))
+            .unwrap();
+        assert!(row.contains(&format!("(+{gained} −{lost}, p = ")), "{row}");
+    }
+
+    // compare: the same tables from the file; the file twice is refused.
+    let c = std::process::Command::new(support::FAULTGRID)
+        .args(["calibrator", "compare"])
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(c.status.success(), "{}", String::from_utf8_lossy(&c.stderr));
+    assert_eq!(String::from_utf8(c.stdout).unwrap(), table);
+    let twice = std::process::Command::new(support::FAULTGRID)
+        .args(["calibrator", "compare"])
+        .arg(&out)
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(!twice.status.success());
+    let err = String::from_utf8_lossy(&twice.stderr);
+    assert!(err.contains("appears twice for `none`"), "{err}");
+}

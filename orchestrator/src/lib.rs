@@ -11,7 +11,7 @@
 //!   `heartbeat`, `release`, `worker_left`, `expire_leases`.
 //! - [`views`]: [`Views`], the read side (status and progress, grouped results, episode pages,
 //!   workers, store counts, figures), on the store's reader pool.
-//! - [`stats`]: Wilson intervals.
+//! - [`stats`]: Wilson intervals (re-exported from `faultgrid_schemas::stats`).
 //! - [`analysis`]: the study's analyses (usage-weighted end-effector sensitivity per joint), as
 //!   [`Views::sensitivity`].
 //! - The figures themselves are drawn by the `faultgrid-plot` crate (`dashboards/plot/`) from
@@ -43,7 +43,7 @@ pub mod grid;
 pub mod scheduler;
 pub mod serve;
 pub mod server;
-pub mod stats;
+pub use faultgrid_schemas::stats;
 pub mod store;
 pub mod views;
 

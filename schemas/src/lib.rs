@@ -12,6 +12,8 @@
 //!   reports, acks, heartbeats), the same over HTTP now and Zenoh later.
 //! - [`metrics`]: [`EpisodeMetrics`], what an episode measured, typed on the wire.
 //! - [`api`]: bodies of the orchestrator's HTTP API.
+//! - [`stats`]: the Wilson interval and the exact paired (McNemar) test that both the
+//!   orchestrator's views and the research commands report; arithmetic, no types on the wire.
 //! - [`json_schema`]: JSON Schema of all of the above, checked in under `schemas/json/`.
 //!
 //! Conventions: serde `snake_case`; new fields are `#[serde(default)]`; string forms round-trip
@@ -28,6 +30,7 @@ pub mod json_schema;
 pub mod messages;
 pub mod metrics;
 pub mod pack;
+pub mod stats;
 pub mod sweep;
 pub mod task;
 

@@ -41,6 +41,16 @@ pub enum CalibratorCommand {
     ///
     /// Example: faultgrid calibrator eval --suites libero_spatial --backbone bc --inits 0..10 --calibrators none,cik,jparc:ckpt/spatial --grid study
     Eval(CalEvalArgs),
+    /// Compare runs already made: read the --out files of `calibrator eval` or `backbone eval`
+    /// (one JSON result a line) and print the table `calibrator eval` prints, across them.
+    /// Columns are the arms (calibrator, or backbone for `backbone eval` files) in the order
+    /// they first appear; the first is the base. Below the success table (Wilson 95% intervals,
+    /// each fault family's average over its joints), every other arm is paired against the
+    /// base on the same episodes (task, init state, fault): the change in points, the
+    /// discordant pairs, and the exact McNemar p. An episode given twice for one arm is refused.
+    ///
+    /// Example: faultgrid calibrator compare none.jsonl jparc.jsonl jparc-gated.jsonl
+    Compare(CompareArgs),
     /// Show what the regime encoder sees: its latents at every chunk boundary of rollouts under
     /// each fault (no calibrator), projected onto their first two principal components and
     /// coloured by faulted joint, one panel per fault kind. Writes the figure (.svg or .png)
@@ -91,6 +101,15 @@ fn parse_gate(s: &str) -> Result<Gate, String> {
     s.parse::<f64>()
         .map(|g| Gate(Some(g)))
         .map_err(|_| format!("`{s}`: expected a probability such as 0.9, or `none`"))
+}
+
+/// `calibrator compare`.
+#[derive(Args, Debug, Clone)]
+pub struct CompareArgs {
+    /// Result files (`--out` of `calibrator eval` or `backbone eval`); the first arm met is the
+    /// base.
+    #[arg(required = true)]
+    results: Vec<PathBuf>,
 }
 
 /// `calibrator diagnose`.
@@ -394,6 +413,12 @@ pub fn run(cmd: CalibratorCommand) -> anyhow::Result<()> {
         CalibratorCommand::TrainEncoder(a) => train_encoder_cmd(&a.into())?,
         CalibratorCommand::Train(a) => train_cmd(&a.into())?,
         CalibratorCommand::Eval(a) => eval_cmd(&a.into()).map(drop)?,
+        CalibratorCommand::Compare(a) => {
+            print!(
+                "{}",
+                faultgrid_research::compare::compare_files(&a.results)?
+            );
+        }
         CalibratorCommand::Embed(a) => embed(&a)?,
         CalibratorCommand::Diagnose(a) => diagnose(&a)?,
         CalibratorCommand::Configure(a) => {

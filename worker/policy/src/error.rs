@@ -171,6 +171,35 @@ pub enum WorkerError {
         /// The checkpoint's tasks.
         trained: String,
     },
+    /// A line of a results file (`--out` of an eval) that is not an episode result.
+    #[error(
+        "{path}:{line}: not an episode result ({why}); `calibrator compare` reads the --out \
+         files of `calibrator eval` and `backbone eval`",
+        path = .path.display()
+    )]
+    Results {
+        /// The file.
+        path: PathBuf,
+        /// 1-based line.
+        line: usize,
+        /// What did not parse.
+        why: String,
+    },
+    /// One episode twice under one arm (two result files of the same run, say).
+    #[error(
+        "{task} init {init} under {fault} appears twice for `{arm}`: an episode is counted once; \
+         pass each run's results once"
+    )]
+    DuplicateEpisode {
+        /// The task.
+        task: String,
+        /// Init state.
+        init: usize,
+        /// The fault.
+        fault: String,
+        /// The arm (calibrator or backbone).
+        arm: String,
+    },
     /// A tensor operation failed (inference or training).
     #[error("tensor computation failed: {0}")]
     Tensor(#[from] candle_core::Error),

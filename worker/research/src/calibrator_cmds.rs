@@ -11,6 +11,7 @@ use std::str::FromStr;
 use faultgrid_env::ScenePack;
 use faultgrid_schemas::{BackboneSpec, CalibratorSpec, FaultKind, FaultSpec};
 
+use crate::compare::{Outcome, comparison_markdown};
 use crate::jparc::data::{CollectOptions, Dataset, TRAIN_JOINTS, collect};
 use crate::jparc::embed::{EmbedOptions, embed};
 use crate::jparc::train::{FitOptions, train_encoder, train_residual};
@@ -603,59 +604,12 @@ pub fn eval_cmd(a: &EvalCmdOptions) -> Result<Vec<EpisodeResult>> {
             }),
         )?;
     }
-    print_comparison(&results, &jobs, &a.calibrators, &faults);
+    let arms: Vec<String> = a.calibrators.iter().map(ToString::to_string).collect();
+    let outcomes: Vec<Outcome> = results
+        .iter()
+        .zip(&jobs)
+        .map(|(r, &(_, _, _, c))| Outcome::of(r, c))
+        .collect();
+    print!("{}", comparison_markdown(&arms, &faults, &outcomes)?);
     Ok(results)
-}
-
-/// Markdown table: one row per fault, one column per calibrator (success % over tasks × inits,
-/// n, infra errors), best in bold.
-fn print_comparison(
-    results: &[EpisodeResult],
-    jobs: &[(usize, usize, FaultSpec, usize)],
-    cals: &[CalibratorSpec],
-    faults: &[FaultSpec],
-) {
-    let mut cell: BTreeMap<(String, usize), (usize, usize, usize)> = BTreeMap::new();
-    for (r, (_, _, f, c)) in results.iter().zip(jobs) {
-        let e = cell.entry((f.to_string(), *c)).or_default();
-        if r.outcome.is_infra_error() {
-            e.2 += 1;
-        } else {
-            e.0 += 1;
-            e.1 += usize::from(r.success);
-        }
-    }
-    let names: Vec<String> = cals.iter().map(ToString::to_string).collect();
-    println!("| fault | {} |", names.join(" | "));
-    println!("|---|{}", "---|".repeat(cals.len()));
-    let rate = |n: usize, k: usize| 100.0 * k as f64 / n.max(1) as f64;
-    for f in faults {
-        let key = f.to_string();
-        let rates: Vec<Option<f64>> = (0..cals.len())
-            .map(|c| cell.get(&(key.clone(), c)).map(|&(n, k, _)| rate(n, k)))
-            .collect();
-        let best = rates.iter().flatten().copied().fold(f64::NAN, f64::max);
-        let cols: Vec<String> = (0..cals.len())
-            .map(|c| match cell.get(&(key.clone(), c)) {
-                None => "n/a".into(),
-                Some(&(n, k, infra)) => {
-                    let r = rate(n, k);
-                    let txt = format!(
-                        "{r:.1}% ({k}/{n}{})",
-                        if infra > 0 {
-                            format!(", {infra} infra")
-                        } else {
-                            String::new()
-                        }
-                    );
-                    if (r - best).abs() < 1e-9 && cals.len() > 1 {
-                        format!("**{txt}**")
-                    } else {
-                        txt
-                    }
-                }
-            })
-            .collect();
-        println!("| {key} | {} |", cols.join(" | "));
-    }
 }

@@ -10,6 +10,8 @@
 //!   flags (and that tests can build): [`env_run`] (`faultgrid env run`), [`eval`] (`faultgrid
 //!   backbone eval`), [`train_bc`] (`faultgrid backbone train-bc`) and [`calibrator_cmds`]
 //!   (`faultgrid calibrator collect|train-encoder|train|eval|embed`).
+//! - [`compare`]: the comparison table `calibrator eval` prints and `calibrator compare` prints
+//!   from result files: success with Wilson intervals, family averages, paired McNemar tests.
 //! - [`options`]: what they share: [`options::RunOptions`] (backbone, calibrator, chunking) and
 //!   [`options::TaskSelection`] (suites and tasks).
 //!
@@ -21,6 +23,7 @@
 
 pub mod bc;
 pub mod calibrator_cmds;
+pub mod compare;
 pub mod env_run;
 pub mod eval;
 pub mod jparc;
