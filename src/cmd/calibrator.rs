@@ -62,9 +62,11 @@ pub enum CalibratorCommand {
     /// per locked joint, for all locks and for the fault-free references, the share of steps
     /// with a non-zero teacher target, its mean size against the base action's, the share of
     /// corrected actions at the ±1 clip, and the grip site's distance to the reference waypoint
-    /// (median / p90: how much of the tube's "deviation" is lag).
+    /// (median / p90: how much of the tube's "deviation" is lag). With --encoder, also what the
+    /// regime encoder says on every window (fault probability moving and still, the locked
+    /// joint named).
     ///
-    /// Example: faultgrid calibrator diagnose --data data/spatial
+    /// Example: faultgrid calibrator diagnose --data data/spatial --encoder ckpt/spatial
     Diagnose(DiagnoseArgs),
     /// Copy a trained checkpoint with a deployment switch beyond the paper set, leaving the
     /// weights byte for byte: `--gate P` adds the residual only at chunks where the encoder's
@@ -118,6 +120,16 @@ pub struct DiagnoseArgs {
     /// A dataset directory (from `calibrator collect`).
     #[arg(long)]
     data: PathBuf,
+    /// Also run this encoder (a J-PARC or encoder-only checkpoint) over every window of the
+    /// dataset and report, per group, how often it says "faulted" where the arm moves and
+    /// where it stands still, and how often it names the locked joint. On a dataset collected
+    /// from init states the encoder did not train on, that is its held-out recall.
+    #[arg(long)]
+    encoder: Option<PathBuf>,
+    /// The deployment gate the encoder's figures are read against [default: the checkpoint's
+    /// gate, else 0.9].
+    #[arg(long, requires = "encoder")]
+    gate: Option<f64>,
     /// Print one JSON object per group instead of the Markdown table.
     #[arg(long)]
     json: bool,
@@ -442,8 +454,24 @@ fn diagnose(a: &DiagnoseArgs) -> anyhow::Result<()> {
     use faultgrid_research::jparc::diagnose;
     let ds = faultgrid_research::jparc::data::Dataset::load(&a.data)?;
     let stats = diagnose::target_stats(&ds);
+    let recall = match &a.encoder {
+        None => None,
+        Some(dir) => {
+            let model = faultgrid_policy::calibrator::jparc::model::JparcModel::load(dir)?;
+            let gate = a.gate.or(model.config.gate).unwrap_or(0.9);
+            Some((
+                dir,
+                model.hash.clone(),
+                gate,
+                diagnose::encoder_recall(&ds, &model, gate)?,
+            ))
+        }
+    };
     if a.json {
         for t in &stats {
+            println!("{}", serde_json::to_string(t)?);
+        }
+        for t in recall.iter().flat_map(|r| &r.3) {
             println!("{}", serde_json::to_string(t)?);
         }
     } else {
@@ -454,6 +482,15 @@ fn diagnose(a: &DiagnoseArgs) -> anyhow::Result<()> {
             ds.meta.tau
         );
         print!("{}", diagnose::markdown(&stats));
+        if let Some((dir, hash, gate, r)) = &recall {
+            println!(
+                "\nencoder {} ({}), on every window; still: no joint moved over {} rad in a step\n",
+                dir.display(),
+                &hash[..16.min(hash.len())],
+                diagnose::STILL
+            );
+            print!("{}", diagnose::recall_markdown(r, *gate));
+        }
     }
     Ok(())
 }

@@ -83,6 +83,10 @@ fn rows(faults: &[FaultSpec]) -> Vec<Row> {
     out
 }
 
+/// Per arm, one episode's verdict: `None` where the arm did not run it, `Some(None)` for an
+/// infrastructure error. Kept per fault, then per (task, init).
+type Verdicts = Vec<Option<Option<bool>>>;
+
 /// The Markdown comparison of `outcomes` (arms index `arms`) over `faults`, as
 /// `calibrator eval` prints it. Errors when an episode appears twice under one arm.
 pub fn comparison_markdown(
@@ -90,9 +94,7 @@ pub fn comparison_markdown(
     faults: &[FaultSpec],
     outcomes: &[Outcome],
 ) -> Result<String> {
-    // fault -> (task, init) -> per-arm verdict (`None`: the arm did not run it).
-    let mut episodes: BTreeMap<String, BTreeMap<(String, usize), Vec<Option<Option<bool>>>>> =
-        BTreeMap::new();
+    let mut episodes: BTreeMap<String, BTreeMap<(String, usize), Verdicts>> = BTreeMap::new();
     for o in outcomes {
         let slot = &mut episodes
             .entry(o.fault.to_string())

@@ -96,6 +96,57 @@ fn history_of(ds: &Dataset, start: usize, t: usize) -> Vec<HistoryStep> {
         .collect()
 }
 
+/// The encoder's inputs and labels over a dataset: every `stride`-th step of every rollout.
+pub(crate) struct Windows {
+    /// The windows' `Δq`, normalised (only `dq` of the batch is filled for the encoder's use).
+    pub batch: Batch,
+    /// 1 for a locked-joint rollout's window, 0 for a fault-free one.
+    pub faulted: Vec<f32>,
+    /// The locked joint (0 for fault-free windows).
+    pub joint: Vec<u32>,
+    /// The largest `|Δq|` in the window over joints and steps (rad per control step).
+    pub motion: Vec<f64>,
+}
+
+/// [`Windows`] of `ds` as `norm` normalises them, `window` steps long.
+pub(crate) fn windows(ds: &Dataset, norm: &Normalisation, window: usize, stride: usize) -> Windows {
+    let mut w = Windows {
+        batch: Batch::default(),
+        faulted: Vec::new(),
+        joint: Vec::new(),
+        motion: Vec::new(),
+    };
+    for ro in &ds.meta.rollouts {
+        let [a, b] = ro.rows;
+        for t in (a..b).step_by(stride.max(1)) {
+            let past = history_of(ds, a, t);
+            let ctx = Context::build(&past, ds.rows[t].state, &[ds.rows[t].base], 0, window, 1);
+            w.motion
+                .push(ctx.dq.iter().flatten().fold(0.0, |m, v| v.abs().max(m)));
+            w.batch.push(&ctx, norm);
+            w.faulted.push(if ro.joint.is_some() { 1.0 } else { 0.0 });
+            w.joint.push(u32::from(ro.joint.unwrap_or(0)));
+        }
+    }
+    w
+}
+
+/// The encoder's fault logit and most likely joint for each window of `dq` (`[N, window, 7]`),
+/// in batches.
+pub(crate) fn encoder_outputs(enc: &RegimeEncoder, dq: &Tensor) -> Result<(Vec<f32>, Vec<u32>)> {
+    let n = dq.dim(0)?;
+    let (mut logit, mut joint) = (Vec::with_capacity(n), Vec::with_capacity(n));
+    let mut at = 0;
+    while at < n {
+        let len = 8192.min(n - at);
+        let (fl, jl) = enc.heads(&enc.encode(&dq.narrow(0, at, len)?)?)?;
+        logit.extend(fl.to_vec1::<f32>()?);
+        joint.extend(jl.argmax(D::Minus1)?.to_vec1::<u32>()?);
+        at += len;
+    }
+    Ok((logit, joint))
+}
+
 /// One training stage's optimisation: the full loss before the first step, then AdamW over every
 /// variable for `opts.epochs` cosine-decayed epochs of shuffled minibatches; after each epoch the
 /// full loss goes into the report and the progress bar. Both stages (encoder, residual) run it.
@@ -163,26 +214,12 @@ pub fn train_encoder(
     bar: &ProgressBar,
 ) -> Result<(JparcModel, HashMap<String, Tensor>, FitReport)> {
     let norm = fit_normalisation(ds);
-    // Windows: every stride-th step of every rollout.
-    let mut batch = Batch::default();
-    let (mut faulted, mut joint) = (Vec::new(), Vec::new());
-    for ro in &ds.meta.rollouts {
-        let [a, b] = ro.rows;
-        for t in (a..b).step_by(opts.stride.max(1)) {
-            let past = history_of(ds, a, t);
-            let ctx = Context::build(
-                &past,
-                ds.rows[t].state,
-                &[ds.rows[t].base],
-                0,
-                shape.window,
-                1,
-            );
-            batch.push(&ctx, &norm);
-            faulted.push(if ro.joint.is_some() { 1.0f32 } else { 0.0 });
-            joint.push(u32::from(ro.joint.unwrap_or(0)));
-        }
-    }
+    let Windows {
+        batch,
+        faulted,
+        joint,
+        ..
+    } = windows(ds, &norm, shape.window, opts.stride);
     let n = batch.len;
     if n == 0 || !faulted.contains(&1.0) || !faulted.contains(&0.0) {
         return Err(WorkerError::CalibratorConfig(
@@ -239,10 +276,7 @@ pub fn train_encoder(
         )
     })?;
     // Accuracy on the training windows.
-    let u = enc.encode(&dq)?;
-    let (fl, jl) = enc.heads(&u)?;
-    let pf: Vec<f32> = fl.to_vec1()?;
-    let pj: Vec<u32> = jl.argmax(D::Minus1)?.to_vec1()?;
+    let (pf, pj) = encoder_outputs(&enc, &dq)?;
     let det = pf
         .iter()
         .zip(&faulted)
