@@ -1,6 +1,6 @@
 //! What runs in a cell besides the env: the backbone (policy) and the calibrator, as typed specs
 //! with one string form each (`scripted`, `bc:/ckpt`, `openpi:ws://gpu:8000`; `none`, `cik`,
-//! `jparc:/ckpt`, `jparc-teacher`).
+//! `jparc:/ckpt`, `jparc-teacher`, `jparc-teacher:speed`).
 //!
 //! Like [`crate::FaultSpec`], each is a closed enum whose `FromStr` and `Display` round-trip, so a
 //! spec is parsed once where it enters (a sweep spec, a grant, a command line) and travels typed
@@ -48,7 +48,91 @@ pub enum CalibratorSpec {
     },
     /// J-PARC's data collection run as a sweep (lock faults only): each episode runs the
     /// backbone's fault-free reference and the teacher's locked rollout and attaches both.
-    JparcTeacher,
+    /// `jparc-teacher` is the study's teacher; `jparc-teacher:RULE` one beyond it.
+    JparcTeacher {
+        /// How the teacher turns a deviation into a target.
+        rule: TeacherRule,
+    },
+}
+
+/// How the J-PARC teacher turns a deviation from the fault-free reference into a target: the
+/// study's rule (Eq. 4, the default) or the options beyond it (issue 15), each a switch.
+///
+/// String form: `paper`, or the options joined by `,`: `speed`, `window=N` (`speed,window=8`).
+/// The study's rule prints as `paper`, and `jparc-teacher` with it prints without a rule, so
+/// cells and datasets of the study's teacher keep their spelling.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Default)]
+pub struct TeacherRule {
+    /// Redirect at the base action's speed, `‖a_base,xyz‖ (x^ref − x) / ‖x^ref − x‖`, instead of
+    /// Eq. 4's `α (x^ref − x)`, whose `α` scales the redirect to the reference's step and so
+    /// saturates the ±1 clip from anywhere outside the tube.
+    pub keep_speed: bool,
+    /// A lag-tolerant tube: compare the grip site with the nearest of the reference waypoints
+    /// `i+1−window ..= i+1+window` (and redirect toward that one) instead of waypoint `i+1`
+    /// alone, so a rollout that runs behind or ahead of the reference on its path is not
+    /// "outside". 0: the study's.
+    pub window: u32,
+}
+
+impl TeacherRule {
+    /// The study's teacher.
+    pub const PAPER: TeacherRule = TeacherRule {
+        keep_speed: false,
+        window: 0,
+    };
+
+    /// Whether this is the study's rule.
+    pub fn is_paper(&self) -> bool {
+        *self == Self::PAPER
+    }
+}
+
+impl fmt::Display for TeacherRule {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        let mut parts = Vec::new();
+        if self.keep_speed {
+            parts.push("speed".to_owned());
+        }
+        if self.window > 0 {
+            parts.push(format!("window={}", self.window));
+        }
+        if parts.is_empty() {
+            f.write_str("paper")
+        } else {
+            f.write_str(&parts.join(","))
+        }
+    }
+}
+
+impl FromStr for TeacherRule {
+    type Err = ComponentError;
+
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        let bad = |why: String| ComponentError::BadTeacherRule {
+            rule: s.to_owned(),
+            why,
+        };
+        if s == "paper" {
+            return Ok(TeacherRule::PAPER);
+        }
+        let mut rule = TeacherRule::PAPER;
+        for part in s.split(',') {
+            match part.split_once('=') {
+                None if part == "speed" && !rule.keep_speed => rule.keep_speed = true,
+                Some(("window", n)) if rule.window == 0 => {
+                    rule.window = n.parse().ok().filter(|w| *w > 0).ok_or_else(|| {
+                        bad(format!("window `{n}`: a number of waypoints, 1 or more"))
+                    })?;
+                }
+                _ => {
+                    return Err(bad(format!(
+                        "`{part}` is not an option (or is given twice)"
+                    )));
+                }
+            }
+        }
+        Ok(rule)
+    }
 }
 
 /// A backbone or calibrator string that names nothing, or names it wrongly.
@@ -75,6 +159,17 @@ pub enum ComponentError {
         scheme: &'static str,
         /// The protocol's usual port, for the example.
         port: u16,
+    },
+    /// A teacher rule that names nothing.
+    #[error(
+        "teacher rule `{rule}`: {why}; rules are `paper` (the study's) or `speed`, `window=N` \
+         and both joined by `,` (e.g. `speed,window=8`)"
+    )]
+    BadTeacherRule {
+        /// The spelling.
+        rule: String,
+        /// What is wrong with it.
+        why: String,
     },
     /// No calibrator of that name.
     #[error("unknown calibrator `{name}`: calibrators are {known}")]
@@ -189,7 +284,14 @@ impl CalibratorSpec {
     /// The calibrator kinds a sweep may name (`jparc` also as `jparc:PATH`).
     pub const KINDS: [&'static str; 4] = ["none", "cik", "jparc", "jparc-teacher"];
     /// Every form a calibrator spec takes.
-    pub const FORMS: [&'static str; 5] = ["none", "cik", "jparc", "jparc:PATH", "jparc-teacher"];
+    pub const FORMS: [&'static str; 6] = [
+        "none",
+        "cik",
+        "jparc",
+        "jparc:PATH",
+        "jparc-teacher",
+        "jparc-teacher:RULE",
+    ];
 
     /// `none`, `cik`, `jparc` or `jparc-teacher`: the spelling without its checkpoint.
     pub fn kind(&self) -> &'static str {
@@ -197,7 +299,7 @@ impl CalibratorSpec {
             CalibratorSpec::None => "none",
             CalibratorSpec::Cik => "cik",
             CalibratorSpec::Jparc { .. } => "jparc",
-            CalibratorSpec::JparcTeacher => "jparc-teacher",
+            CalibratorSpec::JparcTeacher { .. } => "jparc-teacher",
         }
     }
 
@@ -212,8 +314,8 @@ impl CalibratorSpec {
             (CalibratorSpec::Cik, FaultKind::Friction { .. }) => Some(
                 "cik needs an identified joint constraint (lock or range); friction is not one, so cik does not apply",
             ),
-            (CalibratorSpec::JparcTeacher, FaultKind::Lock) => None,
-            (CalibratorSpec::JparcTeacher, _) => Some(
+            (CalibratorSpec::JparcTeacher { .. }, FaultKind::Lock) => None,
+            (CalibratorSpec::JparcTeacher { .. }, _) => Some(
                 "jparc-teacher collects locked-joint rollouts (each episode runs its own fault-free reference)",
             ),
             _ => None,
@@ -229,7 +331,12 @@ impl FromStr for CalibratorSpec {
             None if s == "none" => Ok(CalibratorSpec::None),
             None if s == "cik" => Ok(CalibratorSpec::Cik),
             None if s == "jparc" => Ok(CalibratorSpec::Jparc { checkpoint: None }),
-            None if s == "jparc-teacher" => Ok(CalibratorSpec::JparcTeacher),
+            None if s == "jparc-teacher" => Ok(CalibratorSpec::JparcTeacher {
+                rule: TeacherRule::PAPER,
+            }),
+            Some(("jparc-teacher", rule)) => Ok(CalibratorSpec::JparcTeacher {
+                rule: rule.parse()?,
+            }),
             Some(("jparc", path)) if !path.trim().is_empty() => Ok(CalibratorSpec::Jparc {
                 checkpoint: Some(path.to_owned()),
             }),
@@ -247,6 +354,9 @@ impl fmt::Display for CalibratorSpec {
             CalibratorSpec::Jparc {
                 checkpoint: Some(p),
             } => write!(f, "jparc:{p}"),
+            CalibratorSpec::JparcTeacher { rule } if !rule.is_paper() => {
+                write!(f, "jparc-teacher:{rule}")
+            }
             _ => f.write_str(self.kind()),
         }
     }
@@ -270,6 +380,7 @@ macro_rules! string_serde {
 }
 string_serde!(BackboneSpec);
 string_serde!(CalibratorSpec);
+string_serde!(TeacherRule);
 
 #[cfg(test)]
 mod tests {
@@ -289,7 +400,16 @@ mod tests {
             let json = serde_json::to_string(&b).unwrap();
             assert_eq!(serde_json::from_str::<BackboneSpec>(&json).unwrap(), b);
         }
-        for s in ["none", "cik", "jparc", "jparc:/ckpt/j", "jparc-teacher"] {
+        for s in [
+            "none",
+            "cik",
+            "jparc",
+            "jparc:/ckpt/j",
+            "jparc-teacher",
+            "jparc-teacher:speed",
+            "jparc-teacher:window=8",
+            "jparc-teacher:speed,window=8",
+        ] {
             let c: CalibratorSpec = s.parse().unwrap();
             assert_eq!(c.to_string(), s);
             assert_eq!(
@@ -313,6 +433,21 @@ mod tests {
         let e = "jparc:".parse::<CalibratorSpec>().unwrap_err().to_string();
         assert!(e.contains("jparc:PATH") && e.contains("cik"), "{e}");
         assert!("CIK".parse::<CalibratorSpec>().is_err());
+        // The study's rule spelled out is the study's teacher, printed without it.
+        let paper: CalibratorSpec = "jparc-teacher:paper".parse().unwrap();
+        assert_eq!(paper.to_string(), "jparc-teacher");
+        assert_eq!(
+            "window=8,speed".parse::<TeacherRule>().unwrap().to_string(),
+            "speed,window=8"
+        );
+        for bad in ["fast", "window=0", "window=x", "speed,speed", ""] {
+            let e = bad.parse::<TeacherRule>().unwrap_err().to_string();
+            assert!(e.contains("rules are `paper`"), "{bad}: {e}");
+            let e = format!("jparc-teacher:{bad}")
+                .parse::<CalibratorSpec>()
+                .unwrap_err();
+            assert!(e.to_string().contains("rules are `paper`"), "{bad}: {e}");
+        }
     }
 
     #[test]
@@ -321,14 +456,18 @@ mod tests {
         assert!(CalibratorSpec::Cik.skip_reason(&friction).is_some());
         assert!(CalibratorSpec::Cik.skip_reason(&FaultKind::Lock).is_none());
         assert!(
-            CalibratorSpec::JparcTeacher
-                .skip_reason(&FaultKind::Lock)
-                .is_none()
+            CalibratorSpec::JparcTeacher {
+                rule: TeacherRule::PAPER
+            }
+            .skip_reason(&FaultKind::Lock)
+            .is_none()
         );
         assert!(
-            CalibratorSpec::JparcTeacher
-                .skip_reason(&friction)
-                .is_some()
+            CalibratorSpec::JparcTeacher {
+                rule: TeacherRule::PAPER
+            }
+            .skip_reason(&friction)
+            .is_some()
         );
         assert!(CalibratorSpec::None.skip_reason(&friction).is_none());
     }

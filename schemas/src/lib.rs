@@ -34,7 +34,7 @@ pub mod stats;
 pub mod sweep;
 pub mod task;
 
-pub use component::{BackboneSpec, CalibratorSpec, ComponentError};
+pub use component::{BackboneSpec, CalibratorSpec, ComponentError, TeacherRule};
 pub use fault::{FaultKind, FaultSpec, FaultSpecError, Schedule};
 pub use messages::{CellDescription, CellId, EpisodeOutcome, EpisodeReport};
 pub use metrics::{EpisodeMetrics, Measurements};

@@ -12,7 +12,7 @@ use faultgrid_research::calibrator_cmds::{
     TrainCmdOptions, TrainEncoderCmdOptions, collect_cmd, embed_cmd, eval_cmd, train_cmd,
     train_encoder_cmd,
 };
-use faultgrid_schemas::{BackboneSpec, CalibratorSpec, FaultSpec};
+use faultgrid_schemas::{BackboneSpec, CalibratorSpec, FaultSpec, TeacherRule};
 
 use super::{JobsArgs, PackArgs, TaskArgs, parse_range};
 
@@ -153,6 +153,14 @@ pub struct CollectArgs {
     /// Demonstration tube radius τ_demo (m).
     #[arg(long, default_value_t = TAU_DEMO)]
     tau: f64,
+    /// The teacher's rule: `paper` (the study's Eq. 4, redirecting with α toward waypoint
+    /// i+1), or options beyond it joined by `,`: `speed` (redirect at the base action's speed
+    /// instead of α, which saturates the clip) and `window=N` (compare with the nearest of the
+    /// waypoints i+1−N ..= i+1+N, so running behind the reference is not a deviation). The rule
+    /// goes into dataset.json and the checkpoints trained on it. A sweep names it as
+    /// `jparc-teacher:RULE`.
+    #[arg(long, default_value = "paper", conflicts_with = "from_sweep")]
+    teacher: TeacherRule,
     #[command(flatten)]
     jobs: JobsArgs,
     /// Dataset directory.
@@ -181,6 +189,7 @@ impl From<CollectArgs> for CollectCmdOptions {
             inits: a.inits,
             joints: a.joints,
             tau: a.tau,
+            teacher: a.teacher,
             jobs: a.jobs.jobs,
             out: a.out,
             from_sweep,

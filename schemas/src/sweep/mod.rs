@@ -76,7 +76,7 @@ pub struct SweepSpec {
     pub faults: Vec<FaultAxis>,
     /// Policy backbones, e.g. `scripted`, `openvla-oft`, `pi05`.
     pub backbones: Vec<String>,
-    /// Action calibrators: `none`, `cik`, `jparc`, `jparc:PATH`, `jparc-teacher`. Defaults to
+    /// Action calibrators: `none`, `cik`, `jparc`, `jparc:PATH`, `jparc-teacher[:RULE]`. Defaults to
     /// `["none"]`. An unknown one is a parse error naming its index (`calibrators[2]`).
     #[serde(default = "default_calibrators")]
     pub calibrators: Vec<CalibratorSpec>,

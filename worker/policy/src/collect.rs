@@ -6,7 +6,7 @@ use std::collections::HashMap;
 use std::sync::{Arc, Mutex};
 
 use faultgrid_env::{LiberoEnv, TaskData};
-use faultgrid_schemas::{FaultKind, FaultSpec, TaskId};
+use faultgrid_schemas::{FaultKind, FaultSpec, TaskId, TeacherRule};
 
 use crate::backbone::{Action, Backbone, ChunkConfig};
 use crate::calibrator::jparc::teacher::{Logger, StepRow, TeacherSetup};
@@ -32,6 +32,7 @@ pub fn teacher_rollout(
     joint: u8,
     reference: &[[f64; 3]],
     tau: f64,
+    rule: TeacherRule,
 ) -> Result<(EpisodeResult, Vec<StepRow>)> {
     twin.lock()
         .expect("BUG: no panics while held")
@@ -43,6 +44,7 @@ pub fn teacher_rollout(
             reference: reference.to_vec(),
             twin: Arc::clone(twin),
             tau,
+            rule,
         }),
     };
     let spec = EpisodeSpec {
@@ -111,6 +113,7 @@ pub const ATTACHMENT: &str = "jparc_teacher";
 /// to compare.
 pub struct Teacher {
     tau: f64,
+    rule: TeacherRule,
     /// One fault-free twin per task, reused across episodes (they are reset before each use).
     twins: Mutex<HashMap<TaskId, Arc<Mutex<LiberoEnv>>>>,
 }
@@ -119,10 +122,11 @@ impl Teacher {
     /// Its name in specs.
     pub const NAME: &'static str = "jparc-teacher";
 
-    /// A teacher with tube radius `tau` (m).
-    pub fn new(tau: f64) -> Teacher {
+    /// A teacher with tube radius `tau` (m) and `rule`.
+    pub fn new(tau: f64, rule: TeacherRule) -> Teacher {
         Teacher {
             tau,
+            rule,
             twins: Mutex::new(HashMap::new()),
         }
     }
@@ -142,7 +146,13 @@ impl Calibrator for Teacher {
     fn identity(&self) -> CalibratorIdentity {
         CalibratorIdentity {
             name: Self::NAME.into(),
-            checkpoint: "none".into(),
+            // What produced the rows: the study's teacher has nothing to name, a rule beyond it
+            // is named here (`speed,window=8`).
+            checkpoint: if self.rule.is_paper() {
+                "none".into()
+            } else {
+                self.rule.to_string()
+            },
         }
     }
 
@@ -185,6 +195,7 @@ impl Calibrator for Teacher {
                 reference,
                 twin,
                 tau: self.tau,
+                rule: self.rule,
             }),
         };
         let mut attachment = serde_json::json!({
@@ -193,6 +204,9 @@ impl Calibrator for Teacher {
             "chunk_len": start.chunk.chunk_len,
             "reference": {"success": rr.success, "rows": encode_rows(&rows_ref)},
         });
+        if !self.rule.is_paper() {
+            attachment["rule"] = self.rule.to_string().into();
+        }
         Ok(Box::new(WithFinish::new(
             logger.start_episode(start)?,
             move |success| {

@@ -98,7 +98,7 @@ pub fn calibrator(spec: &CalibratorSpec) -> Result<Box<dyn Calibrator>> {
         CalibratorSpec::Jparc {
             checkpoint: Some(path),
         } => Ok(Box::new(JParc::load(Path::new(path))?)),
-        CalibratorSpec::JparcTeacher => Ok(Box::new(Teacher::new(TAU_DEMO))),
+        CalibratorSpec::JparcTeacher { rule } => Ok(Box::new(Teacher::new(TAU_DEMO, *rule))),
     }
 }
 
@@ -113,6 +113,7 @@ pub fn api_key(var: Option<&str>) -> Result<Option<String>> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use faultgrid_schemas::TeacherRule;
 
     #[test]
     fn registry_names_what_exists() {
@@ -140,15 +141,19 @@ mod tests {
         for spec in [
             CalibratorSpec::None,
             CalibratorSpec::Cik,
-            CalibratorSpec::JparcTeacher,
+            CalibratorSpec::JparcTeacher {
+                rule: TeacherRule::PAPER,
+            },
         ] {
             let c = calibrator(&spec).unwrap();
             assert_eq!(c.identity().name, spec.kind());
         }
         assert!(
-            calibrator(&CalibratorSpec::JparcTeacher)
-                .unwrap()
-                .uses_oracle_fault()
+            calibrator(&CalibratorSpec::JparcTeacher {
+                rule: TeacherRule::PAPER
+            })
+            .unwrap()
+            .uses_oracle_fault()
         );
         let err = calibrator(&CalibratorSpec::Jparc {
             checkpoint: Some("/nonexistent".into()),

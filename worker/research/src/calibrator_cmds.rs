@@ -9,7 +9,7 @@ use std::path::PathBuf;
 use std::str::FromStr;
 
 use faultgrid_env::ScenePack;
-use faultgrid_schemas::{BackboneSpec, CalibratorSpec, FaultKind, FaultSpec};
+use faultgrid_schemas::{BackboneSpec, CalibratorSpec, FaultKind, FaultSpec, TeacherRule};
 
 use crate::compare::{Outcome, comparison_markdown};
 use crate::jparc::data::{CollectOptions, Dataset, TRAIN_JOINTS, collect};
@@ -37,6 +37,8 @@ pub struct CollectCmdOptions {
     pub joints: Vec<u8>,
     /// Demonstration tube radius τ_demo (m).
     pub tau: f64,
+    /// The teacher's rule (the study's: [`TeacherRule::PAPER`]).
+    pub teacher: TeacherRule,
     /// Threads, each with its own env.
     pub jobs: usize,
     /// Dataset directory.
@@ -338,6 +340,7 @@ pub fn collect_cmd(a: &CollectCmdOptions) -> Result<()> {
             let mut opts = CollectOptions::study(tasks, a.inits.clone().collect(), a.jobs);
             opts.joints = joints_or_default(&a.joints);
             opts.tau = a.tau;
+            opts.rule = a.teacher;
             let bar = bar(
                 opts.tasks.len() * opts.inits.len() * (1 + opts.joints.len()),
                 "rollouts",

@@ -24,7 +24,7 @@ use faultgrid_policy::registry::{self, BackboneOptions};
 use faultgrid_policy::{ChunkConfig, WorkerError};
 use faultgrid_research::jparc::data::{CollectOptions, Dataset, collect};
 use faultgrid_research::jparc::train::{FitOptions, train_encoder, train_residual};
-use faultgrid_schemas::{FaultKind, FaultSpec};
+use faultgrid_schemas::{FaultKind, FaultSpec, TeacherRule};
 use indicatif::ProgressBar;
 
 const TASK: &str = "libero_spatial/0";
@@ -598,8 +598,57 @@ fn a_gate_zeroes_the_residual_below_the_encoders_fault_probability_and_changes_n
 /// it, at the ±1 clip, and past the reference's end.
 #[test]
 fn the_teacher_logs_what_it_compared_and_executes_the_clipped_redirect_step_by_step() {
+    let c = replay_teacher(TeacherRule::PAPER);
+    for (what, n) in [
+        ("inside the tube", c.inside),
+        ("outside it", c.outside),
+        ("at the clip", c.clipped),
+        ("past the reference", c.past),
+    ] {
+        assert!(n > 0, "no step {what}");
+    }
+    assert_eq!(c.off_next, 0, "the study compares with waypoint i+1 only");
+}
+
+/// The same replay under the rule beyond the study, `speed,window=4`: the waypoint compared
+/// with is the nearest of `i−3 ..= i+5` (recomputed here by brute force), and outside the tube
+/// the redirect has the base action's length, so it reaches the clip less often than Eq. 4.
+#[test]
+fn a_teacher_rule_beyond_the_study_changes_the_waypoint_and_the_redirect_and_nothing_else() {
+    let rule: TeacherRule = "speed,window=4".parse().unwrap();
+    let c = replay_teacher(rule);
+    let paper = replay_teacher(TeacherRule::PAPER);
+    assert!(
+        c.off_next > 0,
+        "the window chose another waypoint somewhere"
+    );
+    assert!(c.outside > 0 && c.past > 0, "{c:?}");
+    assert!(
+        c.clipped * paper.outside < paper.clipped * c.outside.max(1),
+        "clipped share: speed {c:?} vs paper {paper:?}"
+    );
+}
+
+/// What [`replay_teacher`] saw.
+#[derive(Debug, Default)]
+struct TeacherSteps {
+    inside: usize,
+    outside: usize,
+    clipped: usize,
+    past: usize,
+    /// Steps compared with a waypoint other than `i + 1`.
+    off_next: usize,
+}
+
+/// A real teacher rollout (scripted, libero_spatial/0, init 0, `lock:j2`) under `rule`, replayed
+/// step by step in a second env with a fault-free twin of its own: the logged grip site is the
+/// env's bit for bit; the waypoint compared with is the reference's (waypoint `i + 1`, or the
+/// nearest within the rule's window) while there is one, and where a twin synchronised to the
+/// faulted state went under the base action after that; what ran is `clip` of the rule's
+/// redirect (Eq. 4, or at the base's speed), rotation and gripper the base's.
+fn replay_teacher(rule: TeacherRule) -> TeacherSteps {
     use faultgrid_policy::calibrator::clip;
-    use faultgrid_policy::calibrator::jparc::teacher::{EPS, TAU_DEMO, teacher_xyz};
+    use faultgrid_policy::calibrator::jparc::teacher::{EPS, TAU_DEMO, norm, teacher_xyz};
     use faultgrid_policy::collect::{reference_rollout, teacher_rollout, waypoints};
     use faultgrid_policy::episode::WAIT_ACTION;
     use std::sync::{Arc, Mutex};
@@ -621,6 +670,7 @@ fn the_teacher_logs_what_it_compared_and_executes_the_clipped_redirect_step_by_s
         joint,
         &reference,
         TAU_DEMO,
+        rule,
     )
     .unwrap();
     assert!(
@@ -641,27 +691,36 @@ fn the_teacher_logs_what_it_compared_and_executes_the_clipped_redirect_step_by_s
     for _ in 0..replay.task().meta.wait_steps {
         replay.step(&WAIT_ACTION).unwrap();
     }
-    let (mut inside, mut outside, mut clipped, mut past) = (0, 0, 0, 0);
+    let dist = |a: [f64; 3], b: [f64; 3]| norm([a[0] - b[0], a[1] - b[1], a[2] - b[2]]);
+    let mut c = TeacherSteps::default();
+    let w = rule.window as usize;
     for (i, row) in rows.iter().enumerate() {
         let x = replay.eef_pos();
         assert_eq!(row.eef, x, "step {i}: the logged grip site is the env's");
         let (cur, next) = if i + 1 < reference.len() {
-            (reference[i], reference[i + 1])
+            let mut j = i + 1;
+            for k in (i + 1).saturating_sub(w).max(1)..=(i + 1 + w).min(reference.len() - 1) {
+                if dist(reference[k], x) < dist(reference[j], x) {
+                    j = k;
+                }
+            }
+            c.off_next += usize::from(j != i + 1);
+            (reference[j - 1], reference[j])
         } else {
-            past += 1;
+            c.past += 1;
             mine.sync_from(&replay).unwrap();
             mine.step(&row.base).unwrap();
             (x, mine.eef_pos())
         };
         assert_eq!(row.reference, next, "step {i}: the waypoint compared with");
-        let xyz = teacher_xyz(
-            [row.base[0], row.base[1], row.base[2]],
-            x,
-            cur,
-            next,
-            TAU_DEMO,
-            EPS,
-        );
+        let base = [row.base[0], row.base[1], row.base[2]];
+        let d = dist(x, next);
+        let xyz = if rule.keep_speed && d > TAU_DEMO {
+            let s = norm(base);
+            std::array::from_fn(|k| s * (next[k] - x[k]) / d)
+        } else {
+            teacher_xyz(base, x, cur, next, TAU_DEMO, EPS)
+        };
         let mut want = row.base;
         want[..3].copy_from_slice(&xyz);
         let want = clip(want);
@@ -671,29 +730,17 @@ fn the_teacher_logs_what_it_compared_and_executes_the_clipped_redirect_step_by_s
             row.base[3..],
             "step {i}: rotation and gripper"
         );
-        let d =
-            ((x[0] - next[0]).powi(2) + (x[1] - next[1]).powi(2) + (x[2] - next[2]).powi(2)).sqrt();
         if d <= TAU_DEMO {
-            inside += 1;
+            c.inside += 1;
             assert_eq!(row.exec[..3], row.base[..3], "step {i}: inside the tube");
         } else {
-            outside += 1;
+            c.outside += 1;
             if xyz.iter().any(|v| v.abs() > 1.0) {
-                clipped += 1;
+                c.clipped += 1;
             }
         }
         replay.step(&row.exec).unwrap();
     }
-    eprintln!(
-        "{} steps: {inside} inside the tube, {outside} outside ({clipped} clipped), {past} past the reference",
-        rows.len()
-    );
-    for (what, n) in [
-        ("inside the tube", inside),
-        ("outside it", outside),
-        ("at the clip", clipped),
-        ("past the reference", past),
-    ] {
-        assert!(n > 0, "no step {what}");
-    }
+    eprintln!("{rule}: {} steps, {c:?}", rows.len());
+    c
 }

@@ -17,7 +17,7 @@ use std::sync::{Arc, Mutex};
 
 use candle_core::{DType, Device, Tensor};
 use faultgrid_env::{LiberoEnv, ScenePack};
-use faultgrid_schemas::TaskId;
+use faultgrid_schemas::{TaskId, TeacherRule};
 use indicatif::ProgressBar;
 use serde::{Deserialize, Serialize};
 
@@ -44,6 +44,8 @@ pub struct CollectOptions {
     pub joints: Vec<u8>,
     /// `τ_demo` (m).
     pub tau: f64,
+    /// How the teacher turns deviations into targets (the study's by default).
+    pub rule: TeacherRule,
     /// Worker threads, one env each.
     pub jobs: usize,
 }
@@ -78,6 +80,10 @@ pub struct DatasetMeta {
     pub scene_pack: String,
     /// `τ_demo` used.
     pub tau: f64,
+    /// The teacher's rule; absent (the study's) in datasets of the study's teacher, so their
+    /// `dataset.json` is what it always was.
+    #[serde(default, skip_serializing_if = "TeacherRule::is_paper")]
+    pub teacher: TeacherRule,
     /// Chunk length `K` of every stored base chunk.
     pub chunk_len: usize,
     /// Every rollout, in collection order.
@@ -142,6 +148,7 @@ pub fn collect(
             backbone: format!("{}@{}", id.name, id.version),
             scene_pack: pack.manifest().pack_hash.clone(),
             tau: opts.tau,
+            teacher: opts.rule,
             chunk_len: chunk.chunk_len,
             rollouts: Vec::new(),
         },
@@ -184,7 +191,9 @@ fn rollouts_for(
         return Ok(out);
     }
     for &j in &opts.joints {
-        let (r, rows) = teacher_rollout(env, twin, backbone, init, chunk, j, &reference, opts.tau)?;
+        let (r, rows) = teacher_rollout(
+            env, twin, backbone, init, chunk, j, &reference, opts.tau, opts.rule,
+        )?;
         bar.inc(1);
         if r.success {
             kept.fetch_add(1, Ordering::Relaxed);
@@ -214,6 +223,7 @@ impl Dataset {
                 backbone,
                 scene_pack,
                 tau: TAU_DEMO,
+                teacher: TeacherRule::PAPER,
                 chunk_len: ChunkConfig::STUDY.chunk_len,
                 rollouts: Vec::new(),
             },
@@ -221,8 +231,22 @@ impl Dataset {
             chunk_row: Vec::new(),
         };
         let mut last_ref: Option<(String, usize)> = None;
+        let mut rule: Option<TeacherRule> = None;
         for (task, init, joint, att) in episodes {
             ds.meta.tau = att["tau"].as_f64().unwrap_or(TAU_DEMO);
+            let this: TeacherRule = match att["rule"].as_str() {
+                None => TeacherRule::PAPER,
+                Some(r) => r.parse()?,
+            };
+            if rule.is_some_and(|r| r != this) {
+                return Err(WorkerError::CalibratorConfig(format!(
+                    "the sweep's teacher episodes were collected under two rules ({} and {this}): \
+                     one dataset is one teacher; collect each rule in its own sweep",
+                    rule.expect("BUG: checked")
+                )));
+            }
+            rule = Some(this);
+            ds.meta.teacher = this;
             if let Some(k) = att["chunk_len"].as_u64() {
                 ds.meta.chunk_len = k as usize;
             }
@@ -435,6 +459,7 @@ impl CollectOptions {
             inits,
             joints: TRAIN_JOINTS.to_vec(),
             tau: TAU_DEMO,
+            rule: TeacherRule::PAPER,
             jobs,
         }
     }

@@ -456,6 +456,10 @@ pub fn train_residual(
         "teacher_rollouts_kept": ds.kept_teacher().count(),
         "tau": ds.meta.tau,
     });
+    if !ds.meta.teacher.is_paper() {
+        // Only beyond the study, so the study's checkpoints keep their bytes and hashes.
+        training["residual"]["teacher"] = ds.meta.teacher.to_string().into();
+    }
     let config = JparcConfig {
         format: CONFIG_FORMAT,
         stage: "calibrator".into(),

@@ -11,10 +11,16 @@
 //! supplies the waypoint: a fault-free twin of the env is synchronised to the faulted state
 //! ([`LiberoEnv::sync_from`]) and steps the base action; `x^ref_i = x_i` and `x^ref_{i+1}` is
 //! where the twin's grip site went.
+//!
+//! Beyond the study ([`TeacherRule`], issue 15): `speed` redirects at the base action's speed
+//! instead of Eq. 4's `α`, and `window=N` compares with the nearest of waypoints `i+1..=i+1+N`
+//! (redirecting toward that one), so running behind the reference on its path is not a
+//! deviation. The study's rule is [`TeacherRule::PAPER`], the default.
 
 use std::sync::{Arc, Mutex};
 
 use faultgrid_env::LiberoEnv;
+use faultgrid_schemas::TeacherRule;
 
 use super::tokens::{STATE_DIM, state_of};
 use crate::backbone::Action;
@@ -51,6 +57,58 @@ pub fn teacher_xyz(
     }
     let alpha = norm(base_xyz) / norm(sub(ref_next, ref_cur)).max(eps);
     to_ref.map(|v| alpha * v)
+}
+
+/// [`teacher_xyz`] under `rule`: with `keep_speed`, outside the tube the redirect has the base
+/// action's length, `‖base_xyz‖ (ref_next − x) / ‖ref_next − x‖`; otherwise it is Eq. 4.
+pub fn teacher_xyz_with(
+    rule: TeacherRule,
+    base_xyz: [f64; 3],
+    x: [f64; 3],
+    ref_cur: [f64; 3],
+    ref_next: [f64; 3],
+    tau: f64,
+    eps: f64,
+) -> [f64; 3] {
+    if !rule.keep_speed {
+        return teacher_xyz(base_xyz, x, ref_cur, ref_next, tau, eps);
+    }
+    let to_ref = sub(ref_next, x);
+    let d = norm(to_ref);
+    if d <= tau {
+        return base_xyz;
+    }
+    let speed = norm(base_xyz);
+    to_ref.map(|v| speed * v / d)
+}
+
+/// The reference waypoints the teacher compares `x` with before step `i`, `(x^ref_{j−1},
+/// x^ref_j)`: `j = i + 1` (the study), or with `window > 0` the `j` in
+/// `i+1−window ..= i+1+window` (within `1..T`) nearest to `x`, the first of equals, so a rollout
+/// running behind or ahead of the reference on its path is compared with where it is on it.
+/// `None` once `i + 1` is past the reference's end (the synchronised replan supplies the
+/// waypoint then).
+pub fn waypoint(
+    reference: &[[f64; 3]],
+    i: usize,
+    x: [f64; 3],
+    window: u32,
+) -> Option<([f64; 3], [f64; 3])> {
+    if i + 1 >= reference.len() {
+        return None;
+    }
+    let w = window as usize;
+    let (first, last) = (
+        (i + 1).saturating_sub(w).max(1),
+        (i + 1 + w).min(reference.len() - 1),
+    );
+    let mut j = i + 1;
+    for k in first..=last {
+        if norm(sub(reference[k], x)) < norm(sub(reference[j], x)) {
+            j = k;
+        }
+    }
+    Some((reference[j - 1], reference[j]))
 }
 
 /// One logged step of a rollout.
@@ -91,6 +149,8 @@ pub struct TeacherSetup {
     pub twin: Arc<Mutex<LiberoEnv>>,
     /// `τ_demo`.
     pub tau: f64,
+    /// How deviations become targets.
+    pub rule: TeacherRule,
 }
 
 impl Calibrator for Logger {
@@ -110,6 +170,7 @@ impl Calibrator for Logger {
             reference: t.reference.clone(),
             twin: Arc::clone(&t.twin),
             tau: t.tau,
+            rule: t.rule,
         });
         Ok(Box::new(LoggerEpisode {
             sink: Arc::clone(&self.sink),
@@ -125,6 +186,7 @@ struct TeacherRun {
     reference: Vec<[f64; 3]>,
     twin: Arc<Mutex<LiberoEnv>>,
     tau: f64,
+    rule: TeacherRule,
 }
 
 struct LoggerEpisode {
@@ -148,16 +210,18 @@ impl CalibratorEpisode for LoggerEpisode {
         let mut reference = x;
         if let Some(t) = self.teacher.as_mut() {
             let i = self.step;
-            let (cur, next) = if i + 1 < t.reference.len() {
-                (t.reference[i], t.reference[i + 1])
-            } else {
-                let mut twin = t.twin.lock().expect("BUG: no panics while held");
-                twin.sync_from(env)?;
-                twin.step(base)?;
-                (x, twin.eef_pos())
+            let (cur, next) = match waypoint(&t.reference, i, x, t.rule.window) {
+                Some(pair) => pair,
+                None => {
+                    let mut twin = t.twin.lock().expect("BUG: no panics while held");
+                    twin.sync_from(env)?;
+                    twin.step(base)?;
+                    (x, twin.eef_pos())
+                }
             };
             reference = next;
-            let xyz = teacher_xyz([base[0], base[1], base[2]], x, cur, next, t.tau, EPS);
+            let base_xyz = [base[0], base[1], base[2]];
+            let xyz = teacher_xyz_with(t.rule, base_xyz, x, cur, next, t.tau, EPS);
             out[..3].copy_from_slice(&xyz);
             out = clip(out);
         }
@@ -218,5 +282,49 @@ mod tests {
         let got = teacher_xyz(base, [0.0; 3], r, r, TAU_DEMO, EPS);
         // α = 0.1 / ε
         assert!((got[1] - 0.1 / EPS * 0.1).abs() < 1e-9, "{got:?}");
+    }
+
+    #[test]
+    fn keep_speed_redirects_at_the_base_actions_length() {
+        let speed = TeacherRule {
+            keep_speed: true,
+            window: 0,
+        };
+        let base = [0.3, 0.0, 0.4]; // ‖a_base‖ = 0.5
+        let (x, cur, next) = ([0.0; 3], [0.05, 0.0, 0.0], [0.0, 0.06, 0.0]);
+        let got = teacher_xyz_with(speed, base, x, cur, next, TAU_DEMO, EPS);
+        assert!(
+            (got[1] - 0.5).abs() < 1e-12 && got[0] == 0.0 && got[2] == 0.0,
+            "{got:?}"
+        );
+        // Inside the tube the base stands, as in Eq. 4; the paper rule is Eq. 4 exactly.
+        let near = [0.0, 0.01, 0.0];
+        assert_eq!(
+            teacher_xyz_with(speed, base, x, cur, near, TAU_DEMO, EPS),
+            base
+        );
+        assert_eq!(
+            teacher_xyz_with(TeacherRule::PAPER, base, x, cur, next, TAU_DEMO, EPS),
+            teacher_xyz(base, x, cur, next, TAU_DEMO, EPS)
+        );
+    }
+
+    #[test]
+    fn a_window_picks_the_nearest_waypoint_around_the_next() {
+        let r: Vec<[f64; 3]> = (0..8).map(|k| [0.01 * k as f64, 0.0, 0.0]).collect();
+        // The grip site lags at waypoint 1 before step 3: the study compares with waypoint 4.
+        let x = [0.011, 0.0, 0.0];
+        assert_eq!(waypoint(&r, 3, x, 0), Some((r[3], r[4])));
+        // A window of 3 reaches back to waypoint 1, where it is.
+        assert_eq!(waypoint(&r, 3, x, 3), Some((r[0], r[1])));
+        // A window of 1 reaches 3..=5: 3 is the nearest of those.
+        assert_eq!(waypoint(&r, 3, x, 1), Some((r[2], r[3])));
+        // Ahead of the reference, it finds the waypoint it is at.
+        let ahead = [0.052, 0.0, 0.0];
+        assert_eq!(waypoint(&r, 1, ahead, 8), Some((r[4], r[5])));
+        // Never before waypoint 1 nor past the end; past the end there is none.
+        assert_eq!(waypoint(&r, 0, [-1.0, 0.0, 0.0], 8), Some((r[0], r[1])));
+        assert_eq!(waypoint(&r, 6, [1.0, 0.0, 0.0], 8), Some((r[6], r[7])));
+        assert_eq!(waypoint(&r, 7, x, 8), None);
     }
 }
