@@ -315,6 +315,7 @@ mod tests {
                 backbone: "scripted@1".into(),
                 scene_pack: "p".into(),
                 tau: 0.02,
+                teacher: Default::default(),
                 chunk_len: 8,
                 rollouts: vec![
                     rollout("none", None, true, [0, 1]),
@@ -382,6 +383,7 @@ mod tests {
                 backbone: "scripted@1".into(),
                 scene_pack: "p".into(),
                 tau: 0.02,
+                teacher: Default::default(),
                 chunk_len: 8,
                 rollouts: vec![
                     rollout("none", None, true, [0, 20]),
