@@ -300,6 +300,10 @@ pub struct TrainArgs {
     /// Checkpoint directory [default: $FAULTGRID_JPARC, else ~/.cache/faultgrid/jparc/default].
     #[arg(long)]
     out: Option<PathBuf>,
+    /// Train on these suites' rollouts of the dataset only (comma-separated), e.g. to compare
+    /// teachers on one suite of a larger collection.
+    #[arg(long, value_delimiter = ',')]
+    only_suites: Vec<faultgrid_schemas::Suite>,
     #[command(flatten)]
     fit: FitArgs,
 }
@@ -313,6 +317,7 @@ impl From<TrainArgs> for TrainCmdOptions {
             no_regime: a.no_regime,
             no_history: a.no_history,
             out: a.out,
+            only_suites: a.only_suites,
             fit: a.fit.into(),
         }
     }

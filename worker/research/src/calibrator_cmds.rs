@@ -9,7 +9,7 @@ use std::path::PathBuf;
 use std::str::FromStr;
 
 use faultgrid_env::ScenePack;
-use faultgrid_schemas::{BackboneSpec, CalibratorSpec, FaultKind, FaultSpec, TeacherRule};
+use faultgrid_schemas::{BackboneSpec, CalibratorSpec, FaultKind, FaultSpec, Suite, TeacherRule};
 
 use crate::compare::{Outcome, comparison_markdown};
 use crate::jparc::data::{CollectOptions, Dataset, TRAIN_JOINTS, collect};
@@ -198,6 +198,8 @@ pub struct TrainCmdOptions {
     pub no_history: bool,
     /// Checkpoint directory; `None`: `$FAULTGRID_JPARC`, else `~/.cache/faultgrid/jparc/default`.
     pub out: Option<PathBuf>,
+    /// Train on these suites' rollouts of the dataset only; empty: all of it.
+    pub only_suites: Vec<Suite>,
     /// How to fit.
     pub fit: FitCmdOptions,
 }
@@ -475,7 +477,20 @@ pub fn train_encoder_cmd(a: &TrainEncoderCmdOptions) -> Result<()> {
 
 /// `calibrator train`: train `f_θ` with the encoder frozen and write a deployable checkpoint.
 pub fn train_cmd(a: &TrainCmdOptions) -> Result<()> {
-    let ds = Dataset::load(&a.data)?;
+    let mut ds = Dataset::load(&a.data)?;
+    if !a.only_suites.is_empty() {
+        ds = ds.restrict(|task| {
+            task.parse::<faultgrid_schemas::TaskId>()
+                .is_ok_and(|t| a.only_suites.contains(&t.suite))
+        });
+        if ds.kept_teacher().next().is_none() {
+            return Err(WorkerError::CalibratorConfig(format!(
+                "{}: no successful teacher rollouts of {:?} in the dataset",
+                a.data.display(),
+                a.only_suites
+            )));
+        }
+    }
     let encoder = JparcModel::load(&a.encoder)?;
     let tensors = candle_core::safetensors::load(
         a.encoder
@@ -500,6 +515,10 @@ pub fn train_cmd(a: &TrainCmdOptions) -> Result<()> {
         &bar,
     )?;
     bar.finish_and_clear();
+    if !a.only_suites.is_empty() {
+        let suites: Vec<&str> = a.only_suites.iter().map(|s| s.as_str()).collect();
+        model.config.training["residual"]["only_suites"] = suites.into();
+    }
     let out = a
         .out
         .clone()

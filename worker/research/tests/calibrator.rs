@@ -387,6 +387,31 @@ fn collection_pairs_reference_and_teacher_rollouts_and_round_trips() {
     assert_eq!(back.meta, ds.meta);
     assert_eq!(back.chunk_row, ds.chunk_row);
     assert_eq!(back.rows, ds.rows);
+
+    // A part of it (`train --only-suites`): init 0's rollouts renamed to another task and
+    // left out, init 1's kept bit for bit, renumbered from row 0.
+    let mut two = ds.clone();
+    for r in two.meta.rollouts.iter_mut().filter(|r| r.init == 0) {
+        r.task = "libero_goal/0".into();
+    }
+    let part = two.restrict(|t| t == TASK);
+    let init1: Vec<_> = ds.meta.rollouts.iter().filter(|r| r.init == 1).collect();
+    assert_eq!(part.meta.rollouts.len(), init1.len());
+    assert_eq!(part.meta.rollouts[0].rows[0], 0);
+    for (a, b) in part.meta.rollouts.iter().zip(&init1) {
+        assert_eq!((&a.fault, a.success, a.init), (&b.fault, b.success, 1));
+        assert_eq!(
+            part.rows[a.rows[0]..a.rows[1]],
+            ds.rows[b.rows[0]..b.rows[1]]
+        );
+        assert_eq!(a.chunks[1] - a.chunks[0], b.chunks[1] - b.chunks[0]);
+    }
+    assert!(part.chunk_row.iter().all(|&r| part.rows[r].chunk.is_some()));
+    let all = ds.restrict(|_| true);
+    assert_eq!(
+        (all.meta, all.rows, all.chunk_row),
+        (ds.meta.clone(), ds.rows.clone(), ds.chunk_row.clone())
+    );
 }
 
 #[test]

@@ -442,6 +442,31 @@ impl Dataset {
         })
     }
 
+    /// The rollouts of the tasks `keep` accepts (rows and chunks renumbered), for training on a
+    /// part of a larger collection: the rollouts are the ones collected, bit for bit.
+    pub fn restrict(&self, keep: impl Fn(&str) -> bool) -> Dataset {
+        let mut out = Dataset {
+            meta: DatasetMeta {
+                rollouts: Vec::new(),
+                ..self.meta.clone()
+            },
+            rows: Vec::new(),
+            chunk_row: Vec::new(),
+        };
+        for r in self.meta.rollouts.iter().filter(|r| keep(&r.task)) {
+            let rows = self.rows[r.rows[0]..r.rows[1]].to_vec();
+            out.push_rollout(
+                r.task.clone(),
+                r.init,
+                r.fault.clone(),
+                r.joint,
+                r.success,
+                rows,
+            );
+        }
+        out
+    }
+
     /// Successful teacher rollouts.
     pub fn kept_teacher(&self) -> impl Iterator<Item = &Rollout> {
         self.meta
