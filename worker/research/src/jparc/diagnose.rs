@@ -290,6 +290,23 @@ mod tests {
         }
     }
 
+    /// A dataset of `rows` cut into `rollouts`.
+    fn dataset_of(rows: Vec<StepRow>, rollouts: Vec<Rollout>) -> Dataset {
+        Dataset {
+            meta: DatasetMeta {
+                format: 1,
+                backbone: "scripted@1".into(),
+                scene_pack: "p".into(),
+                tau: 0.02,
+                teacher: Default::default(),
+                chunk_len: 8,
+                rollouts,
+            },
+            rows,
+            chunk_row: vec![],
+        }
+    }
+
     #[test]
     fn counts_targets_clips_and_lag_per_group() {
         let o = [0.0; 3];
@@ -309,24 +326,15 @@ mod tests {
             // lock:j5, failed: not a training rollout, left out
             row([0.0, 0.0, 0.5], [0.0, 1.0, 0.5], o, [0.0, 0.5, 0.0]),
         ];
-        let ds = Dataset {
-            meta: DatasetMeta {
-                format: 1,
-                backbone: "scripted@1".into(),
-                scene_pack: "p".into(),
-                tau: 0.02,
-                teacher: Default::default(),
-                chunk_len: 8,
-                rollouts: vec![
-                    rollout("none", None, true, [0, 1]),
-                    rollout("lock:j2", Some(2), true, [1, 3]),
-                    rollout("lock:j4", Some(4), true, [3, 4]),
-                    rollout("lock:j5", Some(5), false, [4, 5]),
-                ],
-            },
+        let ds = dataset_of(
             rows,
-            chunk_row: vec![],
-        };
+            vec![
+                rollout("none", None, true, [0, 1]),
+                rollout("lock:j2", Some(2), true, [1, 3]),
+                rollout("lock:j4", Some(4), true, [3, 4]),
+                rollout("lock:j5", Some(5), false, [4, 5]),
+            ],
+        );
         let s = target_stats(&ds);
         let groups: Vec<&str> = s.iter().map(|t| t.group.as_str()).collect();
         assert_eq!(groups, ["lock:j2", "lock:j4", "all locks", "fault-free"]);
@@ -377,23 +385,14 @@ mod tests {
                 push(0.01 * f64::from(t));
             }
         }
-        Dataset {
-            meta: DatasetMeta {
-                format: 1,
-                backbone: "scripted@1".into(),
-                scene_pack: "p".into(),
-                tau: 0.02,
-                teacher: Default::default(),
-                chunk_len: 8,
-                rollouts: vec![
-                    rollout("none", None, true, [0, 20]),
-                    rollout("lock:j2", Some(2), true, [20, 30]),
-                    rollout("lock:j4", Some(4), false, [30, 40]),
-                ],
-            },
+        dataset_of(
             rows,
-            chunk_row: vec![],
-        }
+            vec![
+                rollout("none", None, true, [0, 20]),
+                rollout("lock:j2", Some(2), true, [20, 30]),
+                rollout("lock:j4", Some(4), false, [30, 40]),
+            ],
+        )
     }
 
     /// A fresh encoder whose heads ignore the window: fault logit `fault`, joint 2 most likely.

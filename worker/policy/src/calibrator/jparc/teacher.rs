@@ -51,12 +51,7 @@ pub fn teacher_xyz(
     tau: f64,
     eps: f64,
 ) -> [f64; 3] {
-    let to_ref = sub(ref_next, x);
-    if norm(to_ref) <= tau {
-        return base_xyz;
-    }
-    let alpha = norm(base_xyz) / norm(sub(ref_next, ref_cur)).max(eps);
-    to_ref.map(|v| alpha * v)
+    teacher_xyz_with(TeacherRule::PAPER, base_xyz, x, ref_cur, ref_next, tau, eps)
 }
 
 /// [`teacher_xyz`] under `rule`: with `keep_speed`, outside the tube the redirect has the base
@@ -70,16 +65,17 @@ pub fn teacher_xyz_with(
     tau: f64,
     eps: f64,
 ) -> [f64; 3] {
-    if !rule.keep_speed {
-        return teacher_xyz(base_xyz, x, ref_cur, ref_next, tau, eps);
-    }
     let to_ref = sub(ref_next, x);
     let d = norm(to_ref);
     if d <= tau {
         return base_xyz;
     }
-    let speed = norm(base_xyz);
-    to_ref.map(|v| speed * v / d)
+    let scale = if rule.keep_speed {
+        norm(base_xyz) / d
+    } else {
+        norm(base_xyz) / norm(sub(ref_next, ref_cur)).max(eps)
+    };
+    to_ref.map(|v| scale * v)
 }
 
 /// The reference waypoints the teacher compares `x` with before step `i`, `(x^ref_{j−1},
