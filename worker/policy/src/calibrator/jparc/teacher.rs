@@ -70,12 +70,12 @@ pub fn teacher_xyz_with(
     if d <= tau {
         return base_xyz;
     }
-    let scale = if rule.keep_speed {
-        norm(base_xyz) / d
-    } else {
-        norm(base_xyz) / norm(sub(ref_next, ref_cur)).max(eps)
-    };
-    to_ref.map(|v| scale * v)
+    let speed = norm(base_xyz);
+    if rule.keep_speed {
+        return to_ref.map(|v| speed * v / d);
+    }
+    let alpha = speed / norm(sub(ref_next, ref_cur)).max(eps);
+    to_ref.map(|v| alpha * v)
 }
 
 /// The reference waypoints the teacher compares `x` with before step `i`, `(x^ref_{j−1},
