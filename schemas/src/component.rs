@@ -81,6 +81,9 @@ impl TeacherRule {
         window: 0,
     };
 
+    /// The largest `window`: more waypoints than any suite's step budget (520) has.
+    pub const MAX_WINDOW: u32 = 999;
+
     /// Whether this is the study's rule.
     pub fn is_paper(&self) -> bool {
         *self == Self::PAPER
@@ -120,9 +123,16 @@ impl FromStr for TeacherRule {
             match part.split_once('=') {
                 None if part == "speed" && !rule.keep_speed => rule.keep_speed = true,
                 Some(("window", n)) if rule.window == 0 => {
-                    rule.window = n.parse().ok().filter(|w| *w > 0).ok_or_else(|| {
-                        bad(format!("window `{n}`: a number of waypoints, 1 or more"))
-                    })?;
+                    rule.window = n
+                        .parse()
+                        .ok()
+                        .filter(|w| (1..=TeacherRule::MAX_WINDOW).contains(w))
+                        .ok_or_else(|| {
+                            bad(format!(
+                                "window `{n}`: a number of waypoints from 1 to {}",
+                                TeacherRule::MAX_WINDOW
+                            ))
+                        })?;
                 }
                 _ => {
                     return Err(bad(format!(
@@ -440,7 +450,15 @@ mod tests {
             "window=8,speed".parse::<TeacherRule>().unwrap().to_string(),
             "speed,window=8"
         );
-        for bad in ["fast", "window=0", "window=x", "speed,speed", ""] {
+        assert_eq!("window=999".parse::<TeacherRule>().unwrap().window, 999);
+        for bad in [
+            "fast",
+            "window=0",
+            "window=1000",
+            "window=x",
+            "speed,speed",
+            "",
+        ] {
             let e = bad.parse::<TeacherRule>().unwrap_err().to_string();
             assert!(e.contains("rules are `paper`"), "{bad}: {e}");
             let e = format!("jparc-teacher:{bad}")

@@ -62,9 +62,9 @@ impl JsonSchema for CalibratorSpec {
     }
     fn json_schema(_: &mut SchemaGenerator) -> Schema {
         json_schema!({
-            "description": "A calibrator as its string form: `none`, `cik`, `jparc` (the default checkpoint), `jparc:PATH`, `jparc-teacher` (the study's teacher) or `jparc-teacher:RULE` (`speed`, `window=N`, or both joined by `,`).",
+            "description": "A calibrator as its string form: `none`, `cik`, `jparc` (the default checkpoint), `jparc:PATH`, `jparc-teacher` (the study's teacher) or `jparc-teacher:RULE` (`speed`, `window=N` with N from 1 to 999, or both joined by `,`).",
             "type": "string",
-            "pattern": "^(none|cik|jparc|jparc:.*\\S.*|jparc-teacher|jparc-teacher:(paper|speed|window=[1-9][0-9]*|speed,window=[1-9][0-9]*|window=[1-9][0-9]*,speed))$"
+            "pattern": "^(none|cik|jparc|jparc:.*\\S.*|jparc-teacher|jparc-teacher:(paper|speed|window=[1-9][0-9]{0,2}|speed,window=[1-9][0-9]{0,2}|window=[1-9][0-9]{0,2},speed))$"
         })
     }
 }
