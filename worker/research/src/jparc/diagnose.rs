@@ -20,6 +20,7 @@ use std::collections::BTreeSet;
 
 use faultgrid_policy::calibrator::jparc::teacher::norm;
 
+use faultgrid_policy::calibrator::jparc::infer::fault_probability;
 use faultgrid_policy::calibrator::jparc::model::JparcModel;
 use serde::Serialize;
 
@@ -192,9 +193,10 @@ pub fn encoder_recall(
         &candle_core::Device::Cpu,
     )?;
     let (logit, guess) = encoder_outputs(&model.encoder, &dq)?;
+    // The gate's own arithmetic, so "p ≥ gate" here is what deployment decides.
     let p: Vec<f64> = logit
         .iter()
-        .map(|l| 1.0 / (1.0 + (-f64::from(*l)).exp()))
+        .map(|l| f64::from(fault_probability(*l)))
         .collect();
     let group = |name: String, keep: &dyn Fn(usize) -> bool| {
         let idx: Vec<usize> = (0..w.batch.len).filter(|&i| keep(i)).collect();

@@ -158,6 +158,12 @@ pub struct FastJparc {
     fault_head: Option<Dense>,
 }
 
+/// The encoder's fault probability `σ(logit)` of its BCE head, in the f32 the deployment gate
+/// compares (`calibrator diagnose --encoder` reads the gate through the same function).
+pub fn fault_probability(logit: f32) -> f32 {
+    1.0 / (1.0 + (-logit).exp())
+}
+
 /// One gated forward ([`FastJparc::forward_gated`]).
 #[derive(Debug, Clone, PartialEq)]
 pub struct Gated {
@@ -244,7 +250,7 @@ impl FastJparc {
         let u = self.encode(&batch.dq);
         let mut logit = Vec::new();
         head.apply(&u, 1, &mut logit);
-        let p = 1.0 / (1.0 + (-logit[0]).exp());
+        let p = fault_probability(logit[0]);
         let gated = self.gate.is_some_and(|g| f64::from(p) < g);
         Gated {
             residuals: if gated {
