@@ -1,5 +1,5 @@
 -- One guarded statement: queued jobs that some running sweep needs (the sweep's episode range
--- reaches the job), whose retry backoff has passed (?3: now), whose backbone is not paused,
+-- reaches the job and its stopping rule has not stopped the cell), whose retry backoff has passed (?3: now), whose backbone is not paused,
 -- optionally only of the worker's backbones (?2: JSON array, '[]' = any) and only of cells
 -- addressed with one of the worker's scene packs or `unknown-pack` (?4: JSON array, '[]' = any),
 -- earliest episodes first across all cells.
@@ -10,7 +10,8 @@ WHERE id IN (
       AND j.not_before_ms <= ?3
       AND EXISTS (
           SELECT 1 FROM sweep_cells sc JOIN sweeps s ON s.id = sc.sweep_id
-          WHERE sc.cell_pk = j.cell_pk AND s.state = 'running' AND s.episodes > j.first_episode)
+          WHERE sc.cell_pk = j.cell_pk AND s.state = 'running' AND s.episodes > j.first_episode
+            AND sc.stopped_n IS NULL)
       AND (?2 = '[]' OR EXISTS (
           SELECT 1 FROM cells c
           WHERE c.pk = j.cell_pk AND c.backbone IN (SELECT value FROM json_each(?2))))

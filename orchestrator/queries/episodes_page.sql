@@ -5,8 +5,8 @@ SELECT e.id, c.id, c.task, c.fault, c.backbone, c.calibrator, e.episode, e.outco
        e.wall_time_s, e.worker_id, e.lease_id, e.scene_pack, e.mujoco_version, e.backbone,
        e.calibrator, e.calibrator_checkpoint, e.metrics, e.recorded_at
 FROM episodes e JOIN cells c ON c.pk = e.cell_pk
-WHERE e.cell_pk IN (SELECT cell_pk FROM sweep_cells WHERE sweep_id = ?1)
-  AND e.episode < (SELECT episodes FROM sweeps WHERE id = ?1)
+JOIN sweep_cells x ON x.cell_pk = e.cell_pk AND x.sweep_id = ?1
+WHERE e.episode < COALESCE(x.stopped_n, (SELECT episodes FROM sweeps WHERE id = ?1))
   AND (?2 IS NULL OR e.outcome = ?2)
   AND (?3 IS NULL OR c.suite = ?3)
   AND (?4 IS NULL OR c.task = ?4)

@@ -2,8 +2,8 @@
 -- the usage-weighted sensitivity averages over.
 SELECT c.backbone, c.calibrator, e.metrics
 FROM episodes e JOIN cells c ON c.pk = e.cell_pk
-WHERE e.cell_pk IN (SELECT cell_pk FROM sweep_cells WHERE sweep_id = ?1)
-  AND c.fault_kind = 'none'
+JOIN sweep_cells x ON x.cell_pk = e.cell_pk AND x.sweep_id = ?1
+WHERE c.fault_kind = 'none'
   AND e.outcome = 'success'
-  AND e.episode < (SELECT episodes FROM sweeps WHERE id = ?1)
+  AND e.episode < COALESCE(x.stopped_n, (SELECT episodes FROM sweeps WHERE id = ?1))
 ORDER BY c.backbone, c.calibrator, e.id

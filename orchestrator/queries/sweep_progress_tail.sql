@@ -1,7 +1,8 @@
 ,
+-- A stopped cell's queued jobs are no longer the sweep's: nothing hands them out for it.
 sweep_jobs AS (
-    SELECT j.state FROM sweep_cells x JOIN jobs j ON j.cell_pk = x.cell_pk, s
-    WHERE x.sweep_id = ?1 AND j.first_episode < s.e
+    SELECT j.state FROM sc JOIN jobs j ON j.cell_pk = sc.pk
+    WHERE j.first_episode < sc.e AND (sc.stopped_n IS NULL OR j.state != 'queued')
 ),
 job_counts AS (
     SELECT COUNT(*) AS total,
@@ -14,5 +15,7 @@ job_counts AS (
 part_counts AS (
     SELECT COALESCE(SUM(n), 0) AS n, COALESCE(SUM(successes), 0) AS successes, COALESCE(SUM(infra), 0) AS infra
     FROM parts
-)
-SELECT total, queued, leased, done, failed, n, successes, infra FROM job_counts, part_counts
+),
+planned AS (SELECT COALESCE(SUM(e), 0) AS total FROM sc)
+SELECT job_counts.total, queued, leased, done, failed, n, successes, infra, planned.total
+FROM job_counts, part_counts, planned

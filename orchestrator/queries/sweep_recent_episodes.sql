@@ -4,4 +4,4 @@ SELECT COUNT(*)
 FROM episodes e INDEXED BY episodes_by_time
 JOIN sweep_cells x ON x.cell_pk = e.cell_pk AND x.sweep_id = ?1
 WHERE e.recorded_at > ?2
-  AND e.episode < (SELECT episodes FROM sweeps WHERE id = ?1)
+  AND e.episode < COALESCE(x.stopped_n, (SELECT episodes FROM sweeps WHERE id = ?1))

@@ -5,7 +5,7 @@ use std::path::Path;
 use std::time::Duration;
 
 use faultgrid_client::Client;
-use faultgrid_schemas::api::{Axis, FigureKind, ResultsTable, SweepState, SweepStatus};
+use faultgrid_schemas::api::{Axis, CellStates, FigureKind, ResultsTable, SweepState, SweepStatus};
 use faultgrid_schemas::sweep::SweepSpec;
 
 use crate::SweepAction;
@@ -104,7 +104,122 @@ pub async fn sweep_status(api: &ApiEndpoint, id: i64) -> Result<()> {
         "  jobs: {} queued, {} leased, {} done, {} failed; infra errors: {}",
         p.jobs_queued, p.jobs_leased, p.jobs_done, p.jobs_failed, p.infra_errors
     );
+    if let Some(st) = &s.stopping {
+        let reasons: Vec<String> = st
+            .stopped
+            .iter()
+            .map(|c| format!("{} {}", c.cells, c.reason.as_str()))
+            .collect();
+        println!(
+            "  stopping: {} cells open, stopped: {} ({} episodes saved); `faultgrid sweep cells {}` lists them",
+            st.open,
+            if reasons.is_empty() {
+                "none".into()
+            } else {
+                reasons.join(", ")
+            },
+            st.episodes_saved,
+            s.id
+        );
+    }
     Ok(())
+}
+
+/// Which cells `sweep cells` lists.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum CellFilter {
+    /// Every cell.
+    All,
+    /// Cells a stopping rule has not stopped.
+    Open,
+    /// Stopped cells.
+    Stopped,
+}
+
+impl From<(bool, bool)> for CellFilter {
+    /// `(--open, --stopped)`.
+    fn from((open, stopped): (bool, bool)) -> CellFilter {
+        match (open, stopped) {
+            (true, _) => CellFilter::Open,
+            (_, true) => CellFilter::Stopped,
+            _ => CellFilter::All,
+        }
+    }
+}
+
+/// `sweep cells`: one line per cell: task, fault, backbone, calibrator, episodes, successes, and
+/// where and why it stopped.
+pub async fn sweep_cells(api: &ApiEndpoint, id: i64, filter: CellFilter) -> Result<()> {
+    let cells = api.client().cells(id).await?;
+    print!("{}", render_cells(&cells, filter));
+    Ok(())
+}
+
+/// The `sweep cells` table.
+pub fn render_cells(cells: &CellStates, filter: CellFilter) -> String {
+    let mut rows = vec![
+        [
+            "task",
+            "fault",
+            "backbone",
+            "calibrator",
+            "n",
+            "successes",
+            "stopped",
+            "interval",
+            "vs fault-free",
+        ]
+        .map(String::from),
+    ];
+    let pair = |(lo, hi): (f64, f64)| format!("[{lo:+.2}, {hi:+.2}]");
+    for c in &cells.cells {
+        let keep = match filter {
+            CellFilter::All => true,
+            CellFilter::Open => c.stop.is_none(),
+            CellFilter::Stopped => c.stop.is_some(),
+        };
+        if !keep {
+            continue;
+        }
+        let (stopped, interval, versus) = match &c.stop {
+            Some(s) => (
+                format!("{} at {}", s.reason.as_str(), s.n),
+                format!("[{:.2}, {:.2}]", s.interval.0, s.interval.1),
+                s.versus_fault_free.map(pair).unwrap_or_default(),
+            ),
+            None if c.looked > 0 => (
+                format!("open (looked at {})", c.looked),
+                String::new(),
+                String::new(),
+            ),
+            None => ("open".into(), String::new(), String::new()),
+        };
+        rows.push([
+            c.task.clone(),
+            c.fault.clone(),
+            c.backbone.clone(),
+            c.calibrator.clone(),
+            c.n.to_string(),
+            c.successes.to_string(),
+            stopped,
+            interval,
+            versus,
+        ]);
+    }
+    let widths: Vec<usize> = (0..rows[0].len())
+        .map(|i| rows.iter().map(|r| r[i].chars().count()).max().unwrap_or(0))
+        .collect();
+    let mut out = String::new();
+    for r in &rows {
+        let line: Vec<String> = r
+            .iter()
+            .zip(&widths)
+            .map(|(v, w)| format!("{v:<w$}"))
+            .collect();
+        out.push_str(line.join("  ").trim_end());
+        out.push('\n');
+    }
+    out
 }
 
 /// `sweep pause | resume | cancel`: change a sweep's state and print its status line.

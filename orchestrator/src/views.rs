@@ -10,11 +10,12 @@ use std::sync::Arc;
 
 use faultgrid_plot as plot;
 use faultgrid_schemas::api::{
-    Axis, EpisodePage, EpisodeQuery, EpisodeRecord, FigureKind, PausedBackbone, Progress,
-    RATE_WINDOW_MS, ResultRow, ResultsTable, RunningLease, SweepList, SweepState, SweepStatus,
-    WorkerList, WorkerStatus,
+    Axis, CellState, CellStates, EpisodePage, EpisodeQuery, EpisodeRecord, FigureKind,
+    PausedBackbone, Progress, RATE_WINDOW_MS, ResultRow, ResultsTable, RunningLease, StopCount,
+    StoppingStatus, SweepList, SweepState, SweepStatus, WorkerList, WorkerStatus,
 };
 use faultgrid_schemas::messages::{CellId, EpisodeOutcome, Provenance, WorkerAnnounce};
+use faultgrid_schemas::sweep::{Stop, StopReason, StoppingRule};
 use serde_json::Value;
 use sqlx::SqlitePool;
 
@@ -44,6 +45,19 @@ pub struct StoreCounts {
     /// Cells.
     pub cells: i64,
 }
+
+/// `sweep_cell_states.sql`: id, task, fault, backbone, calibrator, n, successes, looked, stop.
+type CellStateRow = (
+    String,
+    String,
+    String,
+    String,
+    String,
+    i64,
+    i64,
+    i64,
+    Option<String>,
+);
 
 /// `sweep_row.sql`: id, name, state, episodes, scene pack, created, updated, cells.
 type SweepRow = (i64, String, String, u32, String, i64, i64, i64);
@@ -112,7 +126,8 @@ impl Views {
         let Some((id, name, state, episodes, scene_pack, created, updated, cells)) = row else {
             return Err(Error::SweepNotFound(id));
         };
-        let (jobs, queued, leased, done, failed, recorded, successes, infra): (
+        let (jobs, queued, leased, done, failed, recorded, successes, infra, planned): (
+            i64,
             i64,
             i64,
             i64,
@@ -137,7 +152,7 @@ impl Views {
             .fetch_one(&self.reader)
             .await?;
         let episodes_per_s = per_second(recent, now - created);
-        let remaining = (u(cells) * u64::from(episodes)).saturating_sub(u(recorded));
+        let remaining = u(planned).saturating_sub(u(recorded));
         let eta_s = (remaining > 0 && episodes_per_s > 0.0 && state == SweepState::Running)
             .then(|| remaining as f64 / episodes_per_s);
         let paused: Vec<(String, i64, i64, String)> =
@@ -155,7 +170,7 @@ impl Views {
             created_at_ms: created,
             updated_at_ms: updated,
             progress: Progress {
-                episodes_total: u(cells) * u64::from(episodes),
+                episodes_total: u(planned),
                 recorded: u(recorded),
                 successes: u(successes),
                 task_failures: u(recorded - successes),
@@ -179,7 +194,72 @@ impl Views {
                 .collect(),
             episodes_per_s: Some(episodes_per_s),
             eta_s,
+            stopping: self.stopping(id, u(cells)).await?,
         })
+    }
+
+    /// [`SweepStatus::stopping`]: `None` unless sweep `id`'s `episodes` is a stopping rule.
+    async fn stopping(&self, id: i64, cells: u64) -> Result<Option<StoppingStatus>> {
+        let (rule,): (Option<String>,) = sqlx::query_as(sql!("sweep_stopping_rule"))
+            .bind(id)
+            .fetch_one(&self.reader)
+            .await?;
+        let Some(rule) = rule else {
+            return Ok(None);
+        };
+        let rule: StoppingRule = serde_json::from_str(&rule)
+            .map_err(|e| Error::Corrupt(format!("sweep {id}'s stopping rule {rule}: {e}")))?;
+        let rows: Vec<(String, i64, i64)> = sqlx::query_as(sql!("sweep_stops"))
+            .bind(id)
+            .fetch_all(&self.reader)
+            .await?;
+        let mut stopped = Vec::new();
+        for reason in StopReason::ALL {
+            if let Some((_, n, saved)) = rows.iter().find(|(r, _, _)| r == reason.as_str()) {
+                stopped.push(StopCount {
+                    reason,
+                    cells: *n as u64,
+                    episodes_saved: (*saved).max(0) as u64,
+                });
+            }
+        }
+        let closed: u64 = stopped.iter().map(|s| s.cells).sum();
+        Ok(Some(StoppingStatus {
+            rule,
+            open: cells.saturating_sub(closed),
+            episodes_saved: stopped.iter().map(|s| s.episodes_saved).sum(),
+            stopped,
+        }))
+    }
+
+    /// Every cell of sweep `id` with its counts and, under a stopping rule, its stop.
+    pub async fn cells(&self, id: i64) -> Result<CellStates> {
+        self.sweep_row_exists(id).await?;
+        let rows: Vec<CellStateRow> = sqlx::query_as(sql!("sweep_cell_states"))
+            .bind(id)
+            .fetch_all(&self.reader)
+            .await?;
+        let mut cells = Vec::with_capacity(rows.len());
+        for (cell, task, fault, backbone, calibrator, n, successes, looked, stop) in rows {
+            let stop = stop
+                .map(|s| {
+                    serde_json::from_str::<Stop>(&s)
+                        .map_err(|e| Error::Corrupt(format!("cell {cell}'s stop {s}: {e}")))
+                })
+                .transpose()?;
+            cells.push(CellState {
+                cell,
+                task,
+                fault,
+                backbone,
+                calibrator,
+                n: n.max(0) as u64,
+                successes: successes.max(0) as u64,
+                looked: looked.max(0) as u32,
+                stop,
+            });
+        }
+        Ok(CellStates { cells })
     }
 
     /// Every sweep, newest first.

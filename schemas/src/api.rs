@@ -101,7 +101,8 @@ impl SweepState {
 /// Counts of a sweep's episodes and jobs.
 #[derive(Debug, Clone, Default, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
 pub struct Progress {
-    /// `cells × episodes`.
+    /// `cells × episodes`; under a stopping rule, each stopped cell counts the episodes it
+    /// stopped at and each open one the rule's `max`.
     pub episodes_total: u64,
     /// Episodes with a recorded outcome (success or task failure).
     pub recorded: u64,
@@ -154,9 +155,71 @@ pub struct SweepStatus {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub episodes_per_s: Option<f64>,
     /// Seconds until every episode is recorded at `episodes_per_s`; absent when nothing is left,
-    /// or nothing was recorded in the window (stalled, paused, no workers).
+    /// or nothing was recorded in the window (stalled, paused, no workers). Under a stopping rule
+    /// an upper bound: open cells count all of `max`.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub eta_s: Option<f64>,
+    /// Adaptive stopping, for a sweep whose `episodes` is a stopping rule: the rule, and how many
+    /// cells are open and stopped, by reason. Absent for a plain episode count.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub stopping: Option<StoppingStatus>,
+}
+
+/// [`SweepStatus::stopping`].
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct StoppingStatus {
+    /// The spec's rule.
+    pub rule: crate::sweep::StoppingRule,
+    /// Cells still open: the scheduler hands out their next episodes.
+    pub open: u64,
+    /// Stopped cells per reason, in [`crate::sweep::StopReason::ALL`]'s order (reasons with no
+    /// cell left out).
+    pub stopped: Vec<StopCount>,
+    /// Episodes the stops left unrun: `max` minus where each cell stopped, summed.
+    pub episodes_saved: u64,
+}
+
+/// One reason's stopped cells.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct StopCount {
+    /// Why they stopped.
+    pub reason: crate::sweep::StopReason,
+    /// How many cells.
+    pub cells: u64,
+    /// Episodes their stops left unrun.
+    pub episodes_saved: u64,
+}
+
+/// `GET /api/sweeps/{id}/cells`: every cell of a sweep with its counts and, under a stopping
+/// rule, where and why it stopped.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct CellStates {
+    /// In the order of the cells' content addresses.
+    pub cells: Vec<CellState>,
+}
+
+/// One cell of [`CellStates`].
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct CellState {
+    /// The content address.
+    pub cell: String,
+    /// `<suite>/<index>`.
+    pub task: String,
+    /// Canonical fault string.
+    pub fault: String,
+    /// Backbone name.
+    pub backbone: String,
+    /// Calibrator.
+    pub calibrator: String,
+    /// The sweep's recorded episodes of the cell (below its stop, when stopped).
+    pub n: u64,
+    /// Of which successes.
+    pub successes: u64,
+    /// The last episode count the stopping rule looked at (0 for a plain count).
+    pub looked: u32,
+    /// Where and why the stopping rule stopped it; absent while open.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub stop: Option<crate::sweep::Stop>,
 }
 
 /// The window over which [`SweepStatus::episodes_per_s`] and [`WorkerStatus::episodes_per_s`]

@@ -123,6 +123,7 @@ pub fn documents() -> Vec<(&'static str, Schema)> {
         ("api_sweep_list.json", schema_of::<api::SweepList>()),
         ("api_results_table.json", schema_of::<api::ResultsTable>()),
         ("api_episode_page.json", schema_of::<api::EpisodePage>()),
+        ("api_cell_states.json", schema_of::<api::CellStates>()),
         ("api_worker_list.json", schema_of::<api::WorkerList>()),
         (
             "api_sensitivity_report.json",

@@ -12,6 +12,8 @@
 //!   reports, acks, heartbeats), the same over HTTP now and Zenoh later.
 //! - [`metrics`]: [`EpisodeMetrics`], what an episode measured, typed on the wire.
 //! - [`api`]: bodies of the orchestrator's HTTP API.
+//! - [`stall`]: [`stall::StallRule`], when an episode counts as stalled, and the rules every
+//!   episode measures.
 //! - [`stats`]: the Wilson interval and the exact paired (McNemar) test that both the
 //!   orchestrator's views and the research commands report; arithmetic, no types on the wire.
 //! - [`json_schema`]: JSON Schema of all of the above, checked in under `schemas/json/`.
@@ -30,6 +32,7 @@ pub mod json_schema;
 pub mod messages;
 pub mod metrics;
 pub mod pack;
+pub mod stall;
 pub mod stats;
 pub mod sweep;
 pub mod task;

@@ -13,6 +13,8 @@ use std::collections::BTreeMap;
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
+use crate::stall::StallRule;
+
 /// Measurements over one episode (control steps only; wait steps excluded).
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize, JsonSchema)]
 pub struct Measurements {
@@ -41,6 +43,12 @@ pub struct Measurements {
     /// norm over the gripper's probe sites (m/rad). Absent like `joint_span`.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub probe_jacobian_norm: Option<[f64; 7]>,
+    /// For each of [`crate::stall::STALL_PROBES`] that held at some control step, the first such
+    /// step: where that rule would have ended the episode. A rule that never held is absent.
+    /// Absent (`None`) in rows recorded before issue 17.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[schemars(schema_with = "crate::stall::stalled_at_schema")]
+    pub stalled_at: Option<BTreeMap<StallRule, u32>>,
 }
 
 /// The `metrics` of an episode report and of a stored episode.
@@ -108,6 +116,8 @@ fn all_or_none<'de, D: serde::Deserializer<'de>>(d: D) -> Result<Option<Measurem
         joint_span: Option<Option<[f64; 7]>>,
         #[serde(default, deserialize_with = "present")]
         probe_jacobian_norm: Option<Option<[f64; 7]>>,
+        #[serde(default, deserialize_with = "present")]
+        stalled_at: Option<Option<BTreeMap<StallRule, u32>>>,
     }
     let s = Sent::deserialize(d)?;
     match (
@@ -137,15 +147,18 @@ fn all_or_none<'de, D: serde::Deserializer<'de>>(d: D) -> Result<Option<Measurem
             final_eef_pos,
             joint_span: s.joint_span.flatten(),
             probe_jacobian_norm: s.probe_jacobian_norm.flatten(),
+            stalled_at: s.stalled_at.flatten(),
         })),
         (None, None, None, None, None, None, None)
-            if s.joint_span.is_none() && s.probe_jacobian_norm.is_none() =>
+            if s.joint_span.is_none()
+                && s.probe_jacobian_norm.is_none()
+                && s.stalled_at.is_none() =>
         {
             Ok(None)
         }
         _ => Err(D::Error::custom(format!(
-            "measurements are all or nothing: {} come together (joint_span and \
-             probe_jacobian_norm only with them)",
+            "measurements are all or nothing: {} come together (joint_span, \
+             probe_jacobian_norm and stalled_at only with them)",
             TOGETHER.join(", ")
         ))),
     }
@@ -155,7 +168,7 @@ fn all_or_none<'de, D: serde::Deserializer<'de>>(d: D) -> Result<Option<Measurem
 fn measurements_come_together(schema: &mut schemars::Schema) {
     let dependent: serde_json::Map<String, serde_json::Value> = TOGETHER
         .iter()
-        .chain(&["joint_span", "probe_jacobian_norm"])
+        .chain(&["joint_span", "probe_jacobian_norm", "stalled_at"])
         .map(|field| {
             let others: Vec<&str> = TOGETHER.iter().copied().filter(|o| o != field).collect();
             ((*field).to_owned(), serde_json::json!(others))
@@ -179,6 +192,7 @@ mod tests {
             "final_eef_pos": [0.1, 0.2, 0.3],
             "joint_span": [2.0, 2.0, 2.0, 2.0, 2.0, 2.0, 2.0],
             "probe_jacobian_norm": [0.5, 0.5, 0.5, 0.5, 0.5, 0.5, 0.5],
+            "stalled_at": {"w20-r5mm": 140, "w100-r20mm": 190},
             "task_hash": "abc",
             "replans": 18,
             "policy_s": 0.5,
@@ -236,6 +250,7 @@ mod tests {
         let o = old.as_object_mut().unwrap();
         o.remove("joint_span");
         o.remove("probe_jacobian_norm");
+        o.remove("stalled_at");
         let m: EpisodeMetrics = serde_json::from_value(old).unwrap();
         let got = m.measurements.expect("older measurements still parse");
         assert_eq!((got.joint_span, got.probe_jacobian_norm), (None, None));

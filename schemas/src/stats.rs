@@ -1,5 +1,7 @@
-//! Statistics over episode outcomes: an interval for one success rate ([`wilson95`]) and a paired
-//! test of two calibrators or backbones on the same episodes ([`Paired`], [`mcnemar_exact`]).
+//! Statistics over episode outcomes: an interval for one success rate ([`wilson95`]), a paired
+//! test of two calibrators or backbones on the same episodes ([`Paired`], [`mcnemar_exact`]), and
+//! the always-valid confidence sequence adaptive stopping looks at after every episode
+//! ([`confidence_sequence`]).
 //!
 //! They live in `schemas` because both sides use them: the orchestrator's result views and the
 //! worker-side research commands (`calibrator eval`), which must not depend on the orchestrator.
@@ -82,6 +84,60 @@ pub fn mcnemar_exact(b: u64, c: u64) -> f64 {
     (2.0 * tail).min(1.0)
 }
 
+/// The confidence sequence for a success rate after `successes` of `n` episodes: Robbins' (1970)
+/// beta-binomial mixture with a uniform prior, `{p : M_n(p) < 1/alpha}` where
+///
+/// `M_n(p) = B(1 + S, 1 + n − S) / (p^S (1 − p)^(n − S))`
+///
+/// is a non-negative martingale with `M_0 = 1` when the true rate is `p`. By Ville's inequality,
+/// `P(∃ n: p ∉ CS_n) ≤ alpha`: the interval may be looked at after every episode, and a cell
+/// stopped at whichever look, without the error rate growing with the number of looks (Howard,
+/// Ramdas, McAuliffe & Sekhon 2021, "Time-uniform, nonparametric, nonasymptotic confidence
+/// sequences", Sec. 3; Waudby-Smith & Ramdas 2023). The price is width: at `n = 50` it is about
+/// 1.5× the Wilson interval's, for a guarantee Wilson re-checked after every episode lacks.
+///
+/// Returns `(0, 1)` for `n = 0`. `successes ≤ n` and `0 < alpha < 1` are the caller's to keep.
+pub fn confidence_sequence(successes: u64, n: u64, alpha: f64) -> (f64, f64) {
+    if n == 0 {
+        return (0.0, 1.0);
+    }
+    let (s, f) = (successes as f64, (n - successes) as f64);
+    // ln B(1 + S, 1 + F) = ln S! + ln F! − ln (n + 1)!.
+    let ln_fact = |k: u64| (1..=k).map(|i| (i as f64).ln()).sum::<f64>();
+    let ln_beta = ln_fact(successes) + ln_fact(n - successes) - ln_fact(n + 1);
+    // p is inside while S ln p + F ln(1 − p) > ln B − ln(1/alpha): a concave function of p with its
+    // maximum at S/n, so the set is an interval around it, found by bisection on each side.
+    let threshold = ln_beta + alpha.ln();
+    let ll = |p: f64| {
+        let a = if s > 0.0 { s * p.ln() } else { 0.0 };
+        let b = if f > 0.0 { f * (1.0 - p).ln() } else { 0.0 };
+        a + b
+    };
+    let centre = s / n as f64;
+    let edge = |mut inside: f64, mut outside: f64| {
+        for _ in 0..100 {
+            let mid = 0.5 * (inside + outside);
+            if ll(mid) > threshold {
+                inside = mid;
+            } else {
+                outside = mid;
+            }
+        }
+        inside
+    };
+    let lo = if successes == 0 {
+        0.0
+    } else {
+        edge(centre, 0.0)
+    };
+    let hi = if successes == n {
+        1.0
+    } else {
+        edge(centre, 1.0)
+    };
+    (lo, hi)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -99,6 +155,76 @@ mod tests {
         assert!((lo - 0.928_652).abs() < 1e-5, "{lo}");
         assert!((hi - 1.0).abs() < 1e-12, "{hi}");
         assert_eq!(wilson95(0, 0), None);
+    }
+
+    #[test]
+    fn the_confidence_sequence_is_where_the_mixture_martingale_stays_below_one_over_alpha() {
+        // The martingale recomputed directly, in f64 with the Beta function from the factorials,
+        // at the ends and just outside.
+        let m = |s: u64, n: u64, p: f64| {
+            let fact = |k: u64| (1..=k).map(|i| i as f64).product::<f64>();
+            let beta = fact(s) * fact(n - s) / fact(n + 1);
+            beta / (p.powi(s as i32) * (1.0 - p).powi((n - s) as i32))
+        };
+        for (s, n) in [(0, 15), (3, 10), (25, 50), (48, 50), (50, 50), (7, 20)] {
+            let (lo, hi) = confidence_sequence(s, n, 0.05);
+            assert!(lo <= s as f64 / n as f64 && s as f64 / n as f64 <= hi);
+            if lo > 0.0 {
+                assert!((m(s, n, lo) - 20.0).abs() < 1e-6 * 20.0, "{s}/{n} lo {lo}");
+                assert!(m(s, n, lo - 1e-4) > 20.0);
+            }
+            if hi < 1.0 {
+                assert!((m(s, n, hi) - 20.0).abs() < 1e-6 * 20.0, "{s}/{n} hi {hi}");
+                assert!(m(s, n, hi + 1e-4) > 20.0);
+            }
+            let (wl, wh) = wilson95(s, n).unwrap();
+            assert!(
+                hi - lo > wh - wl,
+                "{s}/{n}: wider than Wilson, the price of looking often"
+            );
+        }
+        // 0 of 15: the rate is below 1 − (1/16 · 1/20)^(1/15), in closed form.
+        let (_, hi) = confidence_sequence(0, 15, 0.05);
+        assert!(
+            (hi - (1.0 - (1.0f64 / 320.0).powf(1.0 / 15.0))).abs() < 1e-12,
+            "{hi}"
+        );
+        assert_eq!(confidence_sequence(0, 0, 0.05), (0.0, 1.0));
+    }
+
+    #[test]
+    fn the_confidence_sequence_covers_under_every_look_at_its_rate() {
+        // 4000 runs of 50 Bernoulli(0.3) episodes from a fixed LCG; a run errs if any of its 50
+        // looks excludes 0.3. Ville bounds that by alpha = 0.05; Wilson re-checked at each look errs
+        // far more often.
+        let mut state = 0x2545_f491_4f6c_dd1d_u64;
+        let mut uniform = || {
+            state = state
+                .wrapping_mul(6_364_136_223_846_793_005)
+                .wrapping_add(1);
+            (state >> 11) as f64 / (1u64 << 53) as f64
+        };
+        let (mut cs_err, mut wilson_err) = (0, 0);
+        for _ in 0..4000 {
+            let (mut s, mut cs_bad, mut w_bad) = (0, false, false);
+            for n in 1..=50 {
+                s += u64::from(uniform() < 0.3);
+                let (lo, hi) = confidence_sequence(s, n, 0.05);
+                cs_bad |= !(lo..=hi).contains(&0.3);
+                let (lo, hi) = wilson95(s, n).unwrap();
+                w_bad |= !(lo..=hi).contains(&0.3);
+            }
+            cs_err += u32::from(cs_bad);
+            wilson_err += u32::from(w_bad);
+        }
+        assert!(
+            cs_err < 200,
+            "{cs_err} of 4000 runs left the sequence (alpha 5% = 200)"
+        );
+        assert!(
+            wilson_err > 2 * cs_err.max(100),
+            "Wilson re-checked errs more: {wilson_err}"
+        );
     }
 
     #[test]

@@ -92,7 +92,55 @@ fn each_rule_names_its_field_and_reason() {
         ),
         ("episodes", "0", "episodes", "at least 1"),
         ("episodes", "51", "episodes", "LIBERO ships 50 init states"),
-        ("episodes", "-1", "episodes", "invalid value"),
+        ("episodes", "-1", "episodes", "negative: at least 1 episode"),
+        (
+            "episodes",
+            "\"ten\"",
+            "episodes",
+            "an episode count (1..=50) or a stopping rule",
+        ),
+        (
+            "episodes",
+            "{ max = 60, ci_halfwidth = 0.1 }",
+            "episodes.max",
+            "at most 50",
+        ),
+        (
+            "episodes",
+            "{ max = 50 }",
+            "episodes",
+            "needs ci_halfwidth, versus_fault_free or both",
+        ),
+        (
+            "episodes",
+            "{ max = 20, min = 30, ci_halfwidth = 0.1 }",
+            "episodes.min",
+            "from 1 to max (20)",
+        ),
+        (
+            "episodes",
+            "{ max = 50, ci_halfwidth = 0.7 }",
+            "episodes.ci_halfwidth",
+            "at most 0.5",
+        ),
+        (
+            "episodes",
+            "{ max = 50, versus_fault_free = 0 }",
+            "episodes.versus_fault_free",
+            "above 0 and below 1",
+        ),
+        (
+            "episodes",
+            "{ max = 50, ci_halfwidth = 0.1, alpha = 0.5 }",
+            "episodes.alpha",
+            "at most 0.2",
+        ),
+        (
+            "episodes",
+            "{ max = 50, halfwidth = 0.1 }",
+            "episodes.halfwidth",
+            "unknown field `halfwidth`",
+        ),
         (
             "joints",
             "[7]",
@@ -228,6 +276,29 @@ fn each_rule_names_its_field_and_reason() {
             "{key} = {value}: expected `{field}: ...{needle}...`, got {found:?}"
         );
     }
+}
+
+#[test]
+fn comparing_with_the_fault_free_twin_needs_a_fault_free_cell() {
+    let adaptive = with("episodes", "{ max = 50, versus_fault_free = 0.1 }");
+    assert_eq!(issues(&adaptive), vec![], "BASE has {{ kind = \"none\" }}");
+    let no_twin = adaptive.replace("{ kind = \"none\" }, ", "");
+    let found = issues(&no_twin);
+    assert!(
+        found.iter().any(
+            |(f, r)| f == "episodes.versus_fault_free" && r.contains("add { kind = \"none\" }")
+        ),
+        "{found:?}"
+    );
+    let spec =
+        SweepSpec::from_toml_str(&with("episodes", "{ max = 30, ci_halfwidth = 0.15 }")).unwrap();
+    assert_eq!(spec.episodes.max(), 30);
+    assert_eq!(
+        spec.episodes.rule().unwrap().min(),
+        10,
+        "min defaults to 10"
+    );
+    assert_eq!(spec.episodes.rule().unwrap().alpha(), 0.05);
 }
 
 #[test]

@@ -4,7 +4,9 @@ use std::path::PathBuf;
 
 use clap::Subcommand;
 use faultgrid_orchestrator::SweepAction;
-use faultgrid_orchestrator::commands::{sweep_act, sweep_launch, sweep_list, sweep_status};
+use faultgrid_orchestrator::commands::{
+    sweep_act, sweep_cells, sweep_launch, sweep_list, sweep_status,
+};
 
 use super::{ApiArgs, block_on};
 
@@ -34,6 +36,21 @@ pub enum SweepCommand {
     Status {
         /// Sweep id.
         id: i64,
+        #[command(flatten)]
+        api: ApiArgs,
+    },
+    /// A sweep's cells: episodes, successes and, under a stopping rule
+    /// (`episodes = { max, ci_halfwidth, versus_fault_free }`), where and why each stopped, with
+    /// its confidence sequence.
+    Cells {
+        /// Sweep id.
+        id: i64,
+        /// Only the cells still open (or, with --stopped, only the stopped ones).
+        #[arg(long, conflicts_with = "stopped")]
+        open: bool,
+        /// Only the stopped cells.
+        #[arg(long)]
+        stopped: bool,
         #[command(flatten)]
         api: ApiArgs,
     },
@@ -72,6 +89,12 @@ pub fn run(cmd: SweepCommand) -> anyhow::Result<()> {
         } => block_on(sweep_launch(&api.into(), &spec, follow, dry_run)),
         SweepCommand::List { api } => block_on(sweep_list(&api.into())),
         SweepCommand::Status { id, api } => block_on(sweep_status(&api.into(), id)),
+        SweepCommand::Cells {
+            id,
+            open,
+            stopped,
+            api,
+        } => block_on(sweep_cells(&api.into(), id, (open, stopped).into())),
         SweepCommand::Resume { id, api } => {
             block_on(sweep_act(&api.into(), id, SweepAction::Resume))
         }

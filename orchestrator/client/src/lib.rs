@@ -14,8 +14,8 @@
 #![warn(missing_docs)]
 
 use faultgrid_schemas::api::{
-    ApiError, ApiErrorBody, EpisodePage, EpisodeRecord, FigureKind, LaunchPlan, LaunchResponse,
-    ResultsTable, SensitivityReport, SweepList, SweepStatus, WorkerList,
+    ApiError, ApiErrorBody, CellStates, EpisodePage, EpisodeRecord, FigureKind, LaunchPlan,
+    LaunchResponse, ResultsTable, SensitivityReport, SweepList, SweepStatus, WorkerList,
 };
 use faultgrid_schemas::sweep::SweepSpec;
 
@@ -172,6 +172,13 @@ impl Client {
                 .query(&[("group_by", group_by)]),
         )
         .await
+    }
+
+    /// `GET /api/sweeps/{id}/cells`: every cell of sweep `id`, with where and why a stopping rule
+    /// stopped it.
+    pub async fn cells(&self, id: i64) -> Result<CellStates> {
+        self.json(self.request(Method::GET, &format!("/api/sweeps/{id}/cells")))
+            .await
     }
 
     /// `GET /api/sweeps/{id}/episodes?...`: one page of sweep `id`'s episodes matching `query`

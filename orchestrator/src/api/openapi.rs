@@ -4,8 +4,8 @@
 //! router serves is in the table and vice versa.
 
 use faultgrid_schemas::api::{
-    ApiError, EpisodePage, Health, LaunchPlan, LaunchResponse, ResultsTable, SensitivityReport,
-    SweepList, SweepStatus, WorkerList,
+    ApiError, CellStates, EpisodePage, Health, LaunchPlan, LaunchResponse, ResultsTable,
+    SensitivityReport, SweepList, SweepStatus, WorkerList,
 };
 use faultgrid_schemas::messages::{
     ClaimGrant, ClaimRequest, EpisodeReport, Heartbeat, HeartbeatAck, LeaseRelease, ReleaseAck,
@@ -202,6 +202,15 @@ pub const ENDPOINTS: &[Endpoint] = &[
         query: EPISODE_FILTERS,
         request: None,
         ok: (200, Some(schema::<EpisodePage>)),
+        content: "",
+    },
+    Endpoint {
+        method: "get",
+        path: "/api/sweeps/{id}/cells",
+        summary: "Every cell with its counts and, under a stopping rule, where and why it stopped",
+        query: &[],
+        request: None,
+        ok: (200, Some(schema::<CellStates>)),
         content: "",
     },
     Endpoint {

@@ -7,8 +7,8 @@ use axum::response::{IntoResponse, Response};
 use axum::routing::{get, post};
 use axum::{Json, Router};
 use faultgrid_schemas::api::{
-    Axis, EpisodePage, EpisodeQuery, LaunchPlan, LaunchResponse, ResultsTable, SweepList,
-    SweepStatus,
+    Axis, CellStates, EpisodePage, EpisodeQuery, LaunchPlan, LaunchResponse, ResultsTable,
+    SweepList, SweepStatus,
 };
 use faultgrid_schemas::json_schema::integral;
 use faultgrid_schemas::sweep::{SpecError, SweepSpec};
@@ -30,6 +30,7 @@ pub(super) fn router() -> Router<ApiContext> {
         .route("/api/sweeps/{id}/results", get(results))
         .route("/api/sweeps/{id}/results.csv", get(results_csv))
         .route("/api/sweeps/{id}/episodes", get(episodes))
+        .route("/api/sweeps/{id}/cells", get(cells))
 }
 
 /// A sweep spec body: JSON (`application/json`, the default) or TOML (`application/toml`).
@@ -277,4 +278,12 @@ async fn episodes(
         )));
     }
     Ok(Json(ctx.views.episodes(id, &q).await?))
+}
+
+async fn cells(
+    State(ctx): State<ApiContext>,
+    id: Result<Path<String>, PathRejection>,
+) -> Result<Json<CellStates>, Error> {
+    let id = sweep_id(id)?;
+    Ok(Json(ctx.views.cells(id).await?))
 }

@@ -30,6 +30,7 @@ use crate::views::Views;
 mod checks;
 mod readdress;
 mod report;
+mod stopping;
 
 pub use checks::{MIN_STEP_S, Rejection, Rejections};
 pub use readdress::Readdressed;
@@ -248,8 +249,8 @@ impl Scheduler {
         spec.validate()?;
         let scene_pack = self.scene_pack_for(spec)?;
         let (cells, skipped) = grid::count(spec);
-        let episodes = cells.saturating_mul(u64::from(spec.episodes));
-        let shards = u64::from(spec.episodes.div_ceil(spec.shard_size().max(1)));
+        let episodes = cells.saturating_mul(u64::from(spec.episodes.max()));
+        let shards = u64::from(spec.episodes.max().div_ceil(spec.shard_size().max(1)));
         let plan = LaunchPlan {
             name: spec.name.clone(),
             cells,
@@ -277,7 +278,7 @@ impl Scheduler {
                      with `sweep launch --dry-run`), or start `faultgrid serve` with \
                      --max-launch-episodes N",
                     plan.cells,
-                    spec.episodes,
+                    spec.episodes.max(),
                     plan.episodes,
                     plan.jobs_at_most,
                     plan.max_launch_episodes
@@ -286,7 +287,7 @@ impl Scheduler {
             .into());
         }
         let grid = grid::expand_with(spec, |task| scene_pack.for_task(task));
-        let episodes = spec.episodes;
+        let episodes = spec.episodes.max();
         let shard = spec.shard_size();
         let spec_json = serde_json::to_string(spec).expect("BUG: a SweepSpec serialises");
         let skipped_json =
@@ -373,6 +374,15 @@ impl Scheduler {
             q.execute(&mut *tx).await?;
         }
         tx.commit().await?;
+        if spec.episodes.rule().is_some() {
+            // Cells shared with earlier sweeps may be settled by what they already recorded; a
+            // transaction per pass keeps the writer free for claims and reports in between.
+            for chunk in cell_pks.chunks(stopping::CELLS_PER_PASS) {
+                let mut tx = self.store.writer.begin().await?;
+                stopping::look_at(&mut tx, chunk).await?;
+                tx.commit().await?;
+            }
+        }
 
         let status = self.views.sweep_status(id).await?;
         let cells = grid.cells.len() as u64;

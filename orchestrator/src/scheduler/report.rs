@@ -55,6 +55,7 @@ impl Scheduler {
         batch.add_job_and_cell_counters(&mut tx).await?;
         batch.end_reported_leases(&mut tx, &self.config).await?;
         batch.add_worker_counters(&mut tx).await?;
+        super::stopping::look_at(&mut tx, &batch.cells_with_new_outcomes()).await?;
         tx.commit().await?;
         Ok(acks)
     }
@@ -129,6 +130,19 @@ impl<'r> ReportBatchState<'r> {
             jobs: HashMap::new(),
             workers: HashMap::new(),
         }
+    }
+
+    /// The cells this batch recorded episodes of: what adaptive stopping looks at again.
+    fn cells_with_new_outcomes(&self) -> Vec<i64> {
+        let mut cells: Vec<i64> = self
+            .jobs
+            .values()
+            .filter(|d| d.done != 0)
+            .map(|d| d.cell_pk)
+            .collect();
+        cells.sort_unstable();
+        cells.dedup();
+        cells
     }
 
     /// Checks every report against its lease: a mismatch is `rejected`; the rest are returned

@@ -5,7 +5,8 @@
 //! name = "table1-pi05"
 //! suites = ["libero_spatial", "libero_object", "libero_goal", "libero_10"]
 //! tasks = "all"            # or a list of task indices
-//! episodes = 50            # episode i uses init state i
+//! episodes = 50            # episode i uses init state i; or adaptive stopping:
+//!                          # { max = 50, min = 10, ci_halfwidth = 0.15, versus_fault_free = 0.1 }
 //! joints = [0, 1, 2, 3, 4, 5, 6]
 //! faults = [{ kind = "none" }, { kind = "range", ratio = [0.05, 0.03] }, { kind = "lock" },
 //!           { kind = "friction", scale = [150, 200, 300] }]
@@ -35,7 +36,12 @@ use crate::component::{BackboneSpec, CalibratorSpec, ComponentError};
 use crate::fault::{ARM_JOINTS, FaultKind, Schedule};
 use crate::task::Suite;
 
+mod episodes;
 mod validate;
+
+pub use episodes::{
+    DEFAULT_ALPHA, DEFAULT_MIN_EPISODES, Episodes, Looks, Stop, StopReason, StoppingRule, Twin,
+};
 
 /// LIBERO ships this many init states per task; episode `i` uses init state `i`.
 pub const MAX_EPISODES: u32 = 50;
@@ -67,8 +73,9 @@ pub struct SweepSpec {
     /// `"all"` (every task of each suite) or a list of 0-based task indices.
     #[serde(default)]
     pub tasks: TaskSelection,
-    /// Episodes per cell, 1..=50; episode `i` starts from the task's init state `i`.
-    pub episodes: u32,
+    /// Episodes per cell, 1..=50 (episode `i` starts from the task's init state `i`), or a
+    /// stopping rule that ends each cell once its answer is settled ([`StoppingRule`]).
+    pub episodes: Episodes,
     /// The 0-based arm joints (0..=6) each joint fault is applied to.
     #[serde(default)]
     pub joints: Vec<u8>,

@@ -91,17 +91,70 @@ impl SweepSpec {
         }
     }
 
-    /// `episodes`: 1 to [`MAX_EPISODES`].
+    /// `episodes`: 1 to [`MAX_EPISODES`], or a stopping rule whose bounds, precision, margin and
+    /// error rate make sense, with a fault-free cell to compare with when it asks for one.
     fn check_episodes(&self, bad: &mut impl FnMut(String, String)) {
-        if self.episodes == 0 {
-            bad("episodes".into(), "must be at least 1".into());
-        } else if self.episodes > MAX_EPISODES {
+        let (field, count) = match &self.episodes {
+            Episodes::Fixed(n) => ("episodes", *n),
+            Episodes::Adaptive(r) => ("episodes.max", r.max),
+        };
+        if count == 0 {
+            bad(field.into(), "must be at least 1".into());
+        } else if count > MAX_EPISODES {
+            bad(
+                field.into(),
+                format!(
+                    "{count} is too many: at most {MAX_EPISODES}, since LIBERO ships {MAX_EPISODES} init states per task and episode i uses init state i"
+                ),
+            );
+        }
+        let Some(rule) = self.episodes.rule() else {
+            return;
+        };
+        if let Some(min) = rule.min
+            && (min == 0 || min > rule.max)
+        {
+            bad(
+                "episodes.min".into(),
+                format!("{min} is out of range: from 1 to max ({})", rule.max),
+            );
+        }
+        if rule.ci_halfwidth.is_none() && rule.versus_fault_free.is_none() {
             bad(
                 "episodes".into(),
-                format!(
-                    "{} is too many: at most {MAX_EPISODES}, since LIBERO ships {MAX_EPISODES} init states per task and episode i uses init state i",
-                    self.episodes
-                ),
+                "a stopping rule needs ci_halfwidth, versus_fault_free or both (else give a plain count)"
+                    .into(),
+            );
+        }
+        if let Some(h) = rule.ci_halfwidth
+            && !(h > 0.0 && h <= 0.5)
+        {
+            bad(
+                "episodes.ci_halfwidth".into(),
+                format!("{h} is out of range: a half-width above 0 and at most 0.5"),
+            );
+        }
+        if let Some(d) = rule.versus_fault_free {
+            if !(d > 0.0 && d < 1.0) {
+                bad(
+                    "episodes.versus_fault_free".into(),
+                    format!("{d} is out of range: a margin above 0 and below 1"),
+                );
+            }
+            if !self.faults.iter().any(|f| matches!(f, FaultAxis::None {})) {
+                bad(
+                    "episodes.versus_fault_free".into(),
+                    "compares each faulted cell with its fault-free twin: add { kind = \"none\" } to faults"
+                        .into(),
+                );
+            }
+        }
+        if let Some(a) = rule.alpha
+            && !(a > 0.0 && a <= 0.2)
+        {
+            bad(
+                "episodes.alpha".into(),
+                format!("{a} is out of range: an error rate above 0 and at most 0.2"),
             );
         }
     }

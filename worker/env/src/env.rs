@@ -519,6 +519,21 @@ impl LiberoEnv {
             .expect("BUG: 3 coordinates")
     }
 
+    /// The hand body's orientation (w, x, y, z), MuJoCo order; `observation().eef_quat` is the
+    /// same rotation in robosuite's (x, y, z, w).
+    pub fn hand_quat(&self) -> [f64; 4] {
+        let h = self.ids.hand_body;
+        self.sim.xquat()[4 * h..4 * h + 4]
+            .try_into()
+            .expect("BUG: 4 coordinates")
+    }
+
+    /// The two finger joints' positions (`robot0_gripper_qpos`).
+    pub fn gripper_q(&self) -> [f64; 2] {
+        let q = self.sim.qpos();
+        [q[self.ids.grip_qpos[0]], q[self.ids.grip_qpos[1]]]
+    }
+
     /// Render both LIBERO cameras of the current state (see [`CameraImages`]). The first call
     /// makes the EGL context and uploads the scene (~0.1–0.5 s); it fails with the packages to
     /// install on a machine without an EGL vendor.
@@ -601,10 +616,7 @@ impl LiberoEnv {
             eef_pos: self.eef_pos(),
             eef_quat,
             eef_axis_angle: quat2axisangle(eef_quat),
-            gripper_qpos: [
-                sim.qpos()[self.ids.grip_qpos[0]],
-                sim.qpos()[self.ids.grip_qpos[1]],
-            ],
+            gripper_qpos: self.gripper_q(),
             joint_pos: self.arm_q(),
             joint_vel: std::array::from_fn(|i| sim.qvel()[self.ids.arm_dof[i]]),
             bodies: self

@@ -16,6 +16,7 @@ use std::time::Instant;
 use faultgrid_env::pack::GoalAtom;
 use faultgrid_env::sim::model_arrays;
 use faultgrid_env::{LiberoEnv, mujoco_version};
+use faultgrid_schemas::stall::STALL_PROBES;
 use faultgrid_schemas::{EpisodeOutcome, FaultSpec, Measurements};
 use mujoco_rs::mujoco_c::mjtObj;
 use nalgebra::{Matrix3, Vector3};
@@ -25,6 +26,7 @@ use crate::backbone::{Action, Backbone, BackboneIdentity, ChunkConfig, EpisodeSt
 use crate::calibrator::{Calibrator, CalibratorStart, NoCalibrator};
 use crate::error::WorkerError;
 use crate::probe::JacobianProbe;
+use crate::stall::{StallSample, StallWatch};
 
 /// The action LIBERO's evaluators send while objects settle.
 pub const WAIT_ACTION: Action = [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -1.0];
@@ -256,6 +258,8 @@ fn drive(
     let mut probe = JacobianProbe::new(env);
     r.metrics.joint_span = Some(env.arm_joint_limits().map(|[lo, hi]| hi - lo));
     let mut last_eef = env.eef_pos();
+    let mut stalls = StallWatch::new(&STALL_PROBES);
+    stalls.observe(0, stall_sample(env));
     while r.steps < r.max_steps {
         if queue.is_empty() {
             let observation = env.observation();
@@ -338,13 +342,26 @@ fn drive(
             r.success = true;
             break;
         }
+        stalls.observe(r.steps, stall_sample(env));
     }
+    r.metrics.stalled_at = Some(stalls.into_first());
     r.metrics.joint_min = qmin;
     r.metrics.joint_max = qmax;
     r.metrics.joint_range_used = std::array::from_fn(|j| qmax[j] - qmin[j]);
     r.metrics.probe_jacobian_norm = Some(probe.mean());
     r.attachments.extend(cal.finish(r.success));
     Ok(())
+}
+
+/// What the stall watch compares, after the last step.
+fn stall_sample(env: &LiberoEnv) -> StallSample {
+    let [a, b] = env.gripper_q();
+    StallSample {
+        eef: env.eef_pos(),
+        quat: env.hand_quat(),
+        fingers: a + b,
+        atoms: env.atoms(),
+    }
 }
 
 fn dist(a: [f64; 3], b: [f64; 3]) -> f64 {

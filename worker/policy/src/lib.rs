@@ -21,6 +21,7 @@
 //! - [`pool`]: many episodes on this machine's threads, envs kept per task.
 //! - [`probe`]: the per-episode Jacobian measurement behind the study's end-effector
 //!   sensitivity.
+//! - [`stall`]: the stall watch, which of the stall rules hold along an episode.
 //! - [`checkpoint`]: the `config.json` + `model.safetensors` directory `bc` and J-PARC share.
 //! - [`rng`]: the seeded random source.
 //! - [`error`]: the crate's one error type, [`WorkerError`].
@@ -43,6 +44,7 @@ pub mod registry;
 pub mod remote;
 pub mod rng;
 pub mod scripted;
+pub mod stall;
 
 pub use backbone::{Action, Backbone, BackboneEpisode, BackboneIdentity, ChunkConfig};
 pub use episode::{EpisodeResult, EpisodeSpec, run_episode, run_episode_with};
