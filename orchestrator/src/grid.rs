@@ -153,6 +153,7 @@ fn plan(
         seed: spec.seed,
         seed_rule: SEED_RULE.to_owned(),
         scene_pack: scene_pack.to_owned(),
+        stop_stalled: spec.stop_stalled,
     };
     PlannedCell {
         id: description.id(),

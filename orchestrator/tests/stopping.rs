@@ -239,3 +239,67 @@ async fn a_later_sweep_is_settled_by_recorded_episodes_and_more_precision_contin
         "{stop:?}"
     );
 }
+
+#[tokio::test]
+async fn a_failure_cut_short_is_recorded_only_from_a_cell_that_stops_stalled_episodes_by_that_rule()
+{
+    use faultgrid_schemas::messages::AckStatus;
+    let dir = tempfile::tempdir().unwrap();
+    let (s, _clock) = scheduler(&dir).await;
+    let plain = SMALL.replace("tasks = [0, 1]", "tasks = [0]");
+    let stopping = format!(
+        "stop_stalled = \"w60-r10mm\"\n{}",
+        plain.replace("small", "stalls")
+    );
+    s.launch(&spec(&plain)).await.unwrap();
+    s.launch(&spec(&stopping)).await.unwrap();
+    let jobs = s.claim(&claim("w1", 100)).await.unwrap().jobs;
+    let (with, without): (Vec<&JobGrant>, Vec<&JobGrant>) =
+        jobs.iter().partition(|g| g.cell.stop_stalled.is_some());
+    assert_eq!(
+        (with.len(), without.len()),
+        (4, 4),
+        "the rule is part of the cell's address"
+    );
+    assert!(
+        with.iter()
+            .all(|g| without.iter().all(|h| h.cell_id != g.cell_id))
+    );
+
+    let cut = |g: &JobGrant, steps: u32, rule: Option<&str>| {
+        let mut r = report(g, "w1", g.episodes[0], EpisodeOutcome::TaskFailure);
+        r.steps = steps;
+        r.metrics.ended_stalled = rule.map(|t| t.parse().unwrap());
+        r
+    };
+    let rejected = |a: AckStatus| matches!(a, AckStatus::Rejected { .. });
+    // By the cell's own rule, after its window: a stalled episode, recorded.
+    let ack = s
+        .report(&cut(with[0], 120, Some("w60-r10mm")))
+        .await
+        .unwrap();
+    assert_eq!(ack.status, AckStatus::Recorded);
+    // Before the window could have passed, or by another rule: cannot have happened.
+    assert!(rejected(
+        s.report(&cut(with[1], 30, Some("w60-r10mm")))
+            .await
+            .unwrap()
+            .status
+    ));
+    assert!(rejected(
+        s.report(&cut(with[1], 120, Some("w40-r10mm")))
+            .await
+            .unwrap()
+            .status
+    ));
+    // A cell that runs failures to the budget accepts no short failure, stalled or not.
+    assert!(rejected(
+        s.report(&cut(without[0], 120, Some("w60-r10mm")))
+            .await
+            .unwrap()
+            .status
+    ));
+    assert!(rejected(
+        s.report(&cut(without[0], 120, None)).await.unwrap().status
+    ));
+}

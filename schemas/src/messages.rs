@@ -18,6 +18,7 @@ use sha2::{Digest, Sha256};
 use crate::component::CalibratorSpec;
 use crate::fault::FaultSpec;
 use crate::metrics::EpisodeMetrics;
+use crate::stall::StallRule;
 use crate::sweep::BackboneTable;
 use crate::task::TaskId;
 
@@ -72,6 +73,11 @@ pub struct CellDescription {
     pub seed_rule: String,
     /// Hash of the scene pack the episodes must run on.
     pub scene_pack: String,
+    /// Opt-in early termination (the spec's `stop_stalled`): an episode ends as a task failure
+    /// once this stall rule holds. Part of the address only when set, so every cell made without
+    /// it keeps its id.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub stop_stalled: Option<StallRule>,
 }
 
 impl CellDescription {
@@ -79,7 +85,7 @@ impl CellDescription {
     /// under a versioned header. (Not JSON, so that no serializer's key order or float printing can
     /// change an id.)
     pub fn canonical(&self) -> String {
-        format!(
+        let mut text = format!(
             "faultgrid-cell/v1\ntask={}\nfault={}\nbackbone={}\nbackbone_config={}\ncalibrator={}\ncalibrator_checkpoint={}\nseed={}\nseed_rule={}\nscene_pack={}\n",
             self.task,
             self.fault,
@@ -90,7 +96,11 @@ impl CellDescription {
             self.seed,
             self.seed_rule,
             self.scene_pack,
-        )
+        );
+        if let Some(rule) = self.stop_stalled {
+            text.push_str(&format!("stop_stalled={rule}\n"));
+        }
+        text
     }
 
     /// The cell's content address.
@@ -355,6 +365,7 @@ mod tests {
             seed: 0,
             seed_rule: SEED_RULE.into(),
             scene_pack: "unknown-pack".into(),
+            stop_stalled: None,
         }
     }
 
@@ -367,7 +378,7 @@ mod tests {
             "1df1594949ea755167b96b67a32b14a95cd2785d890f106f294bd7ccc73882e8"
         );
         assert_eq!(base.id(), cell().id());
-        let variants: [fn(&mut CellDescription); 9] = [
+        let variants: [fn(&mut CellDescription); 10] = [
             |c| c.task = "libero_spatial/4".parse().unwrap(),
             |c| c.fault = "lock:j3".parse().unwrap(),
             |c| c.backbone = "pi05".into(),
@@ -377,6 +388,7 @@ mod tests {
             |c| c.seed = 1,
             |c| c.seed_rule = "v2".into(),
             |c| c.scene_pack = "pack2".into(),
+            |c| c.stop_stalled = Some("w60-r10mm".parse().unwrap()),
         ];
         for change in variants {
             let mut c = cell();

@@ -73,6 +73,10 @@ pub struct EpisodeMetrics {
     /// The suite's step budget the episode ran under.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub max_steps: Option<u32>,
+    /// The stall rule that ended the episode early (the cell's `stop_stalled`), at the report's
+    /// `steps`; absent for an episode that ran to success or to its budget.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub ended_stalled: Option<StallRule>,
     /// Anything else, stored as given: a calibrator's attachments (the J-PARC teacher's
     /// `jparc_teacher` rollouts) and fields this version does not know.
     #[serde(flatten)]

@@ -40,6 +40,12 @@ pub struct EvalArgs {
     /// Fault for every episode.
     #[arg(long, default_value = "none")]
     fault: FaultSpec,
+    /// End an episode as a task failure once it has stalled: `w<steps>-r<mm>mm`, e.g. w60-r10mm
+    /// (60 control steps with the grip site within 10 mm, the hand and fingers still, no goal
+    /// atom changing). Off by default: failing episodes run to the budget, as LIBERO's
+    /// evaluators run them. docs/BENCH.md has each rule's measured false-stop rate.
+    #[arg(long, value_name = "RULE")]
+    stop_stalled: Option<faultgrid_schemas::stall::StallRule>,
     #[command(flatten)]
     jobs: JobsArgs,
     /// Write every episode result here, one JSON object a line.
@@ -60,6 +66,7 @@ impl From<EvalArgs> for EvalOptions {
             tasks: a.tasks.into(),
             episodes: a.episodes,
             fault: a.fault,
+            stop_stalled: a.stop_stalled,
             jobs: a.jobs.jobs,
             out: a.out,
             markdown: a.markdown,

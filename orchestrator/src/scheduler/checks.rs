@@ -169,7 +169,8 @@ fn provenance_mismatch(cell: &CellDescription, r: &EpisodeReport) -> Option<Stri
 }
 
 /// Whether an outcome cannot have happened as reported: a task failure that stopped before the
-/// suite's step budget (faultgrid has no early termination yet), a success without a step,
+/// suite's step budget (unless the cell's `stop_stalled` rule ended it, after at least the rule's
+/// window, and the report names that rule), a success without a step,
 /// more steps than the budget, or a wall time that cannot hold the steps. Infrastructure errors
 /// are not outcomes and are not checked.
 fn implausible(cell: &CellDescription, r: &EpisodeReport) -> Option<String> {
@@ -182,6 +183,20 @@ fn implausible(cell: &CellDescription, r: &EpisodeReport) -> Option<String> {
     let budget = cell.task.suite.max_steps();
     match r.outcome {
         EpisodeOutcome::InfraError { .. } => return None,
+        EpisodeOutcome::TaskFailure
+            if cell.stop_stalled.is_some() && r.metrics.ended_stalled.is_some() =>
+        {
+            let rule = cell.stop_stalled.expect("BUG: checked just above");
+            if r.metrics.ended_stalled != Some(rule) || r.steps < rule.window || r.steps > budget {
+                return Some(format!(
+                    "a task failure ended by stall rule {} after {} steps: the cell stops \
+                     episodes by {rule}, after at least {} and at most {budget} steps",
+                    r.metrics.ended_stalled.expect("BUG: checked just above"),
+                    r.steps,
+                    rule.window
+                ));
+            }
+        }
         EpisodeOutcome::TaskFailure if r.steps != budget => {
             return Some(format!(
                 "a task failure after {} steps: {} runs every failing episode to its budget of \

@@ -101,6 +101,13 @@ pub struct SweepSpec {
     /// listed uses `"default"`.
     #[serde(default)]
     pub calibrator_checkpoint: BTreeMap<String, String>,
+    /// Opt-in early termination: end an episode as a task failure once the stall rule holds
+    /// (`"w60-r10mm"`: for 60 control steps the grip site stayed within 10 mm, the hand did not
+    /// turn, the fingers did not move and no goal atom changed). Part of every cell's address;
+    /// absent (the default), failing episodes run to the step budget as LIBERO's evaluators run
+    /// them. `docs/BENCH.md` has each rule's measured false-stop rate.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub stop_stalled: Option<crate::stall::StallRule>,
     /// How each named backbone runs (`[backbone.pi05] kind = "openpi"; url = "ws://gpu:8000"`).
     /// A backbone listed in `backbones` without a table is a built-in one of that name.
     #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]

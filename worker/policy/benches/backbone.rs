@@ -44,6 +44,7 @@ fn main() {
                         fault: "none".parse().unwrap(),
                         chunk: ChunkConfig::STUDY,
                         record_trajectory: false,
+                        stop_stalled: None,
                     },
                 );
                 if r.outcome.is_infra_error() {

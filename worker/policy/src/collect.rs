@@ -52,6 +52,7 @@ pub fn teacher_rollout(
         fault: FaultSpec::new(FaultKind::Lock, joint),
         chunk,
         record_trajectory: false,
+        stop_stalled: None,
     };
     let r = run_episode_with(env, backbone, &logger, &spec);
     drop(logger);
@@ -79,6 +80,7 @@ pub fn reference_rollout(
             fault: FaultSpec::NONE,
             chunk,
             record_trajectory: false,
+            stop_stalled: None,
         },
     );
     let rows = std::mem::take(&mut *sink.lock().expect("BUG: no panics while held"));

@@ -16,7 +16,7 @@ use std::time::Instant;
 use faultgrid_env::pack::GoalAtom;
 use faultgrid_env::sim::model_arrays;
 use faultgrid_env::{LiberoEnv, mujoco_version};
-use faultgrid_schemas::stall::STALL_PROBES;
+use faultgrid_schemas::stall::{STALL_PROBES, StallRule};
 use faultgrid_schemas::{EpisodeOutcome, FaultSpec, Measurements};
 use mujoco_rs::mujoco_c::mjtObj;
 use nalgebra::{Matrix3, Vector3};
@@ -46,6 +46,9 @@ pub struct EpisodeSpec {
     pub chunk: ChunkConfig,
     /// Keep every action, eef position and joint position in the result.
     pub record_trajectory: bool,
+    /// End the episode as a task failure once this stall rule holds (opt-in early termination,
+    /// issue 17); `None` runs every failing episode to the step budget, as LIBERO's evaluators do.
+    pub stop_stalled: Option<StallRule>,
 }
 
 /// Where an infrastructure error happened.
@@ -94,6 +97,9 @@ pub struct EpisodeResult {
     pub wait_steps: u32,
     /// Backbone queries made.
     pub replans: u32,
+    /// Set when [`EpisodeSpec::stop_stalled`] ended the episode: the rule (the step is `steps`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub ended_stalled: Option<StallRule>,
     /// Set when `outcome` is `infra_error`.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub error: Option<InfraError>,
@@ -180,6 +186,7 @@ pub fn run_episode_with(
         max_steps,
         wait_steps,
         replans: 0,
+        ended_stalled: None,
         error: None,
         wall_s: 0.0,
         policy_s: 0.0,
@@ -258,7 +265,12 @@ fn drive(
     let mut probe = JacobianProbe::new(env);
     r.metrics.joint_span = Some(env.arm_joint_limits().map(|[lo, hi]| hi - lo));
     let mut last_eef = env.eef_pos();
-    let mut stalls = StallWatch::new(&STALL_PROBES);
+    let watched: Vec<StallRule> = STALL_PROBES
+        .iter()
+        .copied()
+        .chain(spec.stop_stalled)
+        .collect();
+    let mut stalls = StallWatch::new(&watched);
     stalls.observe(0, stall_sample(env));
     while r.steps < r.max_steps {
         if queue.is_empty() {
@@ -342,7 +354,13 @@ fn drive(
             r.success = true;
             break;
         }
-        stalls.observe(r.steps, stall_sample(env));
+        let fired = stalls.observe(r.steps, stall_sample(env));
+        if let Some(rule) = spec.stop_stalled
+            && (fired.contains(&rule) || stalls.held(&rule))
+        {
+            r.ended_stalled = Some(rule);
+            break;
+        }
     }
     r.metrics.stalled_at = Some(stalls.into_first());
     r.metrics.joint_min = qmin;

@@ -28,6 +28,7 @@ fn spec(init: usize, fault: &str) -> EpisodeSpec {
         fault: fault.parse().unwrap(),
         chunk: ChunkConfig::STUDY,
         record_trajectory: true,
+        stop_stalled: None,
     }
 }
 
@@ -130,6 +131,67 @@ fn locked_shoulder_breaks_a_task_that_needs_vertical_motion() {
     assert!(healthy.metrics.joint_range_used[1] > 0.1);
     // The bowl never reached the plate.
     assert!(m.goal_residual[0] > 0.03, "{:?}", m.goal_residual);
+}
+
+#[test]
+fn a_stall_rule_ends_a_stuck_episode_where_the_full_run_measured_it_and_changes_nothing_before() {
+    // The locked shoulder's full-length run measures where each stall probe first holds; the
+    // same episode run with one of them as its stop rule ends there, bit for bit the same path
+    // up to that step, as a task failure that names the rule.
+    let mut env = env("libero_spatial/0");
+    let full = fails_at_budget(&mut env, 0, "lock:j1");
+    let first = full
+        .metrics
+        .stalled_at
+        .clone()
+        .expect("every episode measures the probes");
+    let (&rule, &at) = first
+        .iter()
+        .filter(|(r, _)| r.window >= 20)
+        .min_by_key(|&(_, at)| *at)
+        .expect("a locked shoulder stalls the scripted expert");
+    assert!(at < full.steps, "{rule} held at {at} of {}", full.steps);
+    let backbone = registry::backbone(
+        &faultgrid_schemas::BackboneSpec::Scripted,
+        &Default::default(),
+    )
+    .unwrap();
+    let stopped = run_episode(
+        &mut env,
+        backbone.as_ref(),
+        &EpisodeSpec {
+            stop_stalled: Some(rule),
+            ..spec(0, "lock:j1")
+        },
+    );
+    assert_eq!(stopped.outcome, EpisodeOutcome::TaskFailure);
+    assert_eq!((stopped.steps, stopped.ended_stalled), (at, Some(rule)));
+    let (a, b) = (full.trajectory.unwrap(), stopped.trajectory.unwrap());
+    assert_eq!(
+        b.eef_pos[..],
+        a.eef_pos[..at as usize],
+        "the same path up to the stop"
+    );
+    // A fault-free success is never cut short by a rule that did not hold in its full run.
+    let healthy = scripted(&mut env, 0, "none");
+    let quiet = "w100-r5mm".parse().unwrap();
+    assert!(
+        !healthy
+            .metrics
+            .stalled_at
+            .as_ref()
+            .unwrap()
+            .contains_key(&quiet)
+    );
+    let again = run_episode(
+        &mut env,
+        backbone.as_ref(),
+        &EpisodeSpec {
+            stop_stalled: Some(quiet),
+            ..spec(0, "none")
+        },
+    );
+    assert!(again.success && again.steps == healthy.steps && again.ended_stalled.is_none());
 }
 
 /// A fault-free episode that must succeed with every goal atom holding (`atoms` of them).

@@ -110,6 +110,7 @@ fn an_episode_records_the_healthy_joint_spans_and_its_mean_column_norms() {
         fault: fault.parse().unwrap(),
         chunk: ChunkConfig::STUDY,
         record_trajectory: true,
+        stop_stalled: None,
     };
     let r = run_episode(&mut env, backbone.as_ref(), &spec("none"));
     assert_eq!(r.outcome, EpisodeOutcome::Success, "{:?}", r.error);

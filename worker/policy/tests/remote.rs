@@ -97,6 +97,7 @@ fn episode(name: &str, options: &BackboneOptions) -> EpisodeResult {
             fault: "none".parse().unwrap(),
             chunk: backbone.chunk().unwrap(),
             record_trajectory: true,
+            stop_stalled: None,
         },
     )
 }

@@ -215,6 +215,7 @@ pub fn collect_demos(
                     fault: FaultSpec::NONE,
                     chunk: ChunkConfig::STUDY,
                     record_trajectory: false,
+                    stop_stalled: None,
                 },
             );
             drop(recorder);

@@ -608,6 +608,7 @@ pub fn eval_cmd(a: &EvalCmdOptions) -> Result<Vec<EpisodeResult>> {
                     fault,
                     chunk,
                     record_trajectory: false,
+                    stop_stalled: None,
                 },
             );
             bar.inc(1);

@@ -44,6 +44,7 @@ pub fn env_run(opts: &EnvRunOptions) -> Result<EpisodeResult> {
             fault: opts.fault,
             chunk,
             record_trajectory: opts.trajectory,
+            stop_stalled: None,
         },
     );
     let summary = serde_json::json!({

@@ -21,6 +21,8 @@ pub struct EvalOptions {
     pub episodes: usize,
     /// The fault of every episode.
     pub fault: FaultSpec,
+    /// End each episode as a task failure once this stall rule holds (`None`: run to the budget).
+    pub stop_stalled: Option<faultgrid_schemas::stall::StallRule>,
     /// Threads, each with its own env.
     pub jobs: usize,
     /// Write every episode result here, one JSON object a line.
@@ -72,6 +74,7 @@ pub fn eval(opts: &EvalOptions) -> Result<Vec<EpisodeResult>> {
                     fault: opts.fault,
                     chunk,
                     record_trajectory: false,
+                    stop_stalled: opts.stop_stalled,
                 },
             );
             if r.success {

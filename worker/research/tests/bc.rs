@@ -175,6 +175,7 @@ fn checkpoint_round_trips_to_identical_actions() {
         fault: "none".parse().unwrap(),
         chunk: ChunkConfig::STUDY,
         record_trajectory: true,
+        stop_stalled: None,
     };
     let ra = run_episode(&mut env, a, &spec);
     let rb = run_episode(&mut env, b.as_ref(), &spec);
@@ -312,6 +313,7 @@ fn a_task_outside_the_training_set_is_refused_at_episode_start() {
             fault: "none".parse().unwrap(),
             chunk: ChunkConfig::STUDY,
             record_trajectory: false,
+            stop_stalled: None,
         },
     );
     assert!(r.outcome.is_infra_error(), "{:?}", r.outcome);

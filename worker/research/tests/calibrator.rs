@@ -55,6 +55,7 @@ fn run(env: &mut LiberoEnv, cal: &dyn Calibrator, fault: FaultSpec, init: usize)
             fault,
             chunk: ChunkConfig::STUDY,
             record_trajectory: true,
+            stop_stalled: None,
         },
     )
 }

@@ -68,6 +68,7 @@ pub(super) fn report_from(
         policy_s: Some(r.policy_s),
         env_s: Some(r.env_s),
         max_steps: Some(r.max_steps),
+        ended_stalled: r.ended_stalled,
         extensions: r.attachments,
     };
     EpisodeReport {

@@ -83,6 +83,7 @@ mod tests {
             seed: 0,
             seed_rule: SEED_RULE.into(),
             scene_pack: "pack".into(),
+            stop_stalled: None,
         };
         JobGrant {
             job_id: 1,

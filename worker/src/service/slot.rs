@@ -194,6 +194,7 @@ async fn run_blocking(
                 fault: cell.fault,
                 chunk: backbone.chunk().unwrap_or(chunk),
                 record_trajectory: false,
+                stop_stalled: cell.stop_stalled,
             };
             Ok(run_episode_with(
                 &mut env,

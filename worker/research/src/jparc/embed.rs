@@ -81,6 +81,7 @@ pub fn embed(
                     fault,
                     chunk: opts.chunk,
                     record_trajectory: false,
+                    stop_stalled: None,
                 },
             );
             bar.inc(1);
