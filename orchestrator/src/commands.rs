@@ -345,7 +345,17 @@ pub fn render_table(table: &ResultsTable) -> String {
         .iter()
         .map(|a| a.as_str().to_owned())
         .collect();
-    header.extend(["n", "succ", "rate", "95% CI", "infra"].map(String::from));
+    header.extend(
+        [
+            "n",
+            "succ",
+            "rate",
+            "95% CI",
+            "infra",
+            "vs fault-free (paired)",
+        ]
+        .map(String::from),
+    );
     let mut rows = vec![header];
     for r in &table.rows {
         let mut row: Vec<String> = table
@@ -365,6 +375,20 @@ pub fn render_table(table: &ResultsTable) -> String {
             _ => "-".into(),
         });
         row.push(r.infra_errors.to_string());
+        row.push(r.versus_fault_free.as_ref().map_or("-".into(), |d| {
+            let p = if d.p_value < 0.001 {
+                "p < 0.001".to_owned()
+            } else {
+                format!("p = {:.3}", d.p_value)
+            };
+            format!(
+                "{:+.1} [{:+.1}, {:+.1}] {p}, {} pairs",
+                d.delta * 100.0,
+                d.ci95_low * 100.0,
+                d.ci95_high * 100.0,
+                d.pairs
+            )
+        }));
         rows.push(row);
     }
     let widths: Vec<usize> = (0..rows[0].len())

@@ -11,8 +11,9 @@ use std::sync::Arc;
 use faultgrid_plot as plot;
 use faultgrid_schemas::api::{
     Axis, CellState, CellStates, EpisodePage, EpisodeQuery, EpisodeRecord, FigureKind,
-    PausedBackbone, Progress, RATE_WINDOW_MS, ResultRow, ResultsTable, RunningLease, StopCount,
-    StoppingStatus, SweepList, SweepState, SweepStatus, WorkerList, WorkerStatus,
+    PairedDifference, PausedBackbone, Progress, RATE_WINDOW_MS, ResultRow, ResultsTable,
+    RunningLease, StopCount, StoppingStatus, SweepList, SweepState, SweepStatus, WorkerList,
+    WorkerStatus,
 };
 use faultgrid_schemas::messages::{CellId, EpisodeOutcome, Provenance, WorkerAnnounce};
 use faultgrid_schemas::sweep::{Stop, StopReason, StoppingRule};
@@ -22,7 +23,7 @@ use sqlx::SqlitePool;
 use crate::clock::Clock;
 use crate::error::{Error, Result};
 use crate::scheduler::sql;
-use crate::stats::wilson95;
+use crate::stats::{Paired, wilson95};
 use crate::store::Store;
 
 /// Whole-store counts for `/metrics`.
@@ -61,6 +62,25 @@ type CellStateRow = (
 
 /// `sweep_row.sql`: id, name, state, episodes, scene pack, created, updated, cells.
 type SweepRow = (i64, String, String, u32, String, i64, i64, i64);
+
+/// A results row's group: its value on each of `group_by`'s axes (the row's first columns).
+fn group_key(row: &sqlx::sqlite::SqliteRow, group_by: &[Axis]) -> Result<BTreeMap<String, Value>> {
+    use sqlx::Row;
+    let mut key = BTreeMap::new();
+    for (i, &axis) in group_by.iter().enumerate() {
+        let value = match axis {
+            Axis::Level => row
+                .try_get::<Option<f64>, _>(i)?
+                .map_or(Value::Null, Value::from),
+            Axis::Joint | Axis::ReleaseAt => row
+                .try_get::<Option<i64>, _>(i)?
+                .map_or(Value::Null, Value::from),
+            _ => Value::from(row.try_get::<String, _>(i)?),
+        };
+        key.insert(axis.as_str().to_owned(), value);
+    }
+    Ok(key)
+}
 
 fn column(axis: Axis) -> &'static str {
     match axis {
@@ -292,22 +312,46 @@ impl Views {
             .replace("{cols}", &select)
             .replace("{group}", &group);
         let rows = sqlx::query(&text).bind(id).fetch_all(&self.reader).await?;
+        let paired_text = sql!("results_paired")
+            .replace("{cols}", &select)
+            .replace("{group}", &group);
+        let mut paired = BTreeMap::new();
+        for row in sqlx::query(&paired_text)
+            .bind(id)
+            .fetch_all(&self.reader)
+            .await?
+        {
+            use sqlx::Row;
+            let key = group_key(&row, group_by)?;
+            let k = group_by.len();
+            let count = |i: usize| row.try_get::<i64, _>(k + i).map(|v| v.max(0) as u64);
+            let p = Paired {
+                both: count(1)?,
+                only_a: count(2)?,
+                only_b: count(3)?,
+                neither: count(0)?.saturating_sub(count(1)? + count(2)? + count(3)?),
+            };
+            if let Some((lo, hi)) = p.newcombe95() {
+                paired.insert(
+                    serde_json::to_string(&key).expect("BUG: a key serialises"),
+                    PairedDifference {
+                        pairs: p.n(),
+                        only_fault_free: p.only_a,
+                        only_faulted: p.only_b,
+                        delta: p.delta_points() / 100.0,
+                        ci95_low: lo,
+                        ci95_high: hi,
+                        p_value: p.p_value(),
+                    },
+                );
+            }
+        }
         let mut out = Vec::with_capacity(rows.len());
         for row in rows {
             use sqlx::Row;
-            let mut key = BTreeMap::new();
-            for (i, &axis) in group_by.iter().enumerate() {
-                let value = match axis {
-                    Axis::Level => row
-                        .try_get::<Option<f64>, _>(i)?
-                        .map_or(Value::Null, Value::from),
-                    Axis::Joint | Axis::ReleaseAt => row
-                        .try_get::<Option<i64>, _>(i)?
-                        .map_or(Value::Null, Value::from),
-                    _ => Value::from(row.try_get::<String, _>(i)?),
-                };
-                key.insert(axis.as_str().to_owned(), value);
-            }
+            let key = group_key(&row, group_by)?;
+            let versus_fault_free =
+                paired.remove(&serde_json::to_string(&key).expect("BUG: a key serialises"));
             let k = group_by.len();
             let n = row.try_get::<i64, _>(k)?.max(0) as u64;
             let successes = row.try_get::<i64, _>(k + 1)?.max(0) as u64;
@@ -321,6 +365,7 @@ impl Views {
                 ci95_low: ci.map(|c| c.0),
                 ci95_high: ci.map(|c| c.1),
                 infra_errors,
+                versus_fault_free,
             });
         }
         Ok(ResultsTable {

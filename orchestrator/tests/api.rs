@@ -430,10 +430,20 @@ async fn worker_protocol_results_episodes_workers_and_metrics() {
     let lines: Vec<&str> = csv.lines().collect();
     assert_eq!(
         lines[0],
-        "fault,joint,n,successes,rate,ci95_low,ci95_high,infra_errors"
+        "fault,joint,n,successes,rate,ci95_low,ci95_high,infra_errors,pairs_vs_fault_free,\
+         delta_vs_fault_free,delta_ci95_low,delta_ci95_high,mcnemar_p"
     );
     assert!(lines[1].starts_with("lock,1,8,4,0.500000,"), "{csv}");
+    // The same outcomes on both: 8 pairs, no difference, nothing discordant (p = 1).
+    assert!(
+        lines[1].contains(",8,0.000000,") && lines[1].ends_with(",1.000000"),
+        "{csv}"
+    );
     assert!(lines[2].starts_with("none,,8,4,0.500000,"), "{csv}");
+    assert!(
+        lines[2].ends_with(",,,,,"),
+        "no pairs for the fault-free row: {csv}"
+    );
 
     // Pagination: 16 episodes in pages of 5, each once.
     let mut seen = Vec::new();

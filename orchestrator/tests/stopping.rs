@@ -142,6 +142,25 @@ async fn a_settled_cell_is_no_longer_handed_out_and_its_results_end_where_it_sto
         .find(|r| r.group["fault"] == "lock" && r.group["joint"] == 1)
         .unwrap();
     assert_eq!((j1_row.n, j1_row.successes), (u64::from(n_stop), 0));
+    // Paired with the fault-free episodes of the same init states, up to the stop.
+    let d = j1_row
+        .versus_fault_free
+        .as_ref()
+        .expect("a faulted row is paired");
+    let healthy = outcomes_of("none", n_stop as usize);
+    let solved = healthy.iter().filter(|&&s| s).count() as u64;
+    assert_eq!(
+        (d.pairs, d.only_fault_free, d.only_faulted),
+        (u64::from(n_stop), solved, 0)
+    );
+    assert!((d.delta + solved as f64 / f64::from(n_stop)).abs() < 1e-12);
+    assert!(d.ci95_high < 0.0 && d.p_value < 0.01, "{d:?}");
+    let ff_row = table
+        .rows
+        .iter()
+        .find(|r| r.group["fault"] == "none")
+        .unwrap();
+    assert_eq!(ff_row.versus_fault_free, None);
     let page = s
         .views()
         .episodes(

@@ -365,6 +365,30 @@ pub struct ResultRow {
     pub ci95_high: Option<f64>,
     /// Infrastructure errors logged in the group (retried, never counted in `n`).
     pub infra_errors: u64,
+    /// The group's faulted episodes against their fault-free twins' episodes of the same init
+    /// states; absent for a group of fault-free cells or one with no pairs yet.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub versus_fault_free: Option<PairedDifference>,
+}
+
+/// A group's faulted episodes paired with the fault-free episodes of the same task, backbone,
+/// calibrator and init state.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct PairedDifference {
+    /// Pairs: episodes recorded in both the faulted cell and its fault-free twin.
+    pub pairs: u64,
+    /// Pairs the fault-free episode solved and the faulted one did not.
+    pub only_fault_free: u64,
+    /// Pairs the faulted episode solved and the fault-free one did not.
+    pub only_faulted: u64,
+    /// Faulted success rate minus fault-free on the pairs.
+    pub delta: f64,
+    /// Newcombe's 95% interval for `delta` from paired data.
+    pub ci95_low: f64,
+    /// Its upper end.
+    pub ci95_high: f64,
+    /// The exact McNemar test's two-sided p-value (no difference between the two).
+    pub p_value: f64,
 }
 
 /// One recorded episode (or, with `outcome=infra_error`, one logged infrastructure error).

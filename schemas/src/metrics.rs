@@ -76,6 +76,7 @@ pub struct EpisodeMetrics {
     /// The stall rule that ended the episode early (the cell's `stop_stalled`), at the report's
     /// `steps`; absent for an episode that ran to success or to its budget.
     #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[schemars(schema_with = "crate::stall::optional_rule_schema")]
     pub ended_stalled: Option<StallRule>,
     /// Anything else, stored as given: a calibrator's attachments (the J-PARC teacher's
     /// `jparc_teacher` rollouts) and fields this version does not know.

@@ -125,6 +125,14 @@ impl JsonSchema for StallRule {
     }
 }
 
+/// The schema of an optional stall rule, inline (no `$ref`): a rule string or `null`.
+pub fn optional_rule_schema(_: &mut schemars::SchemaGenerator) -> schemars::Schema {
+    schemars::json_schema!({
+        "type": ["string", "null"],
+        "pattern": STALL_RULE_PATTERN,
+    })
+}
+
 /// The schema of a map keyed by stall rule (`Measurements::stalled_at`), or `null`.
 pub fn stalled_at_schema(_: &mut schemars::SchemaGenerator) -> schemars::Schema {
     schemars::json_schema!({

@@ -63,6 +63,43 @@ impl Paired {
     pub fn p_value(&self) -> f64 {
         mcnemar_exact(self.only_a, self.only_b)
     }
+
+    /// A 95% interval for B's success rate minus A's on these pairs: Newcombe's (1998) hybrid
+    /// score interval for paired proportions (his method 10), built from both arms' Wilson
+    /// intervals and the correlation of the pairs. `None` when there are no pairs.
+    ///
+    /// Newcombe, "Improved confidence intervals for the difference between binomial proportions
+    /// based on paired data", Statistics in Medicine 17 (1998) 2635–2650.
+    pub fn newcombe95(&self) -> Option<(f64, f64)> {
+        let n = self.n();
+        let (l1, u1) = wilson95(self.both + self.only_a, n)?;
+        let (l2, u2) = wilson95(self.both + self.only_b, n)?;
+        let nf = n as f64;
+        let p1 = (self.both + self.only_a) as f64 / nf;
+        let p2 = (self.both + self.only_b) as f64 / nf;
+        let (a, b, c, d) = (
+            self.both as f64,
+            self.only_a as f64,
+            self.only_b as f64,
+            self.neither as f64,
+        );
+        let denom = ((a + b) * (c + d) * (a + c) * (b + d)).sqrt();
+        let phi = if denom > 0.0 {
+            (a * d - b * c) / denom
+        } else {
+            0.0
+        };
+        let delta = p2 - p1;
+        let lo = delta
+            - ((p2 - l2).powi(2) - 2.0 * phi * (p2 - l2) * (u1 - p1) + (u1 - p1).powi(2))
+                .max(0.0)
+                .sqrt();
+        let hi = delta
+            + ((u2 - p2).powi(2) - 2.0 * phi * (u2 - p2) * (p1 - l1) + (p1 - l1).powi(2))
+                .max(0.0)
+                .sqrt();
+        Some((lo.max(-1.0), hi.min(1.0)))
+    }
 }
 
 /// The exact (binomial) McNemar test: two-sided p-value that `b` and `c` discordant pairs came
@@ -225,6 +262,52 @@ mod tests {
             wilson_err > 2 * cs_err.max(100),
             "Wilson re-checked errs more: {wilson_err}"
         );
+    }
+
+    #[test]
+    fn the_paired_interval_covers_at_its_rate_and_pairing_narrows_it() {
+        // Correlated pairs (A succeeds with 0.7; B copies A with probability 0.6, else draws
+        // with 0.5): the true difference is 0.4·0.5 − 0.4·0.7 = −0.08.
+        let mut state = 0x9e37_79b9_7f4a_7c15_u64;
+        let mut uniform = || {
+            state = state
+                .wrapping_mul(6_364_136_223_846_793_005)
+                .wrapping_add(1);
+            (state >> 11) as f64 / (1u64 << 53) as f64
+        };
+        let truth = 0.4 * 0.5 - 0.4 * 0.7;
+        let mut covered = 0;
+        for _ in 0..2000 {
+            let mut p = Paired::default();
+            for _ in 0..50 {
+                let a = uniform() < 0.7;
+                let b = if uniform() < 0.6 { a } else { uniform() < 0.5 };
+                p.add(a, b);
+            }
+            let (lo, hi) = p.newcombe95().unwrap();
+            let d = p.delta_points() / 100.0;
+            assert!(lo <= d && d <= hi, "{p:?}: {d} outside [{lo}, {hi}]");
+            covered += u32::from(lo <= truth && truth <= hi);
+        }
+        assert!(
+            (1860..=1980).contains(&covered),
+            "{covered} of 2000 cover the truth"
+        );
+        // Identical arms: the interval is narrower than two independent Wilson intervals allow.
+        let mut same = Paired::default();
+        for i in 0..40 {
+            same.add(i % 4 != 0, i % 4 != 0);
+        }
+        let (lo, hi) = same.newcombe95().unwrap();
+        let (l, u) = wilson95(30, 40).unwrap();
+        let unpaired = 2.0 * ((0.75 - l).powi(2) + (u - 0.75).powi(2)).sqrt();
+        assert!(lo < 0.0 && 0.0 < hi, "[{lo}, {hi}]");
+        assert!(
+            hi - lo < unpaired / 4.0,
+            "pairing narrows: {} vs {unpaired}",
+            hi - lo
+        );
+        assert_eq!(Paired::default().newcombe95(), None);
     }
 
     #[test]

@@ -201,6 +201,11 @@ pub fn results_to_csv(table: &ResultsTable) -> String {
         "ci95_low",
         "ci95_high",
         "infra_errors",
+        "pairs_vs_fault_free",
+        "delta_vs_fault_free",
+        "delta_ci95_low",
+        "delta_ci95_high",
+        "mcnemar_p",
     ]);
     out.push_str(&header.join(","));
     out.push('\n');
@@ -222,6 +227,14 @@ pub fn results_to_csv(table: &ResultsTable) -> String {
             num(row.ci95_low),
             num(row.ci95_high),
             row.infra_errors.to_string(),
+        ]);
+        let d = row.versus_fault_free.as_ref();
+        fields.extend([
+            d.map(|d| d.pairs.to_string()).unwrap_or_default(),
+            num(d.map(|d| d.delta)),
+            num(d.map(|d| d.ci95_low)),
+            num(d.map(|d| d.ci95_high)),
+            num(d.map(|d| d.p_value)),
         ]);
         out.push_str(&fields.join(","));
         out.push('\n');

@@ -1,0 +1,25 @@
+#!/usr/bin/env bash
+# Writes one recorded sweep's episodes as the TSV the stopping bench replays
+# (orchestrator/benches/stopping.rs): task, fault, episode, success, steps, max_steps, then the
+# first step each stall probe held at ('-' if it never did), in STALL_PROBES order.
+#
+#   tools/export-grid.sh DB SWEEP_ID | gzip -9n > docs/data/NAME.tsv.gz
+set -euo pipefail
+db=$1
+sweep=$2
+probes=""
+for w in 20 40 60 80 100; do
+  for r in 5 10 20; do
+    probes+=", COALESCE(json_extract(e.metrics, '\$.stalled_at.\"w$w-r${r}mm\"'), '-')"
+  done
+done
+printf 'task\tfault\tepisode\tsuccess\tsteps\tmax_steps'
+for w in 20 40 60 80 100; do for r in 5 10 20; do printf '\tw%s-r%smm' "$w" "$r"; done; done
+printf '\n'
+sqlite3 -readonly -separator $'\t' "$db" "
+SELECT c.task, c.fault, e.episode, e.outcome = 'success', e.steps,
+       json_extract(e.metrics, '\$.max_steps') $probes
+FROM episodes e JOIN cells c ON c.pk = e.cell_pk
+JOIN sweep_cells x ON x.cell_pk = e.cell_pk AND x.sweep_id = $sweep
+WHERE e.episode < (SELECT episodes FROM sweeps WHERE id = $sweep)
+ORDER BY c.task, c.fault, e.episode"
