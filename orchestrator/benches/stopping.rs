@@ -158,6 +158,9 @@ fn rate(o: &[bool]) -> f64 {
     o.iter().filter(|&&s| s).count() as f64 / o.len().max(1) as f64
 }
 
+/// Where a replayed cell stopped and why, with its sequence (`None`: no rule, or still open).
+type Settled = Option<(StopReason, (f64, f64))>;
+
 /// One replay's totals.
 #[derive(Debug, Default)]
 struct Replay {
@@ -188,17 +191,16 @@ fn replay(grid: &Grid, rule: Option<&StoppingRule>, probe: Option<usize>) -> Rep
         let ff_full: Vec<bool> = grid[&ff_key].iter().map(|e| e.success).collect();
         let ff_run: Vec<(bool, u32)> = grid[&ff_key].iter().map(|e| terminated(e, probe)).collect();
         let ff_out: Vec<bool> = ff_run.iter().map(|r| r.0).collect();
-        let stop_of =
-            |out: &[bool], twin: Option<Twin<'_>>| -> (u32, Option<(StopReason, (f64, f64))>) {
-                match rule {
+        let stop_of = |out: &[bool], twin: Option<Twin<'_>>| -> (u32, Settled) {
+            match rule {
+                None => (out.len() as u32, None),
+                // A grid with fewer episodes than the rule's max leaves some cells open.
+                Some(r) => match r.look(out, twin, 0).stop {
+                    Some(s) => (s.n, Some((s.reason, s.interval))),
                     None => (out.len() as u32, None),
-                    // A grid with fewer episodes than the rule's max leaves some cells open.
-                    Some(r) => match r.look(out, twin, 0).stop {
-                        Some(s) => (s.n, Some((s.reason, s.interval))),
-                        None => (out.len() as u32, None),
-                    },
-                }
-            };
+                },
+            }
+        };
         let (n_ff, ff_stop) = stop_of(&ff_out, None);
         for ((t, fault), episodes) in grid.range((task.clone(), String::new())..) {
             if t != task {
