@@ -222,6 +222,71 @@ pub fn render_cells(cells: &CellStates, filter: CellFilter) -> String {
     out
 }
 
+/// What `sweep diff` compares.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum DiffArms {
+    /// Sweep B against sweep A.
+    Sweeps(i64, i64),
+    /// In one sweep, backbone B against backbone A.
+    Backbones(i64, String, String),
+    /// In one sweep, calibrator B against calibrator A.
+    Calibrators(i64, String, String),
+}
+
+/// Every recorded episode of sweep `id` (all pages), optionally of one backbone or calibrator.
+async fn all_episodes(
+    client: &Client,
+    id: i64,
+    backbone: Option<&str>,
+    calibrator: Option<&str>,
+) -> Result<Vec<faultgrid_schemas::api::EpisodeRecord>> {
+    let mut query = faultgrid_schemas::api::EpisodeQuery {
+        backbone: backbone.map(str::to_owned),
+        calibrator: calibrator.map(str::to_owned),
+        limit: Some(faultgrid_schemas::api::EpisodeQuery::MAX_LIMIT),
+        ..Default::default()
+    };
+    let mut out = Vec::new();
+    loop {
+        let page = client.episodes(id, &query).await?;
+        out.extend(page.episodes);
+        match page.next_after {
+            Some(after) => query.after = Some(after),
+            None => return Ok(out),
+        }
+    }
+}
+
+/// `sweep diff`: prints the comparison and returns the number of regressions (B worse than A,
+/// Holm-corrected, per cell or fault family), which the binary turns into its exit code.
+pub async fn sweep_diff(api: &ApiEndpoint, arms: &DiffArms, all: bool) -> Result<usize> {
+    use crate::diff::{Varying, diff, render_diff};
+    let c = api.client();
+    let (a, b, varying, names) = match arms {
+        DiffArms::Sweeps(x, y) => (
+            all_episodes(&c, *x, None, None).await?,
+            all_episodes(&c, *y, None, None).await?,
+            Varying::Sweep,
+            (format!("sweep {x}"), format!("sweep {y}")),
+        ),
+        DiffArms::Backbones(id, x, y) => (
+            all_episodes(&c, *id, Some(x), None).await?,
+            all_episodes(&c, *id, Some(y), None).await?,
+            Varying::Backbone,
+            (format!("backbone {x}"), format!("backbone {y}")),
+        ),
+        DiffArms::Calibrators(id, x, y) => (
+            all_episodes(&c, *id, None, Some(x)).await?,
+            all_episodes(&c, *id, None, Some(y)).await?,
+            Varying::Calibrator,
+            (format!("calibrator {x}"), format!("calibrator {y}")),
+        ),
+    };
+    let d = diff(&a, &b, varying);
+    print!("{}", render_diff(&d, &names.0, &names.1, all));
+    Ok(d.regressions())
+}
+
 /// `sweep pause | resume | cancel`: change a sweep's state and print its status line.
 pub async fn sweep_act(api: &ApiEndpoint, id: i64, action: SweepAction) -> Result<()> {
     let path = match action {

@@ -25,6 +25,8 @@
 //! - [`commands`]: the client commands `faultgrid sweep …` and `faultgrid results …` as functions
 //!   of an [`commands::ApiEndpoint`]; the HTTP client they use is the `faultgrid-client` crate
 //!   (`orchestrator/client/`).
+//! - [`diff`]: `sweep diff`: two arms paired per cell and fault family, Holm-corrected, with a
+//!   verdict a CI job can gate on.
 //! - [`clock`]: injectable time, so lease expiry is tested without sleeping.
 //!
 //! **Must not depend on** the env, the policy runtime or the worker: it schedules and stores, and
@@ -38,6 +40,7 @@ pub mod api;
 pub mod bus;
 pub mod clock;
 pub mod commands;
+pub mod diff;
 pub mod error;
 pub mod grid;
 pub mod scheduler;

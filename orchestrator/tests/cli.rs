@@ -292,3 +292,96 @@ async fn the_client_reads_typed_episode_pages() {
     assert!(matches!(&e, ClientError::Api { status: 404, .. }), "{e:?}");
     s.stop().await;
 }
+
+#[tokio::test]
+async fn sweep_diff_finds_a_calibrator_that_breaks_locked_episodes_and_gates_on_it() {
+    let s = Served::start(None).await;
+    let two = SMALL
+        .replace(
+            "backbones = [\"scripted\"]",
+            "backbones = [\"scripted\"]\ncalibrators = [\"none\", \"cik\"]",
+        )
+        .replace("episodes = 4", "episodes = 20")
+        .replace("shard_size = 2", "shard_size = 10");
+    let id = s.scheduler.launch(&spec(&two)).await.unwrap().id;
+    // cik fails every locked episode that none solves; both agree everywhere else.
+    loop {
+        let grant = s.scheduler.claim(&claim("w1", 8)).await.unwrap();
+        if grant.jobs.is_empty() {
+            break;
+        }
+        let reports: Vec<_> = grant
+            .jobs
+            .iter()
+            .flat_map(|g| {
+                let broken =
+                    g.cell.calibrator.to_string() == "cik" && g.cell.fault.to_string() != "none";
+                g.episodes.iter().map(move |&e| {
+                    let o = if broken {
+                        EpisodeOutcome::TaskFailure
+                    } else {
+                        outcome_of(e)
+                    };
+                    report(g, "w1", e, o)
+                })
+            })
+            .collect();
+        s.scheduler.report_batch(&reports).await.unwrap();
+    }
+    let arms = commands::DiffArms::Calibrators(id, "none".into(), "cik".into());
+    let regressions = commands::sweep_diff(&s.api(None), &arms, true)
+        .await
+        .unwrap();
+    // Per task, none solves 10 of 20 locked episodes and cik none: 10 discordant pairs one way
+    // (p = 0.002, 0.008 after Holm over the 4 cells), 20 in the lock family: both cells and the
+    // family regressed; the fault-free cells agree.
+    assert_eq!(regressions, 3);
+    let diffed = {
+        let a = all(&s, id, "none").await;
+        let b = all(&s, id, "cik").await;
+        faultgrid_orchestrator::diff::diff(
+            &a,
+            &b,
+            faultgrid_orchestrator::diff::Varying::Calibrator,
+        )
+    };
+    let lock = diffed.families.iter().find(|f| f.name == "lock").unwrap();
+    assert_eq!(
+        (lock.pairs.n(), lock.pairs.only_a, lock.pairs.only_b),
+        (40, 20, 0)
+    );
+    assert!((lock.p - 2.0 * 0.5f64.powi(20)).abs() < 1e-15);
+    for cell in &diffed.cells {
+        if cell.name.contains("lock") {
+            // Holm over the 4 compared cells (2 fault-free, 2 locked): 4 × p for the smallest.
+            assert!(
+                (cell.p_holm - 4.0 * 2.0 * 0.5f64.powi(10)).abs() < 1e-12,
+                "{cell:?}"
+            );
+        }
+    }
+    let none = diffed.families.iter().find(|f| f.name == "none").unwrap();
+    assert_eq!((none.pairs.only_a, none.pairs.only_b), (0, 0));
+    // The same sweep against itself: every cell is the same cell.
+    let same = commands::sweep_diff(&s.api(None), &commands::DiffArms::Sweeps(id, id), false)
+        .await
+        .unwrap();
+    assert_eq!(same, 0);
+    s.stop().await;
+}
+
+async fn all(s: &Served, id: i64, calibrator: &str) -> Vec<faultgrid_schemas::api::EpisodeRecord> {
+    let client = Client::new(&s.base, None);
+    client
+        .episodes(
+            id,
+            &EpisodeQuery {
+                calibrator: Some(calibrator.into()),
+                limit: Some(1000),
+                ..Default::default()
+            },
+        )
+        .await
+        .unwrap()
+        .episodes
+}
