@@ -86,8 +86,41 @@ function stateBadge(state) {
 
 function wilsonTitle(row) {
   if (!row || row.n === 0) return "no episodes recorded";
+  const d = row.versus_fault_free;
+  const paired = d ? `; vs fault-free on ${d.pairs} paired episodes ${signed(d.delta)} points ` +
+    `[${signed(d.ci95_low)}, ${signed(d.ci95_high)}], McNemar p ${d.p_value < 0.001 ? "< 0.001" : `= ${num(d.p_value, 3)}`}` : "";
   return `n=${row.n}, successes=${row.successes}, rate ${pct(row.rate)}%, ` +
-    `Wilson 95% [${pct(row.ci95_low)}, ${pct(row.ci95_high)}]%, infra errors ${row.infra_errors}`;
+    `Wilson 95% [${pct(row.ci95_low)}, ${pct(row.ci95_high)}]%, infra errors ${row.infra_errors}${paired}`;
+}
+
+function signed(x) {
+  const v = Math.round(x * 1000) / 10;
+  return `${v > 0 ? "+" : v < 0 ? "−" : "±"}${Math.abs(v).toFixed(1)}`;
+}
+
+// Adaptive stopping: the rule, open and stopped cells by reason, and every stopped cell.
+function stoppingPanel(sweep, cells) {
+  const st = sweep.stopping;
+  if (!st) return [];
+  const r = st.rule;
+  const rule = [`max ${r.max}`, r.min ? `min ${r.min}` : null, r.ci_halfwidth ? `ci_halfwidth ${r.ci_halfwidth}` : null,
+    r.versus_fault_free ? `versus_fault_free ${r.versus_fault_free}` : null, `alpha ${r.alpha || 0.05}`].filter(Boolean).join(", ");
+  const stopped = cells.cells.filter((c) => c.stop);
+  const interval = (p) => `[${pct(p[0])}, ${pct(p[1])}]%`;
+  return [
+    el("h2", {}, "Adaptive stopping"),
+    el("p", { id: "stopping", "data-open": String(st.open), "data-saved": String(st.episodes_saved) },
+      `Rule: ${rule}. ${st.open} cells open; stopped: ${st.stopped.map((s) => `${s.cells} ${s.reason}`).join(", ") || "none"}; ` +
+      `${st.episodes_saved} episodes saved.`),
+    stopped.length === 0 ? el("p", { class: "muted" }, "No cell has stopped yet.") : el("table", { id: "stopped-cells" },
+      el("thead", {}, el("tr", {}, ["Task", "Fault", "Backbone", "Calibrator", "Stopped", "At n", "Successes", "Sequence", "vs fault-free"]
+        .map((h) => el("th", {}, h)))),
+      el("tbody", {}, stopped.map((c) => el("tr", { "data-cell": c.cell, "data-reason": c.stop.reason, "data-n": String(c.stop.n) },
+        el("td", { class: "text" }, c.task), el("td", { class: "text" }, c.fault), el("td", { class: "text" }, c.backbone),
+        el("td", { class: "text" }, c.calibrator), el("td", { class: "text" }, c.stop.reason), el("td", {}, String(c.stop.n)),
+        el("td", {}, String(c.stop.successes)), el("td", {}, interval(c.stop.interval)),
+        el("td", {}, c.stop.versus_fault_free ? `[${signed(c.stop.versus_fault_free[0])}, ${signed(c.stop.versus_fault_free[1])}]` : "–"))))),
+  ];
 }
 
 // ---------------------------------------------------------------- results model
@@ -354,6 +387,7 @@ async function sweepPage(main, id) {
     api(`/api/sweeps/${id}/results?group_by=${AXES}`),
     api(`/api/sweeps/${id}/sensitivity`),
   ]);
+  const cells = sweep.stopping ? await api(`/api/sweeps/${id}/cells`) : null;
   const m = model(table);
   const p = sweep.progress;
   const card = (label, value, cls) => el("div", { class: `card ${cls}` }, el("b", {}, value), label);
@@ -369,9 +403,10 @@ async function sweepPage(main, id) {
       card("successes", String(p.successes), "successes"), card("episodes/s", num(sweep.episodes_per_s, 2), "rate"),
       card("ETA", duration(sweep.eta_s), "eta"), card("infra errors", String(p.infra_errors), "infra"),
       card("cells", String(sweep.cells), "cells")),
-    paused,
+    ...paused,
+    ...stoppingPanel(sweep, cells),
     el("h2", {}, "Success rate: joint × fault level"),
-    el("p", { class: "legend" }, "0% ", el("span", { class: "swatch" }), " 100% · hover a cell for n and its Wilson 95% interval, click it for its episodes"),
+    el("p", { class: "legend" }, "0% ", el("span", { class: "swatch" }), " 100% · hover a cell for n, its Wilson 95% interval and its paired difference to fault-free, click it for its episodes"),
     el("div", { class: "panels", id: "heatmaps" }, heatmaps(sweep, m)),
     el("h2", {}, "The study's tables (success %)"),
     el("div", { class: "panels", id: "study" }, studyTables(sweep, m)),
@@ -443,7 +478,7 @@ async function refresh() {
 }
 
 // The pure layout functions, for the browser test's synthetic cases and for debugging.
-window.faultgrid = { model, heatmaps, studyTables, condLabel, filterOf };
+window.faultgrid = { model, heatmaps, studyTables, condLabel, filterOf, stoppingPanel, wilsonTitle };
 
 window.addEventListener("hashchange", () => { readHash(); refresh(); });
 readHash();

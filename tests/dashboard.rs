@@ -445,6 +445,46 @@ async fn dashboard_figures_and_sensitivity_from_a_real_sweep() {
         "fault-free, j0, j1 (a tie), Avg."
     );
 
+    // Adaptive stopping and the paired difference, on a hand-made status and cell list (this
+    // test's sweep has a plain episode count): the stopped cells' table and the heatmap title.
+    let stopping = browser.json(
+        r#"(() => {
+            const sweep = { stopping: { rule: { max: 50, versus_fault_free: 0.1 }, open: 3,
+                stopped: [{ reason: "worse", cells: 1, episodes_saved: 36 }], episodes_saved: 36 } };
+            const cells = { cells: [
+                { cell: "c1", task: "libero_goal/0", fault: "lock:j1", backbone: "bc", calibrator: "none", n: 14,
+                  successes: 0, looked: 14, stop: { n: 14, successes: 0, reason: "worse", interval: [0, 0.3],
+                  versus_fault_free: [-0.95, -0.12] } },
+                { cell: "c2", task: "libero_goal/0", fault: "none", backbone: "bc", calibrator: "none", n: 20,
+                  successes: 16, looked: 20 } ] };
+            const [h2, p, table] = window.faultgrid.stoppingPanel(sweep, cells);
+            const rows = [...table.querySelectorAll("tbody tr")].map(tr =>
+                [...tr.querySelectorAll("td")].map(td => td.textContent));
+            const title = window.faultgrid.wilsonTitle({ n: 14, successes: 0, rate: 0, ci95_low: 0,
+                ci95_high: 0.2, infra_errors: 0, versus_fault_free: { pairs: 14, only_fault_free: 11,
+                only_faulted: 0, delta: -0.786, ci95_low: -0.93, ci95_high: -0.5, p_value: 0.00098 } });
+            return { heading: h2.textContent, summary: p.textContent, rows, title };
+        })()"#,
+    );
+    assert_eq!(stopping["heading"], json!("Adaptive stopping"));
+    assert_eq!(
+        stopping["summary"],
+        json!("Rule: max 50, versus_fault_free 0.1, alpha 0.05. 3 cells open; stopped: 1 worse; 36 episodes saved.")
+    );
+    assert_eq!(
+        stopping["rows"],
+        json!([["libero_goal/0", "lock:j1", "bc", "none", "worse", "14", "0", "[0.0, 30.0]%", "[−95.0, −12.0]"]]),
+        "only stopped cells are listed"
+    );
+    assert!(
+        stopping["title"]
+            .as_str()
+            .unwrap()
+            .ends_with("vs fault-free on 14 paired episodes −78.6 points [−93.0, −50.0], McNemar p < 0.001"),
+        "{}",
+        stopping["title"]
+    );
+
     // --- figures through the CLI, read back through their data attributes
     let plot = |kind: &str, file: &Path, sweep: i64| {
         Command::new(FAULTGRID)
