@@ -469,18 +469,29 @@ async fn dashboard_figures_and_sensitivity_from_a_real_sweep() {
     assert_eq!(stopping["heading"], json!("Adaptive stopping"));
     assert_eq!(
         stopping["summary"],
-        json!("Rule: max 50, versus_fault_free 0.1, alpha 0.05. 3 cells open; stopped: 1 worse; 36 episodes saved.")
+        json!(
+            "Rule: max 50, versus_fault_free 0.1, alpha 0.05. 3 cells open; stopped: 1 worse; 36 episodes saved."
+        )
     );
     assert_eq!(
         stopping["rows"],
-        json!([["libero_goal/0", "lock:j1", "bc", "none", "worse", "14", "0", "[0.0, 30.0]%", "[−95.0, −12.0]"]]),
+        json!([[
+            "libero_goal/0",
+            "lock:j1",
+            "bc",
+            "none",
+            "worse",
+            "14",
+            "0",
+            "[0.0, 30.0]%",
+            "[−95.0, −12.0]"
+        ]]),
         "only stopped cells are listed"
     );
     assert!(
-        stopping["title"]
-            .as_str()
-            .unwrap()
-            .ends_with("vs fault-free on 14 paired episodes −78.6 points [−93.0, −50.0], McNemar p < 0.001"),
+        stopping["title"].as_str().unwrap().ends_with(
+            "vs fault-free on 14 paired episodes −78.6 points [−93.0, −50.0], McNemar p < 0.001"
+        ),
         "{}",
         stopping["title"]
     );

@@ -22,9 +22,20 @@ fn free_port() -> u16 {
         .port()
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 4)]
-async fn a_sweep_runs_to_completion_over_zenoh() {
-    let pack = ScenePack::open_default(None).unwrap_or_else(|e| panic!("{e}"));
+/// Runs `spec` to completion: the orchestrator's scheduler and bus adapter, and one worker
+/// service with one env slot, in this process, talking only through Zenoh on a loopback port.
+/// Returns the scheduler (to read results back), the sweep id, its final status, the worker's
+/// stats and the store's directory (kept until the caller is done reading).
+async fn sweep_over_zenoh(
+    pack: &ScenePack,
+    spec: &str,
+) -> (
+    Scheduler,
+    i64,
+    faultgrid_schemas::api::SweepStatus,
+    service::ServiceStats,
+    tempfile::TempDir,
+) {
     let dir = tempfile::tempdir().unwrap();
     let store = Store::open(&dir.path().join("fg.db")).await.unwrap();
     let scheduler = Scheduler::new(
@@ -36,21 +47,10 @@ async fn a_sweep_runs_to_completion_over_zenoh() {
             ..SchedulerConfig::default()
         },
     );
-    let spec = SweepSpec::from_toml_str(
-        r#"
-        name = "zenoh-e2e"
-        suites = ["libero_spatial"]
-        tasks = [0]
-        episodes = 2
-        joints = [1]
-        faults = [{ kind = "none" }, { kind = "lock" }]
-        backbones = ["scripted"]
-        calibrators = ["none"]
-        seed = 0
-        "#,
-    )
-    .unwrap();
-    let launched = scheduler.launch(&spec).await.unwrap();
+    let launched = scheduler
+        .launch(&SweepSpec::from_toml_str(spec).unwrap())
+        .await
+        .unwrap();
 
     let endpoint = format!("tcp/127.0.0.1:{}", free_port());
     let ns = format!("fgtest{}", std::process::id());
@@ -92,16 +92,32 @@ async fn a_sweep_runs_to_completion_over_zenoh() {
     let stats = worker.await.unwrap().unwrap();
     stop_orch.send(true).unwrap();
     orch.await.unwrap().unwrap();
+    (scheduler, launched.id, status, stats, dir)
+}
 
+#[tokio::test(flavor = "multi_thread", worker_threads = 4)]
+async fn a_sweep_runs_to_completion_over_zenoh() {
+    let pack = ScenePack::open_default(None).unwrap_or_else(|e| panic!("{e}"));
+    let (scheduler, id, status, stats, _dir) = sweep_over_zenoh(
+        &pack,
+        r#"
+        name = "zenoh-e2e"
+        suites = ["libero_spatial"]
+        tasks = [0]
+        episodes = 2
+        joints = [1]
+        faults = [{ kind = "none" }, { kind = "lock" }]
+        backbones = ["scripted"]
+        calibrators = ["none"]
+        seed = 0
+        "#,
+    )
+    .await;
     assert_eq!(status.progress.episodes_total, 4);
     assert_eq!(status.progress.infra_errors, 0);
     assert_eq!(stats.episodes, 4, "{stats:?}");
     // Physics, not bookkeeping: the healthy robot solves these inits, a locked shoulder cannot lift.
-    let table = scheduler
-        .views()
-        .results(launched.id, &[Axis::Fault])
-        .await
-        .unwrap();
+    let table = scheduler.views().results(id, &[Axis::Fault]).await.unwrap();
     let by_fault: std::collections::BTreeMap<String, (u64, u64)> = table
         .rows
         .iter()
@@ -116,11 +132,7 @@ async fn a_sweep_runs_to_completion_over_zenoh() {
     assert_eq!(by_fault.get("lock"), Some(&(2, 0)), "{by_fault:?}");
     // Every episode row carries what produced it.
     let filter = faultgrid_schemas::api::EpisodeQuery::default();
-    let episodes = scheduler
-        .views()
-        .episodes(launched.id, &filter)
-        .await
-        .unwrap();
+    let episodes = scheduler.views().episodes(id, &filter).await.unwrap();
     assert_eq!(episodes.episodes.len(), 4);
     for e in &episodes.episodes {
         assert_eq!(e.provenance.scene_pack, pack.manifest().pack_hash);
@@ -131,5 +143,67 @@ async fn a_sweep_runs_to_completion_over_zenoh() {
             e.provenance
         );
         assert_eq!(e.worker, "w-test");
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 4)]
+async fn a_stall_rule_ends_locked_episodes_early_and_the_orchestrator_records_them() {
+    // The worker runs the cell's `stop_stalled` rule; a locked shoulder stalls the scripted
+    // expert long before the budget, the healthy robot never for that long.
+    let pack = ScenePack::open_default(None).unwrap_or_else(|e| panic!("{e}"));
+    let (scheduler, id, status, _stats, _dir) = sweep_over_zenoh(
+        &pack,
+        r#"
+        name = "zenoh-stalls"
+        suites = ["libero_spatial"]
+        tasks = [0]
+        episodes = 2
+        joints = [1]
+        faults = [{ kind = "none" }, { kind = "lock" }]
+        backbones = ["scripted"]
+        stop_stalled = "w60-r10mm"
+        "#,
+    )
+    .await;
+    assert_eq!(
+        (status.progress.recorded, status.progress.infra_errors),
+        (4, 0)
+    );
+    let rule: faultgrid_schemas::stall::StallRule = "w60-r10mm".parse().unwrap();
+    let page = scheduler
+        .views()
+        .episodes(id, &faultgrid_schemas::api::EpisodeQuery::default())
+        .await
+        .unwrap();
+    for e in &page.episodes {
+        let first = e
+            .metrics
+            .measurements
+            .as_ref()
+            .unwrap()
+            .stalled_at
+            .clone()
+            .unwrap();
+        if e.fault == "none" {
+            assert_eq!(
+                e.outcome,
+                faultgrid_schemas::EpisodeOutcome::Success,
+                "{e:?}"
+            );
+            assert_eq!(e.metrics.ended_stalled, None);
+        } else {
+            assert_eq!(e.outcome, faultgrid_schemas::EpisodeOutcome::TaskFailure);
+            assert_eq!(
+                e.metrics.ended_stalled,
+                Some(rule),
+                "ended by the cell's rule"
+            );
+            assert!((60..220).contains(&e.steps), "{}", e.steps);
+            assert_eq!(
+                first.get(&rule),
+                Some(&e.steps),
+                "at the first step the rule held"
+            );
+        }
     }
 }

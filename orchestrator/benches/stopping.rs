@@ -32,6 +32,12 @@ const GRID: &str = concat!(
     "/../docs/data/study-bc-spatial4.tsv.gz"
 );
 
+/// More recorded episodes for the stall rules: the other suites (`backbone eval` runs).
+const EXTRA: &str = concat!(
+    env!("CARGO_MANIFEST_DIR"),
+    "/../docs/data/stall-suites.tsv.gz"
+);
+
 /// Episodes per job in the replay's claim model: the shard a stop falls in runs to its end.
 const SHARD: u32 = 5;
 
@@ -82,8 +88,13 @@ fn read_grid(path: &str) -> Grid {
             stalled: f[6..].iter().map(|s| (*s != "-").then(|| num(s))).collect(),
         });
     }
-    // A grid exported while its sweep ran has cells short of 50 episodes: only complete cells
-    // of tasks whose fault-free cell is complete are replayed.
+    grid
+}
+
+/// The cells of `grid` a stopping replay can use: complete ones (as many episodes as the
+/// longest cell) of tasks whose fault-free cell is complete. A grid exported while its sweep ran
+/// has cells short of 50 episodes.
+fn complete(mut grid: Grid) -> Grid {
     let full = grid.values().map(Vec::len).max().unwrap_or(0);
     let before = grid.len();
     grid.retain(|_, e| e.len() == full);
@@ -293,11 +304,22 @@ fn replay(grid: &Grid, rule: Option<&StoppingRule>, probe: Option<usize>) -> Rep
 }
 
 fn main() {
-    let path = std::env::args()
+    // The grid to replay, then any further recorded episodes whose stall probes are counted too
+    // (other suites: `docs/data/stall-suites.tsv.gz` by default).
+    let mut files: Vec<String> = std::env::args()
         .skip(1)
-        .find(|a| !a.starts_with('-'))
-        .unwrap_or_else(|| GRID.to_owned());
-    let grid = read_grid(&path);
+        .filter(|a| !a.starts_with('-'))
+        .collect();
+    if files.is_empty() {
+        files = vec![GRID.to_owned(), EXTRA.to_owned()];
+    }
+    let mut samples: Vec<(String, String, Episode)> = Vec::new();
+    for f in &files {
+        for ((task, fault), eps) in read_grid(f) {
+            samples.extend(eps.into_iter().map(|e| (task.clone(), fault.clone(), e)));
+        }
+    }
+    let grid = complete(read_grid(&files[0]));
     let episodes: usize = grid.values().map(Vec::len).sum();
     let steps: u64 = grid.values().flatten().map(|e| u64::from(e.steps)).sum();
     let tasks = grid
@@ -311,40 +333,58 @@ fn main() {
         grid.len() / tasks.len().max(1)
     );
 
-    println!("\n## Stall rules on the full grid (every cell 50 episodes)\n");
+    let suites: std::collections::BTreeSet<&str> = samples
+        .iter()
+        .map(|(t, _, _)| t.split('/').next().unwrap_or(t))
+        .collect();
     println!(
-        "| rule | false stops (successes cut) | failures ended early | control steps saved | lock | range | friction | none |"
+        "\n## Stall rules on every recorded episode ({} episodes; suites: {})\n",
+        samples.len(),
+        suites.iter().copied().collect::<Vec<_>>().join(", ")
     );
-    println!("|---|---|---|---|---|---|---|---|");
+    println!(
+        "| rule | false stops (successes cut) | failures ended early | control steps saved | lock | range | friction | none | worst suite |"
+    );
+    println!("|---|---|---|---|---|---|---|---|---|");
     let kinds = ["lock", "range", "friction", "none"];
+    let all_steps: u64 = samples.iter().map(|(_, _, e)| u64::from(e.steps)).sum();
     let mut safe: Vec<(usize, f64)> = Vec::new();
     for (p, rule) in STALL_PROBES.iter().enumerate() {
         let (mut cut, mut successes, mut ended, mut failures, mut saved) = (0, 0, 0, 0, 0u64);
         let mut by_kind: BTreeMap<&str, (u64, u64, u64)> = BTreeMap::new();
-        for ((_, fault), eps) in &grid {
-            for e in eps {
-                let (s, k) = terminated(e, Some(p));
-                let entry = by_kind.entry(kind(fault)).or_default();
-                entry.2 += u64::from(e.steps);
-                if e.success {
-                    successes += 1;
-                    if !s {
-                        cut += 1;
-                        entry.0 += 1;
-                    }
-                } else {
-                    failures += 1;
-                    if k < e.steps {
-                        ended += 1;
-                    }
+        let mut by_suite: BTreeMap<&str, (u64, u64)> = BTreeMap::new();
+        for (task, fault, e) in &samples {
+            let (s, k) = terminated(e, Some(p));
+            let entry = by_kind.entry(kind(fault)).or_default();
+            let suite = by_suite
+                .entry(task.split('/').next().unwrap_or(task))
+                .or_default();
+            entry.2 += u64::from(e.steps);
+            if e.success {
+                successes += 1;
+                suite.1 += 1;
+                if !s {
+                    cut += 1;
+                    entry.0 += 1;
+                    suite.0 += 1;
                 }
-                saved += u64::from(e.steps - k);
-                entry.1 += u64::from(e.steps - k);
+            } else {
+                failures += 1;
+                if k < e.steps {
+                    ended += 1;
+                }
             }
+            saved += u64::from(e.steps - k);
+            entry.1 += u64::from(e.steps - k);
         }
         let rate_cut = cut as f64 / successes.max(1) as f64;
-        if rate_cut < 0.01 {
-            safe.push((p, saved as f64 / steps as f64));
+        let (worst_suite, worst) = by_suite
+            .iter()
+            .map(|(s, (c, n))| (*s, *c as f64 / (*n).max(1) as f64))
+            .max_by(|a, b| a.1.total_cmp(&b.1))
+            .unwrap_or(("-", 0.0));
+        if rate_cut < 0.01 && worst < 0.01 {
+            safe.push((p, saved as f64 / all_steps as f64));
         }
         let cell = |k: &str| {
             let (c, s, all) = by_kind.get(k).copied().unwrap_or_default();
@@ -354,13 +394,14 @@ fn main() {
             )
         };
         println!(
-            "| {rule} | {cut} of {successes} ({:.2}%) | {ended} of {failures} | {:.1}% | {} | {} | {} | {} |",
+            "| {rule} | {cut} of {successes} ({:.2}%) | {ended} of {failures} | {:.1}% | {} | {} | {} | {} | {worst_suite} {:.2}% |",
             100.0 * rate_cut,
-            100.0 * saved as f64 / steps as f64,
+            100.0 * saved as f64 / all_steps as f64,
             cell(kinds[0]),
             cell(kinds[1]),
             cell(kinds[2]),
             cell(kinds[3]),
+            100.0 * worst,
         );
     }
     let best = safe
@@ -369,10 +410,10 @@ fn main() {
         .map(|&(p, _)| p);
     match best {
         Some(p) => println!(
-            "\nthe rule saving the most steps with false stops under 1%: {}",
+            "\nthe rule saving the most steps with false stops under 1% overall and in every suite: {}",
             STALL_PROBES[p]
         ),
-        None => println!("\nno rule keeps false stops under 1%"),
+        None => println!("\nno rule keeps false stops under 1% in every suite"),
     }
 
     println!(
