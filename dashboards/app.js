@@ -89,7 +89,8 @@ function wilsonTitle(row) {
   const d = row.versus_fault_free;
   const paired = d ? `; vs fault-free on ${d.pairs} paired episodes ${signed(d.delta)} points ` +
     `[${signed(d.ci95_low)}, ${signed(d.ci95_high)}], McNemar p ${d.p_value < 0.001 ? "< 0.001" : `= ${num(d.p_value, 3)}`}` : "";
-  return `n=${row.n}, successes=${row.successes}, rate ${pct(row.rate)}%, ` +
+  const pooled = row.pooled_rate !== undefined ? ` (mean of its cells' rates; pooled ${pct(row.pooled_rate)}%)` : "";
+  return `n=${row.n}, successes=${row.successes}, rate ${pct(row.rate)}%${pooled}, ` +
     `Wilson 95% [${pct(row.ci95_low)}, ${pct(row.ci95_high)}]%, infra errors ${row.infra_errors}${paired}`;
 }
 
@@ -388,7 +389,10 @@ async function sweepPage(main, id) {
     api(`/api/sweeps/${id}/sensitivity`),
   ]);
   const cells = sweep.stopping ? await api(`/api/sweeps/${id}/cells`) : null;
-  const m = model(table);
+  // Under a stopping rule cells stop at different counts: a group's colour is the mean of its
+  // cells' rates (each cell once, as the study's tables average), not the pooled rate.
+  const m = model(sweep.stopping ? { ...table, rows: table.rows.map((r) =>
+    ({ ...r, rate: r.cell_mean_rate ?? r.rate, pooled_rate: r.rate })) } : table);
   const p = sweep.progress;
   const card = (label, value, cls) => el("div", { class: `card ${cls}` }, el("b", {}, value), label);
   const episodes = await episodesPanel(sweep);

@@ -42,7 +42,10 @@ episode() { # task init fault backbone calibrator
   python3 - "$@" <<'PY'
 import hashlib, json, sys
 r = json.load(open("ep.json"))
-h = hashlib.sha256(json.dumps([r["metrics"], r.get("trajectory")], sort_keys=True).encode()).hexdigest()[:16]
+# The stall probes (issue 17) only read the state: hashed without them, the line stays comparable
+# with fingerprints recorded before they existed.
+metrics = {k: v for k, v in r["metrics"].items() if k != "stalled_at"}
+h = hashlib.sha256(json.dumps([metrics, r.get("trajectory")], sort_keys=True).encode()).hexdigest()[:16]
 outcome = r["outcome"] if isinstance(r["outcome"], str) else r["outcome"].get("kind", str(r["outcome"]))
 print("\t".join(sys.argv[1:4] + [sys.argv[4].split(":")[0], sys.argv[5].split(":")[0], str(outcome), str(r["steps"]), str(r["replans"]), h]))
 PY

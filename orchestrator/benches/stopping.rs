@@ -416,13 +416,6 @@ fn main() {
         None => println!("\nno rule keeps false stops under 1% in every suite"),
     }
 
-    println!(
-        "\n## Stopping rules × stall rules, against the full grid (baseline: all episodes, failures to budget)\n"
-    );
-    println!(
-        "| episodes | stall rule | episodes run | control steps | with shards of {SHARD} | cells changed | families changed | largest family shift | full rate inside the stop's sequence |"
-    );
-    println!("|---|---|---|---|---|---|---|---|---|");
     let rules: Vec<(&str, Option<StoppingRule>)> = vec![
         ("50", None),
         (
@@ -433,18 +426,39 @@ fn main() {
             "{ max = 50, versus_fault_free = 0.1 }",
             Some(parse_rule("{ max = 50, versus_fault_free = 0.1 }")),
         ),
-        (
-            "{ max = 50, ci_halfwidth = 0.15, versus_fault_free = 0.1 }",
-            Some(parse_rule(
-                "{ max = 50, ci_halfwidth = 0.15, versus_fault_free = 0.1 }",
-            )),
-        ),
     ];
-    let mut stall_choices: Vec<Option<usize>> = vec![None];
-    if let Some(p) = best {
-        stall_choices.push(Some(p));
-    }
+    // The stall rule to recommend: of those under 1% false stops everywhere, the one saving the
+    // most steps whose replay on the full grid (every cell 50 episodes) changes no cell's and no
+    // family's conclusion.
     let base = replay(&grid, None, None);
+    let recommended = safe
+        .iter()
+        .filter(|&&(p, _)| {
+            let r = replay(&grid, None, Some(p));
+            r.cells_changed.is_empty() && r.families_changed.is_empty()
+        })
+        .max_by(|a, b| a.1.total_cmp(&b.1))
+        .map(|&(p, _)| p);
+    match recommended {
+        Some(p) => println!(
+            "of those, the one saving the most steps that changes no conclusion on the full grid: {}",
+            STALL_PROBES[p]
+        ),
+        None => println!("every rule under 1% false stops changes a conclusion on the full grid"),
+    }
+    println!(
+        "\n## Stopping rules × stall rules, against the full grid (baseline: all episodes, failures to budget)\n"
+    );
+    println!(
+        "| episodes | stall rule | episodes run | control steps | with shards of {SHARD} | cells changed | families changed | largest family shift | full rate inside the stop's sequence |"
+    );
+    println!("|---|---|---|---|---|---|---|---|---|");
+    let mut stall_choices: Vec<Option<usize>> = vec![None];
+    for p in [recommended, best].into_iter().flatten() {
+        if !stall_choices.contains(&Some(p)) {
+            stall_choices.push(Some(p));
+        }
+    }
     let mut changes = Vec::new();
     for (name, rule) in &rules {
         for &probe in &stall_choices {
@@ -470,8 +484,8 @@ fn main() {
         }
     }
     if !changes.is_empty() {
-        println!("\nchanged conclusions:");
-        for c in changes {
+        println!("\nchanged conclusions ({}; the first 12):", changes.len());
+        for c in changes.iter().take(12) {
             println!("- {c}");
         }
     }

@@ -416,6 +416,7 @@ pub fn render_table(table: &ResultsTable) -> String {
             "succ",
             "rate",
             "95% CI",
+            "cell mean",
             "infra",
             "vs fault-free (paired)",
         ]
@@ -439,6 +440,14 @@ pub fn render_table(table: &ResultsTable) -> String {
             (Some(lo), Some(hi)) => format!("[{:.1}, {:.1}]", lo * 100.0, hi * 100.0),
             _ => "-".into(),
         });
+        row.push(
+            r.cell_mean_rate
+                .map_or("-".into(), |v| format!("{:.1}%", v * 100.0)),
+        );
+        row.push(
+            r.cell_mean_rate
+                .map_or("-".into(), |v| format!("{:.1}%", v * 100.0)),
+        );
         row.push(r.infra_errors.to_string());
         row.push(r.versus_fault_free.as_ref().map_or("-".into(), |d| {
             let p = if d.p_value < 0.001 {

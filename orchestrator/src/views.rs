@@ -356,6 +356,7 @@ impl Views {
             let n = row.try_get::<i64, _>(k)?.max(0) as u64;
             let successes = row.try_get::<i64, _>(k + 1)?.max(0) as u64;
             let infra_errors = row.try_get::<i64, _>(k + 2)?.max(0) as u64;
+            let cell_mean_rate = row.try_get::<Option<f64>, _>(k + 3)?;
             let ci = wilson95(successes, n);
             out.push(ResultRow {
                 group: key,
@@ -365,6 +366,7 @@ impl Views {
                 ci95_low: ci.map(|c| c.0),
                 ci95_high: ci.map(|c| c.1),
                 infra_errors,
+                cell_mean_rate,
                 versus_fault_free,
             });
         }

@@ -431,17 +431,17 @@ async fn worker_protocol_results_episodes_workers_and_metrics() {
     assert_eq!(
         lines[0],
         "fault,joint,n,successes,rate,ci95_low,ci95_high,infra_errors,pairs_vs_fault_free,\
-         delta_vs_fault_free,delta_ci95_low,delta_ci95_high,mcnemar_p"
+         delta_vs_fault_free,delta_ci95_low,delta_ci95_high,mcnemar_p,cell_mean_rate"
     );
     assert!(lines[1].starts_with("lock,1,8,4,0.500000,"), "{csv}");
     // The same outcomes on both: 8 pairs, no difference, nothing discordant (p = 1).
     assert!(
-        lines[1].contains(",8,0.000000,") && lines[1].ends_with(",1.000000"),
+        lines[1].contains(",8,0.000000,") && lines[1].ends_with(",1.000000,0.500000"),
         "{csv}"
     );
     assert!(lines[2].starts_with("none,,8,4,0.500000,"), "{csv}");
     assert!(
-        lines[2].ends_with(",,,,,"),
+        lines[2].ends_with(",,,,,0.500000"),
         "no pairs for the fault-free row: {csv}"
     );
 

@@ -161,6 +161,20 @@ async fn a_settled_cell_is_no_longer_handed_out_and_its_results_end_where_it_sto
         .find(|r| r.group["fault"] == "none")
         .unwrap();
     assert_eq!(ff_row.versus_fault_free, None);
+    // Both locks in one row: lock:j1 stopped at n_stop with 0, lock:j3 ran 50 at 80%. The
+    // pooled rate weights lock:j3 by its 50 episodes; the cell mean weights each cell once.
+    let by_fault = s.views().results(id, &[Axis::Fault]).await.unwrap();
+    let lock = by_fault
+        .rows
+        .iter()
+        .find(|r| r.group["fault"] == "lock")
+        .unwrap();
+    assert_eq!((lock.n, lock.successes), (u64::from(n_stop) + 50, 40));
+    assert!(
+        (lock.cell_mean_rate.unwrap() - 0.4).abs() < 1e-12,
+        "{lock:?}"
+    );
+    assert!(lock.rate.unwrap() > 0.5, "pooled: {lock:?}");
     let page = s
         .views()
         .episodes(

@@ -365,6 +365,12 @@ pub struct ResultRow {
     pub ci95_high: Option<f64>,
     /// Infrastructure errors logged in the group (retried, never counted in `n`).
     pub infra_errors: u64,
+    /// The mean over the group's cells of each cell's own rate (cells without episodes left
+    /// out): what the study's tables average. Equal to `rate` when every cell has the same `n`;
+    /// under a stopping rule cells stop at different counts, and this, not the pooled `rate`, is
+    /// the group's unbiased summary. Absent when no cell has episodes.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub cell_mean_rate: Option<f64>,
     /// The group's faulted episodes against their fault-free twins' episodes of the same init
     /// states; absent for a group of fault-free cells or one with no pairs yet.
     #[serde(default, skip_serializing_if = "Option::is_none")]

@@ -109,7 +109,13 @@ fn each_rule_names_its_field_and_reason() {
             "episodes",
             "{ max = 50 }",
             "episodes",
-            "needs ci_halfwidth, versus_fault_free or both",
+            "needs ci_halfwidth or versus_fault_free",
+        ),
+        (
+            "episodes",
+            "{ max = 50, ci_halfwidth = 0.1, versus_fault_free = 0.1 }",
+            "episodes",
+            "not both",
         ),
         (
             "episodes",

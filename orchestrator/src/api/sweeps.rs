@@ -206,6 +206,7 @@ pub fn results_to_csv(table: &ResultsTable) -> String {
         "delta_ci95_low",
         "delta_ci95_high",
         "mcnemar_p",
+        "cell_mean_rate",
     ]);
     out.push_str(&header.join(","));
     out.push('\n');
@@ -235,6 +236,7 @@ pub fn results_to_csv(table: &ResultsTable) -> String {
             num(d.map(|d| d.ci95_low)),
             num(d.map(|d| d.ci95_high)),
             num(d.map(|d| d.p_value)),
+            num(row.cell_mean_rate),
         ]);
         out.push_str(&fields.join(","));
         out.push('\n');

@@ -1,13 +1,18 @@
 //! How many episodes a cell runs: a fixed count (`episodes = 50`) or adaptive stopping
-//! (`episodes = { max = 50, min = 10, ci_halfwidth = 0.15, versus_fault_free = 0.10 }`).
+//! (`episodes = { max = 50, min = 10, versus_fault_free = 0.10 }` or
+//! `episodes = { max = 50, ci_halfwidth = 0.15 }`).
 //!
 //! An adaptive cell still runs a prefix `0..n` of its init states, looked at after every episode
 //! through the always-valid confidence sequence of [`crate::stats::confidence_sequence`]. It
 //! stops at the first look `n ≥ min` where
-//! - `ci_halfwidth = h`: the cell's own sequence (at `alpha`) is at most `2h` wide ("precision");
 //! - `versus_fault_free = δ` (a faulted cell): the sequence of its difference to its fault-free
 //!   twin (same task, backbone and calibrator, same init states), made from both cells' sequences
 //!   at `alpha / 2` each, lies below 0 ("worse"), above 0 ("better"), or within `±δ` ("within");
+//! - `ci_halfwidth = h`: the cell's own sequence (at `alpha`) is at most `2h` wide ("precision").
+//!   A spec gives one of the two rules (`validate` refuses both): under `versus_fault_free` the
+//!   fault-free cells are the reference and run to `max`, and a cell compared with a twin stops
+//!   when its difference is settled, never merely because its rate is (the stopping bench shows
+//!   that stopping for precision loses conclusions about differences);
 //! - or `n = max`.
 //!
 //! The guarantee: with probability at least `1 − alpha`, every interval a cell's sequence shows,
@@ -102,7 +107,8 @@ pub struct StoppingRule {
     /// Episodes before the first look, 1..=max (default 10, or `max` when smaller).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub min: Option<u32>,
-    /// Stop once the cell's confidence sequence is at most twice this wide (0 < h ≤ 0.5).
+    /// Stop once the cell's confidence sequence is at most twice this wide (0 < h ≤ 0.5). Not
+    /// with `versus_fault_free` (the spec's validation refuses both).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub ci_halfwidth: Option<f64>,
     /// Stop a faulted cell once its difference to the fault-free twin is settled: below 0, above
@@ -256,9 +262,10 @@ impl StoppingRule {
             } else {
                 StopReason::Within
             })
-        } else if self
-            .ci_halfwidth
-            .is_some_and(|h| interval.1 - interval.0 <= 2.0 * h)
+        } else if versus.is_none()
+            && self
+                .ci_halfwidth
+                .is_some_and(|h| interval.1 - interval.0 <= 2.0 * h)
         {
             Some(StopReason::Precision)
         } else if n >= self.max {
@@ -391,6 +398,31 @@ mod tests {
             .stop
             .unwrap();
         assert_eq!(stop.reason, StopReason::Precision);
+    }
+
+    #[test]
+    fn with_a_twin_to_compare_a_faulted_cell_never_stops_for_precision_alone() {
+        // 0 of 17 is a sequence under 0.3 wide, but against a twin at 50% its difference is not
+        // settled yet: were both rules given (a spec may not), the faulted cell goes on until
+        // it is.
+        let both = rule("{ max = 50, ci_halfwidth = 0.15, versus_fault_free = 0.1 }");
+        let half: Vec<bool> = (0..50).map(|i| i % 2 == 0).collect();
+        let locked = vec![false; 50];
+        let twin = Twin {
+            outcomes: &half,
+            stopped: false,
+        };
+        let stop = both.look(&locked, Some(twin), 0).stop.unwrap();
+        assert_eq!(stop.reason, StopReason::Worse);
+        let alone = rule("{ max = 50, ci_halfwidth = 0.15 }")
+            .look(&locked, None, 0)
+            .stop
+            .unwrap();
+        assert_eq!(alone.reason, StopReason::Precision);
+        assert!(alone.n < stop.n, "{alone:?} {stop:?}");
+        // The fault-free twin itself (looked at without a twin) stops by precision.
+        let ff = both.look(&vec![true; 50], None, 0).stop.unwrap();
+        assert_eq!(ff.reason, StopReason::Precision);
     }
 
     #[test]

@@ -6,7 +6,7 @@
 //! suites = ["libero_spatial", "libero_object", "libero_goal", "libero_10"]
 //! tasks = "all"            # or a list of task indices
 //! episodes = 50            # episode i uses init state i; or adaptive stopping:
-//!                          # { max = 50, min = 10, ci_halfwidth = 0.15, versus_fault_free = 0.1 }
+//!                          # { max = 50, min = 10, versus_fault_free = 0.1 } (or ci_halfwidth = 0.15)
 //! joints = [0, 1, 2, 3, 4, 5, 6]
 //! faults = [{ kind = "none" }, { kind = "range", ratio = [0.05, 0.03] }, { kind = "lock" },
 //!           { kind = "friction", scale = [150, 200, 300] }]

@@ -119,12 +119,20 @@ impl SweepSpec {
                 format!("{min} is out of range: from 1 to max ({})", rule.max),
             );
         }
-        if rule.ci_halfwidth.is_none() && rule.versus_fault_free.is_none() {
-            bad(
+        match (rule.ci_halfwidth, rule.versus_fault_free) {
+            (None, None) => bad(
                 "episodes".into(),
-                "a stopping rule needs ci_halfwidth, versus_fault_free or both (else give a plain count)"
+                "a stopping rule needs ci_halfwidth or versus_fault_free (else give a plain count)"
                     .into(),
-            );
+            ),
+            (Some(_), Some(_)) => bad(
+                "episodes".into(),
+                "give ci_halfwidth or versus_fault_free, not both: under versus_fault_free the \
+                 fault-free cells are every faulted cell's reference and run to max, and a rate \
+                 known to ±h says nothing about a difference (docs/STOPPING.md)"
+                    .into(),
+            ),
+            _ => {}
         }
         if let Some(h) = rule.ci_halfwidth
             && !(h > 0.0 && h <= 0.5)
