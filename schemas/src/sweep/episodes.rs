@@ -421,7 +421,7 @@ mod tests {
         assert_eq!(alone.reason, StopReason::Precision);
         assert!(alone.n < stop.n, "{alone:?} {stop:?}");
         // The fault-free twin itself (looked at without a twin) stops by precision.
-        let ff = both.look(&vec![true; 50], None, 0).stop.unwrap();
+        let ff = both.look(&[true; 50], None, 0).stop.unwrap();
         assert_eq!(ff.reason, StopReason::Precision);
     }
 
