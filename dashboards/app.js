@@ -385,7 +385,7 @@ function sensitivityPanel(report) {
 async function sweepPage(main, id) {
   const [sweep, table, sens] = await Promise.all([
     api(`/api/sweeps/${id}`),
-    api(`/api/sweeps/${id}/results?group_by=${AXES}`),
+    api(`/api/sweeps/${id}/results?group_by=${AXES}&paired=true`),
     api(`/api/sweeps/${id}/sensitivity`),
   ]);
   const cells = sweep.stopping ? await api(`/api/sweeps/${id}/cells`) : null;

@@ -200,6 +200,20 @@ async fn main() {
         secs(t.elapsed()) * 1e3
     );
     let t = Instant::now();
+    let paired = s
+        .views()
+        .results_with(launched.id, &[Axis::Fault, Axis::Joint], true)
+        .await
+        .expect("results")
+        .rows
+        .iter()
+        .filter(|r| r.versus_fault_free.is_some())
+        .count();
+    println!(
+        "grouped query with paired differences to fault-free (fault,joint -> {paired} paired rows): {:.1} ms",
+        secs(t.elapsed()) * 1e3
+    );
+    let t = Instant::now();
     s.views().sweep_status(launched.id).await.expect("status");
     println!(
         "sweep status (progress counts): {:.1} ms",

@@ -303,7 +303,7 @@ pub async fn sweep_act(api: &ApiEndpoint, id: i64, action: SweepAction) -> Resul
 /// aligned text or CSV.
 pub async fn results_table(api: &ApiEndpoint, id: i64, group_by: &str, csv: bool) -> Result<()> {
     Axis::parse_list(group_by).map_err(|e| Error::BadRequest(e.to_string()))?;
-    let table = api.client().results(id, group_by).await?;
+    let table = api.client().results_with(id, group_by, true).await?;
     if csv {
         print!("{}", crate::api::sweeps::results_to_csv(&table));
     } else {

@@ -296,6 +296,18 @@ impl Views {
 
     /// Sweep `id`'s results grouped by `group_by` (any subset of the axes, in the order given).
     pub async fn results(&self, id: i64, group_by: &[Axis]) -> Result<ResultsTable> {
+        self.results_with(id, group_by, false).await
+    }
+
+    /// [`Views::results`], and with `paired` every faulted row's paired difference to its
+    /// fault-free twins (`versus_fault_free`): one more query, which joins every faulted episode
+    /// with its twin's (see `orchestrator/BENCH.md` for its cost on the paper's grid).
+    pub async fn results_with(
+        &self,
+        id: i64,
+        group_by: &[Axis],
+        paired: bool,
+    ) -> Result<ResultsTable> {
         // 404 before an empty table.
         self.sweep_row_exists(id).await?;
         let cols: Vec<&str> = group_by.iter().map(|&a| column(a)).collect();
@@ -315,12 +327,16 @@ impl Views {
         let paired_text = sql!("results_paired")
             .replace("{cols}", &select)
             .replace("{group}", &group);
+        let pairs_rows = if paired {
+            sqlx::query(&paired_text)
+                .bind(id)
+                .fetch_all(&self.reader)
+                .await?
+        } else {
+            Vec::new()
+        };
         let mut paired = BTreeMap::new();
-        for row in sqlx::query(&paired_text)
-            .bind(id)
-            .fetch_all(&self.reader)
-            .await?
-        {
+        for row in pairs_rows {
             use sqlx::Row;
             let key = group_key(&row, group_by)?;
             let k = group_by.len();

@@ -417,7 +417,7 @@ async fn worker_protocol_results_episodes_workers_and_metrics() {
 
     let r = s
         .get(&format!(
-            "/api/sweeps/{id}/results.csv?group_by=fault,joint"
+            "/api/sweeps/{id}/results.csv?group_by=fault,joint&paired=true"
         ))
         .await;
     assert!(

@@ -133,7 +133,7 @@ async fn a_settled_cell_is_no_longer_handed_out_and_its_results_end_where_it_sto
 
     let table = s
         .views()
-        .results(id, &[Axis::Fault, Axis::Joint])
+        .results_with(id, &[Axis::Fault, Axis::Joint], true)
         .await
         .unwrap();
     let j1_row = table

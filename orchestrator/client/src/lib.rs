@@ -167,9 +167,20 @@ impl Client {
 
     /// `GET /api/sweeps/{id}/results?group_by=...`.
     pub async fn results(&self, id: i64, group_by: &str) -> Result<ResultsTable> {
+        self.results_with(id, group_by, false).await
+    }
+
+    /// [`Client::results`], with `paired` each faulted row's paired difference to fault-free.
+    pub async fn results_with(
+        &self,
+        id: i64,
+        group_by: &str,
+        paired: bool,
+    ) -> Result<ResultsTable> {
+        let paired = if paired { "true" } else { "false" };
         self.json(
             self.request(Method::GET, &format!("/api/sweeps/{id}/results"))
-                .query(&[("group_by", group_by)]),
+                .query(&[("group_by", group_by), ("paired", paired)]),
         )
         .await
     }

@@ -106,11 +106,18 @@ const EPISODE_FILTERS: &[Param] = &[
     ),
 ];
 
-const GROUP_BY: &[Param] = &[param(
-    "group_by",
-    "comma-separated subset of suite, task, fault, level, joint, backbone, calibrator, release_at (each at most once)",
-    r#"{ "type": "array", "uniqueItems": true, "items": { "type": "string", "enum": ["suite", "task", "fault", "level", "joint", "backbone", "calibrator", "release_at"] } }"#,
-)];
+const GROUP_BY: &[Param] = &[
+    param(
+        "group_by",
+        "comma-separated subset of suite, task, fault, level, joint, backbone, calibrator, release_at (each at most once)",
+        r#"{ "type": "array", "uniqueItems": true, "items": { "type": "string", "enum": ["suite", "task", "fault", "level", "joint", "backbone", "calibrator", "release_at"] } }"#,
+    ),
+    param(
+        "paired",
+        "true: add each faulted row's paired difference to fault-free (versus_fault_free; one more query over every faulted episode)",
+        r#"{ "type": "boolean" }"#,
+    ),
+];
 
 /// Every endpoint the router serves.
 pub const ENDPOINTS: &[Endpoint] = &[

@@ -155,6 +155,9 @@ async fn cancel(
 struct ResultsQuery {
     #[serde(default)]
     group_by: String,
+    /// Add each faulted row's paired difference to fault-free.
+    #[serde(default)]
+    paired: bool,
 }
 
 async fn grouped(
@@ -165,7 +168,7 @@ async fn grouped(
     let id = sweep_id(id)?;
     let Query(q) = query.map_err(|e| Error::BadRequest(e.body_text()))?;
     let axes = Axis::parse_list(&q.group_by).map_err(|e| Error::BadRequest(e.to_string()))?;
-    ctx.views.results(id, &axes).await
+    ctx.views.results_with(id, &axes, q.paired).await
 }
 
 async fn results(
