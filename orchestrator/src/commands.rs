@@ -206,20 +206,7 @@ pub fn render_cells(cells: &CellStates, filter: CellFilter) -> String {
             versus,
         ]);
     }
-    let widths: Vec<usize> = (0..rows[0].len())
-        .map(|i| rows.iter().map(|r| r[i].chars().count()).max().unwrap_or(0))
-        .collect();
-    let mut out = String::new();
-    for r in &rows {
-        let line: Vec<String> = r
-            .iter()
-            .zip(&widths)
-            .map(|(v, w)| format!("{v:<w$}"))
-            .collect();
-        out.push_str(line.join("  ").trim_end());
-        out.push('\n');
-    }
-    out
+    aligned(rows.iter().map(|r| r.as_slice()))
 }
 
 /// What `sweep diff` compares.
@@ -465,8 +452,20 @@ pub fn render_table(table: &ResultsTable) -> String {
         }));
         rows.push(row);
     }
-    let widths: Vec<usize> = (0..rows[0].len())
-        .map(|i| rows.iter().map(|r| r[i].chars().count()).max().unwrap_or(0))
+    aligned(rows.iter().map(|r| r.as_slice()))
+}
+
+/// Rows of text as left-aligned columns two spaces apart, one line each (trailing space trimmed).
+fn aligned<'a>(rows: impl Iterator<Item = &'a [String]> + Clone) -> String {
+    let columns = rows.clone().map(<[String]>::len).max().unwrap_or(0);
+    let widths: Vec<usize> = (0..columns)
+        .map(|i| {
+            rows.clone()
+                .filter_map(|r| r.get(i))
+                .map(|c| c.chars().count())
+                .max()
+                .unwrap_or(0)
+        })
         .collect();
     let mut out = String::new();
     for row in rows {

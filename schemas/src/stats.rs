@@ -179,6 +179,16 @@ pub fn confidence_sequence(successes: u64, n: u64, alpha: f64) -> (f64, f64) {
 mod tests {
     use super::*;
 
+    /// Uniform draws in [0, 1) from a fixed 64-bit LCG: simulations that repeat exactly.
+    fn lcg(mut state: u64) -> impl FnMut() -> f64 {
+        move || {
+            state = state
+                .wrapping_mul(6_364_136_223_846_793_005)
+                .wrapping_add(1);
+            (state >> 11) as f64 / (1u64 << 53) as f64
+        }
+    }
+
     #[test]
     fn matches_reference_values() {
         // Reference: statsmodels proportion_confint(4, 10, method="wilson").
@@ -234,13 +244,7 @@ mod tests {
         // 4000 runs of 50 Bernoulli(0.3) episodes from a fixed LCG; a run errs if any of its 50
         // looks excludes 0.3. Ville bounds that by alpha = 0.05; Wilson re-checked at each look errs
         // far more often.
-        let mut state = 0x2545_f491_4f6c_dd1d_u64;
-        let mut uniform = || {
-            state = state
-                .wrapping_mul(6_364_136_223_846_793_005)
-                .wrapping_add(1);
-            (state >> 11) as f64 / (1u64 << 53) as f64
-        };
+        let mut uniform = lcg(0x2545_f491_4f6c_dd1d);
         let (mut cs_err, mut wilson_err) = (0, 0);
         for _ in 0..4000 {
             let (mut s, mut cs_bad, mut w_bad) = (0, false, false);
@@ -268,13 +272,7 @@ mod tests {
     fn the_paired_interval_covers_at_its_rate_and_pairing_narrows_it() {
         // Correlated pairs (A succeeds with 0.7; B copies A with probability 0.6, else draws
         // with 0.5): the true difference is 0.4·0.5 − 0.4·0.7 = −0.08.
-        let mut state = 0x9e37_79b9_7f4a_7c15_u64;
-        let mut uniform = || {
-            state = state
-                .wrapping_mul(6_364_136_223_846_793_005)
-                .wrapping_add(1);
-            (state >> 11) as f64 / (1u64 << 53) as f64
-        };
+        let mut uniform = lcg(0x9e37_79b9_7f4a_7c15);
         let truth = 0.4 * 0.5 - 0.4 * 0.7;
         let mut covered = 0;
         for _ in 0..2000 {
