@@ -23,6 +23,7 @@
 use std::collections::BTreeMap;
 use std::io::{BufRead, BufReader};
 
+use faultgrid_orchestrator::diff::family_of;
 use faultgrid_schemas::stall::STALL_PROBES;
 use faultgrid_schemas::stats::Paired;
 use faultgrid_schemas::sweep::{StopReason, StoppingRule, Twin};
@@ -111,17 +112,6 @@ fn complete(mut grid: Grid) -> Grid {
         );
     }
     grid
-}
-
-/// `lock`, `range 0.05`, `friction 300`, `none`: the study's rows.
-fn family(fault: &str) -> String {
-    let parts: Vec<&str> = fault.split(':').collect();
-    match parts[..] {
-        [kind] => kind.into(),
-        [kind, _joint] => kind.into(),
-        [kind, _joint, level, ..] => format!("{kind} {level}"),
-        _ => fault.into(),
-    }
 }
 
 fn kind(fault: &str) -> &str {
@@ -275,13 +265,9 @@ fn replay(grid: &Grid, rule: Option<&StoppingRule>, probe: Option<usize>) -> Rep
                     full_pairs.p_value()
                 ));
             }
-            let fam = families.entry(family(fault)).or_default();
-            for (&a, &b) in ff_full.iter().zip(&full) {
-                fam.0.add(a, b);
-            }
-            for (&a, &b) in ff_out[..common].iter().zip(&outcomes[..common]) {
-                fam.1.add(a, b);
-            }
+            let fam = families.entry(family_of(fault)).or_default();
+            fam.0 += full_pairs;
+            fam.1 += run_pairs;
             fam.2.push(full_delta);
             fam.3
                 .push(rate(&outcomes[..n as usize]) - rate(&ff_out[..n_ff as usize]));
@@ -404,10 +390,7 @@ fn main() {
             100.0 * worst,
         );
     }
-    let best = safe
-        .iter()
-        .max_by(|a, b| a.1.total_cmp(&b.1))
-        .map(|&(p, _)| p);
+    let best = most_saving(safe.iter());
     match best {
         Some(p) => println!(
             "\nthe rule saving the most steps with false stops under 1% overall and in every suite: {}",
@@ -416,29 +399,22 @@ fn main() {
         None => println!("\nno rule keeps false stops under 1% in every suite"),
     }
 
-    let rules: Vec<(&str, Option<StoppingRule>)> = vec![
-        ("50", None),
-        (
-            "{ max = 50, ci_halfwidth = 0.15 }",
-            Some(parse_rule("{ max = 50, ci_halfwidth = 0.15 }")),
-        ),
-        (
-            "{ max = 50, versus_fault_free = 0.1 }",
-            Some(parse_rule("{ max = 50, versus_fault_free = 0.1 }")),
-        ),
-    ];
+    let rules: Vec<(&str, Option<StoppingRule>)> = [
+        "50",
+        "{ max = 50, ci_halfwidth = 0.15 }",
+        "{ max = 50, versus_fault_free = 0.1 }",
+    ]
+    .into_iter()
+    .map(|text| (text, text.starts_with('{').then(|| parse_rule(text))))
+    .collect();
     // The stall rule to recommend: of those under 1% false stops everywhere, the one saving the
     // most steps whose replay on the full grid (every cell 50 episodes) changes no cell's and no
     // family's conclusion.
     let base = replay(&grid, None, None);
-    let recommended = safe
-        .iter()
-        .filter(|&&(p, _)| {
-            let r = replay(&grid, None, Some(p));
-            r.cells_changed.is_empty() && r.families_changed.is_empty()
-        })
-        .max_by(|a, b| a.1.total_cmp(&b.1))
-        .map(|&(p, _)| p);
+    let recommended = most_saving(safe.iter().filter(|&&(p, _)| {
+        let r = replay(&grid, None, Some(p));
+        r.cells_changed.is_empty() && r.families_changed.is_empty()
+    }));
     match recommended {
         Some(p) => println!(
             "of those, the one saving the most steps that changes no conclusion on the full grid: {}",
@@ -489,6 +465,11 @@ fn main() {
             println!("- {c}");
         }
     }
+}
+
+/// Of (probe, share of steps saved) pairs, the probe saving the most.
+fn most_saving<'a>(rules: impl Iterator<Item = &'a (usize, f64)>) -> Option<usize> {
+    rules.max_by(|a, b| a.1.total_cmp(&b.1)).map(|&(p, _)| p)
 }
 
 fn parse_rule(text: &str) -> StoppingRule {

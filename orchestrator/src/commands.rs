@@ -227,21 +227,13 @@ async fn all_episodes(
     backbone: Option<&str>,
     calibrator: Option<&str>,
 ) -> Result<Vec<faultgrid_schemas::api::EpisodeRecord>> {
-    let mut query = faultgrid_schemas::api::EpisodeQuery {
+    let query = faultgrid_schemas::api::EpisodeQuery {
         backbone: backbone.map(str::to_owned),
         calibrator: calibrator.map(str::to_owned),
         limit: Some(faultgrid_schemas::api::EpisodeQuery::MAX_LIMIT),
         ..Default::default()
     };
-    let mut out = Vec::new();
-    loop {
-        let page = client.episodes(id, &query).await?;
-        out.extend(page.episodes);
-        match page.next_after {
-            Some(after) => query.after = Some(after),
-            None => return Ok(out),
-        }
-    }
+    Ok(client.all_episodes(id, &query).await?)
 }
 
 /// `sweep diff`: prints the comparison and returns the number of regressions (B worse than A,

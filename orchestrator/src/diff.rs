@@ -183,11 +183,7 @@ pub fn diff(a: &[EpisodeRecord], b: &[EpisodeRecord], varying: Varying) -> Diff 
                 pairs.add(sa, sb);
             }
         }
-        let fam = families.entry(family_of(&pos.1)).or_default();
-        fam.both += pairs.both;
-        fam.only_a += pairs.only_a;
-        fam.only_b += pairs.only_b;
-        fam.neither += pairs.neither;
+        *families.entry(family_of(&pos.1)).or_default() += pairs;
         let name = [pos.0.as_str(), &pos.1, &pos.2, &pos.3]
             .iter()
             .filter(|s| !s.is_empty())

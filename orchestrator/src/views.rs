@@ -324,14 +324,11 @@ impl Views {
             .replace("{cols}", &select)
             .replace("{group}", &group);
         let rows = sqlx::query(&text).bind(id).fetch_all(&self.reader).await?;
-        let paired_text = sql!("results_paired")
-            .replace("{cols}", &select)
-            .replace("{group}", &group);
         let pairs_rows = if paired {
-            sqlx::query(&paired_text)
-                .bind(id)
-                .fetch_all(&self.reader)
-                .await?
+            let text = sql!("results_paired")
+                .replace("{cols}", &select)
+                .replace("{group}", &group);
+            sqlx::query(&text).bind(id).fetch_all(&self.reader).await?
         } else {
             Vec::new()
         };

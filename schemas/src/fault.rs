@@ -16,8 +16,6 @@
 use std::fmt;
 use std::str::FromStr;
 
-use serde::{Deserialize, Serialize};
-
 /// Number of arm joints of the Franka Panda.
 pub const ARM_JOINTS: u8 = 7;
 
@@ -368,18 +366,7 @@ impl fmt::Display for FaultSpec {
     }
 }
 
-impl Serialize for FaultSpec {
-    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
-        s.collect_str(self)
-    }
-}
-
-impl<'de> Deserialize<'de> for FaultSpec {
-    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
-        let s = String::deserialize(d)?;
-        s.parse().map_err(serde::de::Error::custom)
-    }
-}
+crate::serde_as_string!(FaultSpec);
 
 #[cfg(test)]
 mod tests {

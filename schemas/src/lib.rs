@@ -25,6 +25,26 @@
 //! depends on this one, and it stays a few serde types with their rules.
 #![warn(missing_docs)]
 
+/// Serialises a type as its `Display` string and deserialises it through its `FromStr`: the one
+/// form every string-typed value of this crate has on the wire and in files.
+macro_rules! serde_as_string {
+    ($t:ty) => {
+        impl serde::Serialize for $t {
+            fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+                s.collect_str(self)
+            }
+        }
+
+        impl<'de> serde::Deserialize<'de> for $t {
+            fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+                let s = <String as serde::Deserialize>::deserialize(d)?;
+                s.parse().map_err(serde::de::Error::custom)
+            }
+        }
+    };
+}
+pub(crate) use serde_as_string;
+
 pub mod api;
 pub mod component;
 pub mod fault;

@@ -12,7 +12,6 @@ use std::fmt;
 use std::str::FromStr;
 
 use schemars::JsonSchema;
-use serde::{Deserialize, Serialize};
 
 /// The hand may turn less than this over a stalled window (radians, about 2.9°).
 pub const STALL_ANGLE_RAD: f64 = 0.05;
@@ -142,18 +141,7 @@ pub fn stalled_at_schema(_: &mut schemars::SchemaGenerator) -> schemars::Schema 
     })
 }
 
-impl Serialize for StallRule {
-    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
-        s.collect_str(self)
-    }
-}
-
-impl<'de> Deserialize<'de> for StallRule {
-    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
-        let s = String::deserialize(d)?;
-        s.parse().map_err(serde::de::Error::custom)
-    }
-}
+crate::serde_as_string!(StallRule);
 
 #[cfg(test)]
 mod tests {

@@ -38,6 +38,16 @@ pub struct Paired {
     pub neither: u64,
 }
 
+impl std::ops::AddAssign for Paired {
+    /// Pools another set of pairs into this one.
+    fn add_assign(&mut self, other: Paired) {
+        self.both += other.both;
+        self.only_a += other.only_a;
+        self.only_b += other.only_b;
+        self.neither += other.neither;
+    }
+}
+
 impl Paired {
     /// Count one pair.
     pub fn add(&mut self, a: bool, b: bool) {

@@ -30,7 +30,7 @@ pub(super) async fn look_at(tx: &mut Transaction<'_, Sqlite>, cells: &[i64]) -> 
 }
 
 /// One open membership to look at (`stopping_members.sql`).
-type Member = (i64, i64, String, i64, bool, Option<i64>);
+type Member = (i64, i64, String, i64, Option<i64>);
 
 async fn look_at_chunk(tx: &mut Transaction<'_, Sqlite>, cells: &[i64]) -> Result<u64> {
     let pks = serde_json::to_string(cells).expect("BUG: ids serialise");
@@ -41,7 +41,7 @@ async fn look_at_chunk(tx: &mut Transaction<'_, Sqlite>, cells: &[i64]) -> Resul
     let mut rules: HashMap<String, StoppingRule> = HashMap::new();
     let mut prefixes: HashMap<i64, Vec<bool>> = HashMap::new();
     let mut stopped = 0;
-    for (sweep, cell, rule_json, looked, _fault_free, twin) in members {
+    for (sweep, cell, rule_json, looked, twin) in members {
         let rule = match rules.get(&rule_json) {
             Some(r) => *r,
             None => {

@@ -354,9 +354,9 @@ fn drive(
             r.success = true;
             break;
         }
-        let fired = stalls.observe(r.steps, stall_sample(env));
+        stalls.observe(r.steps, stall_sample(env));
         if let Some(rule) = spec.stop_stalled
-            && (fired.contains(&rule) || stalls.held(&rule))
+            && stalls.held(&rule)
         {
             r.ended_stalled = Some(rule);
             break;
