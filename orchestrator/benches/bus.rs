@@ -203,6 +203,7 @@ async fn phase(max_batch: usize, pace: Option<Duration>, setup: &Setup) -> Phase
                                 ..Provenance::default()
                             },
                             metrics: Default::default(),
+                            media: Vec::new(),
                         })
                         .collect(),
                 };

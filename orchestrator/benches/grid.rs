@@ -129,6 +129,7 @@ async fn main() {
                     worker: "bench".into(),
                     provenance: provenance.clone(),
                     metrics: metrics.clone(),
+                    media: Vec::new(),
                 });
             }
         }

@@ -1,9 +1,13 @@
--- Recorded episodes of sweep ?1, filtered (NULL = any), after id ?11, at most ?12. Level and
+-- Recorded episodes of sweep ?1 (each with its recording's media as a JSON array), filtered (NULL = any), after id ?11, at most ?12. Level and
 -- release_at filter only when ?13 / ?15 are 1, and then match NULL too (`IS`): lock cells have no
 -- level, whole-episode faults no release_at.
 SELECT e.id, c.id, c.task, c.fault, c.backbone, c.calibrator, e.episode, e.outcome, NULL, e.steps,
        e.wall_time_s, e.worker_id, e.lease_id, e.scene_pack, e.mujoco_version, e.backbone,
-       e.calibrator, e.calibrator_checkpoint, e.metrics, e.recorded_at
+       e.calibrator, e.calibrator_checkpoint, e.metrics, e.recorded_at,
+       (SELECT json_group_array(json_object('kind', m.kind, 'sha256', m.sha256, 'bytes', d.bytes,
+                                            'frames', m.frames, 'stride', m.stride))
+        FROM episode_media m JOIN media d ON d.sha256 = m.sha256
+        WHERE m.cell_pk = e.cell_pk AND m.episode = e.episode)
 FROM episodes e JOIN cells c ON c.pk = e.cell_pk
 JOIN sweep_cells x ON x.cell_pk = e.cell_pk AND x.sweep_id = ?1
 WHERE e.episode < COALESCE(x.stopped_n, (SELECT episodes FROM sweeps WHERE id = ?1))

@@ -2,7 +2,7 @@
 -- episodes_page.sql), after id ?11, at most ?12.
 SELECT e.id, c.id, c.task, c.fault, c.backbone, c.calibrator, e.episode, 'infra_error', e.reason, e.steps,
        e.wall_time_s, e.worker_id, e.lease_id, e.scene_pack, e.mujoco_version, e.backbone,
-       e.calibrator, e.calibrator_checkpoint, e.metrics, e.recorded_at
+       e.calibrator, e.calibrator_checkpoint, e.metrics, e.recorded_at, '[]'
 FROM infra_errors e JOIN cells c ON c.pk = e.cell_pk
 JOIN sweep_cells x ON x.cell_pk = e.cell_pk AND x.sweep_id = ?1
 WHERE e.episode < COALESCE(x.stopped_n, (SELECT episodes FROM sweeps WHERE id = ?1))

@@ -13,6 +13,7 @@ use faultgrid_bus::{Keys, serve, serve_batched};
 use faultgrid_schemas::messages::{
     ClaimRequest, Heartbeat, LeaseRelease, ReportBatch, ReportBatchAck, WorkerAnnounce,
 };
+use faultgrid_schemas::record::MediaUpload;
 use zenoh::Session;
 use zenoh::sample::SampleKind;
 
@@ -112,6 +113,10 @@ pub async fn run_batched(
         .map_err(err));
     queryable!("release", serve(), |s, r: LeaseRelease| s
         .release(&r)
+        .await
+        .map_err(err));
+    queryable!("media", serve(), |s, r: MediaUpload| s
+        .store_media(&r)
         .await
         .map_err(err));
 

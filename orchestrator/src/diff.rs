@@ -298,6 +298,7 @@ mod tests {
             },
             metrics: Default::default(),
             recorded_at_ms: 0,
+            media: Vec::new(),
         }
     }
 

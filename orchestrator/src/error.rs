@@ -28,6 +28,9 @@ pub enum Error {
     /// entry adds them).
     #[error("{0}")]
     NoData(String),
+    /// An episode has no recording of the kind asked for (the message says how one is made).
+    #[error("{0}")]
+    NotRecorded(String),
     /// A figure could not be rendered on this machine (the message says what to install).
     #[error("{0}")]
     Render(String),

@@ -43,6 +43,7 @@ pub mod commands;
 pub mod diff;
 pub mod error;
 pub mod grid;
+pub mod media;
 pub mod scheduler;
 pub mod serve;
 pub mod server;

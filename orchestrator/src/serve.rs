@@ -115,6 +115,7 @@ pub async fn serve(opts: ServeOptions) -> Result<()> {
             retry_backoff_max_ms: opts.retry_backoff_max_ms,
             pause_after_failures: opts.pause_backbone_after,
             max_launch_episodes: opts.max_launch_episodes,
+            media_dir: Some(opts.db.with_extension("media")),
             ..SchedulerConfig::default()
         },
     );

@@ -16,6 +16,7 @@ use faultgrid_schemas::api::{
     WorkerStatus,
 };
 use faultgrid_schemas::messages::{CellId, EpisodeOutcome, Provenance, WorkerAnnounce};
+use faultgrid_schemas::record::{MediaKind, MediaRef};
 use faultgrid_schemas::sweep::{Stop, StopReason, StoppingRule};
 use serde_json::Value;
 use sqlx::SqlitePool;
@@ -464,6 +465,11 @@ impl Views {
                 },
                 metrics,
                 recorded_at_ms: row.try_get(19)?,
+                media: {
+                    let media: String = row.try_get(20)?;
+                    serde_json::from_str(&media)
+                        .map_err(|e| Error::Corrupt(format!("episode {id} media: {e}")))?
+                },
             });
         }
         let next_after = if full {
@@ -475,6 +481,36 @@ impl Views {
             episodes,
             next_after,
         })
+    }
+
+    /// The recording of episode `episode` of cell `cell` (empty when it was not recorded).
+    pub async fn episode_media(&self, cell: &str, episode: u32) -> Result<Vec<MediaRef>> {
+        let rows: Vec<(String, String, i64, u32, u32)> = sqlx::query_as(sql!("episode_media"))
+            .bind(cell)
+            .bind(episode)
+            .fetch_all(&self.reader)
+            .await?;
+        rows.into_iter()
+            .map(|(kind, sha256, bytes, frames, stride)| {
+                Ok(MediaRef {
+                    kind: kind.parse().map_err(Error::Corrupt)?,
+                    sha256,
+                    bytes: bytes as u64,
+                    frames,
+                    stride,
+                })
+            })
+            .collect()
+    }
+
+    /// What the media at `sha256` is, and its size; `None` when nothing is stored there.
+    pub async fn media_row(&self, sha256: &str) -> Result<Option<(MediaKind, u64)>> {
+        let row: Option<(String, i64)> = sqlx::query_as(sql!("media_row"))
+            .bind(sha256)
+            .fetch_optional(&self.reader)
+            .await?;
+        row.map(|(kind, bytes)| Ok((kind.parse().map_err(Error::Corrupt)?, bytes as u64)))
+            .transpose()
     }
 
     /// Every worker seen, most recent first, with what it runs now and its recent throughput.

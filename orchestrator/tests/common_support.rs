@@ -89,6 +89,7 @@ pub fn report(
             calibrator_checkpoint: grant.cell.calibrator_checkpoint.clone(),
         },
         metrics: serde_json::from_str(r#"{"final_ee_error_m": 0.01}"#).unwrap(),
+        media: Vec::new(),
     }
 }
 

@@ -17,6 +17,7 @@ use crate::api;
 use crate::component::{BackboneSpec, CalibratorSpec};
 use crate::fault::FaultSpec;
 use crate::messages;
+use crate::record;
 use crate::sweep;
 use crate::task::{Suite, TaskId};
 
@@ -115,6 +116,9 @@ pub fn documents() -> Vec<(&'static str, Schema)> {
         ("heartbeat_ack.json", schema_of::<messages::HeartbeatAck>()),
         ("lease_release.json", schema_of::<messages::LeaseRelease>()),
         ("release_ack.json", schema_of::<messages::ReleaseAck>()),
+        ("media_upload.json", schema_of::<record::MediaUpload>()),
+        ("media_ack.json", schema_of::<record::MediaAck>()),
+        ("step_trace.json", schema_of::<record::StepTrace>()),
         (
             "api_launch_response.json",
             schema_of::<api::LaunchResponse>(),

@@ -52,6 +52,7 @@ pub mod json_schema;
 pub mod messages;
 pub mod metrics;
 pub mod pack;
+pub mod record;
 pub mod stall;
 pub mod stats;
 pub mod sweep;

@@ -183,6 +183,10 @@ pub struct JobGrant {
     /// orchestrators' grants.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub backbone: Option<BackboneTable>,
+    /// Which of these episodes to record, from the newest running sweep containing the cell that
+    /// records; absent: none.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub record: Option<crate::record::RecordRequest>,
 }
 
 /// How an episode ended.
@@ -261,6 +265,9 @@ pub struct EpisodeReport {
     /// What the episode measured (empty for an infra error), stored as given.
     #[serde(default)]
     pub metrics: EpisodeMetrics,
+    /// The episode's recording, uploaded before this report ([`crate::record::MediaUpload`]).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub media: Vec<crate::record::MediaRef>,
 }
 
 /// Several reports in one message (one store transaction).

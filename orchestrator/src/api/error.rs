@@ -19,7 +19,9 @@ impl Error {
         match self {
             Error::Spec(SpecError::Parse { .. }) | Error::BadRequest(_) => StatusCode::BAD_REQUEST,
             Error::Spec(SpecError::Invalid(_)) => StatusCode::UNPROCESSABLE_ENTITY,
-            Error::SweepNotFound(_) | Error::NoData(_) => StatusCode::NOT_FOUND,
+            Error::SweepNotFound(_) | Error::NoData(_) | Error::NotRecorded(_) => {
+                StatusCode::NOT_FOUND
+            }
             Error::Render(_) => StatusCode::SERVICE_UNAVAILABLE,
             Error::Conflict(_) => StatusCode::CONFLICT,
             Error::Unauthorized => StatusCode::UNAUTHORIZED,
@@ -43,6 +45,7 @@ impl Error {
             Error::Conflict(_) => "conflict",
             Error::Unauthorized => "unauthorized",
             Error::NoData(_) => "no_data",
+            Error::NotRecorded(_) => "not_recorded",
             Error::Render(_) => "unavailable",
             _ => "internal",
         }

@@ -5,6 +5,7 @@
 //! - [`worker`]: `/api/worker/...`, the worker protocol over HTTP (the same [`Scheduler`] calls a
 //!   Zenoh adapter makes).
 //! - [`meta`]: `/api/workers`, `/api/openapi.json`, `/metrics`, `/healthz`.
+//! - [`media`]: `/api/media/{sha256}` and an episode's recording under `/api/cells/...`.
 //! - [`figures`]: `/api/sweeps/{id}/sensitivity` and `/api/sweeps/{id}/figures/{kind}`.
 //! - [`dashboard`]: `/` and `/dashboard/...`, the web dashboard (HTML, not API).
 //! - [`openapi`]: the OpenAPI 3.1 document, assembled from the `schemas` types' JSON Schemas.
@@ -13,6 +14,7 @@
 pub mod dashboard;
 pub mod error;
 pub mod figures;
+pub mod media;
 pub mod meta;
 pub mod openapi;
 pub mod sweeps;
@@ -77,6 +79,7 @@ pub fn router(ctx: ApiContext) -> Router {
         .merge(worker::router())
         .merge(meta::router())
         .merge(figures::router())
+        .merge(media::router())
         .merge(dashboard::router())
         .fallback(no_route)
         .method_not_allowed_fallback(method_not_allowed)

@@ -11,6 +11,7 @@ use faultgrid_schemas::messages::{
     ClaimGrant, ClaimRequest, EpisodeReport, Heartbeat, HeartbeatAck, LeaseRelease, ReleaseAck,
     ReportAck, ReportBatch, ReportBatchAck, WorkerAnnounce,
 };
+use faultgrid_schemas::record::{MediaAck, MediaRef, MediaUpload};
 use faultgrid_schemas::sweep::SweepSpec;
 use schemars::generate::SchemaSettings;
 use schemars::{JsonSchema, SchemaGenerator};
@@ -244,6 +245,24 @@ pub const ENDPOINTS: &[Endpoint] = &[
     },
     Endpoint {
         method: "get",
+        path: "/api/cells/{cell}/episodes/{episode}/media",
+        summary: "A recorded episode's video and step trace (each at /api/media/{sha256}), or not_recorded saying how to record it",
+        query: &[],
+        request: None,
+        ok: (200, Some(schema::<Vec<MediaRef>>)),
+        content: "",
+    },
+    Endpoint {
+        method: "get",
+        path: "/api/media/{sha256}",
+        summary: "Stored media by content address: an episode video (video/mp4, byte ranges) or step trace (gzip-encoded JSON StepTrace)",
+        query: &[],
+        request: None,
+        ok: (200, None),
+        content: "video/mp4,application/json",
+    },
+    Endpoint {
+        method: "get",
         path: "/api/workers",
         summary: "Workers seen, most recent first",
         query: &[],
@@ -306,6 +325,15 @@ pub const ENDPOINTS: &[Endpoint] = &[
         content: "",
     },
     Endpoint {
+        method: "post",
+        path: "/api/worker/media",
+        summary: "Upload a recorded episode's video or trace before the report that names it",
+        query: &[],
+        request: Some(schema::<MediaUpload>),
+        ok: (200, Some(schema::<MediaAck>)),
+        content: "",
+    },
+    Endpoint {
         method: "get",
         path: "/api/openapi.json",
         summary: "This document",
@@ -358,6 +386,13 @@ pub fn document(token: bool) -> Value {
                 1,
                 json!({ "name": "kind", "in": "path", "required": true, "description": "heatmap, friction-curve, accumulation or sensitivity", "schema": { "type": "string", "enum": ["heatmap", "friction-curve", "accumulation", "sensitivity"] } }),
             );
+        }
+        if e.path.contains("{cell}") {
+            params.push(json!({ "name": "cell", "in": "path", "required": true, "description": "cell id (content address)", "schema": { "type": "string" } }));
+            params.push(json!({ "name": "episode", "in": "path", "required": true, "description": "episode index", "schema": { "type": "integer", "minimum": 0, "maximum": 4294967295u64 } }));
+        }
+        if e.path.contains("{sha256}") {
+            params.push(json!({ "name": "sha256", "in": "path", "required": true, "description": "media address: SHA-256 of the bytes, lowercase hex", "schema": { "type": "string" } }));
         }
         let spec_body = e.path == "/api/sweeps" || e.path == "/api/sweeps/plan";
         if let Some(request) = e.request {
@@ -422,6 +457,21 @@ pub fn document(token: bool) -> Value {
         }
         if e.path.contains("{id}") {
             responses.insert("404".into(), err("no such sweep (`not_found`)"));
+        }
+        if e.path.contains("{cell}") {
+            responses.insert(
+                "404".into(),
+                err("the episode has no recording (`not_recorded`: the message says how one is made)"),
+            );
+        }
+        if e.path.contains("{sha256}") {
+            responses.insert("404".into(), err("no media stored there (`no_data`)"));
+        }
+        if e.path == "/api/worker/media" {
+            responses.insert(
+                "409".into(),
+                err("this orchestrator keeps no media (`conflict`): serve it with a database file"),
+            );
         }
         if e.path.contains("/figures/") {
             responses.insert(

@@ -8,6 +8,7 @@ use faultgrid_schemas::messages::{
     AckStatus, ClaimGrant, ClaimRequest, EpisodeReport, Heartbeat, HeartbeatAck, LeaseRelease,
     ReleaseAck, ReportAck, ReportBatch, ReportBatchAck, WorkerAnnounce,
 };
+use faultgrid_schemas::record::{MediaAck, MediaUpload};
 
 use super::error::ApiJson;
 use super::{ApiContext, Counters};
@@ -21,6 +22,7 @@ pub(super) fn router() -> Router<ApiContext> {
         .route("/api/worker/reports", post(report_batch))
         .route("/api/worker/heartbeat", post(heartbeat))
         .route("/api/worker/release", post(release))
+        .route("/api/worker/media", post(media))
 }
 
 async fn announce(
@@ -81,4 +83,11 @@ async fn release(
     ApiJson(r): ApiJson<LeaseRelease>,
 ) -> Result<Json<ReleaseAck>, Error> {
     Ok(Json(ctx.scheduler.release(&r).await?))
+}
+
+async fn media(
+    State(ctx): State<ApiContext>,
+    ApiJson(up): ApiJson<MediaUpload>,
+) -> Result<Json<MediaAck>, Error> {
+    Ok(Json(ctx.scheduler.store_media(&up).await?))
 }

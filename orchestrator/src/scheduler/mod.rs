@@ -19,6 +19,7 @@ use faultgrid_schemas::messages::{
     LeaseRelease, PROTOCOL_VERSION, ReleaseAck, WorkerAnnounce,
 };
 use faultgrid_schemas::pack::PackManifest;
+use faultgrid_schemas::record::{DEFAULT_STRIDE, RecordRequest};
 use faultgrid_schemas::sweep::{BackboneTable, SpecError, SpecIssue, SweepSpec};
 
 use crate::clock::Clock;
@@ -28,11 +29,13 @@ use crate::store::Store;
 use crate::views::Views;
 
 mod checks;
+mod media;
 mod readdress;
 mod report;
 mod stopping;
 
 pub use checks::{MIN_STEP_S, Rejection, Rejections};
+pub use media::MAX_MEDIA_BYTES;
 pub use readdress::Readdressed;
 
 macro_rules! sql {
@@ -133,6 +136,9 @@ pub struct SchedulerConfig {
     /// The most episodes (`cells × episodes`) one launch may plan; a bigger grid is refused
     /// before anything is built or written.
     pub max_launch_episodes: u64,
+    /// Where recorded episodes' media are kept (`faultgrid serve`: `<db>.media/`); `None` keeps
+    /// none, and uploads are refused with what to do.
+    pub media_dir: Option<PathBuf>,
 }
 
 /// The default [`SchedulerConfig::max_launch_episodes`]: twice the study's full grid (two
@@ -151,6 +157,7 @@ impl Default for SchedulerConfig {
             retry_backoff_max_ms: 300_000,
             pause_after_failures: 10,
             max_launch_episodes: MAX_LAUNCH_EPISODES,
+            media_dir: None,
         }
     }
 }
@@ -551,24 +558,34 @@ impl Scheduler {
             }
             leases.extend(q.fetch_all(&mut *tx).await?);
         }
-        type CellGrant = (CellId, CellDescription, Option<BackboneTable>);
+        type CellGrant = (
+            CellId,
+            CellDescription,
+            Option<BackboneTable>,
+            Option<RecordRequest>,
+        );
         let mut cells: HashMap<i64, CellGrant> = HashMap::new();
         if !dealt.is_empty() {
             let pks: Vec<i64> = dealt.iter().map(|(_, j)| j.1).collect();
             let list = serde_json::to_string(&pks).expect("BUG: ids serialise");
-            let rows: Vec<(i64, String, String, Option<String>)> =
-                sqlx::query_as(sql!("cells_by_pk"))
-                    .bind(&list)
-                    .fetch_all(&mut *tx)
-                    .await?;
-            for (pk, id, description, table) in rows {
+            type CellRow = (i64, String, String, Option<String>, Option<String>);
+            let rows: Vec<CellRow> = sqlx::query_as(sql!("cells_by_pk"))
+                .bind(&list)
+                .bind(DEFAULT_STRIDE)
+                .fetch_all(&mut *tx)
+                .await?;
+            for (pk, id, description, table, record) in rows {
+                let record = record
+                    .map(|t| serde_json::from_str::<RecordRequest>(&t))
+                    .transpose()
+                    .map_err(|e| Error::Corrupt(format!("cell {id}'s record request: {e}")))?;
                 let description: CellDescription = serde_json::from_str(&description)
                     .map_err(|e| Error::Corrupt(format!("cell {id} description: {e}")))?;
                 let table = table
                     .map(|t| serde_json::from_str::<BackboneTable>(&t))
                     .transpose()
                     .map_err(|e| Error::Corrupt(format!("cell {id}'s backbone table: {e}")))?;
-                cells.insert(pk, (CellId(id), description, table));
+                cells.insert(pk, (CellId(id), description, table, record));
             }
         }
 
@@ -576,7 +593,7 @@ impl Scheduler {
         let mut jobs: Vec<Vec<JobGrant>> = vec![Vec::new(); requests.len()];
         for (i, (job_id, cell_pk, first, count, done)) in dealt {
             let granted = full_mask(count) & !(done as u64);
-            let (cell_id, cell, backbone) = cells.get(&cell_pk).cloned().ok_or_else(|| {
+            let (cell_id, cell, backbone, record) = cells.get(&cell_pk).cloned().ok_or_else(|| {
                 Error::Corrupt(format!("job {job_id} names missing cell {cell_pk}"))
             })?;
             let lease_id = *leases
@@ -594,6 +611,7 @@ impl Scheduler {
                     .map(|k| first + k)
                     .collect(),
                 backbone,
+                record,
             });
         }
         tx.commit().await?;

@@ -191,6 +191,7 @@ impl<'r> ReportBatchState<'r> {
             .map(|r| serde_json::to_string(&r.metrics).expect("BUG: metrics serialise"))
             .collect();
         let mut inserted: HashSet<(i64, u32)> = HashSet::new();
+        let mut recorded_media: Vec<(usize, i64)> = Vec::new();
         for chunk in outcomes.chunks(ROWS_PER_INSERT) {
             let text = multi_row_sql(
                 sql!("insert_episodes_head"),
@@ -239,11 +240,37 @@ impl<'r> ReportBatchState<'r> {
                 job.done |= bit;
                 job.successes += i64::from(r.outcome == EpisodeOutcome::Success);
                 self.workers.entry(&r.worker).or_default().0 += 1;
+                if !r.media.is_empty() {
+                    recorded_media.push((i, ctx.cell_pk));
+                }
                 AckStatus::Recorded
             } else {
                 AckStatus::Duplicate
             });
             ctx.reported |= bit;
+        }
+        for (i, cell_pk) in recorded_media {
+            let r = &reports[i];
+            for m in &r.media {
+                let linked = sqlx::query(sql!("insert_episode_media"))
+                    .bind(cell_pk)
+                    .bind(r.episode)
+                    .bind(m.kind.as_str())
+                    .bind(&m.sha256)
+                    .bind(m.frames)
+                    .bind(m.stride)
+                    .execute(&mut **tx)
+                    .await?
+                    .rows_affected();
+                if linked == 0 {
+                    tracing::warn!(
+                        cell = %r.cell_id, episode = r.episode, kind = m.kind.as_str(),
+                        sha256 = %m.sha256,
+                        "a report names media that were never uploaded; the episode is recorded \
+                         without them"
+                    );
+                }
+            }
         }
         Ok(())
     }

@@ -193,6 +193,9 @@ pub struct EpisodeRecord {
     pub metrics: crate::metrics::EpisodeMetrics,
     /// When it was stored, Unix ms.
     pub recorded_at_ms: i64,
+    /// Its recording (video and trace, at `GET /api/media/{sha256}`), when the sweep recorded it.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub media: Vec<crate::record::MediaRef>,
 }
 
 /// Filters and cursor of `GET /api/sweeps/{id}/episodes`, as its query string carries them: the

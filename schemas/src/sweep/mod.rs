@@ -34,6 +34,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::component::{BackboneSpec, CalibratorSpec, ComponentError};
 use crate::fault::{ARM_JOINTS, FaultKind, Schedule};
+use crate::record::RecordPolicy;
 use crate::task::Suite;
 
 mod episodes;
@@ -108,6 +109,15 @@ pub struct SweepSpec {
     /// them. `docs/BENCH.md` has each rule's measured false-stop rate.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub stop_stalled: Option<crate::stall::StallRule>,
+    /// Which episodes to record as video and step trace: `"none"` (the default), `"failures"`,
+    /// `"all"` or `"sample:K"` (the first K of every cell). Not part of any cell's address:
+    /// recording never changes an outcome.
+    #[serde(default, skip_serializing_if = "RecordPolicy::is_none")]
+    pub record: RecordPolicy,
+    /// A video frame every this many control steps (1..=100; default
+    /// [`crate::record::DEFAULT_STRIDE`]). The trace keeps every step.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub record_stride: Option<u32>,
     /// How each named backbone runs (`[backbone.pi05] kind = "openpi"; url = "ws://gpu:8000"`).
     /// A backbone listed in `backbones` without a table is a built-in one of that name.
     #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]

@@ -4,6 +4,7 @@
 use std::collections::BTreeSet;
 
 use super::*;
+use crate::record::MAX_STRIDE;
 
 impl SweepSpec {
     /// Checks every rule; all broken rules are reported at once, in the order of the fields
@@ -23,6 +24,7 @@ impl SweepSpec {
         }
         self.check_calibrators(&mut bad);
         self.check_shard_size(&mut bad);
+        self.check_record(&mut bad);
         self.check_identities(&mut bad);
         self.check_not_all_skipped(&mut bad);
         if issues.is_empty() {
@@ -355,6 +357,23 @@ impl SweepSpec {
                     format!("{n} is too large: at most {MAX_SHARD_SIZE} episodes per job"),
                 );
             }
+        }
+    }
+
+    /// `record_stride`: 1 to [`MAX_STRIDE`], and only with a `record` that records something.
+    fn check_record(&self, bad: &mut impl FnMut(String, String)) {
+        let Some(n) = self.record_stride else { return };
+        if n == 0 || n > MAX_STRIDE {
+            bad(
+                "record_stride".into(),
+                format!("{n}: a frame every 1 to {MAX_STRIDE} control steps"),
+            );
+        }
+        if self.record.is_none() {
+            bad(
+                "record_stride".into(),
+                "set without `record`: add record = \"failures\", \"all\" or \"sample:K\"".into(),
+            );
         }
     }
 

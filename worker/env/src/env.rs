@@ -511,6 +511,23 @@ impl LiberoEnv {
         std::array::from_fn(|i| self.sim.qpos()[self.ids.arm_qpos[i]])
     }
 
+    /// Arm joint velocities.
+    pub fn arm_qd(&self) -> [f64; 7] {
+        std::array::from_fn(|i| self.sim.qvel()[self.ids.arm_dof[i]])
+    }
+
+    /// The arm torques the controller commanded in the last substep (`ctrl`, before MuJoCo's
+    /// limits).
+    pub fn arm_torque_cmd(&self) -> [f64; 7] {
+        std::array::from_fn(|i| self.sim.ctrl()[self.ids.arm_act[i]])
+    }
+
+    /// The joint-space constraint force on each arm joint after the last substep: zero on a
+    /// free joint, the reaction of a lock or a (faulted) range limit where one holds it.
+    pub fn arm_constraint_force(&self) -> [f64; 7] {
+        std::array::from_fn(|i| self.sim.qfrc_constraint()[self.ids.arm_dof[i]])
+    }
+
     /// Grip-site position.
     pub fn eef_pos(&self) -> [f64; 3] {
         let s = self.ids.eef_site;

@@ -113,6 +113,11 @@ impl Sim {
         qacc_warmstart, qacc_warmstart_mut: qacc_warmstart[|m: &mjModel| m.nv as usize];
         /// Bias forces (Coriolis, centrifugal, gravity).
         qfrc_bias, qfrc_bias_mut: qfrc_bias[|m: &mjModel| m.nv as usize];
+        /// Joint-space actuator forces (the controls after MuJoCo's force and control limits).
+        qfrc_actuator, qfrc_actuator_mut: qfrc_actuator[|m: &mjModel| m.nv as usize];
+        /// Joint-space constraint forces (joint limits, equality constraints, contacts): what a
+        /// lock or a range fault pushes back with.
+        qfrc_constraint, qfrc_constraint_mut: qfrc_constraint[|m: &mjModel| m.nv as usize];
         /// Body positions, 3 per body.
         xpos, xpos_mut: xpos[|m: &mjModel| 3 * m.nbody as usize];
         /// Body orientations (w, x, y, z), 4 per body.

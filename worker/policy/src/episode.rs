@@ -138,6 +138,21 @@ pub struct Trajectory {
     pub eef_pos: Vec<[f64; 3]>,
     /// Arm joint positions after each action.
     pub joint_pos: Vec<[f64; 7]>,
+    /// The backbone's action before the calibrator, per step.
+    #[serde(default)]
+    pub base_actions: Vec<Action>,
+    /// Arm joint velocities after each action.
+    #[serde(default)]
+    pub joint_vel: Vec<[f64; 7]>,
+    /// The arm torques the controller commanded in each step's last substep.
+    #[serde(default)]
+    pub torque: Vec<[f64; 7]>,
+    /// The constraint force on each arm joint after each action.
+    #[serde(default)]
+    pub constraint: Vec<[f64; 7]>,
+    /// Whether the fault was acting during each step.
+    #[serde(default)]
+    pub fault_active: Vec<bool>,
 }
 
 fn no_checkpoint() -> String {
@@ -348,6 +363,11 @@ fn drive(
             t.actions.push(action);
             t.eef_pos.push(eef);
             t.joint_pos.push(q);
+            t.base_actions.push(base);
+            t.joint_vel.push(env.arm_qd());
+            t.torque.push(env.arm_torque_cmd());
+            t.constraint.push(env.arm_constraint_force());
+            t.fault_active.push(env.fault().is_some_and(|f| f.is_active()));
         }
         if step.success {
             r.outcome = EpisodeOutcome::Success;

@@ -72,6 +72,10 @@ pub enum WorkerError {
         /// Actions expected.
         expected: usize,
     },
+    /// An episode's recording could not be made (its replay departed from the run, the encoder
+    /// failed). The episode's outcome stands; only the video and trace are missing.
+    #[error("recording the episode: {0}")]
+    Record(String),
     /// A backbone needs privileged state and the runner gave it none.
     #[error("backbone `{0}` plans from privileged state but was queried without the env")]
     NeedsPrivilegedState(String),

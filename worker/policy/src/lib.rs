@@ -40,6 +40,7 @@ pub mod episode;
 pub mod error;
 pub mod pool;
 pub mod probe;
+pub mod record;
 pub mod registry;
 pub mod remote;
 pub mod rng;

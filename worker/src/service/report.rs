@@ -2,7 +2,11 @@
 
 use std::time::Duration;
 
+use base64::Engine as _;
 use faultgrid_policy::episode::EpisodeResult;
+use faultgrid_policy::record::{Recording, trace_bytes};
+use faultgrid_schemas::record::{MediaAck, MediaKind, MediaRef, MediaUpload};
+use sha2::{Digest, Sha256};
 use faultgrid_schemas::EpisodeMetrics;
 use faultgrid_schemas::messages::{
     EpisodeOutcome, EpisodeReport, JobGrant, Provenance, ReportBatch, ReportBatchAck,
@@ -47,6 +51,7 @@ pub(super) fn infra_report(
             "none".into(),
         ),
         metrics: EpisodeMetrics::default(),
+        media: Vec::new(),
     }
 }
 
@@ -86,6 +91,7 @@ pub(super) fn report_from(
             r.calibrator_checkpoint,
         ),
         metrics,
+        media: Vec::new(),
     }
 }
 
@@ -116,4 +122,55 @@ pub(super) async fn send_report(
             }
         }
     }
+}
+
+/// Uploads an episode's video and trace (each until acknowledged, a few tries) and returns what
+/// its report should name: the pieces the orchestrator stored. A piece that cannot be uploaded is
+/// left out; the episode's outcome is reported either way.
+pub(super) async fn upload_recording(
+    shared: &Shared,
+    job: &JobGrant,
+    rec: &Recording,
+    stop: &watch::Receiver<bool>,
+) -> Vec<MediaRef> {
+    let trace = trace_bytes(&rec.trace);
+    let pieces = [
+        (MediaKind::Video, &rec.video, rec.frames, rec.stride),
+        (MediaKind::Trace, &trace, 0, 0),
+    ];
+    let mut out = Vec::new();
+    for (kind, bytes, frames, stride) in pieces {
+        let sha256 = hex::encode(Sha256::digest(bytes));
+        let upload = MediaUpload {
+            worker: shared.cfg.worker_id.clone(),
+            lease_id: job.lease_id,
+            kind,
+            sha256: sha256.clone(),
+            data: base64::engine::general_purpose::STANDARD.encode(bytes),
+        };
+        let mut tries = 0u32;
+        loop {
+            match shared.call::<_, MediaAck>("media", &upload).await {
+                Ok(_) => {
+                    out.push(MediaRef {
+                        kind,
+                        sha256,
+                        bytes: bytes.len() as u64,
+                        frames,
+                        stride,
+                    });
+                    break;
+                }
+                Err(e) => {
+                    tries += 1;
+                    tracing::warn!(error = %e, tries, kind = kind.as_str(), "media upload failed");
+                    if tries >= 5 || *stop.borrow() {
+                        break;
+                    }
+                    tokio::time::sleep(Duration::from_millis(200 * u64::from(tries))).await;
+                }
+            }
+        }
+    }
+    out
 }

@@ -94,6 +94,7 @@ mod tests {
             cell,
             episodes: vec![0],
             backbone: table,
+            record: None,
         }
     }
 

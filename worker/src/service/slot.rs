@@ -8,6 +8,7 @@ use faultgrid_env::LiberoEnv;
 use faultgrid_policy::backbone::Backbone;
 use faultgrid_policy::calibrator::Calibrator;
 use faultgrid_policy::episode::{EpisodeResult, EpisodeSpec, run_episode_with};
+use faultgrid_policy::record::{RecordOptions, Recording, record_episode};
 use faultgrid_policy::registry::{self, BackboneOptions};
 use faultgrid_schemas::messages::{
     ClaimGrant, ClaimRequest, EpisodeOutcome, JobGrant, LeaseRelease, ReleaseAck,
@@ -15,7 +16,7 @@ use faultgrid_schemas::messages::{
 use faultgrid_schemas::{BackboneSpec, CalibratorSpec, TaskId};
 use tokio::sync::watch;
 
-use super::report::{infra_report, report_from, send_report};
+use super::report::{infra_report, report_from, send_report, upload_recording};
 use super::resolve::resolve_backbone;
 use super::{ServiceConfig, Shared, Spent, sleep_or_stop};
 
@@ -106,7 +107,16 @@ async fn run_job(
                     }
                     cache.envs.insert(task, env);
                 }
-                report_from(shared, &job, episode, result)
+                match result {
+                    Ok((result, recording)) => {
+                        let mut report = report_from(shared, &job, episode, Ok(result));
+                        if let Some(rec) = recording {
+                            report.media = upload_recording(shared, &job, &rec, stop).await;
+                        }
+                        report
+                    }
+                    Err(e) => report_from(shared, &job, episode, Err(e)),
+                }
             }
             Err(e) => infra_report(shared, &job, episode, format!("loading {task}: {e}")),
         };
@@ -145,6 +155,9 @@ async fn run_job(
         .remove(&job.lease_id);
 }
 
+/// An episode's result, and its recording when the grant asked to keep it.
+type Ran = (EpisodeResult, Option<Recording>);
+
 /// Run one episode on a blocking thread; a panic in the episode becomes an infrastructure error
 /// (and the env is dropped, since its state is unknown).
 async fn run_blocking(
@@ -153,7 +166,7 @@ async fn run_blocking(
     episode: u32,
     cfg: &ServiceConfig,
     cache: &mut SlotCache,
-) -> (Option<LiberoEnv>, Result<EpisodeResult, String>) {
+) -> (Option<LiberoEnv>, Result<Ran, String>) {
     let cell = job.cell.clone();
     let calibrator = cell.calibrator.clone();
     let cached_cal = cache.calibrators.get(&calibrator).cloned();
@@ -163,6 +176,7 @@ async fn run_blocking(
         .ok()
         .and_then(|key| cache.backbones.get(key).cloned());
     let chunk = cfg.chunk;
+    let record = job.record;
     let (key, cal_key) = (resolved.clone().ok(), calibrator.clone());
     let handle = tokio::task::spawn_blocking(move || {
         let mut built = None;
@@ -193,15 +207,35 @@ async fn run_blocking(
                 init: episode as usize,
                 fault: cell.fault,
                 chunk: backbone.chunk().unwrap_or(chunk),
-                record_trajectory: false,
+                record_trajectory: record.is_some_and(|r| r.policy.may_keep(episode)),
                 stop_stalled: cell.stop_stalled,
             };
-            Ok(run_episode_with(
-                &mut env,
-                backbone.as_ref(),
-                cal.as_ref(),
-                &spec,
-            ))
+            let mut result = run_episode_with(&mut env, backbone.as_ref(), cal.as_ref(), &spec);
+            let recording = match record {
+                Some(r) if r.policy.keeps(episode, &result.outcome) => {
+                    let opts = RecordOptions {
+                        stride: r.stride,
+                        twin: true,
+                    };
+                    match record_episode(
+                        &mut env,
+                        backbone.as_ref(),
+                        cal.as_ref(),
+                        &spec,
+                        &result,
+                        opts,
+                    ) {
+                        Ok(rec) => Some(rec),
+                        Err(e) => {
+                            tracing::warn!(episode, error = %e, "episode not recorded");
+                            None
+                        }
+                    }
+                }
+                _ => None,
+            };
+            result.trajectory = None;
+            Ok((result, recording))
         })();
         (env, built, built_cal, result)
     });

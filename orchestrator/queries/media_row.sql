@@ -1,0 +1,2 @@
+-- One stored piece of media by address: kind and size.
+SELECT kind, bytes FROM media WHERE sha256 = ?1

@@ -1,0 +1,137 @@
+//! Recorded episodes' media: `GET /api/media/{sha256}` serves the stored bytes (a video with
+//! byte ranges, so a browser's `<video>` can seek; a trace as gzip-encoded JSON), immutable and
+//! cached by address; `GET /api/cells/{cell}/episodes/{episode}/media` lists an episode's video
+//! and trace, or says why there is none.
+
+use axum::extract::{Path, State};
+use axum::http::{HeaderMap, HeaderValue, StatusCode, header};
+use axum::response::{IntoResponse, Response};
+use axum::routing::get;
+use axum::{Json, Router};
+use faultgrid_schemas::record::{MediaKind, MediaRef};
+
+use super::ApiContext;
+use crate::error::Error;
+use crate::media::is_address;
+
+pub(super) fn router() -> Router<ApiContext> {
+    Router::new()
+        .route("/api/media/{sha256}", get(media))
+        .route("/api/cells/{cell}/episodes/{episode}/media", get(episode_media))
+}
+
+async fn media(
+    State(ctx): State<ApiContext>,
+    Path(sha256): Path<String>,
+    headers: HeaderMap,
+) -> Result<Response, Error> {
+    if !is_address(&sha256) {
+        return Err(Error::BadRequest(format!(
+            "{sha256:?} is not a media address (64 lowercase hex digits)"
+        )));
+    }
+    let Some((kind, _)) = ctx.views.media_row(&sha256).await? else {
+        return Err(Error::NoData(format!("no media stored at {sha256}")));
+    };
+    let store = ctx.scheduler.media().ok_or_else(|| {
+        Error::NoData("this orchestrator keeps no media (it runs without a database file)".into())
+    })?;
+    let bytes = store.read(&sha256).await?;
+    let mut out = HeaderMap::new();
+    out.insert(
+        header::CONTENT_TYPE,
+        HeaderValue::from_static(kind.content_type()),
+    );
+    if let Some(enc) = kind.content_encoding() {
+        out.insert(header::CONTENT_ENCODING, HeaderValue::from_static(enc));
+    }
+    out.insert(
+        header::CACHE_CONTROL,
+        HeaderValue::from_static("public, max-age=31536000, immutable"),
+    );
+    out.insert(
+        header::ETAG,
+        HeaderValue::from_str(&format!("\"{sha256}\"")).expect("BUG: hex is a header value"),
+    );
+    out.insert(header::ACCEPT_RANGES, HeaderValue::from_static("bytes"));
+    let range = headers
+        .get(header::RANGE)
+        .and_then(|v| v.to_str().ok())
+        .filter(|_| kind == MediaKind::Video);
+    match range.map(|r| byte_range(r, bytes.len())) {
+        None => Ok((StatusCode::OK, out, bytes).into_response()),
+        Some(Some((start, end))) => {
+            out.insert(
+                header::CONTENT_RANGE,
+                HeaderValue::from_str(&format!("bytes {start}-{end}/{}", bytes.len()))
+                    .expect("BUG: digits are a header value"),
+            );
+            Ok((
+                StatusCode::PARTIAL_CONTENT,
+                out,
+                bytes[start..=end].to_vec(),
+            )
+                .into_response())
+        }
+        Some(None) => {
+            out.insert(
+                header::CONTENT_RANGE,
+                HeaderValue::from_str(&format!("bytes */{}", bytes.len()))
+                    .expect("BUG: digits are a header value"),
+            );
+            Ok((StatusCode::RANGE_NOT_SATISFIABLE, out).into_response())
+        }
+    }
+}
+
+/// The one range of `bytes=START-END`, `bytes=START-` or `bytes=-SUFFIX` within `len` bytes, as
+/// inclusive bounds; `None` when it is malformed, several, or outside the file.
+fn byte_range(spec: &str, len: usize) -> Option<(usize, usize)> {
+    let (a, b) = spec.strip_prefix("bytes=")?.split_once('-')?;
+    if len == 0 || b.contains(',') {
+        return None;
+    }
+    let (start, end) = match (a.trim(), b.trim()) {
+        ("", suffix) => {
+            let n: usize = suffix.parse().ok()?;
+            (len.checked_sub(n.min(len))?, len - 1)
+        }
+        (s, "") => (s.parse().ok()?, len - 1),
+        (s, e) => (s.parse().ok()?, e.parse::<usize>().ok()?.min(len - 1)),
+    };
+    (start <= end && start < len).then_some((start, end))
+}
+
+/// What an episode has recorded (each piece at `/api/media/{sha256}`), or why nothing.
+async fn episode_media(
+    State(ctx): State<ApiContext>,
+    Path((cell, episode)): Path<(String, u32)>,
+) -> Result<Json<Vec<MediaRef>>, Error> {
+    let media = ctx.views.episode_media(&cell, episode).await?;
+    if media.is_empty() {
+        return Err(Error::NotRecorded(format!(
+            "episode {episode} of cell {cell} has no recording: a sweep records the episodes it \
+             runs when its spec sets `record` (\"failures\", \"all\" or \"sample:K\"); an \
+             episode already stored is not run again, and rendering one afterwards by replay is \
+             not built yet"
+        )));
+    }
+    Ok(Json(media))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::byte_range;
+
+    #[test]
+    fn ranges_are_read_as_rfc_9110_says() {
+        assert_eq!(byte_range("bytes=0-99", 1000), Some((0, 99)));
+        assert_eq!(byte_range("bytes=900-", 1000), Some((900, 999)));
+        assert_eq!(byte_range("bytes=-100", 1000), Some((900, 999)));
+        assert_eq!(byte_range("bytes=990-2000", 1000), Some((990, 999)));
+        assert_eq!(byte_range("bytes=1000-", 1000), None);
+        assert_eq!(byte_range("bytes=5-1", 1000), None);
+        assert_eq!(byte_range("bytes=0-1,5-9", 1000), None);
+        assert_eq!(byte_range("items=0-1", 1000), None);
+    }
+}
