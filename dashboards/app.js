@@ -5,6 +5,7 @@
 //   /dashboard/sweeps/ID    heatmaps, the study's tables, episodes of a clicked cell, figures,
 //                           sensitivity; #cell=<episode filter> selects a cell (shareable)
 //   /dashboard/workers      who is connected, what each runs, episodes/s
+//   /dashboard/episodes/CELL/N   a recorded episode: its video and its step trace, drawn
 // Every page re-reads the API every POLL_MS (`?poll=MS` overrides) and re-renders in place.
 // Everything shown comes from the JSON API (/api/...); nothing is computed server-side for the
 // page alone except the figures, which are the same SVGs `faultgrid results plot` writes.
@@ -343,12 +344,15 @@ async function episodesPanel(sweep) {
   box.append(el("p", {}, `Episodes with ${shown}: `, el("b", { class: "count" }, String(page.episodes.length)),
     page.next_after ? " (first 200)" : "", " ", el("a", { href: "#", onclick: (e) => { e.preventDefault(); location.hash = ""; } }, "clear")));
   box.append(el("table", { class: "episodes" },
-    el("thead", {}, el("tr", {}, ["Record", "Task", "Fault", "Episode", "Outcome", "Steps", "Wall s", "Worker"].map((h) => el("th", {}, h)))),
+    el("thead", {}, el("tr", {}, ["Record", "Task", "Fault", "Episode", "Outcome", "Steps", "Wall s", "Worker", "Recording"].map((h) => el("th", {}, h)))),
     el("tbody", {}, page.episodes.map((e) => el("tr", { "data-episode": e.episode, "data-cell": e.cell_id },
       el("td", {}, String(e.id)), el("td", { class: "text" }, e.task), el("td", { class: "text" }, e.fault),
       el("td", { class: "episode" }, String(e.episode)),
       el("td", { class: `text outcome outcome-${e.outcome.kind}`, title: e.outcome.reason || "" }, e.outcome.kind),
-      el("td", {}, String(e.steps)), el("td", {}, num(e.wall_time_s, 2)), el("td", { class: "text" }, e.worker))))));
+      el("td", {}, String(e.steps)), el("td", {}, num(e.wall_time_s, 2)), el("td", { class: "text" }, e.worker),
+      el("td", { class: "text recording" }, (e.media || []).length
+        ? el("a", { class: "watch", href: `/dashboard/episodes/${e.cell_id}/${e.episode}` }, "▶ watch")
+        : el("span", { class: "muted" }, "–")))))));
   return box;
 }
 
@@ -422,6 +426,96 @@ async function sweepPage(main, id) {
     figuresPanel(sweep, oldFigures));
 }
 
+// ---------------------------------------------------------------- one recorded episode
+
+function svg(tag, attrs, ...children) {
+  const e = document.createElementNS("http://www.w3.org/2000/svg", tag);
+  for (const [k, v] of Object.entries(attrs || {})) if (v !== undefined && v !== null) e.setAttribute(k, String(v));
+  for (const c of children.flat()) if (c) e.append(c instanceof Node ? c : document.createTextNode(String(c)));
+  return e;
+}
+
+// A line chart of equally long series [{ name, values, colour, dash }] against the control step
+// (or, with `xy`, of [x, y] pairs): every polyline carries its series name and point count.
+function lineChart(id, title, series, { xy = false, unit = "" } = {}) {
+  const W = 460, H = 220, L = 54, R = 10, T = 24, B = 28;
+  const shown = series.filter((s) => s.values && s.values.length);
+  const pts = shown.flatMap((s) => s.values.map((v, i) => (xy ? v : [i, v])));
+  const xs = pts.map((p) => p[0]), ys = pts.map((p) => p[1]);
+  let [x0, x1, y0, y1] = [Math.min(...xs), Math.max(...xs), Math.min(...ys), Math.max(...ys)];
+  if (!(x1 > x0)) x1 = x0 + 1;
+  if (!(y1 > y0)) { y0 -= 0.5; y1 += 0.5; }
+  const px = (x) => L + ((x - x0) / (x1 - x0)) * (W - L - R);
+  const py = (y) => H - B - ((y - y0) / (y1 - y0)) * (H - T - B);
+  const fmt = (v) => (Math.abs(v) >= 100 ? v.toFixed(0) : Math.abs(v) >= 1 ? v.toFixed(2) : v.toFixed(3));
+  return el("figure", { class: "chart", id },
+    svg("svg", { width: W, height: H, viewBox: `0 0 ${W} ${H}` },
+      svg("text", { x: L, y: 14, class: "title" }, title),
+      svg("line", { x1: L, y1: H - B, x2: W - R, y2: H - B, class: "axis" }),
+      svg("line", { x1: L, y1: T, x2: L, y2: H - B, class: "axis" }),
+      svg("text", { x: L - 4, y: T + 4, class: "tick", "text-anchor": "end" }, fmt(y1) + unit),
+      svg("text", { x: L - 4, y: H - B, class: "tick", "text-anchor": "end" }, fmt(y0) + unit),
+      svg("text", { x: W - R, y: H - 8, class: "tick", "text-anchor": "end" }, xy ? `x ${fmt(x0)}..${fmt(x1)} m` : `step ${x1}`),
+      shown.map((s) => svg("polyline", {
+        class: "series", "data-series": s.name, "data-points": s.values.length, stroke: s.colour, fill: "none",
+        "stroke-width": 1.6, "stroke-dasharray": s.dash || null,
+        points: s.values.map((v, i) => (xy ? v : [i, v])).map(([x, y]) => `${px(x).toFixed(1)},${py(y).toFixed(1)}`).join(" "),
+      }))),
+    el("figcaption", {}, shown.map((s) => el("span", { class: "key" },
+      el("span", { class: "swatch-line", style: `border-color:${s.colour};border-top-style:${s.dash ? "dashed" : "solid"}` }), s.name))));
+}
+
+function traceCharts(trace) {
+  const joint = /j(\d)/.exec(trace.fault);
+  const col = (rows, j) => rows.map((r) => r[j]);
+  const charts = [];
+  if (joint) {
+    const j = Number(joint[1]);
+    charts.push(
+      lineChart("chart-q", `j${j} position (rad): realised vs commanded`, [
+        { name: "realised", values: col(trace.q, j), colour: "#c0392b" },
+        { name: "commanded", values: col(trace.q_commanded, j), colour: "#2f6fdf", dash: "5 3" }]),
+      lineChart("chart-qd", `j${j} velocity (rad/s): realised vs commanded`, [
+        { name: "realised", values: col(trace.qd, j), colour: "#c0392b" },
+        { name: "commanded", values: col(trace.qd_commanded, j), colour: "#2f6fdf", dash: "5 3" }]),
+      lineChart("chart-torque", `j${j} torque (N·m): controller vs constraint`, [
+        { name: "controller", values: col(trace.torque, j), colour: "#6c3483" },
+        { name: "constraint", values: col(trace.constraint_torque, j), colour: "#d68910" }]));
+  }
+  const xy = (rows) => (rows || []).map((p) => [p[0], p[1]]);
+  charts.push(lineChart("chart-path", "grip site, top view (y against x, m)", [
+    { name: "this episode", values: xy(trace.eef), colour: "#c0392b" },
+    { name: "same commands, healthy", values: xy(trace.eef_commanded), colour: "#2f6fdf", dash: "5 3" },
+    { name: "fault-free twin", values: xy(trace.twin_eef), colour: "#1e8449" }], { xy: true }));
+  const residual = trace.action.map((a, i) => Math.hypot(a[0] - trace.base_action[i][0], a[1] - trace.base_action[i][1], a[2] - trace.base_action[i][2]));
+  charts.push(lineChart("chart-residual", `calibrator residual |Δa_xyz| (${trace.calibrator})`, [
+    { name: "residual", values: residual, colour: "#117a65" }]));
+  return charts;
+}
+
+async function episodePage(main, cell, episode) {
+  const key = `${cell}/${episode}`;
+  if (main.dataset.viewing === key) return; // rendered: keep the video playing across polls
+  const media = await api(`/api/cells/${cell}/episodes/${episode}/media`);
+  const video = media.find((m) => m.kind === "video");
+  const traceRef = media.find((m) => m.kind === "trace");
+  const trace = traceRef ? await api(`/api/media/${traceRef.sha256}`) : null;
+  const outcome = trace ? trace.outcome.kind : "";
+  main.replaceChildren(
+    el("h1", {}, `Episode ${episode} of cell ${cell.slice(0, 12)}…`),
+    trace && el("p", { id: "episode-meta", "data-steps": trace.action.length, "data-outcome": outcome },
+      `${trace.task} · init ${trace.init} · fault ${trace.fault} · ${trace.backbone} + ${trace.calibrator} · `,
+      el("b", { class: `outcome-${outcome}` }, outcome), ` after ${trace.action.length} steps`,
+      trace.twin_outcome ? ` · fault-free twin: ${trace.twin_outcome.kind}` : ""),
+    video && Object.assign(el("video", { id: "episode-video", controls: true, playsinline: true, preload: "auto",
+      src: `/api/media/${video.sha256}`, width: 768, "data-frames": video.frames, "data-stride": video.stride }),
+    { muted: true }), // a script-made element is muted by its property (so it may play unasked), not the attribute
+    video && el("p", { class: "legend" }, `agentview (left) and wrist camera, a frame every ${video.stride} control steps (${video.frames} frames), as the policy saw them`),
+    el("h2", {}, "Step trace"),
+    trace ? el("div", { class: "charts", id: "trace" }, traceCharts(trace)) : el("p", { class: "muted" }, "No trace recorded."));
+  main.dataset.viewing = key;
+}
+
 async function workersPage(main) {
   const list = await api("/api/workers");
   main.replaceChildren(
@@ -453,6 +547,7 @@ function route() {
   if (path === "/dashboard" || path === "") return { name: "sweeps", render: sweepsPage };
   if (path === "/dashboard/workers") return { name: "workers", render: workersPage };
   if ((m = path.match(/^\/dashboard\/sweeps\/(\d+)$/))) return { name: "sweeps", render: (main) => sweepPage(main, Number(m[1])) };
+  if ((m = path.match(/^\/dashboard\/episodes\/([0-9a-f]+)\/(\d+)$/))) return { name: "sweeps", render: (main) => episodePage(main, m[1], Number(m[2])) };
   return { name: null, render: async (main) => main.replaceChildren(el("h1", {}, "No such page"), el("p", {}, el("a", { href: "/dashboard/" }, "Sweeps"))) };
 }
 

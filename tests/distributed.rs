@@ -44,6 +44,7 @@ async fn sweep_over_zenoh(
         SchedulerConfig {
             scene_pack: pack.manifest().pack_hash.clone(),
             lease_ttl_ms: 20_000,
+            media_dir: Some(dir.path().join("fg.media")),
             ..SchedulerConfig::default()
         },
     );
@@ -206,4 +207,107 @@ async fn a_stall_rule_ends_locked_episodes_early_and_the_orchestrator_records_th
             );
         }
     }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 4)]
+async fn failures_are_recorded_over_zenoh_as_the_same_video_a_local_replay_makes() {
+    use faultgrid_policy::calibrator::NoCalibrator;
+    use faultgrid_policy::episode::{EpisodeSpec, run_episode};
+    use faultgrid_policy::record::{RecordOptions, record_episode, trace_from_bytes};
+    use faultgrid_schemas::EpisodeOutcome;
+    use faultgrid_schemas::record::MediaKind;
+
+    let pack = ScenePack::open_default(None).unwrap_or_else(|e| panic!("{e}"));
+    let (scheduler, id, status, _stats, dir) = sweep_over_zenoh(
+        &pack,
+        r#"
+        name = "record-e2e"
+        suites = ["libero_spatial"]
+        tasks = [0]
+        episodes = 2
+        joints = [1]
+        faults = [{ kind = "none" }, { kind = "lock" }]
+        backbones = ["scripted"]
+        record = "failures"
+        record_stride = 25
+        "#,
+    )
+    .await;
+    assert_eq!(status.progress.infra_errors, 0);
+    let filter = faultgrid_schemas::api::EpisodeQuery::default();
+    let page = scheduler.views().episodes(id, &filter).await.unwrap();
+    assert_eq!(page.episodes.len(), 4);
+    let media = scheduler.media().unwrap();
+    let mut failures = 0;
+    for e in &page.episodes {
+        let failed = e.outcome == EpisodeOutcome::TaskFailure;
+        assert_eq!(
+            !e.media.is_empty(),
+            failed,
+            "only failures are recorded: {e:?}"
+        );
+        if !failed {
+            continue;
+        }
+        failures += 1;
+        let kinds: Vec<MediaKind> = e.media.iter().map(|m| m.kind).collect();
+        assert_eq!(kinds, [MediaKind::Trace, MediaKind::Video]);
+        let video = &e.media[1];
+        let bytes = std::fs::read(media.path(&video.sha256)).unwrap();
+        assert_eq!(bytes.len() as u64, video.bytes);
+        assert_eq!(faultgrid_orchestrator::media::address(&bytes), video.sha256);
+        let mp4 =
+            mp4::Mp4Reader::read_header(std::io::Cursor::new(&bytes), bytes.len() as u64).unwrap();
+        assert_eq!(mp4.tracks()[&1].sample_count(), video.frames);
+        assert_eq!(video.stride, 25);
+        assert_eq!(video.frames as usize, (e.steps as usize).div_ceil(25) + 1);
+
+        let trace =
+            trace_from_bytes(&std::fs::read(media.path(&e.media[0].sha256)).unwrap()).unwrap();
+        assert_eq!(trace.len(), e.steps as usize);
+        assert_eq!(trace.fault.to_string(), "lock:j1");
+        assert_eq!(trace.init, e.episode);
+        assert_eq!(
+            trace.twin_outcome,
+            Some(EpisodeOutcome::Success),
+            "the healthy twin solves it"
+        );
+
+        // The same episode recorded here, in another env: the same bytes.
+        let mut env = faultgrid_env::LiberoEnv::new(pack.load_task(trace.task).unwrap()).unwrap();
+        let backbone = faultgrid_policy::registry::backbone(
+            &faultgrid_schemas::BackboneSpec::Scripted,
+            &Default::default(),
+        )
+        .unwrap();
+        let spec = EpisodeSpec {
+            init: e.episode as usize,
+            fault: trace.fault,
+            chunk: faultgrid_policy::ChunkConfig::STUDY,
+            record_trajectory: true,
+            stop_stalled: None,
+        };
+        let run = run_episode(&mut env, backbone.as_ref(), &spec);
+        assert_eq!(run.steps, e.steps);
+        let opts = RecordOptions {
+            stride: 25,
+            twin: true,
+        };
+        let local = record_episode(
+            &mut env,
+            backbone.as_ref(),
+            &NoCalibrator,
+            &spec,
+            &run,
+            opts,
+        )
+        .unwrap();
+        assert_eq!(
+            faultgrid_orchestrator::media::address(&local.video),
+            video.sha256
+        );
+        assert_eq!(local.trace, trace);
+    }
+    assert_eq!(failures, 2, "a locked shoulder fails both episodes");
+    drop(dir);
 }

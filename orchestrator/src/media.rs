@@ -52,8 +52,12 @@ impl MediaStore {
             let p = p.display().to_string();
             move |source| Error::Io { path: p, source }
         };
-        let parent = path.parent().expect("BUG: an address has a parent directory");
-        tokio::fs::create_dir_all(parent).await.map_err(io(parent))?;
+        let parent = path
+            .parent()
+            .expect("BUG: an address has a parent directory");
+        tokio::fs::create_dir_all(parent)
+            .await
+            .map_err(io(parent))?;
         let tmp = parent.join(format!(".{sha256}.{}", std::process::id()));
         tokio::fs::write(&tmp, bytes).await.map_err(io(&tmp))?;
         tokio::fs::rename(&tmp, &path).await.map_err(io(&path))?;

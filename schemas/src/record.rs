@@ -321,7 +321,15 @@ mod tests {
         for p in ["none", "failures", "all", "sample:3", "sample:50"] {
             assert_eq!(p.parse::<RecordPolicy>().unwrap().to_string(), p);
         }
-        for bad in ["", "fail", "sample:", "sample:0", "sample:03", "sample:-1", "ALL"] {
+        for bad in [
+            "",
+            "fail",
+            "sample:",
+            "sample:0",
+            "sample:03",
+            "sample:-1",
+            "ALL",
+        ] {
             let e = bad.parse::<RecordPolicy>().unwrap_err().to_string();
             assert!(e.contains("sample:K"), "{bad}: {e}");
         }

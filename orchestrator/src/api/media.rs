@@ -17,7 +17,10 @@ use crate::media::is_address;
 pub(super) fn router() -> Router<ApiContext> {
     Router::new()
         .route("/api/media/{sha256}", get(media))
-        .route("/api/cells/{cell}/episodes/{episode}/media", get(episode_media))
+        .route(
+            "/api/cells/{cell}/episodes/{episode}/media",
+            get(episode_media),
+        )
 }
 
 async fn media(

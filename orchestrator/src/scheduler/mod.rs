@@ -593,9 +593,10 @@ impl Scheduler {
         let mut jobs: Vec<Vec<JobGrant>> = vec![Vec::new(); requests.len()];
         for (i, (job_id, cell_pk, first, count, done)) in dealt {
             let granted = full_mask(count) & !(done as u64);
-            let (cell_id, cell, backbone, record) = cells.get(&cell_pk).cloned().ok_or_else(|| {
-                Error::Corrupt(format!("job {job_id} names missing cell {cell_pk}"))
-            })?;
+            let (cell_id, cell, backbone, record) =
+                cells.get(&cell_pk).cloned().ok_or_else(|| {
+                    Error::Corrupt(format!("job {job_id} names missing cell {cell_pk}"))
+                })?;
             let lease_id = *leases
                 .get(&job_id)
                 .ok_or_else(|| Error::Corrupt(format!("no lease row returned for job {job_id}")))?;

@@ -367,7 +367,8 @@ fn drive(
             t.joint_vel.push(env.arm_qd());
             t.torque.push(env.arm_torque_cmd());
             t.constraint.push(env.arm_constraint_force());
-            t.fault_active.push(env.fault().is_some_and(|f| f.is_active()));
+            t.fault_active
+                .push(env.fault().is_some_and(|f| f.is_active()));
         }
         if step.success {
             r.outcome = EpisodeOutcome::Success;

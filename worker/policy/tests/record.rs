@@ -43,7 +43,10 @@ fn a_locked_episode_replays_to_the_same_video_and_its_trace_shows_the_lock() {
     let s = spec(0, "lock:j1");
     let mut a = env("libero_spatial/0");
     let run = run_episode(&mut a, backbone.as_ref(), &s);
-    assert!(!matches!(run.outcome, EpisodeOutcome::InfraError { .. }), "{run:?}");
+    assert!(
+        !matches!(run.outcome, EpisodeOutcome::InfraError { .. }),
+        "{run:?}"
+    );
     let rec = record_episode(&mut a, backbone.as_ref(), &NoCalibrator, &s, &run, OPTS).unwrap();
 
     // A second env, a second run of the same episode: the same frames, so the same bytes.
@@ -54,7 +57,10 @@ fn a_locked_episode_replays_to_the_same_video_and_its_trace_shows_the_lock() {
 
     let n = run.steps as usize;
     let frames = n.div_ceil(20) + 1;
-    assert_eq!(rec.frames as usize, frames, "the first frame, every 20th step and the last");
+    assert_eq!(
+        rec.frames as usize, frames,
+        "the first frame, every 20th step and the last"
+    );
     let mp4 = mp4::Mp4Reader::read_header(std::io::Cursor::new(&rec.video), rec.video.len() as u64)
         .unwrap();
     assert_eq!(mp4.tracks()[&1].sample_count() as usize, frames);
@@ -67,12 +73,21 @@ fn a_locked_episode_replays_to_the_same_video_and_its_trace_shows_the_lock() {
     let t = run.trajectory.as_ref().unwrap();
     assert_eq!(tr.q[n - 1], t.joint_pos[n - 1].map(|x| x as f32));
     assert_eq!(tr.eef[n - 1], run.metrics.final_eef_pos.map(|x| x as f32));
-    assert!(tr.fault_active.iter().all(|&a| a), "a whole-episode lock acts at every step");
+    assert!(
+        tr.fault_active.iter().all(|&a| a),
+        "a whole-episode lock acts at every step"
+    );
     let span = |rows: &[[f32; 7]], j: usize| {
-        let (lo, hi) = rows.iter().fold((f32::MAX, f32::MIN), |(lo, hi), r| (lo.min(r[j]), hi.max(r[j])));
+        let (lo, hi) = rows.iter().fold((f32::MAX, f32::MIN), |(lo, hi), r| {
+            (lo.min(r[j]), hi.max(r[j]))
+        });
         hi - lo
     };
-    assert!(span(&tr.q, 1) < 1e-3, "locked j1 moved {} rad", span(&tr.q, 1));
+    assert!(
+        span(&tr.q, 1) < 1e-3,
+        "locked j1 moved {} rad",
+        span(&tr.q, 1)
+    );
     assert!(
         span(&tr.q_commanded, 1) > 0.02,
         "the commands should move a healthy j1: {} rad",
@@ -82,19 +97,33 @@ fn a_locked_episode_replays_to_the_same_video_and_its_trace_shows_the_lock() {
         tr.constraint_torque.iter().any(|r| r[1].abs() > 1.0),
         "the lock pushes back on j1"
     );
-    assert!(tr.residual().iter().flatten().all(|&r| r == 0.0), "no calibrator, no residual");
+    assert!(
+        tr.residual().iter().flatten().all(|&r| r == 0.0),
+        "no calibrator, no residual"
+    );
 
     // The twin is the fault-free episode on the same init state.
-    let healthy = run_episode(&mut env("libero_spatial/0"), backbone.as_ref(), &spec(0, "none"));
+    let healthy = run_episode(
+        &mut env("libero_spatial/0"),
+        backbone.as_ref(),
+        &spec(0, "none"),
+    );
     assert_eq!(tr.twin_outcome.as_ref(), Some(&healthy.outcome));
     let twin = tr.twin_eef.as_ref().unwrap();
     assert_eq!(twin.len(), healthy.steps as usize);
-    assert_eq!(twin.last().unwrap(), &healthy.metrics.final_eef_pos.map(|x| x as f32));
+    assert_eq!(
+        twin.last().unwrap(),
+        &healthy.metrics.final_eef_pos.map(|x| x as f32)
+    );
 
     // Stored compactly and read back whole.
     let bytes = trace_bytes(tr);
     let json = serde_json::to_vec(tr).unwrap().len();
-    assert!(bytes.len() * 2 < json, "gzip: {} of {json} bytes", bytes.len());
+    assert!(
+        bytes.len() * 2 < json,
+        "gzip: {} of {json} bytes",
+        bytes.len()
+    );
     assert_eq!(&trace_from_bytes(&bytes).unwrap(), tr);
 }
 

@@ -5,12 +5,12 @@ use std::time::Duration;
 use base64::Engine as _;
 use faultgrid_policy::episode::EpisodeResult;
 use faultgrid_policy::record::{Recording, trace_bytes};
-use faultgrid_schemas::record::{MediaAck, MediaKind, MediaRef, MediaUpload};
-use sha2::{Digest, Sha256};
 use faultgrid_schemas::EpisodeMetrics;
 use faultgrid_schemas::messages::{
     EpisodeOutcome, EpisodeReport, JobGrant, Provenance, ReportBatch, ReportBatchAck,
 };
+use faultgrid_schemas::record::{MediaAck, MediaKind, MediaRef, MediaUpload};
+use sha2::{Digest, Sha256};
 use tokio::sync::watch;
 
 use super::Shared;

@@ -87,7 +87,13 @@ pub fn record_episode(
 
     // What the same actions do on the healthy robot.
     let t0 = Instant::now();
-    let healthy = replay(env, spec.init, FaultSpec::NONE, result.wait_steps, &t.actions)?;
+    let healthy = replay(
+        env,
+        spec.init,
+        FaultSpec::NONE,
+        result.wait_steps,
+        &t.actions,
+    )?;
     timing.replay_s += t0.elapsed().as_secs_f64();
 
     // The run again, rendered.
@@ -100,9 +106,7 @@ pub fn record_episode(
         )),
         fit(&format!(
             "{} | {} + {}",
-            spec.fault,
-            result.backbone.name,
-            result.calibrator
+            spec.fault, result.backbone.name, result.calibrator
         )),
     ];
     let ending = match (&result.outcome, result.ended_stalled) {

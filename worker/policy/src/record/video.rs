@@ -9,9 +9,7 @@ use bytes::Bytes;
 use faultgrid_env::render::Image;
 use font8x8::UnicodeFonts;
 use openh264::OpenH264API;
-use openh264::encoder::{
-    Encoder, EncoderConfig, FrameRate, QpRange, RateControlMode, UsageType,
-};
+use openh264::encoder::{Encoder, EncoderConfig, FrameRate, QpRange, RateControlMode, UsageType};
 use openh264::formats::{RgbSliceU8, YUVBuffer};
 
 use crate::error::WorkerError;
@@ -237,7 +235,9 @@ mod tests {
 
     #[test]
     fn annex_b_splits_into_units_without_start_codes() {
-        let stream = [0, 0, 0, 1, 0x67, 1, 2, 0, 0, 1, 0x68, 3, 0, 0, 0, 1, 0x65, 4, 5, 0];
+        let stream = [
+            0, 0, 0, 1, 0x67, 1, 2, 0, 0, 1, 0x68, 3, 0, 0, 0, 1, 0x65, 4, 5, 0,
+        ];
         let units: Vec<&[u8]> = nal_units(&stream).collect();
         assert_eq!(
             units,
@@ -254,8 +254,8 @@ mod tests {
             w.push(&rgb, 4).unwrap();
         }
         let mp4 = w.finish().unwrap();
-        let reader = mp4::Mp4Reader::read_header(std::io::Cursor::new(&mp4), mp4.len() as u64)
-            .unwrap();
+        let reader =
+            mp4::Mp4Reader::read_header(std::io::Cursor::new(&mp4), mp4.len() as u64).unwrap();
         let track = reader.tracks().get(&1).unwrap();
         assert_eq!(track.sample_count(), 5);
         assert_eq!(track.width() as usize, FRAME_WIDTH);

@@ -1,0 +1,246 @@
+//! Recorded episodes seen as a user sees them (issue 18): `faultgrid serve` on a real port with a
+//! real SQLite file, one `faultgrid worker` process running the scripted backbone on the real
+//! scene pack, a sweep that records, the media read back over HTTP (byte ranges, the gzip-encoded
+//! trace), and headless Chromium playing the video on the dashboard's episode page (a decoded
+//! frame, not just a loaded file) beside the trace's charts.
+//!
+//! The episode page's screenshot is kept under `$CARGO_TARGET_TMPDIR/recording/`.
+
+#[path = "dashboard/cdp.rs"]
+mod cdp;
+mod support;
+
+use std::time::Duration;
+
+use cdp::Browser;
+use faultgrid_client::Client;
+use faultgrid_env::ScenePack;
+use faultgrid_schemas::EpisodeOutcome;
+use faultgrid_schemas::api::EpisodeQuery;
+use faultgrid_schemas::record::MediaKind;
+use faultgrid_schemas::sweep::SweepSpec;
+use serde_json::{Value, json};
+use support::{free_port, serve, wait_for, worker};
+
+/// The first episode of each cell recorded: a healthy and a locked shoulder, a frame every 10
+/// control steps.
+const SPEC: &str = r#"
+name = "record-http"
+suites = ["libero_spatial"]
+tasks = [0]
+episodes = 2
+joints = [1]
+faults = [{ kind = "none" }, { kind = "lock" }]
+backbones = ["scripted"]
+record = "sample:1"
+record_stride = 10
+"#;
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_recorded_episode_plays_in_chromium_beside_its_trace() {
+    let pack = ScenePack::open_default(None).unwrap_or_else(|e| panic!("{e}"));
+    let dir = tempfile::tempdir().unwrap();
+    let (http, zport) = (free_port(), free_port());
+    let zenoh = format!("tcp/127.0.0.1:{zport}");
+    let api = format!("http://127.0.0.1:{http}");
+    let _orch = serve(
+        &dir.path().join("rec.db"),
+        http,
+        &zenoh,
+        &pack.manifest().pack_hash,
+    );
+    let client = Client::new(&api, None);
+    let launched = client
+        .launch(&SweepSpec::from_toml_str(SPEC).unwrap())
+        .await
+        .unwrap();
+    let _worker = worker(&zenoh, "w1");
+    wait_for(
+        &client,
+        launched.id,
+        launched.episodes,
+        Duration::from_secs(300),
+    )
+    .await;
+
+    // Episode 0 of each cell is recorded, episode 1 is not.
+    let page = client
+        .episodes(launched.id, &EpisodeQuery::default())
+        .await
+        .unwrap();
+    assert_eq!(page.episodes.len(), 4);
+    for e in &page.episodes {
+        assert_eq!(
+            e.media.is_empty(),
+            e.episode != 0,
+            "sample:1 records episode 0: {e:?}"
+        );
+    }
+    let locked = page
+        .episodes
+        .iter()
+        .find(|e| e.episode == 0 && e.fault == "lock:j1")
+        .expect("the locked cell's episode 0");
+    assert_eq!(locked.outcome, EpisodeOutcome::TaskFailure);
+    let video = locked
+        .media
+        .iter()
+        .find(|m| m.kind == MediaKind::Video)
+        .unwrap();
+    let trace = locked
+        .media
+        .iter()
+        .find(|m| m.kind == MediaKind::Trace)
+        .unwrap();
+
+    // Over HTTP: the whole video, a byte range of it, the trace as gzip-encoded JSON.
+    let http = reqwest::Client::new();
+    let whole = http
+        .get(format!("{api}/api/media/{}", video.sha256))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(whole.status(), 200);
+    assert_eq!(whole.headers()["content-type"], "video/mp4");
+    assert_eq!(whole.headers()["accept-ranges"], "bytes");
+    let whole = whole.bytes().await.unwrap();
+    assert_eq!(whole.len() as u64, video.bytes);
+    let part = http
+        .get(format!("{api}/api/media/{}", video.sha256))
+        .header("range", "bytes=100-199")
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(part.status(), 206);
+    assert_eq!(
+        part.headers()["content-range"],
+        format!("bytes 100-199/{}", video.bytes).as_str()
+    );
+    assert_eq!(part.bytes().await.unwrap(), whole.slice(100..200));
+    let gz = http
+        .get(format!("{api}/api/media/{}", trace.sha256))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(gz.headers()["content-encoding"], "gzip");
+    let steps = faultgrid_policy::record::trace_from_bytes(&gz.bytes().await.unwrap())
+        .unwrap()
+        .len();
+    assert_eq!(steps, locked.steps as usize);
+    // An episode that was not recorded says so, and how one is.
+    let missing = http
+        .get(format!(
+            "{api}/api/cells/{}/episodes/1/media",
+            locked.cell_id
+        ))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(missing.status(), 404);
+    let body: Value = missing.json().await.unwrap();
+    assert_eq!(body["error"]["code"], json!("not_recorded"));
+    assert!(
+        body["error"]["message"]
+            .as_str()
+            .unwrap()
+            .contains("record"),
+        "{body}"
+    );
+
+    // The dashboard: the episodes table links the recording; its page plays it.
+    let mut browser = Browser::start(&dir.path().join("chromium"), 1400, 1100);
+    let sweep_page = format!(
+        "{api}/dashboard/sweeps/{}?poll=300#cell=cell={}",
+        launched.id, locked.cell_id
+    );
+    browser.open(&sweep_page);
+    let links = browser.json(
+        "[...document.querySelectorAll('#episodes tbody tr')].map(tr => ({
+            episode: tr.dataset.episode, watch: tr.querySelector('a.watch')?.getAttribute('href') ?? null }))",
+    );
+    let want = format!("/dashboard/episodes/{}/0", locked.cell_id);
+    assert_eq!(
+        links,
+        json!([{ "episode": "0", "watch": want }, { "episode": "1", "watch": null }]),
+        "only the recorded episode links a recording"
+    );
+    browser.open(&format!("{api}{want}?poll=300"));
+    let meta = browser.json(
+        "({ steps: Number(document.querySelector('#episode-meta').dataset.steps),
+            outcome: document.querySelector('#episode-meta').dataset.outcome,
+            frames: Number(document.querySelector('#episode-video').dataset.frames) })",
+    );
+    assert_eq!(
+        meta,
+        json!({ "steps": locked.steps, "outcome": "task_failure", "frames": video.frames })
+    );
+    // A decoded frame: the element knows the video's size and hands a frame to the compositor.
+    let played = browser.eval(
+        "(async () => {
+            const v = document.querySelector('#episode-video');
+            const within = (p, ms) => Promise.race([p, new Promise((ok) => setTimeout(() => ok('timeout'), ms))]);
+            const loaded = v.readyState >= 2 ? 'ready' : await within(new Promise((ok) => {
+                v.addEventListener('loadeddata', () => ok('loadeddata'), { once: true });
+                v.addEventListener('error', () => ok('error'), { once: true });
+            }), 10000);
+            const frame = await within(new Promise((ok) => {
+                v.requestVideoFrameCallback((_, m) => ok(m.presentedFrames));
+                v.play().catch((e) => ok('play: ' + e.message));
+            }), 10000);
+            await new Promise((ok) => setTimeout(ok, 600));
+            return JSON.stringify({ loaded, frame, width: v.videoWidth, height: v.videoHeight,
+                     decoded: v.getVideoPlaybackQuality().totalVideoFrames, duration: v.duration,
+                     ready: v.readyState, network: v.networkState, error: v.error && v.error.code,
+                     time: v.currentTime });
+        })()",
+    );
+    let played: Value = serde_json::from_str(played.as_str().unwrap()).unwrap();
+    assert_eq!(played["width"], json!(512), "{played}");
+    assert_eq!(played["height"], json!(288), "{played}");
+    assert!(
+        played["frame"].as_f64().is_some_and(|f| f >= 1.0),
+        "{played}"
+    );
+    assert!(played["decoded"].as_f64().unwrap() >= 1.0, "{played}");
+    // Frames every 10 steps at 20 Hz, the last held a second.
+    let expected = (locked.steps as f64) / 20.0 + 1.0;
+    let duration = played["duration"].as_f64().unwrap();
+    assert!(
+        (duration - expected).abs() < 0.06,
+        "{duration} s, expected {expected}"
+    );
+
+    // The charts: one point per step, the locked joint flat, its commanded motion not.
+    let charts = browser.json(
+        "[...document.querySelectorAll('#trace polyline')].map(p => ({
+            chart: p.closest('figure').id, series: p.dataset.series, points: Number(p.dataset.points) }))",
+    );
+    let n = locked.steps;
+    for (chart, series) in [
+        ("chart-q", "realised"),
+        ("chart-q", "commanded"),
+        ("chart-qd", "realised"),
+        ("chart-torque", "constraint"),
+        ("chart-path", "this episode"),
+        ("chart-residual", "residual"),
+    ] {
+        assert!(
+            charts
+                .as_array()
+                .unwrap()
+                .contains(&json!({ "chart": chart, "series": series, "points": n })),
+            "{chart}/{series} with {n} points missing from {charts}"
+        );
+    }
+    assert!(
+        charts
+            .as_array()
+            .unwrap()
+            .iter()
+            .any(|c| c["series"] == json!("fault-free twin")),
+        "the twin's path is drawn: {charts}"
+    );
+    let out = std::path::Path::new(env!("CARGO_TARGET_TMPDIR")).join("recording");
+    std::fs::create_dir_all(&out).unwrap();
+    browser.screenshot(&out.join("episode.png"));
+}
