@@ -139,13 +139,66 @@ async fn a_recorded_episode_plays_in_chromium_beside_its_trace() {
     assert_eq!(missing.status(), 404);
     let body: Value = missing.json().await.unwrap();
     assert_eq!(body["error"]["code"], json!("not_recorded"));
+    // ... and names the command that renders it here by replay: run it.
+    let message = body["error"]["message"].as_str().unwrap();
+    let command = message
+        .split('`')
+        .find(|part| part.starts_with("faultgrid env run"))
+        .unwrap_or_else(|| panic!("no command in {message}"));
+    let out = dir.path().join("ep1");
+    std::fs::create_dir_all(&out).unwrap();
+    let args: Vec<&str> = command.split_whitespace().skip(1).collect();
+    let ran = std::process::Command::new(support::FAULTGRID)
+        .args(&args)
+        .current_dir(&out)
+        .output()
+        .unwrap();
     assert!(
-        body["error"]["message"]
-            .as_str()
-            .unwrap()
-            .contains("record"),
-        "{body}"
+        ran.status.success(),
+        "{command}: {}",
+        String::from_utf8_lossy(&ran.stderr)
     );
+    let trace1: faultgrid_schemas::record::StepTrace =
+        serde_json::from_slice(&std::fs::read(out.join("ep.json")).unwrap()).unwrap();
+    let stored1 = page
+        .episodes
+        .iter()
+        .find(|e| e.episode == 1 && e.cell_id == locked.cell_id)
+        .unwrap();
+    assert_eq!(trace1.len(), stored1.steps as usize);
+    assert_eq!(trace1.outcome, stored1.outcome);
+    assert!(std::fs::metadata(out.join("ep.mp4")).unwrap().len() > 1000);
+    // The same command for the recorded episode, at the sweep's stride: the sweep's video, byte
+    // for byte (same cell, same episode index, same frames).
+    let again = std::process::Command::new(support::FAULTGRID)
+        .args([
+            "env",
+            "run",
+            "--task",
+            "libero_spatial/0",
+            "--init",
+            "0",
+            "--fault",
+            "lock:j1",
+        ])
+        .args([
+            "--backbone",
+            "scripted",
+            "--record-stride",
+            "10",
+            "--video",
+            "ep0.mp4",
+        ])
+        .current_dir(&out)
+        .output()
+        .unwrap();
+    assert!(
+        again.status.success(),
+        "{}",
+        String::from_utf8_lossy(&again.stderr)
+    );
+    let local = std::fs::read(out.join("ep0.mp4")).unwrap();
+    assert_eq!(faultgrid_orchestrator::media::address(&local), video.sha256);
 
     // The dashboard: the episodes table links the recording; its page plays it.
     let mut browser = Browser::start(&dir.path().join("chromium"), 1400, 1100);

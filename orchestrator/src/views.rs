@@ -503,6 +503,20 @@ impl Views {
             .collect()
     }
 
+    /// What cell `cell` runs (task, fault, backbone, calibrator) and whether its episode `episode`
+    /// is stored; `None` for an unknown cell.
+    pub async fn cell_identity(
+        &self,
+        cell: &str,
+        episode: u32,
+    ) -> Result<Option<(String, String, String, String, bool)>> {
+        Ok(sqlx::query_as(sql!("cell_identity"))
+            .bind(cell)
+            .bind(episode)
+            .fetch_optional(&self.reader)
+            .await?)
+    }
+
     /// What the media at `sha256` is, and its size; `None` when nothing is stored there.
     pub async fn media_row(&self, sha256: &str) -> Result<Option<(MediaKind, u64)>> {
         let row: Option<(String, i64)> = sqlx::query_as(sql!("media_row"))

@@ -62,6 +62,18 @@ pub struct EnvRunArgs {
     /// Include every action, eef position and joint position in --out.
     #[arg(long)]
     trajectory: bool,
+    /// Record the episode as a worker does for a sweep with `record`: replay it, render both
+    /// cameras with a caption and write an H.264 MP4 here. With a built-in backbone the same
+    /// task, init state, fault and calibrator give the same frames as the sweep's recording.
+    #[arg(long, value_name = "FILE.mp4")]
+    video: Option<PathBuf>,
+    /// Write the episode's step trace (JSON, schemas/json/step_trace.json) here; `.gz` compresses.
+    #[arg(long, value_name = "FILE.json")]
+    trace: Option<PathBuf>,
+    /// With --video: a frame every this many control steps (1..=100).
+    #[arg(long, default_value_t = faultgrid_schemas::record::DEFAULT_STRIDE,
+          value_parser = clap::value_parser!(u32).range(1..=100))]
+    record_stride: u32,
     #[command(flatten)]
     run: RunArgs,
     #[command(flatten)]
@@ -76,6 +88,9 @@ impl From<EnvRunArgs> for EnvRunOptions {
             fault: a.episode.fault,
             out: a.out,
             trajectory: a.trajectory,
+            video: a.video,
+            trace: a.trace,
+            record_stride: a.record_stride,
             run: a.run.into(),
             pack: a.pack.pack,
         }

@@ -112,12 +112,21 @@ async fn episode_media(
 ) -> Result<Json<Vec<MediaRef>>, Error> {
     let media = ctx.views.episode_media(&cell, episode).await?;
     if media.is_empty() {
-        return Err(Error::NotRecorded(format!(
-            "episode {episode} of cell {cell} has no recording: a sweep records the episodes it \
-             runs when its spec sets `record` (\"failures\", \"all\" or \"sample:K\"); an \
-             episode already stored is not run again, and rendering one afterwards by replay is \
-             not built yet"
-        )));
+        let why = match ctx.views.cell_identity(&cell, episode).await? {
+            None => format!("no cell {cell}: cell ids are in GET /api/sweeps/{{id}}/cells"),
+            Some((task, _, _, _, false)) => {
+                format!("episode {episode} of cell {cell} ({task}) is not stored (yet)")
+            }
+            Some((task, fault, backbone, calibrator, true)) => format!(
+                "episode {episode} of cell {cell} was not recorded: a sweep records the episodes \
+                 it runs when its spec sets `record` (\"failures\", \"all\" or \"sample:K\"), \
+                 and an episode already stored is not run again. Render this one by deterministic \
+                 replay with `faultgrid env run --task {task} --init {episode} --fault {fault} \
+                 --backbone {backbone} --calibrator {calibrator} --video ep.mp4 --trace ep.json` \
+                 (a built-in backbone gives the frames the sweep would have recorded)"
+            ),
+        };
+        return Err(Error::NotRecorded(why));
     }
     Ok(Json(media))
 }
