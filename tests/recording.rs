@@ -200,6 +200,90 @@ async fn a_recorded_episode_plays_in_chromium_beside_its_trace() {
     let local = std::fs::read(out.join("ep0.mp4")).unwrap();
     assert_eq!(faultgrid_orchestrator::media::address(&local), video.sha256);
 
+    // The export a pandas user reads: one row per episode, the axes, the outcome, the recording.
+    let parquet = dir.path().join("episodes.parquet");
+    let exported = std::process::Command::new(support::FAULTGRID)
+        .args([
+            "results",
+            "export",
+            &launched.id.to_string(),
+            "--format",
+            "parquet",
+        ])
+        .args(["--api", &api, "--out"])
+        .arg(&parquet)
+        .output()
+        .unwrap();
+    assert!(
+        exported.status.success(),
+        "{}",
+        String::from_utf8_lossy(&exported.stderr)
+    );
+    let python = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join(".venv-export/bin/python");
+    assert!(
+        python.exists(),
+        "{}: run `make test` (tools/setup.sh test) to make it",
+        python.display()
+    );
+    let read = std::process::Command::new(&python)
+        .arg("-c")
+        .arg(
+            "import sys, json, pandas as pd\n\
+             df = pd.read_parquet(sys.argv[1]).sort_values(['fault', 'episode'])\n\
+             cols = ['fault', 'fault_kind', 'joint', 'episode', 'outcome', 'success', 'steps',\n\
+                     'video_sha256', 'metrics.max_steps']\n\
+             print(json.dumps({'columns': list(df.columns), 'rows': json.loads(df[cols].to_json(orient='records'))}))",
+        )
+        .arg(&parquet)
+        .output()
+        .unwrap();
+    assert!(
+        read.status.success(),
+        "{}",
+        String::from_utf8_lossy(&read.stderr)
+    );
+    let read: Value = serde_json::from_slice(&read.stdout).unwrap();
+    let mut want: Vec<Value> = page
+        .episodes
+        .iter()
+        .map(|e| {
+            json!({
+                "fault": e.fault,
+                "fault_kind": if e.fault == "none" { "none" } else { "lock" },
+                // pandas reads a nullable integer column as float64.
+                "joint": if e.fault == "none" { Value::Null } else { json!(1.0) },
+                "episode": e.episode,
+                "outcome": e.outcome.name(),
+                "success": e.outcome.is_success(),
+                "steps": e.steps,
+                "video_sha256": e.media.iter().find(|m| m.kind == MediaKind::Video).map(|m| m.sha256.clone()),
+                "metrics.max_steps": e.metrics.max_steps.map(f64::from),
+            })
+        })
+        .collect();
+    want.sort_by_key(|r| {
+        (
+            r["fault"].as_str().unwrap().to_owned(),
+            r["episode"].as_u64(),
+        )
+    });
+    assert_eq!(read["rows"], json!(want), "{read}");
+    for c in [
+        "suite",
+        "task",
+        "level",
+        "release_at",
+        "cell_id",
+        "scene_pack",
+        "trace_sha256",
+        "metrics",
+    ] {
+        assert!(
+            read["columns"].as_array().unwrap().contains(&json!(c)),
+            "{c} missing: {read}"
+        );
+    }
+
     // The dashboard: the episodes table links the recording; its page plays it.
     let mut browser = Browser::start(&dir.path().join("chromium"), 1400, 1100);
     let sweep_page = format!(

@@ -7,7 +7,8 @@
 #      four suites' 40), `demo` (the six of tools/demo-sweep.toml), `pack LIST` (make pack
 #      TASKS=LIST: tasks or whole suites, comma-separated), `base` (no pack: the rest only)
 #   4. the Python policy servers the remote-backbone tests launch (tools/requirements-servers.txt),
-#      and, for `test`, the API property tester (tools/requirements-apitest.txt, .venv-apitest)
+#      and, for `test`, the API property tester (tools/requirements-apitest.txt, .venv-apitest) and
+#      pandas + pyarrow for the Parquet export test (tools/requirements-export.txt, .venv-export)
 #   5. Mesa's EGL vendor (Debian: libegl1 libegl-mesa0 libgl1-mesa-dri) for headless camera rendering,
 #   6. Chromium (the dashboard test) and fonts-dejavu-core (text in PNG figures);
 #      Debian packages only when missing and only where apt-get exists
@@ -68,6 +69,8 @@ if [ ! -f "$VENV/.servers-$srv_hash" ] && { [ "$what" = test ] || [ "$what" = be
 fi
 # Test-only: the API property tester (schemathesis) in its own venv, pinned in full.
 if [ "$what" = test ]; then side_venv apitest "schemathesis, ~100 MB" "make test"; fi
+# Test-only: pandas and pyarrow, which read `results export --format parquet` in tests/recording.rs.
+if [ "$what" = test ]; then side_venv export "pandas + pyarrow, ~360 MB" "make test"; fi
 [ -e .venv ] && [ ! -L .venv ] && die ".venv exists and is not a link into the cache: move it away and rerun make setup"
 ln -sfn "$VENV" .venv
 

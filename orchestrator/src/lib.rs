@@ -42,6 +42,7 @@ pub mod clock;
 pub mod commands;
 pub mod diff;
 pub mod error;
+pub mod export;
 pub mod grid;
 pub mod media;
 pub mod scheduler;

@@ -3,7 +3,7 @@
 use std::path::PathBuf;
 
 use clap::Subcommand;
-use faultgrid_orchestrator::commands::{results_plot, results_table};
+use faultgrid_orchestrator::commands::{results_export, results_plot, results_table};
 use faultgrid_schemas::api::FigureKind;
 
 use super::{ApiArgs, block_on};
@@ -47,6 +47,25 @@ pub enum ResultsCommand {
         #[command(flatten)]
         api: ApiArgs,
     },
+    /// Write every episode of a sweep to a file, one row per episode.
+    ///
+    /// `parquet`: every axis (suite, task, fault, fault_kind, joint, level, release_at,
+    /// backbone, calibrator, episode), the outcome, provenance, the recording's addresses
+    /// (video_sha256, trace_sha256) and every metric (`metrics` as JSON, and each scalar one as a
+    /// `metrics.<name>` column): `pandas.read_parquet(FILE)` or `polars.read_parquet(FILE)`.
+    #[command(verbatim_doc_comment)]
+    Export {
+        /// Sweep id.
+        id: i64,
+        /// File format (only `parquet` for now).
+        #[arg(long, value_parser = ["parquet"], default_value = "parquet")]
+        format: String,
+        /// Where to write it.
+        #[arg(long)]
+        out: PathBuf,
+        #[command(flatten)]
+        api: ApiArgs,
+    },
 }
 
 fn parse_figure_kind(s: &str) -> Result<FigureKind, String> {
@@ -64,6 +83,9 @@ pub fn run(cmd: ResultsCommand) -> anyhow::Result<()> {
         } => block_on(results_table(&api.into(), id, &group_by, csv)),
         ResultsCommand::Plot { id, kind, out, api } => {
             block_on(results_plot(&api.into(), id, kind, &out))
+        }
+        ResultsCommand::Export { id, out, api, .. } => {
+            block_on(results_export(&api.into(), id, &out))
         }
     }
 }
