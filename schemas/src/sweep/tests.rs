@@ -296,3 +296,40 @@ fn bad_release_at_names_the_field_at_fault() {
         other => panic!("expected a parse error, got {other:?}"),
     }
 }
+
+/// `record` parses in every form and round-trips (absent when `none`), and a stride out of range
+/// or without `record` is refused at `record_stride`.
+#[test]
+fn record_and_its_stride_are_checked() {
+    let base = "name='r'\nsuites=['libero_goal']\ntasks=[0]\nepisodes=2\nfaults=[{kind='none'}]\nbackbones=['scripted']\n";
+    for (extra, want) in [
+        ("record='failures'\n", RecordPolicy::Failures),
+        (
+            "record='sample:3'\nrecord_stride=10\n",
+            RecordPolicy::Sample(3),
+        ),
+        ("", RecordPolicy::None),
+    ] {
+        let spec = SweepSpec::from_toml_str(&format!("{base}{extra}")).unwrap();
+        assert_eq!(spec.record, want);
+        spec.validate().unwrap();
+        let json = serde_json::to_string(&spec).unwrap();
+        assert_eq!(json.contains("record"), !extra.is_empty(), "{json}");
+        assert_eq!(SweepSpec::from_json_str(&json).unwrap(), spec);
+    }
+    let e = SweepSpec::from_toml_str(&format!("{base}record='some'\n")).unwrap_err();
+    assert!(e.to_string().contains("sample:K"), "{e}");
+    for (extra, reason) in [
+        ("record='all'\nrecord_stride=0\n", "1 to 100"),
+        ("record='all'\nrecord_stride=101\n", "1 to 100"),
+        ("record_stride=4\n", "without `record`"),
+    ] {
+        let e = SweepSpec::from_toml_str(&format!("{base}{extra}")).unwrap_err();
+        let SpecError::Invalid(issues) = e else {
+            panic!("{extra}: not a validation error")
+        };
+        assert_eq!(issues.len(), 1, "{issues:?}");
+        assert_eq!(issues[0].field, "record_stride");
+        assert!(issues[0].reason.contains(reason), "{issues:?}");
+    }
+}
