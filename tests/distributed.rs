@@ -255,7 +255,10 @@ async fn failures_are_recorded_over_zenoh_as_the_same_video_a_local_replay_makes
         let video = &e.media[1];
         let bytes = std::fs::read(media.path(&video.sha256)).unwrap();
         assert_eq!(bytes.len() as u64, video.bytes);
-        assert_eq!(faultgrid_orchestrator::media::address(&bytes), video.sha256);
+        assert_eq!(
+            faultgrid_schemas::record::MediaAddress::of(&bytes),
+            video.sha256
+        );
         let mp4 =
             mp4::Mp4Reader::read_header(std::io::Cursor::new(&bytes), bytes.len() as u64).unwrap();
         assert_eq!(mp4.tracks()[&1].sample_count(), video.frames);
@@ -303,7 +306,7 @@ async fn failures_are_recorded_over_zenoh_as_the_same_video_a_local_replay_makes
         )
         .unwrap();
         assert_eq!(
-            faultgrid_orchestrator::media::address(&local.video),
+            faultgrid_schemas::record::MediaAddress::of(&local.video),
             video.sha256
         );
         assert_eq!(local.trace, trace);

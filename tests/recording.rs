@@ -198,7 +198,10 @@ async fn a_recorded_episode_plays_in_chromium_beside_its_trace() {
         String::from_utf8_lossy(&again.stderr)
     );
     let local = std::fs::read(out.join("ep0.mp4")).unwrap();
-    assert_eq!(faultgrid_orchestrator::media::address(&local), video.sha256);
+    assert_eq!(
+        faultgrid_schemas::record::MediaAddress::of(&local),
+        video.sha256
+    );
 
     // The export a pandas user reads: one row per episode, the axes, the outcome, the recording.
     let parquet = dir.path().join("episodes.parquet");
@@ -283,6 +286,17 @@ async fn a_recorded_episode_plays_in_chromium_beside_its_trace() {
             "{c} missing: {read}"
         );
     }
+
+    // The LeRobot export: the recorded episodes, loaded by LeRobot's own dataset class.
+    lerobot_export_loads_in_lerobot(
+        &client,
+        &api,
+        launched.id,
+        &page.episodes,
+        &pack,
+        dir.path(),
+    )
+    .await;
 
     // The dashboard: the episodes table links the recording; its page plays it.
     let mut browser = Browser::start(&dir.path().join("chromium"), 1400, 1100);
@@ -380,4 +394,177 @@ async fn a_recorded_episode_plays_in_chromium_beside_its_trace() {
     let out = std::path::Path::new(env!("CARGO_TARGET_TMPDIR")).join("recording");
     std::fs::create_dir_all(&out).unwrap();
     browser.screenshot(&out.join("episode.png"));
+}
+
+/// `results export --format lerobot` at stride 10 (2 fps), loaded with
+/// `lerobot.datasets.lerobot_dataset.LeRobotDataset` from the cached `.venv-lerobot`: one dataset
+/// episode per recorded one, its frames every 10th control step with the trace's actions bit for
+/// bit, the task text, the fault and the outcome, and the first decoded camera frame equal (up
+/// to H.264's loss) to the scene rendered here from the episode's init state.
+async fn lerobot_export_loads_in_lerobot(
+    client: &Client,
+    api: &str,
+    sweep: i64,
+    episodes: &[faultgrid_schemas::api::EpisodeRecord],
+    pack: &ScenePack,
+    dir: &std::path::Path,
+) {
+    const STRIDE: usize = 10;
+    let out = dir.join("lerobot");
+    let export = |stride: &str| {
+        std::process::Command::new(support::FAULTGRID)
+            .args([
+                "results",
+                "export",
+                &sweep.to_string(),
+                "--format",
+                "lerobot",
+            ])
+            .args(["--stride", stride, "--api", api, "--out"])
+            .arg(&out)
+            .output()
+            .unwrap()
+    };
+    // A stride that does not divide the control rate is refused before anything is written.
+    let bad = export("3");
+    assert!(!bad.status.success());
+    assert!(
+        String::from_utf8_lossy(&bad.stderr).contains("divides"),
+        "{}",
+        String::from_utf8_lossy(&bad.stderr)
+    );
+    assert!(!out.exists());
+    let exported = export(&STRIDE.to_string());
+    assert!(
+        exported.status.success(),
+        "{}",
+        String::from_utf8_lossy(&exported.stderr)
+    );
+    // Exporting into it again is refused: an export never overwrites.
+    let again = export(&STRIDE.to_string());
+    assert!(!again.status.success());
+    assert!(String::from_utf8_lossy(&again.stderr).contains("not empty"));
+
+    let python = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join(".venv-lerobot/bin/python");
+    assert!(
+        python.exists(),
+        "{}: run `make test` (tools/setup.sh test) to make it",
+        python.display()
+    );
+    let frames_dir = dir.join("lerobot-frames");
+    std::fs::create_dir_all(&frames_dir).unwrap();
+    let read = std::process::Command::new(&python)
+        .env("HF_HUB_OFFLINE", "1")
+        .env("HF_DATASETS_OFFLINE", "1")
+        .env("HF_HOME", dir.join("hf-home"))
+        .arg("-c")
+        .arg(
+            "import sys, json\n\
+             import numpy as np\n\
+             from lerobot.datasets.lerobot_dataset import LeRobotDataset\n\
+             ds = LeRobotDataset('local/record-http', root=sys.argv[1], video_backend='pyav')\n\
+             eps = ds.meta.episodes\n\
+             out = {'fps': ds.fps, 'len': len(ds), 'episodes': [], 'frames': []}\n\
+             for e in range(ds.meta.total_episodes):\n\
+             \x20   out['episodes'].append({k: eps[e][k] for k in ['length', 'tasks', 'faultgrid/fault', 'faultgrid/outcome', 'faultgrid/episode', 'faultgrid/cell_id']})\n\
+             for i in range(len(ds)):\n\
+             \x20   f = ds[i]\n\
+             \x20   img = f['observation.images.image']\n\
+             \x20   out['frames'].append({'episode': int(f['episode_index']), 'frame': int(f['frame_index']), 'action': f['action'].tolist(), 'task': f['task'], 'image': list(img.shape), 'fault_active': bool(f['observation.fault_active'])})\n\
+             \x20   if int(f['frame_index']) == 0:\n\
+             \x20       for key, name in [('observation.images.image', 'agentview'), ('observation.images.wrist_image', 'wrist')]:\n\
+             \x20           hwc = (f[key].permute(1, 2, 0).numpy() * 255).round().astype(np.uint8)\n\
+             \x20           open(f'{sys.argv[2]}/{int(f[\"episode_index\"])}-{name}.rgb', 'wb').write(hwc.tobytes())\n\
+             print(json.dumps(out))",
+        )
+        .arg(&out)
+        .arg(&frames_dir)
+        .output()
+        .unwrap();
+    assert!(
+        read.status.success(),
+        "{}",
+        String::from_utf8_lossy(&read.stderr)
+    );
+    let read: Value = serde_json::from_slice(&read.stdout).unwrap();
+    assert_eq!(read["fps"], json!(2));
+
+    // The dataset's episodes are the recorded ones, ordered by cell then episode.
+    let mut recorded: Vec<&faultgrid_schemas::api::EpisodeRecord> =
+        episodes.iter().filter(|e| !e.media.is_empty()).collect();
+    recorded.sort_by(|a, b| (&a.cell_id.0, a.episode).cmp(&(&b.cell_id.0, b.episode)));
+    let got = read["episodes"].as_array().unwrap();
+    assert_eq!(got.len(), recorded.len(), "{read}");
+    let frames = read["frames"].as_array().unwrap();
+    let mut total = 0;
+    for (ep, (meta, row)) in got.iter().zip(&recorded).enumerate() {
+        let trace_ref = row
+            .media
+            .iter()
+            .find(|m| m.kind == MediaKind::Trace)
+            .unwrap();
+        let trace = faultgrid_policy::record::trace_from_bytes(
+            &client.media(&trace_ref.sha256).await.unwrap(),
+        )
+        .unwrap();
+        let task = pack.load_task(trace.task).unwrap();
+        let n = trace.len().div_ceil(STRIDE);
+        assert_eq!(meta["length"], json!(n), "{meta}");
+        assert_eq!(meta["tasks"], json!([task.meta.language]));
+        assert_eq!(meta["faultgrid/fault"], json!(row.fault));
+        assert_eq!(meta["faultgrid/outcome"], json!(row.outcome.name()));
+        assert_eq!(meta["faultgrid/episode"], json!(row.episode));
+        assert_eq!(meta["faultgrid/cell_id"], json!(row.cell_id.0));
+        let mine: Vec<&Value> = frames
+            .iter()
+            .filter(|f| f["episode"] == json!(ep))
+            .collect();
+        assert_eq!(mine.len(), n);
+        for (k, f) in mine.iter().enumerate() {
+            assert_eq!(f["frame"], json!(k));
+            assert_eq!(f["task"], json!(task.meta.language));
+            assert_eq!(f["image"], json!([3, 256, 256]));
+            assert_eq!(f["fault_active"], json!(trace.fault_active[k * STRIDE]));
+            // The trace's action at that step, as the f32 it stored.
+            let action: Vec<f32> = f["action"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .map(|x| x.as_f64().unwrap() as f32)
+                .collect();
+            assert_eq!(
+                action,
+                trace.action[k * STRIDE].to_vec(),
+                "frame {k} of episode {ep}"
+            );
+        }
+        total += n;
+
+        // The first frame as LeRobot decodes it against the init state rendered here.
+        let mut env = faultgrid_env::LiberoEnv::new(task).unwrap();
+        env.reset(trace.init as usize, trace.fault).unwrap();
+        for _ in 0..trace.wait_steps {
+            env.step(&faultgrid_policy::episode::WAIT_ACTION).unwrap();
+        }
+        let images = env.camera_images().unwrap();
+        let mean_abs = |a: &[u8], b: &[u8]| {
+            assert_eq!(a.len(), b.len());
+            a.iter()
+                .zip(b)
+                .map(|(x, y)| f64::from(x.abs_diff(*y)))
+                .sum::<f64>()
+                / a.len() as f64
+        };
+        let agentview = std::fs::read(frames_dir.join(format!("{ep}-agentview.rgb"))).unwrap();
+        let wrist = std::fs::read(frames_dir.join(format!("{ep}-wrist.rgb"))).unwrap();
+        let same = mean_abs(&agentview, &images.agentview.rgb);
+        let crossed = mean_abs(&agentview, &images.wrist.rgb);
+        assert!(same < 3.0, "agentview differs by {same:.2} per channel");
+        assert!(mean_abs(&wrist, &images.wrist.rgb) < 3.0);
+        assert!(
+            crossed > 5.0 * same.max(1.0),
+            "the comparison tells cameras apart ({crossed:.2} vs {same:.2})"
+        );
+    }
+    assert_eq!(read["len"], json!(total));
 }

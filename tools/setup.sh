@@ -9,6 +9,8 @@
 #   4. the Python policy servers the remote-backbone tests launch (tools/requirements-servers.txt),
 #      and, for `test`, the API property tester (tools/requirements-apitest.txt, .venv-apitest) and
 #      pandas + pyarrow for the Parquet export test (tools/requirements-export.txt, .venv-export)
+#      and LeRobot for the LeRobot export test (tools/requirements-lerobot.txt, .venv-lerobot,
+#      Python 3.12)
 #   5. Mesa's EGL vendor (Debian: libegl1 libegl-mesa0 libgl1-mesa-dri) for headless camera rendering,
 #   6. Chromium (the dashboard test) and fonts-dejavu-core (text in PNG figures);
 #      Debian packages only when missing and only where apt-get exists
@@ -29,16 +31,16 @@ mkdir -p "$CACHE"
 say() { printf '\033[1m[setup]\033[0m %s\n' "$*" >&2; }
 die() { printf '\033[1;31m[setup] error:\033[0m %s\n' "$*" >&2; exit 1; }
 
-# side_venv NAME WHAT RERUN: a venv of its own for tools/requirements-NAME.txt, made once in the
-# cache (keyed by the file's hash) and linked as .venv-NAME.
+# side_venv NAME WHAT RERUN [PYTHON]: a venv of its own for tools/requirements-NAME.txt, made once
+# in the cache (keyed by the file's hash) with PYTHON (default python3) and linked as .venv-NAME.
 side_venv() {
-  local name=$1 what=$2 rerun=$3 req="tools/requirements-$1.txt"
+  local name=$1 what=$2 rerun=$3 py=${4:-python3} req="tools/requirements-$1.txt"
   local dir
   dir="$CACHE/venv-$name-$(sha256sum "$req" | cut -c1-12)"
   if [ ! -f "$dir/.complete" ]; then
     say "creating the $name venv $dir ($what)"
     rm -rf "$dir"
-    python3 -m venv "$dir" || die "python3 -m venv failed: install python3-venv (Debian: apt-get install python3-venv)"
+    "$py" -m venv "$dir" || die "$py -m venv failed: install python3-venv (Debian: apt-get install python3-venv)"
     "$dir/bin/pip" install --quiet --disable-pip-version-check -r "$req" \
       || die "pip install -r $req failed: check that PyPI is reachable, then rerun $rerun"
     touch "$dir/.complete"
@@ -71,6 +73,19 @@ fi
 if [ "$what" = test ]; then side_venv apitest "schemathesis, ~100 MB" "make test"; fi
 # Test-only: pandas and pyarrow, which read `results export --format parquet` in tests/recording.rs.
 if [ "$what" = test ]; then side_venv export "pandas + pyarrow, ~360 MB" "make test"; fi
+# Test-only: LeRobot's own dataset class, which loads `results export --format lerobot` in
+# tests/recording.rs. lerobot 0.6 needs Python >= 3.12; PyPI's torch brings CUDA libraries.
+python312() {
+  local p
+  # (a pyenv shim on PATH may exist and still refuse to run: try each one)
+  for p in python3.12 "$HOME"/.pyenv/versions/3.12.*/bin/python3.12 /usr/local/bin/python3.12; do
+    if "$p" -c 'import sys; assert sys.version_info[:2] == (3, 12)' >/dev/null 2>&1; then
+      command -v "$p"; return
+    fi
+  done
+  die "LeRobot (the dataset-export test) needs Python 3.12: install it (Debian: apt-get install python3.12-venv; or pyenv install 3.12), then rerun make test"
+}
+if [ "$what" = test ]; then side_venv lerobot "lerobot[dataset] 0.6.1 with PyTorch, ~5 GB, once" "make test" "$(python312)"; fi
 [ -e .venv ] && [ ! -L .venv ] && die ".venv exists and is not a link into the cache: move it away and rerun make setup"
 ln -sfn "$VENV" .venv
 

@@ -308,30 +308,6 @@ pub async fn results_plot(api: &ApiEndpoint, id: i64, kind: FigureKind, out: &Pa
     Ok(())
 }
 
-/// `results export --format parquet`: every episode of sweep `id` (paged through the API) as one
-/// Parquet file at `out` ([`crate::export`]).
-pub async fn results_export(api: &ApiEndpoint, id: i64, out: &Path) -> Result<()> {
-    let client = api.client();
-    let status = client.status(id).await?;
-    let rows = client
-        .all_episodes(id, &faultgrid_schemas::api::EpisodeQuery::default())
-        .await?;
-    let bytes = crate::export::episodes_parquet(&rows)?;
-    std::fs::write(out, &bytes).map_err(|source| Error::Io {
-        path: out.display().to_string(),
-        source,
-    })?;
-    let recorded = rows.iter().filter(|e| !e.media.is_empty()).count();
-    println!(
-        "wrote {} ({} episodes of sweep {id} `{}`, {recorded} with a recording; {:.1} kB)",
-        out.display(),
-        rows.len(),
-        status.name,
-        bytes.len() as f64 / 1000.0
-    );
-    Ok(())
-}
-
 fn status_line(s: &SweepStatus) -> String {
     let p = &s.progress;
     let mut line = format!(

@@ -42,7 +42,6 @@ pub mod clock;
 pub mod commands;
 pub mod diff;
 pub mod error;
-pub mod export;
 pub mod grid;
 pub mod media;
 pub mod scheduler;

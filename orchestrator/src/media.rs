@@ -5,7 +5,7 @@
 
 use std::path::{Path, PathBuf};
 
-use sha2::{Digest, Sha256};
+use faultgrid_schemas::record::MediaAddress;
 
 use crate::error::{Error, Result};
 
@@ -13,16 +13,6 @@ use crate::error::{Error, Result};
 #[derive(Debug, Clone)]
 pub struct MediaStore {
     dir: PathBuf,
-}
-
-/// The SHA-256 of `bytes`, lowercase hex: a media address.
-pub fn address(bytes: &[u8]) -> String {
-    hex::encode(Sha256::digest(bytes))
-}
-
-/// Whether `s` is spelled as an address (64 lowercase hex digits).
-pub fn is_address(s: &str) -> bool {
-    s.len() == 64 && s.bytes().all(|b| matches!(b, b'0'..=b'9' | b'a'..=b'f'))
 }
 
 impl MediaStore {
@@ -37,13 +27,13 @@ impl MediaStore {
     }
 
     /// Where address `sha256` lives.
-    pub fn path(&self, sha256: &str) -> PathBuf {
-        debug_assert!(is_address(sha256));
-        self.dir.join(&sha256[..2]).join(sha256)
+    pub fn path(&self, sha256: &MediaAddress) -> PathBuf {
+        let hex = sha256.as_str();
+        self.dir.join(&hex[..2]).join(hex)
     }
 
     /// Stores `bytes` under their address; returns whether they were new.
-    pub async fn put(&self, sha256: &str, bytes: &[u8]) -> Result<bool> {
+    pub async fn put(&self, sha256: &MediaAddress, bytes: &[u8]) -> Result<bool> {
         let path = self.path(sha256);
         if tokio::fs::try_exists(&path).await.unwrap_or(false) {
             return Ok(false);
@@ -65,7 +55,7 @@ impl MediaStore {
     }
 
     /// The bytes at `sha256`.
-    pub async fn read(&self, sha256: &str) -> Result<Vec<u8>> {
+    pub async fn read(&self, sha256: &MediaAddress) -> Result<Vec<u8>> {
         let path = self.path(sha256);
         tokio::fs::read(&path).await.map_err(|source| Error::Io {
             path: path.display().to_string(),

@@ -494,7 +494,7 @@ impl Views {
             .map(|(kind, sha256, bytes, frames, stride)| {
                 Ok(MediaRef {
                     kind: kind.parse().map_err(Error::Corrupt)?,
-                    sha256,
+                    sha256: sha256.parse().map_err(Error::Corrupt)?,
                     bytes: bytes as u64,
                     frames,
                     stride,

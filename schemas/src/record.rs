@@ -123,6 +123,63 @@ impl JsonSchema for RecordPolicy {
     }
 }
 
+/// A media address: the SHA-256 of the bytes as 64 lowercase hex digits (checked when parsed, so
+/// a malformed one is refused with the body's other errors).
+#[derive(Debug, Clone, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub struct MediaAddress(String);
+
+impl MediaAddress {
+    /// The address of `bytes`.
+    pub fn of(bytes: &[u8]) -> MediaAddress {
+        use sha2::Digest as _;
+        MediaAddress(hex::encode(sha2::Sha256::digest(bytes)))
+    }
+
+    /// The hex digits.
+    pub fn as_str(&self) -> &str {
+        &self.0
+    }
+}
+
+impl FromStr for MediaAddress {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        if s.len() == 64 && s.bytes().all(|b| matches!(b, b'0'..=b'9' | b'a'..=b'f')) {
+            Ok(MediaAddress(s.to_owned()))
+        } else {
+            Err(format!(
+                "media address {s:?}: expected a SHA-256 as 64 lowercase hex digits"
+            ))
+        }
+    }
+}
+
+impl fmt::Display for MediaAddress {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(&self.0)
+    }
+}
+
+crate::serde_as_string!(MediaAddress);
+
+/// [`MediaAddress`]'s form as a JSON Schema pattern.
+pub const MEDIA_ADDRESS_PATTERN: &str = "^[0-9a-f]{64}$";
+
+impl JsonSchema for MediaAddress {
+    fn schema_name() -> std::borrow::Cow<'static, str> {
+        "MediaAddress".into()
+    }
+
+    fn json_schema(_: &mut schemars::SchemaGenerator) -> schemars::Schema {
+        schemars::json_schema!({
+            "description": "A media address: the SHA-256 of the bytes, 64 lowercase hex digits.",
+            "type": "string",
+            "pattern": MEDIA_ADDRESS_PATTERN,
+        })
+    }
+}
+
 /// What a grant asks a worker to record: the policy and the frame stride of the newest running
 /// sweep containing the cell that records.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
@@ -189,9 +246,8 @@ impl FromStr for MediaKind {
 pub struct MediaRef {
     /// Video or trace.
     pub kind: MediaKind,
-    /// SHA-256 of the bytes (lowercase hex): the content address.
-    #[schemars(regex(pattern = "^[0-9a-f]{64}$"))]
-    pub sha256: String,
+    /// SHA-256 of the bytes: the content address.
+    pub sha256: MediaAddress,
     /// Size in bytes.
     pub bytes: u64,
     /// Video frames (0 for a trace).
@@ -213,8 +269,7 @@ pub struct MediaUpload {
     /// What it is.
     pub kind: MediaKind,
     /// SHA-256 of the decoded bytes (checked).
-    #[schemars(regex(pattern = "^[0-9a-f]{64}$"))]
-    pub sha256: String,
+    pub sha256: MediaAddress,
     /// The bytes, base64 (standard alphabet, padded).
     pub data: String,
 }
@@ -223,7 +278,7 @@ pub struct MediaUpload {
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
 pub struct MediaAck {
     /// The stored content address.
-    pub sha256: String,
+    pub sha256: MediaAddress,
     /// Whether these bytes were new.
     pub new: bool,
 }

@@ -3,10 +3,12 @@
 use std::path::PathBuf;
 
 use clap::Subcommand;
-use faultgrid_orchestrator::commands::{results_export, results_plot, results_table};
+use faultgrid_orchestrator::commands::{results_plot, results_table};
+use faultgrid_research::export::lerobot::{LerobotOptions, export_lerobot};
+use faultgrid_research::export::{SweepSource, export_parquet};
 use faultgrid_schemas::api::FigureKind;
 
-use super::{ApiArgs, block_on};
+use super::{ApiArgs, PackArgs, block_on};
 
 /// `faultgrid results …`.
 #[derive(Debug, Subcommand)]
@@ -47,22 +49,37 @@ pub enum ResultsCommand {
         #[command(flatten)]
         api: ApiArgs,
     },
-    /// Write every episode of a sweep to a file, one row per episode.
+    /// Write a sweep's episodes for other tools: a Parquet table or a LeRobot dataset.
     ///
-    /// `parquet`: every axis (suite, task, fault, fault_kind, joint, level, release_at,
-    /// backbone, calibrator, episode), the outcome, provenance, the recording's addresses
-    /// (video_sha256, trace_sha256) and every metric (`metrics` as JSON, and each scalar one as a
-    /// `metrics.<name>` column): `pandas.read_parquet(FILE)` or `polars.read_parquet(FILE)`.
+    /// `parquet` (OUT is a file): one row per episode with every axis (suite, task, fault,
+    /// fault_kind, joint, level, release_at, backbone, calibrator, episode), the outcome,
+    /// provenance, the recording's addresses (video_sha256, trace_sha256) and every metric
+    /// (`metrics` as JSON, and each scalar one as a `metrics.<name>` column):
+    /// `pandas.read_parquet(FILE)` or `polars.read_parquet(FILE)`.
+    ///
+    /// `lerobot` (OUT is a new directory): the sweep's recorded episodes (spec `record`) as a
+    /// LeRobot dataset, format v3.0 (PyPI lerobot 0.6): per frame both cameras (H.264 MP4 per
+    /// episode, as the policy sees them), the 8-D LIBERO state, joint positions and velocities,
+    /// the executed and the backbone's action, whether the fault acts; per episode its task
+    /// text, fault, outcome, cell and every axis above. Frames are rendered again by replaying
+    /// each stored trace in the scene pack (checked against the trace at every step; no policy
+    /// runs), one every `--stride` control steps (fps = 20 / stride). Load it with
+    /// `LeRobotDataset("local/NAME", root=OUT)`.
     #[command(verbatim_doc_comment)]
     Export {
         /// Sweep id.
         id: i64,
-        /// File format (only `parquet` for now).
-        #[arg(long, value_parser = ["parquet"], default_value = "parquet")]
+        /// `parquet` or `lerobot`.
+        #[arg(long, value_parser = ["parquet", "lerobot"], default_value = "parquet")]
         format: String,
-        /// Where to write it.
+        /// Where to write it: a file (parquet) or a directory that does not exist yet (lerobot).
         #[arg(long)]
         out: PathBuf,
+        /// lerobot: a frame every N control steps; N divides 20 (1, 2, 4, 5, 10 or 20).
+        #[arg(long, default_value_t = 1)]
+        stride: u32,
+        #[command(flatten)]
+        pack: PackArgs,
         #[command(flatten)]
         api: ApiArgs,
     },
@@ -84,8 +101,26 @@ pub fn run(cmd: ResultsCommand) -> anyhow::Result<()> {
         ResultsCommand::Plot { id, kind, out, api } => {
             block_on(results_plot(&api.into(), id, kind, &out))
         }
-        ResultsCommand::Export { id, out, api, .. } => {
-            block_on(results_export(&api.into(), id, &out))
+        ResultsCommand::Export {
+            id,
+            format,
+            out,
+            stride,
+            pack,
+            api,
+        } => {
+            let source = SweepSource {
+                api: api.api,
+                token: api.token,
+                sweep: id,
+            };
+            if format == "lerobot" {
+                let pack = pack.open()?;
+                export_lerobot(&source, &pack, &LerobotOptions { out, stride })?;
+            } else {
+                export_parquet(&source, &out)?;
+            }
+            Ok(())
         }
     }
 }

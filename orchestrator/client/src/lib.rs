@@ -44,6 +44,16 @@ pub enum ClientError {
         /// Its error body (`code` `unknown` when the answer was not the API's error shape).
         body: ApiErrorBody,
     },
+    /// Media arrived with bytes that do not hash to their address.
+    #[error("media {address} arrived as {len} bytes hashing to {got}: fetch it again")]
+    CorruptMedia {
+        /// The address asked for.
+        address: String,
+        /// Bytes received.
+        len: usize,
+        /// What they hash to.
+        got: String,
+    },
 }
 
 /// `Result` with [`ClientError`].
@@ -201,6 +211,31 @@ impl Client {
                 .query(query),
         )
         .await
+    }
+
+    /// `GET /api/media/{sha256}`: a stored video or trace, its bytes as stored (a trace stays
+    /// gzip-compressed), checked against its address.
+    pub async fn media(
+        &self,
+        address: &faultgrid_schemas::record::MediaAddress,
+    ) -> Result<Vec<u8>> {
+        let url = self.base.clone();
+        let bytes = self
+            .send(self.request(Method::GET, &format!("/api/media/{}", address.as_str())))
+            .await?
+            .bytes()
+            .await
+            .map_err(|source| ClientError::Unreachable { url, source })?
+            .to_vec();
+        let got = faultgrid_schemas::record::MediaAddress::of(&bytes);
+        if got != *address {
+            return Err(ClientError::CorruptMedia {
+                address: address.as_str().into(),
+                len: bytes.len(),
+                got: got.as_str().into(),
+            });
+        }
+        Ok(bytes)
     }
 
     /// Every episode of sweep `id` matching `query`, page after page from `query.after`.

@@ -28,7 +28,9 @@ impl Error {
             Error::Client(ClientError::Api { status, .. }) => {
                 StatusCode::from_u16(*status).unwrap_or(StatusCode::BAD_GATEWAY)
             }
-            Error::Client(ClientError::Unreachable { .. }) => StatusCode::BAD_GATEWAY,
+            Error::Client(ClientError::Unreachable { .. } | ClientError::CorruptMedia { .. }) => {
+                StatusCode::BAD_GATEWAY
+            }
             Error::Db(_)
             | Error::Migrate(_)
             | Error::Corrupt(_)

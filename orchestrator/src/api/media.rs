@@ -3,16 +3,16 @@
 //! cached by address; `GET /api/cells/{cell}/episodes/{episode}/media` lists an episode's video
 //! and trace, or says why there is none.
 
+use axum::extract::rejection::PathRejection;
 use axum::extract::{Path, State};
 use axum::http::{HeaderMap, HeaderValue, StatusCode, header};
 use axum::response::{IntoResponse, Response};
 use axum::routing::get;
 use axum::{Json, Router};
-use faultgrid_schemas::record::{MediaKind, MediaRef};
+use faultgrid_schemas::record::{MediaAddress, MediaKind, MediaRef};
 
 use super::ApiContext;
 use crate::error::Error;
-use crate::media::is_address;
 
 pub(super) fn router() -> Router<ApiContext> {
     Router::new()
@@ -28,12 +28,8 @@ async fn media(
     Path(sha256): Path<String>,
     headers: HeaderMap,
 ) -> Result<Response, Error> {
-    if !is_address(&sha256) {
-        return Err(Error::BadRequest(format!(
-            "{sha256:?} is not a media address (64 lowercase hex digits)"
-        )));
-    }
-    let Some((kind, _)) = ctx.views.media_row(&sha256).await? else {
+    let sha256: MediaAddress = sha256.parse().map_err(Error::BadRequest)?;
+    let Some((kind, _)) = ctx.views.media_row(sha256.as_str()).await? else {
         return Err(Error::NoData(format!("no media stored at {sha256}")));
     };
     let store = ctx.scheduler.media().ok_or_else(|| {
@@ -108,8 +104,16 @@ fn byte_range(spec: &str, len: usize) -> Option<(usize, usize)> {
 /// What an episode has recorded (each piece at `/api/media/{sha256}`), or why nothing.
 async fn episode_media(
     State(ctx): State<ApiContext>,
-    Path((cell, episode)): Path<(String, u32)>,
+    path: Result<Path<(String, String)>, PathRejection>,
 ) -> Result<Json<Vec<MediaRef>>, Error> {
+    let Path((cell, episode)) =
+        path.map_err(|e| Error::BadRequest(format!("bad path: {}", e.body_text())))?;
+    let episode = super::sweeps::parse_id(&episode)
+        .ok()
+        .and_then(|n| u32::try_from(n).ok())
+        .ok_or_else(|| {
+            Error::BadRequest(format!("bad episode `{episode}`: an index 0..=4294967295"))
+        })?;
     let media = ctx.views.episode_media(&cell, episode).await?;
     if media.is_empty() {
         let why = match ctx.views.cell_identity(&cell, episode).await? {

@@ -392,7 +392,7 @@ pub fn document(token: bool) -> Value {
             params.push(json!({ "name": "episode", "in": "path", "required": true, "description": "episode index", "schema": { "type": "integer", "minimum": 0, "maximum": 4294967295u64 } }));
         }
         if e.path.contains("{sha256}") {
-            params.push(json!({ "name": "sha256", "in": "path", "required": true, "description": "media address: SHA-256 of the bytes, lowercase hex", "schema": { "type": "string" } }));
+            params.push(json!({ "name": "sha256", "in": "path", "required": true, "description": "media address: SHA-256 of the bytes, lowercase hex", "schema": { "type": "string", "pattern": faultgrid_schemas::record::MEDIA_ADDRESS_PATTERN } }));
         }
         let spec_body = e.path == "/api/sweeps" || e.path == "/api/sweeps/plan";
         if let Some(request) = e.request {
@@ -470,7 +470,7 @@ pub fn document(token: bool) -> Value {
         if e.path == "/api/worker/media" {
             responses.insert(
                 "409".into(),
-                err("this orchestrator keeps no media (`conflict`): serve it with a database file"),
+                err("the upload does not match its lease or its bytes, is over the size limit, or this orchestrator keeps no media (`conflict`; the message says which)"),
             );
         }
         if e.path.contains("/figures/") {

@@ -256,7 +256,7 @@ impl<'r> ReportBatchState<'r> {
                     .bind(cell_pk)
                     .bind(r.episode)
                     .bind(m.kind.as_str())
-                    .bind(&m.sha256)
+                    .bind(m.sha256.as_str())
                     .bind(m.frames)
                     .bind(m.stride)
                     .execute(&mut **tx)

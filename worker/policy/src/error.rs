@@ -76,6 +76,9 @@ pub enum WorkerError {
     /// failed). The episode's outcome stands; only the video and trace are missing.
     #[error("recording the episode: {0}")]
     Record(String),
+    /// A sweep's results could not be exported (`results export`).
+    #[error("exporting: {0}")]
+    Export(String),
     /// A backbone needs privileged state and the runner gave it none.
     #[error("backbone `{0}` plans from privileged state but was queried without the env")]
     NeedsPrivilegedState(String),

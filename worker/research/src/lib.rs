@@ -10,6 +10,8 @@
 //!   flags (and that tests can build): [`env_run`] (`faultgrid env run`), [`eval`] (`faultgrid
 //!   backbone eval`), [`train_bc`] (`faultgrid backbone train-bc`) and [`calibrator_cmds`]
 //!   (`faultgrid calibrator collect|train-encoder|train|eval|embed`).
+//! - [`export`]: `faultgrid results export` (Parquet, and LeRobot datasets rendered by replaying
+//!   stored traces).
 //! - [`compare`]: the comparison table `calibrator eval` prints and `calibrator compare` prints
 //!   from result files: success with Wilson intervals, family averages, paired McNemar tests.
 //! - [`options`]: what they share: [`options::RunOptions`] (backbone, calibrator, chunking) and
@@ -26,6 +28,7 @@ pub mod calibrator_cmds;
 pub mod compare;
 pub mod env_run;
 pub mod eval;
+pub mod export;
 pub mod jparc;
 pub mod options;
 pub mod train_bc;

@@ -9,8 +9,7 @@ use faultgrid_schemas::EpisodeMetrics;
 use faultgrid_schemas::messages::{
     EpisodeOutcome, EpisodeReport, JobGrant, Provenance, ReportBatch, ReportBatchAck,
 };
-use faultgrid_schemas::record::{MediaAck, MediaKind, MediaRef, MediaUpload};
-use sha2::{Digest, Sha256};
+use faultgrid_schemas::record::{MediaAck, MediaAddress, MediaKind, MediaRef, MediaUpload};
 use tokio::sync::watch;
 
 use super::Shared;
@@ -140,7 +139,7 @@ pub(super) async fn upload_recording(
     ];
     let mut out = Vec::new();
     for (kind, bytes, frames, stride) in pieces {
-        let sha256 = hex::encode(Sha256::digest(bytes));
+        let sha256 = MediaAddress::of(bytes);
         let upload = MediaUpload {
             worker: shared.cfg.worker_id.clone(),
             lease_id: job.lease_id,

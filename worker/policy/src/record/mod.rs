@@ -235,6 +235,89 @@ pub fn record_episode(
     })
 }
 
+/// How far a [`replay_trace`] came from the run it replays.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TraceReplay {
+    /// Steps replayed.
+    pub steps: usize,
+    /// The largest difference between a replayed and a traced arm joint position (rad).
+    pub max_q_error: f64,
+    /// Whether the replay met the task's goal at its last step.
+    pub success: bool,
+}
+
+/// The largest [`TraceReplay::max_q_error`] a replay may reach: the trace stores actions and
+/// joint positions as `f32`, so the replay runs the run's actions rounded to 7 digits and the
+/// joints follow to about 1e-6 rad; 1e-3 rad (0.06°) moves the gripper well under a millimetre.
+pub const TRACE_REPLAY_TOLERANCE: f64 = 1e-3;
+
+/// Replays a stored trace's actions in `env` (which holds the trace's task) from its init state
+/// under its fault, after its wait steps, calling `visit(i, env)` on the state each action `i`
+/// is taken from (`i` in `0..trace.len()`). Every step is checked against the traced joint
+/// positions (within [`TRACE_REPLAY_TOLERANCE`]) and the end against the traced outcome, so what
+/// a visitor sees is the episode as it ran, whatever backbone ran it: no policy is called.
+pub fn replay_trace(
+    env: &mut LiberoEnv,
+    trace: &StepTrace,
+    mut visit: impl FnMut(usize, &mut LiberoEnv) -> Result<(), WorkerError>,
+) -> Result<TraceReplay, WorkerError> {
+    if env.task().id != trace.task {
+        return Err(WorkerError::Record(format!(
+            "a trace of {} replayed in an env of {}",
+            trace.task,
+            env.task().id
+        )));
+    }
+    env.reset(trace.init as usize, trace.fault)?;
+    for _ in 0..trace.wait_steps {
+        env.step(&WAIT_ACTION)?;
+    }
+    let mut max_q_error = 0.0f64;
+    for (i, a) in trace.action.iter().enumerate() {
+        visit(i, env)?;
+        let action: Action = a.map(f64::from);
+        env.step(&action)?;
+        let q = env.arm_q();
+        let err = q
+            .iter()
+            .zip(&trace.q[i])
+            .map(|(x, y)| (x - f64::from(*y)).abs())
+            .fold(0.0, f64::max);
+        max_q_error = max_q_error.max(err);
+        if err > TRACE_REPLAY_TOLERANCE {
+            return Err(WorkerError::Record(format!(
+                "the replay of {} #{} under {} departed from its trace at step {} by {err:.2e} \
+                 rad (tolerance {TRACE_REPLAY_TOLERANCE:e}): was it recorded with another scene \
+                 pack or MuJoCo build?",
+                trace.task,
+                trace.init,
+                trace.fault,
+                i + 1
+            )));
+        }
+    }
+    let success = env.success();
+    if success != (trace.outcome == EpisodeOutcome::Success) {
+        return Err(WorkerError::Record(format!(
+            "the replay of {} #{} under {} ended {} but the trace says {}",
+            trace.task,
+            trace.init,
+            trace.fault,
+            if success {
+                "in success"
+            } else {
+                "without success"
+            },
+            trace.outcome.name()
+        )));
+    }
+    Ok(TraceReplay {
+        steps: trace.action.len(),
+        max_q_error,
+        success,
+    })
+}
+
 /// States of an open-loop replay, step by step.
 struct Replayed {
     q: Vec<[f64; 7]>,

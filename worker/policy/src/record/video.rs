@@ -33,7 +33,7 @@ pub const FRAME_HEIGHT: usize = CAMERA + CAPTION_HEIGHT;
 pub const CAPTION_CHARS: usize = FRAME_WIDTH / 8;
 
 /// Milliseconds per control step: LIBERO controls at 20 Hz.
-const STEP_MS: u32 = 50;
+pub const STEP_MS: u32 = 50;
 
 fn err(what: &str, e: impl std::fmt::Display) -> WorkerError {
     WorkerError::Record(format!("{what}: {e}"))
@@ -87,6 +87,10 @@ fn draw_text(rgb: &mut [u8], x: usize, y: usize, text: &str, color: [u8; 3]) {
 pub struct VideoWriter {
     encoder: Encoder,
     yuv: YUVBuffer,
+    width: usize,
+    height: usize,
+    /// Milliseconds one `push` step lasts.
+    step_ms: u32,
     sps: Option<Vec<u8>>,
     pps: Option<Vec<u8>>,
     /// (start in ms, duration in ms, sync, AVCC bytes).
@@ -95,9 +99,25 @@ pub struct VideoWriter {
 }
 
 impl VideoWriter {
-    /// An encoder for frames `stride` control steps apart.
+    /// An encoder for [`compose`]d frames `stride` control steps apart.
     pub fn new(stride: u32) -> Result<VideoWriter, WorkerError> {
-        let fps = 1000.0 / (STEP_MS * stride.max(1)) as f32;
+        VideoWriter::sized(FRAME_WIDTH, FRAME_HEIGHT, STEP_MS, stride)
+    }
+
+    /// An encoder for `width` × `height` RGB frames (both multiples of 16) whose `push` steps
+    /// last `step_ms` milliseconds each, usually `stride` steps apart (the encoder's rate hint).
+    pub fn sized(
+        width: usize,
+        height: usize,
+        step_ms: u32,
+        stride: u32,
+    ) -> Result<VideoWriter, WorkerError> {
+        if !width.is_multiple_of(16) || !height.is_multiple_of(16) || width == 0 || height == 0 {
+            return Err(WorkerError::Record(format!(
+                "a {width} × {height} video: both sides must be positive multiples of 16"
+            )));
+        }
+        let fps = 1000.0 / (step_ms.max(1) * stride.max(1)) as f32;
         let config = EncoderConfig::new()
             .usage_type(UsageType::CameraVideoRealTime)
             // Constant quality, no rate control: every frame is kept (a skipped one would leave
@@ -110,7 +130,10 @@ impl VideoWriter {
             .map_err(|e| err("starting the H.264 encoder", e))?;
         Ok(VideoWriter {
             encoder,
-            yuv: YUVBuffer::new(FRAME_WIDTH, FRAME_HEIGHT),
+            yuv: YUVBuffer::new(width, height),
+            width,
+            height,
+            step_ms: step_ms.max(1),
             sps: None,
             pps: None,
             samples: Vec::new(),
@@ -123,10 +146,18 @@ impl VideoWriter {
         self.samples.len() as u32
     }
 
-    /// Encodes one [`compose`]d frame shown for `steps` control steps.
+    /// Encodes one frame (RGB, the writer's size) shown for `steps` steps.
     pub fn push(&mut self, rgb: &[u8], steps: u32) -> Result<(), WorkerError> {
+        if rgb.len() != 3 * self.width * self.height {
+            return Err(WorkerError::Record(format!(
+                "a frame of {} bytes for a {} × {} video",
+                rgb.len(),
+                self.width,
+                self.height
+            )));
+        }
         self.yuv
-            .read_rgb8(RgbSliceU8::new(rgb, (FRAME_WIDTH, FRAME_HEIGHT)));
+            .read_rgb8(RgbSliceU8::new(rgb, (self.width, self.height)));
         let annex_b = self
             .encoder
             .encode(&self.yuv)
@@ -145,7 +176,7 @@ impl VideoWriter {
                 }
             }
         }
-        let duration = STEP_MS * steps.max(1);
+        let duration = self.step_ms * steps.max(1);
         self.samples.push((self.at_ms, duration, sync, sample));
         self.at_ms += u64::from(duration);
         Ok(())
@@ -172,8 +203,8 @@ impl VideoWriter {
             timescale: 1000,
             language: "und".into(),
             media_conf: mp4::MediaConfig::AvcConfig(mp4::AvcConfig {
-                width: FRAME_WIDTH as u16,
-                height: FRAME_HEIGHT as u16,
+                width: self.width as u16,
+                height: self.height as u16,
                 seq_param_set: sps,
                 pic_param_set: pps,
             }),

@@ -1,7 +1,15 @@
-//! `faultgrid results export --format parquet`: a sweep's episodes as one Parquet file, one row
-//! per episode with every axis, the outcome, what produced it, its recording's addresses and
-//! every metric, for pandas and polars users.
+//! `faultgrid results export`: a finished (or running) sweep's episodes, read through the
+//! orchestrator's HTTP API, written as files other tools read.
 //!
+//! - `--format parquet` ([`export_parquet`]): one Parquet file, one row per episode with every
+//!   axis, the outcome, what produced it, its recording's addresses and every metric, for pandas
+//!   and polars users.
+//! - `--format lerobot` ([`lerobot`]): the recorded episodes as a LeRobot dataset.
+//!
+//! Parquet is written with the `parquet` crate's column API ([`Column`], [`write_parquet`]): no
+//! Arrow, no Python.
+//!
+//! The episode table's
 //! Columns: the grid axes (`suite`, `task`, `task_index`, `fault`, `fault_kind`, `joint`, `level`,
 //! `release_at`, `backbone`, `calibrator`, `episode`), the outcome (`outcome`, `success`, `steps`,
 //! `wall_time_s`), provenance (`cell_id`, `worker`, `lease_id`, `scene_pack`, `mujoco_version`,
@@ -10,39 +18,18 @@
 //! every top-level metric that is a number, a boolean or a string in every row that has it,
 //! `metrics.<name>` (null where a row lacks it). Nullable columns are Parquet `OPTIONAL`.
 
-use std::sync::Arc;
+pub mod lerobot;
+pub mod table;
+
+use std::path::Path;
 
 use faultgrid_schemas::api::EpisodeRecord;
 use faultgrid_schemas::record::MediaKind;
 use faultgrid_schemas::{FaultSpec, TaskId};
-use parquet::basic::{LogicalType, Repetition, Type as Physical};
-use parquet::data_type::{BoolType, ByteArray, ByteArrayType, DoubleType, Int64Type};
-use parquet::file::properties::WriterProperties;
-use parquet::file::writer::SerializedFileWriter;
-use parquet::schema::types::Type;
 use serde_json::Value;
 
-use crate::error::{Error, Result};
-
-/// One column's values, `None` for null.
-enum Values {
-    I64(Vec<Option<i64>>),
-    F64(Vec<Option<f64>>),
-    Bool(Vec<Option<bool>>),
-    Str(Vec<Option<String>>),
-}
-
-struct Column {
-    name: String,
-    values: Values,
-}
-
-fn col(name: &str, values: Values) -> Column {
-    Column {
-        name: name.into(),
-        values,
-    }
-}
+use faultgrid_policy::error::{Result, WorkerError};
+pub use table::{Column, Values, col, write_parquet};
 
 fn strs<'a>(rows: &'a [EpisodeRecord], f: impl Fn(&'a EpisodeRecord) -> Option<String>) -> Values {
     Values::Str(rows.iter().map(f).collect())
@@ -52,10 +39,75 @@ fn ints(rows: &[EpisodeRecord], f: impl Fn(&EpisodeRecord) -> Option<i64>) -> Va
     Values::I64(rows.iter().map(f).collect())
 }
 
+/// Where a sweep is read from.
+#[derive(Debug, Clone)]
+pub struct SweepSource {
+    /// The orchestrator's API, e.g. `http://127.0.0.1:7878`.
+    pub api: String,
+    /// Its bearer token, if it has one.
+    pub token: Option<String>,
+    /// The sweep.
+    pub sweep: i64,
+}
+
+impl SweepSource {
+    fn client(&self) -> faultgrid_client::Client {
+        faultgrid_client::Client::new(&self.api, self.token.clone())
+    }
+
+    /// Runs one API call to its end on a runtime of this thread.
+    fn call<T>(
+        &self,
+        f: impl std::future::Future<Output = faultgrid_client::Result<T>>,
+    ) -> Result<T> {
+        tokio::runtime::Builder::new_current_thread()
+            .enable_all()
+            .build()
+            .map_err(|e| WorkerError::Export(format!("starting an HTTP runtime: {e}")))?
+            .block_on(f)
+            .map_err(|e| WorkerError::Export(format!("sweep {}: {e}", self.sweep)))
+    }
+
+    /// The sweep's name and every episode it stored.
+    fn episodes(&self) -> Result<(String, Vec<EpisodeRecord>)> {
+        let c = self.client();
+        let status = self.call(c.status(self.sweep))?;
+        let rows = self
+            .call(c.all_episodes(self.sweep, &faultgrid_schemas::api::EpisodeQuery::default()))?;
+        Ok((status.name, rows))
+    }
+}
+
+/// `results export --format parquet`: every episode of the sweep (paged through the API) as one
+/// Parquet file at `out`.
+pub fn export_parquet(source: &SweepSource, out: &Path) -> Result<()> {
+    let (name, rows) = source.episodes()?;
+    let bytes = episodes_parquet(&rows)?;
+    std::fs::write(out, &bytes).map_err(|e| WorkerError::Io {
+        path: out.to_owned(),
+        source: e,
+    })?;
+    let recorded = rows.iter().filter(|e| !e.media.is_empty()).count();
+    println!(
+        "wrote {} ({} episodes of sweep {} `{name}`, {recorded} with a recording; {:.1} kB)",
+        out.display(),
+        rows.len(),
+        source.sweep,
+        bytes.len() as f64 / 1000.0
+    );
+    Ok(())
+}
+
 /// The Parquet file of `rows`, the episodes of one sweep.
 pub fn episodes_parquet(rows: &[EpisodeRecord]) -> Result<Vec<u8>> {
+    let columns = episode_columns(rows)?;
+    write_parquet(&columns, rows.len(), &[])
+}
+
+/// The episode table's columns for `rows` (see the module docs), shared by both formats.
+pub fn episode_columns(rows: &[EpisodeRecord]) -> Result<Vec<Column>> {
     let bad = |e: &EpisodeRecord, what: &str| {
-        Error::Corrupt(format!(
+        WorkerError::Export(format!(
             "episode {} of cell {}: {what}",
             e.episode, e.cell_id
         ))
@@ -71,7 +123,7 @@ pub fn episodes_parquet(rows: &[EpisodeRecord]) -> Result<Vec<u8>> {
             e.media
                 .iter()
                 .find(|m| m.kind == kind)
-                .map(|m| m.sha256.clone())
+                .map(|m| m.sha256.to_string())
         }
     };
     let metrics: Vec<Value> = rows
@@ -151,7 +203,7 @@ pub fn episodes_parquet(rows: &[EpisodeRecord]) -> Result<Vec<u8>> {
         ),
     ];
     columns.extend(scalar_metrics(&metrics));
-    write(&columns, rows.len())
+    Ok(columns)
 }
 
 /// A `metrics.<name>` column for each top-level metric whose present values are all numbers, all
@@ -186,62 +238,4 @@ fn scalar_metrics(metrics: &[Value]) -> Vec<Column> {
         out.push(col(&format!("metrics.{name}"), values));
     }
     out
-}
-
-fn write(columns: &[Column], rows: usize) -> Result<Vec<u8>> {
-    let err = |e: parquet::errors::ParquetError| Error::Corrupt(format!("writing Parquet: {e}"));
-    let fields = columns
-        .iter()
-        .map(|c| {
-            let (physical, logical) = match c.values {
-                Values::I64(_) => (Physical::INT64, None),
-                Values::F64(_) => (Physical::DOUBLE, None),
-                Values::Bool(_) => (Physical::BOOLEAN, None),
-                Values::Str(_) => (Physical::BYTE_ARRAY, Some(LogicalType::String)),
-            };
-            Type::primitive_type_builder(&c.name, physical)
-                .with_repetition(Repetition::OPTIONAL)
-                .with_logical_type(logical)
-                .build()
-                .map(Arc::new)
-        })
-        .collect::<std::result::Result<Vec<_>, _>>()
-        .map_err(err)?;
-    let schema = Type::group_type_builder("episodes")
-        .with_fields(fields)
-        .build()
-        .map_err(err)?;
-    let props = WriterProperties::builder()
-        .set_created_by(format!("faultgrid {}", env!("CARGO_PKG_VERSION")))
-        .build();
-    let mut out = Vec::new();
-    let mut w =
-        SerializedFileWriter::new(&mut out, Arc::new(schema), Arc::new(props)).map_err(err)?;
-    let mut group = w.next_row_group().map_err(err)?;
-    for c in columns {
-        let mut cw = group
-            .next_column()
-            .map_err(err)?
-            .expect("BUG: one writer per column");
-        macro_rules! put {
-            ($ty:ty, $v:expr, $map:expr) => {{
-                let defs: Vec<i16> = $v.iter().map(|x| i16::from(x.is_some())).collect();
-                let present: Vec<_> = $v.iter().flatten().map($map).collect();
-                cw.typed::<$ty>()
-                    .write_batch(&present, Some(&defs), None)
-                    .map_err(err)?;
-            }};
-        }
-        match &c.values {
-            Values::I64(v) => put!(Int64Type, v, |x: &i64| *x),
-            Values::F64(v) => put!(DoubleType, v, |x: &f64| *x),
-            Values::Bool(v) => put!(BoolType, v, |x: &bool| *x),
-            Values::Str(v) => put!(ByteArrayType, v, |x: &String| ByteArray::from(x.as_str())),
-        }
-        cw.close().map_err(err)?;
-    }
-    let written = group.close().map_err(err)?.num_rows();
-    debug_assert_eq!(written as usize, rows);
-    w.close().map_err(err)?;
-    Ok(out)
 }

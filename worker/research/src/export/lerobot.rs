@@ -1,0 +1,950 @@
+//! `faultgrid results export SWEEP --format lerobot --out DIR`: a sweep's recorded episodes as a
+//! LeRobot dataset, format v3.0 (what PyPI `lerobot` 0.6 reads and writes), loadable with
+//! `LeRobotDataset("local/NAME", root=DIR)`.
+//!
+//! # Where the frames come from
+//! A recorded episode has a stored [`StepTrace`]: its executed actions, joint states and fault
+//! schedule. The exporter replays those actions in the scene pack from the episode's init state
+//! under its fault ([`replay_trace`]: checked against the traced joint positions at every step and
+//! against the traced outcome at the end, so no policy runs and a remote backbone need not be up)
+//! and renders both LIBERO cameras, as the policy sees them, every `stride` control steps. Frame
+//! `k` is the state action `k·stride` was taken from, with that action: LeRobot's convention.
+//!
+//! # Layout (v3.0)
+//! ```text
+//! meta/info.json                             fps = 20 / stride, features, totals, path templates
+//! meta/stats.json                            min, max, mean, std, count, q01 … q99 per feature
+//! meta/tasks.parquet                         task_index, task (the pandas index)
+//! meta/episodes/chunk-000/file-000.parquet   per episode: length, tasks, where its rows and
+//!                                            videos are, its stats, and faultgrid/<axis>
+//! meta/faultgrid.json                        which sweep, orchestrator, pack and stride made it
+//! data/chunk-CCC/file-FFF.parquet            per frame (EPISODES_PER_DATA_FILE episodes a file)
+//! videos/<camera>/chunk-CCC/file-FFF.mp4     one H.264 MP4 per episode and camera
+//! ```
+//! Per frame: `observation.images.image` (agentview) and `observation.images.wrist_image`
+//! (videos, 256 × 256), `observation.state` (LIBERO's 8-D policy state: grip-site position,
+//! axis-angle, the two finger joints), `observation.joint_pos` and `observation.joint_vel` (arm,
+//! rad and rad/s), `observation.fault_active` (whether the fault acts during this action),
+//! `action` (executed, after the calibrator, as the trace stored it), `base_action` (the
+//! backbone's, before the calibrator), and LeRobot's `timestamp`, `frame_index`,
+//! `episode_index`, `index`, `task_index`. Per episode, every column of the Parquet export
+//! prefixed `faultgrid/` (fault, fault_kind, joint, level, outcome, success, cell_id, …).
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use faultgrid_env::{LiberoEnv, ScenePack};
+use faultgrid_policy::error::{Result, WorkerError};
+use faultgrid_policy::record::video::{STEP_MS, VideoWriter};
+use faultgrid_policy::record::{replay_trace, trace_from_bytes};
+use faultgrid_schemas::TaskId;
+use faultgrid_schemas::api::EpisodeRecord;
+use faultgrid_schemas::record::{MediaKind, StepTrace};
+use serde_json::{Value, json};
+
+use super::table::{Column, Leaves, Values, col, write_parquet};
+use super::{SweepSource, episode_columns};
+
+/// The format version written (`codebase_version`).
+pub const CODEBASE_VERSION: &str = "v3.0";
+
+/// Episodes per data file (one file is well under LeRobot's 100 MB default at any length).
+pub const EPISODES_PER_DATA_FILE: usize = 200;
+
+/// Files per chunk directory (LeRobot's default).
+pub const CHUNKS_SIZE: usize = 1000;
+
+/// The two cameras: LeRobot key and what it shows.
+pub const CAMERAS: [&str; 2] = ["observation.images.image", "observation.images.wrist_image"];
+
+/// Control rate of LIBERO, Hz.
+const CONTROL_HZ: u32 = 1000 / STEP_MS;
+
+/// Quantiles LeRobot's stats carry.
+const QUANTILES: [(&str, f64); 5] = [
+    ("q01", 0.01),
+    ("q10", 0.10),
+    ("q50", 0.50),
+    ("q90", 0.90),
+    ("q99", 0.99),
+];
+
+/// How to export.
+#[derive(Debug, Clone)]
+pub struct LerobotOptions {
+    /// The dataset's directory (must not exist, or be empty).
+    pub out: PathBuf,
+    /// A frame every `stride` control steps; divides 20 (fps = 20 / stride).
+    pub stride: u32,
+}
+
+/// What an export wrote.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LerobotSummary {
+    /// Episodes written.
+    pub episodes: usize,
+    /// Frames written.
+    pub frames: usize,
+    /// Episodes of the sweep left out: not recorded.
+    pub not_recorded: usize,
+    /// The dataset's fps.
+    pub fps: u32,
+    /// Bytes written.
+    pub bytes: u64,
+    /// Seconds replaying and rendering.
+    pub render_s: f64,
+    /// Seconds encoding videos.
+    pub encode_s: f64,
+}
+
+fn io(path: &Path) -> impl FnOnce(std::io::Error) -> WorkerError + '_ {
+    move |source| WorkerError::Io {
+        path: path.to_owned(),
+        source,
+    }
+}
+
+fn write_file(path: &Path, bytes: &[u8]) -> Result<u64> {
+    if let Some(dir) = path.parent() {
+        std::fs::create_dir_all(dir).map_err(io(dir))?;
+    }
+    std::fs::write(path, bytes).map_err(io(path))?;
+    Ok(bytes.len() as u64)
+}
+
+/// `chunk-CCC/file-FFF` of file number `n`.
+fn chunk_file(n: usize) -> (usize, usize) {
+    (n / CHUNKS_SIZE, n % CHUNKS_SIZE)
+}
+
+fn data_path(n: usize) -> String {
+    let (c, f) = chunk_file(n);
+    format!("data/chunk-{c:03}/file-{f:03}.parquet")
+}
+
+fn video_path(camera: &str, episode: usize) -> String {
+    let (c, f) = chunk_file(episode);
+    format!("videos/{camera}/chunk-{c:03}/file-{f:03}.mp4")
+}
+
+/// Summary statistics of one feature, LeRobot's keys, each a tensor of the feature's stats shape.
+#[derive(Debug, Clone, PartialEq)]
+struct Stats {
+    /// The stats shape (`[n]` for a vector, `[3, 1, 1]` for an image).
+    shape: Vec<usize>,
+    /// min, max, mean, std, then the quantiles, each `shape`'s product long.
+    values: Vec<(&'static str, Vec<f64>)>,
+    /// Frames counted.
+    count: i64,
+}
+
+impl Stats {
+    fn json(&self) -> Value {
+        let mut o = serde_json::Map::new();
+        for (name, v) in &self.values {
+            o.insert((*name).into(), nest(v, &self.shape));
+        }
+        o.insert("count".into(), json!([self.count]));
+        Value::Object(o)
+    }
+}
+
+/// `flat` (row-major) as nested JSON arrays of `shape`.
+fn nest(flat: &[f64], shape: &[usize]) -> Value {
+    match shape {
+        [] | [_] => json!(flat),
+        [d, rest @ ..] => {
+            let step = flat.len() / d;
+            Value::Array(flat.chunks(step).map(|c| nest(c, rest)).collect())
+        }
+    }
+}
+
+/// Linear-interpolated quantile `q` of ascending `sorted` (numpy's default).
+fn quantile(sorted: &[f64], q: f64) -> f64 {
+    let pos = q * (sorted.len() - 1) as f64;
+    let (lo, hi) = (pos.floor() as usize, pos.ceil() as usize);
+    sorted[lo] + (sorted[hi] - sorted[lo]) * (pos - lo as f64)
+}
+
+/// Stats of `rows` (one value per dimension per frame).
+fn vector_stats(rows: &[Vec<f64>]) -> Stats {
+    let dims = rows.first().map_or(0, Vec::len);
+    let n = rows.len() as f64;
+    let mut values: Vec<(&'static str, Vec<f64>)> = ["min", "max", "mean", "std"]
+        .map(|k| (k, Vec::new()))
+        .to_vec();
+    values.extend(QUANTILES.map(|(k, _)| (k, Vec::new())));
+    for d in 0..dims {
+        let mut col: Vec<f64> = rows.iter().map(|r| r[d]).collect();
+        col.sort_by(f64::total_cmp);
+        let mean = col.iter().sum::<f64>() / n;
+        let var = col.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / n;
+        let row = [col[0], col[col.len() - 1], mean, var.sqrt()];
+        for (i, x) in row.into_iter().enumerate() {
+            values[i].1.push(x);
+        }
+        for (i, (_, q)) in QUANTILES.iter().enumerate() {
+            values[4 + i].1.push(quantile(&col, *q));
+        }
+    }
+    Stats {
+        shape: vec![dims],
+        values,
+        count: rows.len() as i64,
+    }
+}
+
+/// Per-channel histograms of a camera's frames, pixel values 0..=255.
+#[derive(Debug, Clone)]
+struct PixelHistogram {
+    bins: [[u64; 256]; 3],
+    frames: i64,
+}
+
+impl Default for PixelHistogram {
+    fn default() -> Self {
+        PixelHistogram {
+            bins: [[0; 256]; 3],
+            frames: 0,
+        }
+    }
+}
+
+impl PixelHistogram {
+    fn add(&mut self, rgb: &[u8]) {
+        for px in rgb.chunks_exact(3) {
+            for (bins, v) in self.bins.iter_mut().zip(px) {
+                bins[usize::from(*v)] += 1;
+            }
+        }
+        self.frames += 1;
+    }
+
+    fn merge(&mut self, other: &PixelHistogram) {
+        for (mine, theirs) in self.bins.iter_mut().zip(&other.bins) {
+            for (m, t) in mine.iter_mut().zip(theirs) {
+                *m += t;
+            }
+        }
+        self.frames += other.frames;
+    }
+
+    /// Stats of pixel values scaled to [0, 1], as LeRobot normalises images: shape [3, 1, 1].
+    fn stats(&self) -> Stats {
+        let mut values: Vec<(&'static str, Vec<f64>)> = ["min", "max", "mean", "std"]
+            .map(|k| (k, Vec::new()))
+            .to_vec();
+        values.extend(QUANTILES.map(|(k, _)| (k, Vec::new())));
+        for bins in &self.bins {
+            let n: u64 = bins.iter().sum();
+            let value = |b: usize| b as f64 / 255.0;
+            // The value of the pixel at ascending rank `r`.
+            let at_rank = |r: u64| {
+                let mut seen = 0;
+                for (b, k) in bins.iter().enumerate() {
+                    seen += k;
+                    if seen > r {
+                        return value(b);
+                    }
+                }
+                1.0
+            };
+            let min = bins.iter().position(|k| *k > 0).map_or(0.0, value);
+            let max = bins.iter().rposition(|k| *k > 0).map_or(0.0, value);
+            let mean = bins
+                .iter()
+                .enumerate()
+                .map(|(b, k)| value(b) * *k as f64)
+                .sum::<f64>()
+                / n.max(1) as f64;
+            let var = bins
+                .iter()
+                .enumerate()
+                .map(|(b, k)| (value(b) - mean).powi(2) * *k as f64)
+                .sum::<f64>()
+                / n.max(1) as f64;
+            for (i, x) in [min, max, mean, var.sqrt()].into_iter().enumerate() {
+                values[i].1.push(x);
+            }
+            for (i, (_, q)) in QUANTILES.iter().enumerate() {
+                let pos = q * (n.max(1) - 1) as f64;
+                let (lo, hi) = (at_rank(pos.floor() as u64), at_rank(pos.ceil() as u64));
+                values[4 + i].1.push(lo + (hi - lo) * (pos - pos.floor()));
+            }
+        }
+        Stats {
+            shape: vec![3, 1, 1],
+            values,
+            count: self.frames,
+        }
+    }
+}
+
+/// A numeric per-frame feature: its LeRobot description and how a frame's value is read.
+struct Feature {
+    key: &'static str,
+    dtype: &'static str,
+    names: Option<Vec<String>>,
+    dims: usize,
+}
+
+fn features() -> Vec<Feature> {
+    let joints = || Some((0..7).map(|j| format!("j{j}")).collect());
+    let action = || {
+        Some(
+            ["x", "y", "z", "roll", "pitch", "yaw", "gripper"]
+                .map(String::from)
+                .to_vec(),
+        )
+    };
+    vec![
+        Feature {
+            key: "observation.state",
+            dtype: "float32",
+            names: Some(
+                [
+                    "eef_x",
+                    "eef_y",
+                    "eef_z",
+                    "axis_angle_x",
+                    "axis_angle_y",
+                    "axis_angle_z",
+                    "gripper_q0",
+                    "gripper_q1",
+                ]
+                .map(String::from)
+                .to_vec(),
+            ),
+            dims: 8,
+        },
+        Feature {
+            key: "observation.joint_pos",
+            dtype: "float32",
+            names: joints(),
+            dims: 7,
+        },
+        Feature {
+            key: "observation.joint_vel",
+            dtype: "float32",
+            names: joints(),
+            dims: 7,
+        },
+        Feature {
+            key: "observation.fault_active",
+            dtype: "bool",
+            names: None,
+            dims: 1,
+        },
+        Feature {
+            key: "action",
+            dtype: "float32",
+            names: action(),
+            dims: 7,
+        },
+        Feature {
+            key: "base_action",
+            dtype: "float32",
+            names: action(),
+            dims: 7,
+        },
+        Feature {
+            key: "timestamp",
+            dtype: "float32",
+            names: None,
+            dims: 1,
+        },
+        Feature {
+            key: "frame_index",
+            dtype: "int64",
+            names: None,
+            dims: 1,
+        },
+        Feature {
+            key: "episode_index",
+            dtype: "int64",
+            names: None,
+            dims: 1,
+        },
+        Feature {
+            key: "index",
+            dtype: "int64",
+            names: None,
+            dims: 1,
+        },
+        Feature {
+            key: "task_index",
+            dtype: "int64",
+            names: None,
+            dims: 1,
+        },
+    ]
+}
+
+/// One exported episode's frames: per feature (in [`features`] order) one row per frame.
+#[derive(Debug, Default)]
+struct Frames {
+    rows: Vec<Vec<Vec<f64>>>,
+    images: [PixelHistogram; 2],
+}
+
+impl Frames {
+    fn new() -> Frames {
+        Frames {
+            rows: vec![Vec::new(); features().len()],
+            images: Default::default(),
+        }
+    }
+
+    fn len(&self) -> usize {
+        self.rows[0].len()
+    }
+
+    fn append(&mut self, other: &Frames) {
+        for (mine, theirs) in self.rows.iter_mut().zip(&other.rows) {
+            mine.extend(theirs.iter().cloned());
+        }
+        for (mine, theirs) in self.images.iter_mut().zip(&other.images) {
+            mine.merge(theirs);
+        }
+    }
+
+    /// Per feature, its stats (cameras first).
+    fn stats(&self) -> Vec<(&'static str, Stats)> {
+        let mut out: Vec<(&'static str, Stats)> = CAMERAS
+            .iter()
+            .zip(&self.images)
+            .map(|(k, h)| (*k, h.stats()))
+            .collect();
+        for (f, rows) in features().iter().zip(&self.rows) {
+            out.push((f.key, vector_stats(rows)));
+        }
+        out
+    }
+
+    /// The data file's columns.
+    fn columns(&self) -> Vec<Column> {
+        features()
+            .iter()
+            .zip(&self.rows)
+            .map(|(f, rows)| {
+                let values = match (f.dtype, f.dims) {
+                    ("bool", 1) => Values::Bool(rows.iter().map(|r| Some(r[0] != 0.0)).collect()),
+                    ("int64", 1) => Values::I64(rows.iter().map(|r| Some(r[0] as i64)).collect()),
+                    ("float32", 1) => Values::F32(rows.iter().map(|r| Some(r[0] as f32)).collect()),
+                    _ => Values::Tensor {
+                        shape: vec![f.dims],
+                        leaves: Leaves::F32(rows.iter().flatten().map(|x| *x as f32).collect()),
+                    },
+                };
+                col(f.key, values)
+            })
+            .collect()
+    }
+}
+
+/// The Hugging Face `datasets` features of the data files (their `huggingface` metadata), so a
+/// vector reads back as a fixed-length sequence.
+fn hf_features() -> Value {
+    let mut o = serde_json::Map::new();
+    for f in features() {
+        let value = json!({ "dtype": f.dtype, "_type": "Value" });
+        o.insert(
+            f.key.into(),
+            if f.dims == 1 {
+                value
+            } else {
+                json!({ "feature": value, "length": f.dims, "_type": "List" })
+            },
+        );
+    }
+    json!({ "info": { "features": o } })
+}
+
+fn info_json(fps: u32, episodes: usize, frames: usize, tasks: usize) -> Value {
+    let mut feats = serde_json::Map::new();
+    for camera in CAMERAS {
+        feats.insert(
+            camera.into(),
+            json!({
+                "dtype": "video",
+                "shape": [faultgrid_env::env::CAMERA_SIZE, faultgrid_env::env::CAMERA_SIZE, 3],
+                "names": ["height", "width", "channels"],
+                "info": {
+                    "video.height": faultgrid_env::env::CAMERA_SIZE,
+                    "video.width": faultgrid_env::env::CAMERA_SIZE,
+                    "video.codec": "h264",
+                    "video.pix_fmt": "yuv420p",
+                    "video.fps": fps,
+                    "video.channels": 3,
+                    "has_audio": false,
+                    "is_depth_map": false,
+                },
+            }),
+        );
+    }
+    for f in features() {
+        feats.insert(
+            f.key.into(),
+            json!({ "dtype": f.dtype, "shape": [f.dims], "names": f.names }),
+        );
+    }
+    json!({
+        "codebase_version": CODEBASE_VERSION,
+        "robot_type": "panda",
+        "total_episodes": episodes,
+        "total_frames": frames,
+        "total_tasks": tasks,
+        "chunks_size": CHUNKS_SIZE,
+        "data_files_size_in_mb": 100,
+        "video_files_size_in_mb": 200,
+        "fps": fps,
+        "splits": { "train": format!("0:{episodes}") },
+        "data_path": "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet",
+        "video_path": "videos/{video_key}/chunk-{chunk_index:03d}/file-{file_index:03d}.mp4",
+        "features": feats,
+    })
+}
+
+/// pandas' metadata for `tasks.parquet`: `task` is the frame's index, as LeRobot reads it.
+fn tasks_pandas_metadata() -> String {
+    json!({
+        "index_columns": ["task"],
+        "column_indexes": [{ "name": null, "field_name": null, "pandas_type": "unicode",
+                             "numpy_type": "object", "metadata": { "encoding": "UTF-8" } }],
+        "columns": [
+            { "name": "task_index", "field_name": "task_index", "pandas_type": "int64",
+              "numpy_type": "int64", "metadata": null },
+            { "name": "task", "field_name": "task", "pandas_type": "unicode",
+              "numpy_type": "object", "metadata": null },
+        ],
+        "attributes": {},
+        "creator": { "library": "faultgrid", "version": env!("CARGO_PKG_VERSION") },
+        "pandas_version": "2.3.3",
+    })
+    .to_string()
+}
+
+/// Where one episode's rows and videos are, for its `meta/episodes` row.
+struct EpisodeMeta {
+    task: String,
+    length: usize,
+    data_file: usize,
+    from_index: usize,
+    stats: Vec<(&'static str, Stats)>,
+}
+
+fn episodes_table(rows: &[EpisodeRecord], metas: &[EpisodeMeta], fps: u32) -> Result<Vec<u8>> {
+    let n = metas.len();
+    let ints = |f: &dyn Fn(usize, &EpisodeMeta) -> usize| {
+        Values::I64(
+            metas
+                .iter()
+                .enumerate()
+                .map(|(i, m)| Some(f(i, m) as i64))
+                .collect(),
+        )
+    };
+    let mut columns = vec![
+        col("episode_index", ints(&|i, _| i)),
+        col(
+            "tasks",
+            Values::Tensor {
+                shape: vec![1],
+                leaves: Leaves::Str(metas.iter().map(|m| m.task.clone()).collect()),
+            },
+        ),
+        col("length", ints(&|_, m| m.length)),
+        col("data/chunk_index", ints(&|_, m| chunk_file(m.data_file).0)),
+        col("data/file_index", ints(&|_, m| chunk_file(m.data_file).1)),
+        col("dataset_from_index", ints(&|_, m| m.from_index)),
+        col("dataset_to_index", ints(&|_, m| m.from_index + m.length)),
+    ];
+    for camera in CAMERAS {
+        columns.push(col(
+            &format!("videos/{camera}/chunk_index"),
+            ints(&|i, _| chunk_file(i).0),
+        ));
+        columns.push(col(
+            &format!("videos/{camera}/file_index"),
+            ints(&|i, _| chunk_file(i).1),
+        ));
+        columns.push(col(
+            &format!("videos/{camera}/from_timestamp"),
+            Values::F64(vec![Some(0.0); n]),
+        ));
+        columns.push(col(
+            &format!("videos/{camera}/to_timestamp"),
+            Values::F64(
+                metas
+                    .iter()
+                    .map(|m| Some(m.length as f64 / f64::from(fps)))
+                    .collect(),
+            ),
+        ));
+    }
+    // Per-episode stats, in the order of the first episode's.
+    if let Some(first) = metas.first() {
+        for (f, (key, stats)) in first.stats.iter().enumerate() {
+            for (s, (name, _)) in stats.values.iter().enumerate() {
+                columns.push(col(
+                    &format!("stats/{key}/{name}"),
+                    Values::Tensor {
+                        shape: stats.shape.clone(),
+                        leaves: Leaves::F64(
+                            metas
+                                .iter()
+                                .flat_map(|m| m.stats[f].1.values[s].1.iter().copied())
+                                .collect(),
+                        ),
+                    },
+                ));
+            }
+            columns.push(col(
+                &format!("stats/{key}/count"),
+                Values::Tensor {
+                    shape: vec![1],
+                    leaves: Leaves::I64(metas.iter().map(|m| m.stats[f].1.count).collect()),
+                },
+            ));
+        }
+    }
+    columns.push(col(
+        "meta/episodes/chunk_index",
+        Values::I64(vec![Some(0); n]),
+    ));
+    columns.push(col(
+        "meta/episodes/file_index",
+        Values::I64(vec![Some(0); n]),
+    ));
+    for mut c in episode_columns(rows)? {
+        c.name = format!("faultgrid/{}", c.name);
+        columns.push(c);
+    }
+    write_parquet(&columns, n, &[])
+}
+
+/// Writes the LeRobot dataset of `source`'s recorded episodes at `opts.out` (see the module
+/// docs), rendering them in `pack`, with a progress bar on stderr.
+pub fn export_lerobot(
+    source: &SweepSource,
+    pack: &ScenePack,
+    opts: &LerobotOptions,
+) -> Result<LerobotSummary> {
+    if opts.stride == 0 || !CONTROL_HZ.is_multiple_of(opts.stride) {
+        return Err(WorkerError::Export(format!(
+            "--stride {}: LeRobot's fps is a whole number, so the stride divides LIBERO's {CONTROL_HZ} Hz \
+             control rate (1, 2, 4, 5, 10 or 20)",
+            opts.stride
+        )));
+    }
+    let fps = CONTROL_HZ / opts.stride;
+    let out = &opts.out;
+    if out.exists() && std::fs::read_dir(out).map_err(io(out))?.next().is_some() {
+        return Err(WorkerError::Export(format!(
+            "{} exists and is not empty: name a new directory (an export never overwrites one)",
+            out.display()
+        )));
+    }
+    let (name, rows) = source.episodes()?;
+    let all = rows.len();
+    let mut recorded: Vec<(EpisodeRecord, faultgrid_schemas::record::MediaAddress)> = rows
+        .into_iter()
+        .filter_map(|e| {
+            let trace = e
+                .media
+                .iter()
+                .find(|m| m.kind == MediaKind::Trace)?
+                .sha256
+                .clone();
+            Some((e, trace))
+        })
+        .collect();
+    if recorded.is_empty() {
+        return Err(WorkerError::Export(format!(
+            "sweep {} `{name}` has no recorded episodes ({all} stored): a sweep records the \
+             episodes its spec's `record` names (\"failures\", \"all\" or \"sample:K\"); launch \
+             one with it, or record single episodes with `faultgrid env run --video --trace`",
+            source.sweep
+        )));
+    }
+    let pack_hash = &pack.manifest().pack_hash;
+    if let Some((e, _)) = recorded
+        .iter()
+        .find(|(e, _)| e.provenance.scene_pack != *pack_hash)
+    {
+        return Err(WorkerError::Export(format!(
+            "episode {} of cell {} ran on scene pack {}, this pack is {pack_hash}: its replay \
+             would not be the episode; pass --pack with the pack the sweep ran on",
+            e.episode, e.cell_id, e.provenance.scene_pack
+        )));
+    }
+    // The same sweep exports the same dataset, whatever order its episodes were stored in.
+    recorded.sort_by(|(a, _), (b, _)| (&a.cell_id.0, a.episode).cmp(&(&b.cell_id.0, b.episode)));
+    let total_frames: u64 = recorded
+        .iter()
+        .map(|(e, _)| u64::from(e.steps.div_ceil(opts.stride)))
+        .sum();
+    let bar = indicatif::ProgressBar::new(total_frames).with_style(
+        indicatif::ProgressStyle::with_template(
+            "{msg} [{bar:30}] {pos}/{len} frames, {elapsed} elapsed, ~{eta} left",
+        )
+        .expect("BUG: a valid template")
+        .progress_chars("=> "),
+    );
+    bar.set_message(format!("exporting sweep {} to LeRobot", source.sweep));
+
+    let client_source = source.clone();
+    let mut env: Option<LiberoEnv> = None;
+    let mut tasks: BTreeMap<String, usize> = BTreeMap::new();
+    let mut task_order: Vec<String> = Vec::new();
+    let mut metas: Vec<EpisodeMeta> = Vec::new();
+    let mut file_frames = Frames::new();
+    let mut all_frames = Frames::new();
+    let (mut bytes, mut index, mut render_s, mut encode_s) = (0u64, 0usize, 0.0, 0.0);
+    let flush = |frames: &mut Frames, file: usize, bytes: &mut u64| -> Result<()> {
+        let table = write_parquet(
+            &frames.columns(),
+            frames.len(),
+            &[("huggingface".into(), hf_features().to_string())],
+        )?;
+        *bytes += write_file(&out.join(data_path(file)), &table)?;
+        *frames = Frames::new();
+        Ok(())
+    };
+    for (ep, (row, address)) in recorded.iter().enumerate() {
+        let trace: StepTrace =
+            trace_from_bytes(&client_source.call(client_source.client().media(address))?)?;
+        let task_id: TaskId = trace.task;
+        if env.as_ref().is_none_or(|e| e.task().id != task_id) {
+            env = Some(LiberoEnv::new(pack.load_task(task_id)?)?);
+        }
+        let env = env.as_mut().expect("BUG: set just above");
+        let text = env.task().meta.language.clone();
+        let task_index = *tasks.entry(text.clone()).or_insert_with(|| {
+            task_order.push(text.clone());
+            task_order.len() - 1
+        });
+        let mut frames = Frames::new();
+        let mut writers = [
+            VideoWriter::sized(
+                faultgrid_env::env::CAMERA_SIZE,
+                faultgrid_env::env::CAMERA_SIZE,
+                STEP_MS * opts.stride,
+                1,
+            )?,
+            VideoWriter::sized(
+                faultgrid_env::env::CAMERA_SIZE,
+                faultgrid_env::env::CAMERA_SIZE,
+                STEP_MS * opts.stride,
+                1,
+            )?,
+        ];
+        let stride = opts.stride as usize;
+        let t0 = Instant::now();
+        let mut episode_encode = 0.0;
+        replay_trace(env, &trace, |i, env| {
+            if i % stride != 0 {
+                return Ok(());
+            }
+            let images = env.camera_images()?;
+            let e0 = Instant::now();
+            for (k, img) in [&images.agentview, &images.wrist].into_iter().enumerate() {
+                writers[k].push(&img.rgb, 1)?;
+                frames.images[k].add(&img.rgb);
+            }
+            episode_encode += e0.elapsed().as_secs_f64();
+            let obs = env.observation();
+            let k = frames.len();
+            let values: [Vec<f64>; 11] = [
+                obs.policy_state().to_vec(),
+                obs.joint_pos.to_vec(),
+                obs.joint_vel.to_vec(),
+                vec![f64::from(u8::from(trace.fault_active[i]))],
+                trace.action[i].map(f64::from).to_vec(),
+                trace.base_action[i].map(f64::from).to_vec(),
+                // The f32 LeRobot stores, exactly k / fps in f32.
+                vec![f64::from(k as f32 / fps as f32)],
+                vec![k as f64],
+                vec![ep as f64],
+                vec![(index + k) as f64],
+                vec![task_index as f64],
+            ];
+            for (f, v) in values.into_iter().enumerate() {
+                frames.rows[f].push(v);
+            }
+            bar.inc(1);
+            Ok(())
+        })
+        .map_err(|e| {
+            WorkerError::Export(format!(
+                "episode {} of cell {} ({}): {e}",
+                row.episode, row.cell_id, row.fault
+            ))
+        })?;
+        render_s += t0.elapsed().as_secs_f64() - episode_encode;
+        let e0 = Instant::now();
+        for (camera, w) in CAMERAS.iter().zip(writers) {
+            bytes += write_file(&out.join(video_path(camera, ep)), &w.finish()?)?;
+        }
+        encode_s += episode_encode + e0.elapsed().as_secs_f64();
+        let data_file = ep / EPISODES_PER_DATA_FILE;
+        metas.push(EpisodeMeta {
+            task: text,
+            length: frames.len(),
+            data_file,
+            from_index: index,
+            stats: frames.stats(),
+        });
+        index += frames.len();
+        file_frames.append(&frames);
+        all_frames.append(&frames);
+        if (ep + 1) % EPISODES_PER_DATA_FILE == 0 || ep + 1 == recorded.len() {
+            flush(&mut file_frames, data_file, &mut bytes)?;
+        }
+    }
+    bar.finish_and_clear();
+
+    let rows: Vec<EpisodeRecord> = recorded.iter().map(|(e, _)| e.clone()).collect();
+    bytes += write_file(
+        &out.join("meta/episodes/chunk-000/file-000.parquet"),
+        &episodes_table(&rows, &metas, fps)?,
+    )?;
+    let tasks_table = write_parquet(
+        &[
+            col(
+                "task_index",
+                Values::I64((0..task_order.len()).map(|i| Some(i as i64)).collect()),
+            ),
+            col(
+                "task",
+                Values::Str(task_order.iter().cloned().map(Some).collect()),
+            ),
+        ],
+        task_order.len(),
+        &[("pandas".into(), tasks_pandas_metadata())],
+    )?;
+    bytes += write_file(&out.join("meta/tasks.parquet"), &tasks_table)?;
+    let stats: serde_json::Map<String, Value> = all_frames
+        .stats()
+        .into_iter()
+        .map(|(k, s)| (k.to_owned(), s.json()))
+        .collect();
+    let pretty = |v: &Value| serde_json::to_vec_pretty(v).expect("BUG: JSON serialises");
+    bytes += write_file(&out.join("meta/stats.json"), &pretty(&Value::Object(stats)))?;
+    bytes += write_file(
+        &out.join("meta/info.json"),
+        &pretty(&info_json(fps, metas.len(), index, task_order.len())),
+    )?;
+    bytes += write_file(
+        &out.join("meta/faultgrid.json"),
+        &pretty(&json!({
+            "sweep": source.sweep,
+            "name": name,
+            "api": source.api,
+            "scene_pack": pack_hash,
+            "stride": opts.stride,
+            "episodes_not_recorded": all - metas.len(),
+            "exported_by": format!("faultgrid {}", env!("CARGO_PKG_VERSION")),
+        })),
+    )?;
+    let summary = LerobotSummary {
+        episodes: metas.len(),
+        frames: index,
+        not_recorded: all - metas.len(),
+        fps,
+        bytes,
+        render_s,
+        encode_s,
+    };
+    println!(
+        "wrote {} (LeRobot {CODEBASE_VERSION}: {} episodes of sweep {} `{name}`, {} frames at {fps} fps; \
+         {} episodes were not recorded; {:.1} MB; rendering {:.1} s, encoding {:.1} s)",
+        out.display(),
+        summary.episodes,
+        source.sweep,
+        summary.frames,
+        summary.not_recorded,
+        bytes as f64 / 1e6,
+        render_s,
+        encode_s
+    );
+    Ok(summary)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn quantiles_interpolate_as_numpy_does() {
+        let v = [1.0, 2.0, 3.0, 4.0];
+        assert_eq!(quantile(&v, 0.5), 2.5);
+        assert_eq!(quantile(&v, 0.0), 1.0);
+        assert!((quantile(&v, 0.9) - 3.7).abs() < 1e-12);
+    }
+
+    #[test]
+    fn vector_stats_are_per_dimension() {
+        let s = vector_stats(&[vec![0.0, 10.0], vec![2.0, 10.0]]);
+        assert_eq!(s.shape, vec![2]);
+        assert_eq!(s.count, 2);
+        let get = |k: &str| s.values.iter().find(|(n, _)| *n == k).unwrap().1.clone();
+        assert_eq!(get("min"), vec![0.0, 10.0]);
+        assert_eq!(get("mean"), vec![1.0, 10.0]);
+        assert_eq!(get("std"), vec![1.0, 0.0]);
+        assert_eq!(get("q50"), vec![1.0, 10.0]);
+    }
+
+    #[test]
+    fn pixel_stats_match_the_direct_computation() {
+        let mut h = PixelHistogram::default();
+        // Two 2-pixel frames: red channel 0, 255, 51, 102.
+        h.add(&[0, 10, 20, 255, 10, 20]);
+        h.add(&[51, 10, 20, 102, 10, 20]);
+        let s = h.stats();
+        assert_eq!(s.shape, vec![3, 1, 1]);
+        assert_eq!(s.count, 2);
+        let get = |k: &str| s.values.iter().find(|(n, _)| *n == k).unwrap().1.clone();
+        let red = [0.0, 1.0, 0.2, 0.4];
+        let mean = red.iter().sum::<f64>() / 4.0;
+        assert!((get("mean")[0] - mean).abs() < 1e-12);
+        assert_eq!(get("min")[0], 0.0);
+        assert_eq!(get("max")[0], 1.0);
+        let mut sorted = red.to_vec();
+        sorted.sort_by(f64::total_cmp);
+        assert!((get("q50")[0] - quantile(&sorted, 0.5)).abs() < 1e-12);
+        assert_eq!(get("std")[1], 0.0);
+        assert_eq!(
+            s.json()["mean"],
+            json!([[[get("mean")[0]]], [[get("mean")[1]]], [[get("mean")[2]]]])
+        );
+    }
+
+    #[test]
+    fn the_data_files_features_describe_vectors_as_fixed_lists() {
+        let f = hf_features();
+        assert_eq!(f["info"]["features"]["action"]["length"], json!(7));
+        assert_eq!(
+            f["info"]["features"]["timestamp"],
+            json!({ "dtype": "float32", "_type": "Value" })
+        );
+        let info = info_json(5, 2, 30, 1);
+        assert_eq!(info["fps"], json!(5));
+        assert_eq!(
+            info["features"]["observation.images.image"]["info"]["video.fps"],
+            json!(5)
+        );
+        assert_eq!(info["splits"]["train"], json!("0:2"));
+    }
+
+    #[test]
+    fn files_are_numbered_in_chunks() {
+        assert_eq!(
+            video_path(CAMERAS[0], 0),
+            "videos/observation.images.image/chunk-000/file-000.mp4"
+        );
+        assert_eq!(data_path(1001), "data/chunk-001/file-001.parquet");
+    }
+}
