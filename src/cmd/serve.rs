@@ -22,8 +22,10 @@ pub struct ServeArgs {
     token: Option<String>,
     /// One hash written into every new cell's content address, in place of a pack's task hashes
     /// (for an orchestrator without the pack on its machine; reports' packs are then checked
-    /// against this hash only).
-    #[arg(long, conflicts_with = "pack")]
+    /// against this hash only). Workers announce their pack's whole hash (`pack_hash` in its
+    /// `manifest.json`, 64 hex digits), so a shortened one (as `env tasks` prints) is refused:
+    /// it would match no worker.
+    #[arg(long, conflicts_with = "pack", value_parser = parse_pack_hash)]
     scene_pack: Option<String>,
     /// The scene pack the sweeps run on [default: FAULTGRID_PACK, else the pack `make setup`
     /// exports, ~/.cache/faultgrid/pack, when it is there]. Each launch reads its manifest: every
@@ -56,6 +58,21 @@ pub struct ServeArgs {
     max_launch_episodes: u64,
     #[command(flatten)]
     bus: BusArgs,
+}
+
+/// A `--scene-pack` value: anything but a shortened hash (hex digits, fewer than a whole hash's
+/// 64), which no worker announces, so its sweep's jobs would wait forever.
+fn parse_pack_hash(s: &str) -> Result<String, String> {
+    let hex = !s.is_empty() && s.bytes().all(|b| b.is_ascii_hexdigit());
+    if hex && s.len() < 64 {
+        Err(format!(
+            "`{s}` is a shortened pack hash: workers announce the whole one (64 hex digits, \
+             `pack_hash` in the pack's manifest.json), so no worker would be granted a job; give \
+             the whole hash, or leave --scene-pack out and name the pack with --pack"
+        ))
+    } else {
+        Ok(s.to_owned())
+    }
 }
 
 impl TryFrom<ServeArgs> for ServeOptions {
@@ -102,4 +119,21 @@ fn default_pack() -> Option<PathBuf> {
 /// Runs the orchestrator until SIGTERM / Ctrl-C.
 pub fn run(args: ServeArgs) -> anyhow::Result<()> {
     block_on(serve(args.try_into()?))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::parse_pack_hash;
+
+    #[test]
+    fn a_shortened_pack_hash_is_refused_and_a_whole_one_or_a_label_kept() {
+        let whole = "cc6dd15b56f8b7dd401b60a10f7181318ba1514cafbc7bc17793ac1ab183a4ee";
+        assert_eq!(parse_pack_hash(whole).unwrap(), whole);
+        assert!(
+            parse_pack_hash(&whole[..16])
+                .unwrap_err()
+                .contains("shortened")
+        );
+        assert_eq!(parse_pack_hash("resume-test").unwrap(), "resume-test");
+    }
 }
