@@ -43,8 +43,11 @@ use faultgrid_schemas::api::EpisodeRecord;
 use faultgrid_schemas::record::{MediaKind, StepTrace};
 use serde_json::{Value, json};
 
+mod stats;
+
 use super::table::{Column, Leaves, Values, col, write_parquet};
 use super::{SweepSource, episode_columns};
+use stats::{PixelHistogram, Stats, vector_stats};
 
 /// The format version written (`codebase_version`).
 pub const CODEBASE_VERSION: &str = "v3.0";
@@ -60,15 +63,6 @@ pub const CAMERAS: [&str; 2] = ["observation.images.image", "observation.images.
 
 /// Control rate of LIBERO, Hz.
 const CONTROL_HZ: u32 = 1000 / STEP_MS;
-
-/// Quantiles LeRobot's stats carry.
-const QUANTILES: [(&str, f64); 5] = [
-    ("q01", 0.01),
-    ("q10", 0.10),
-    ("q50", 0.50),
-    ("q90", 0.90),
-    ("q99", 0.99),
-];
 
 /// How to export.
 #[derive(Debug, Clone)]
@@ -126,160 +120,6 @@ fn data_path(n: usize) -> String {
 fn video_path(camera: &str, episode: usize) -> String {
     let (c, f) = chunk_file(episode);
     format!("videos/{camera}/chunk-{c:03}/file-{f:03}.mp4")
-}
-
-/// Summary statistics of one feature, LeRobot's keys, each a tensor of the feature's stats shape.
-#[derive(Debug, Clone, PartialEq)]
-struct Stats {
-    /// The stats shape (`[n]` for a vector, `[3, 1, 1]` for an image).
-    shape: Vec<usize>,
-    /// min, max, mean, std, then the quantiles, each `shape`'s product long.
-    values: Vec<(&'static str, Vec<f64>)>,
-    /// Frames counted.
-    count: i64,
-}
-
-impl Stats {
-    fn json(&self) -> Value {
-        let mut o = serde_json::Map::new();
-        for (name, v) in &self.values {
-            o.insert((*name).into(), nest(v, &self.shape));
-        }
-        o.insert("count".into(), json!([self.count]));
-        Value::Object(o)
-    }
-}
-
-/// `flat` (row-major) as nested JSON arrays of `shape`.
-fn nest(flat: &[f64], shape: &[usize]) -> Value {
-    match shape {
-        [] | [_] => json!(flat),
-        [d, rest @ ..] => {
-            let step = flat.len() / d;
-            Value::Array(flat.chunks(step).map(|c| nest(c, rest)).collect())
-        }
-    }
-}
-
-/// Linear-interpolated quantile `q` of ascending `sorted` (numpy's default).
-fn quantile(sorted: &[f64], q: f64) -> f64 {
-    let pos = q * (sorted.len() - 1) as f64;
-    let (lo, hi) = (pos.floor() as usize, pos.ceil() as usize);
-    sorted[lo] + (sorted[hi] - sorted[lo]) * (pos - lo as f64)
-}
-
-/// Stats of `rows` (one value per dimension per frame).
-fn vector_stats(rows: &[Vec<f64>]) -> Stats {
-    let dims = rows.first().map_or(0, Vec::len);
-    let n = rows.len() as f64;
-    let mut values: Vec<(&'static str, Vec<f64>)> = ["min", "max", "mean", "std"]
-        .map(|k| (k, Vec::new()))
-        .to_vec();
-    values.extend(QUANTILES.map(|(k, _)| (k, Vec::new())));
-    for d in 0..dims {
-        let mut col: Vec<f64> = rows.iter().map(|r| r[d]).collect();
-        col.sort_by(f64::total_cmp);
-        let mean = col.iter().sum::<f64>() / n;
-        let var = col.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / n;
-        let row = [col[0], col[col.len() - 1], mean, var.sqrt()];
-        for (i, x) in row.into_iter().enumerate() {
-            values[i].1.push(x);
-        }
-        for (i, (_, q)) in QUANTILES.iter().enumerate() {
-            values[4 + i].1.push(quantile(&col, *q));
-        }
-    }
-    Stats {
-        shape: vec![dims],
-        values,
-        count: rows.len() as i64,
-    }
-}
-
-/// Per-channel histograms of a camera's frames, pixel values 0..=255.
-#[derive(Debug, Clone)]
-struct PixelHistogram {
-    bins: [[u64; 256]; 3],
-    frames: i64,
-}
-
-impl Default for PixelHistogram {
-    fn default() -> Self {
-        PixelHistogram {
-            bins: [[0; 256]; 3],
-            frames: 0,
-        }
-    }
-}
-
-impl PixelHistogram {
-    fn add(&mut self, rgb: &[u8]) {
-        for px in rgb.chunks_exact(3) {
-            for (bins, v) in self.bins.iter_mut().zip(px) {
-                bins[usize::from(*v)] += 1;
-            }
-        }
-        self.frames += 1;
-    }
-
-    fn merge(&mut self, other: &PixelHistogram) {
-        for (mine, theirs) in self.bins.iter_mut().zip(&other.bins) {
-            for (m, t) in mine.iter_mut().zip(theirs) {
-                *m += t;
-            }
-        }
-        self.frames += other.frames;
-    }
-
-    /// Stats of pixel values scaled to [0, 1], as LeRobot normalises images: shape [3, 1, 1].
-    fn stats(&self) -> Stats {
-        let mut values: Vec<(&'static str, Vec<f64>)> = ["min", "max", "mean", "std"]
-            .map(|k| (k, Vec::new()))
-            .to_vec();
-        values.extend(QUANTILES.map(|(k, _)| (k, Vec::new())));
-        for bins in &self.bins {
-            let n: u64 = bins.iter().sum();
-            let value = |b: usize| b as f64 / 255.0;
-            // The value of the pixel at ascending rank `r`.
-            let at_rank = |r: u64| {
-                let mut seen = 0;
-                for (b, k) in bins.iter().enumerate() {
-                    seen += k;
-                    if seen > r {
-                        return value(b);
-                    }
-                }
-                1.0
-            };
-            let min = bins.iter().position(|k| *k > 0).map_or(0.0, value);
-            let max = bins.iter().rposition(|k| *k > 0).map_or(0.0, value);
-            let mean = bins
-                .iter()
-                .enumerate()
-                .map(|(b, k)| value(b) * *k as f64)
-                .sum::<f64>()
-                / n.max(1) as f64;
-            let var = bins
-                .iter()
-                .enumerate()
-                .map(|(b, k)| (value(b) - mean).powi(2) * *k as f64)
-                .sum::<f64>()
-                / n.max(1) as f64;
-            for (i, x) in [min, max, mean, var.sqrt()].into_iter().enumerate() {
-                values[i].1.push(x);
-            }
-            for (i, (_, q)) in QUANTILES.iter().enumerate() {
-                let pos = q * (n.max(1) - 1) as f64;
-                let (lo, hi) = (at_rank(pos.floor() as u64), at_rank(pos.ceil() as u64));
-                values[4 + i].1.push(lo + (hi - lo) * (pos - pos.floor()));
-            }
-        }
-        Stats {
-            shape: vec![3, 1, 1],
-            values,
-            count: self.frames,
-        }
-    }
 }
 
 /// A numeric per-frame feature: its LeRobot description and how a frame's value is read.
@@ -876,51 +716,6 @@ pub fn export_lerobot(
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn quantiles_interpolate_as_numpy_does() {
-        let v = [1.0, 2.0, 3.0, 4.0];
-        assert_eq!(quantile(&v, 0.5), 2.5);
-        assert_eq!(quantile(&v, 0.0), 1.0);
-        assert!((quantile(&v, 0.9) - 3.7).abs() < 1e-12);
-    }
-
-    #[test]
-    fn vector_stats_are_per_dimension() {
-        let s = vector_stats(&[vec![0.0, 10.0], vec![2.0, 10.0]]);
-        assert_eq!(s.shape, vec![2]);
-        assert_eq!(s.count, 2);
-        let get = |k: &str| s.values.iter().find(|(n, _)| *n == k).unwrap().1.clone();
-        assert_eq!(get("min"), vec![0.0, 10.0]);
-        assert_eq!(get("mean"), vec![1.0, 10.0]);
-        assert_eq!(get("std"), vec![1.0, 0.0]);
-        assert_eq!(get("q50"), vec![1.0, 10.0]);
-    }
-
-    #[test]
-    fn pixel_stats_match_the_direct_computation() {
-        let mut h = PixelHistogram::default();
-        // Two 2-pixel frames: red channel 0, 255, 51, 102.
-        h.add(&[0, 10, 20, 255, 10, 20]);
-        h.add(&[51, 10, 20, 102, 10, 20]);
-        let s = h.stats();
-        assert_eq!(s.shape, vec![3, 1, 1]);
-        assert_eq!(s.count, 2);
-        let get = |k: &str| s.values.iter().find(|(n, _)| *n == k).unwrap().1.clone();
-        let red = [0.0, 1.0, 0.2, 0.4];
-        let mean = red.iter().sum::<f64>() / 4.0;
-        assert!((get("mean")[0] - mean).abs() < 1e-12);
-        assert_eq!(get("min")[0], 0.0);
-        assert_eq!(get("max")[0], 1.0);
-        let mut sorted = red.to_vec();
-        sorted.sort_by(f64::total_cmp);
-        assert!((get("q50")[0] - quantile(&sorted, 0.5)).abs() < 1e-12);
-        assert_eq!(get("std")[1], 0.0);
-        assert_eq!(
-            s.json()["mean"],
-            json!([[[get("mean")[0]]], [[get("mean")[1]]], [[get("mean")[2]]]])
-        );
-    }
 
     #[test]
     fn the_data_files_features_describe_vectors_as_fixed_lists() {
