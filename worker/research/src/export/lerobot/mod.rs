@@ -535,7 +535,6 @@ pub fn export_lerobot(
     );
     bar.set_message(format!("exporting sweep {} to LeRobot", source.sweep));
 
-    let client_source = source.clone();
     let mut env: Option<LiberoEnv> = None;
     let mut tasks: BTreeMap<String, usize> = BTreeMap::new();
     let mut task_order: Vec<String> = Vec::new();
@@ -554,8 +553,7 @@ pub fn export_lerobot(
         Ok(())
     };
     for (ep, (row, address)) in recorded.iter().enumerate() {
-        let trace: StepTrace =
-            trace_from_bytes(&client_source.call(client_source.client().media(address))?)?;
+        let trace: StepTrace = trace_from_bytes(&source.call(source.client().media(address))?)?;
         let task_id: TaskId = trace.task;
         if env.as_ref().is_none_or(|e| e.task().id != task_id) {
             env = Some(LiberoEnv::new(pack.load_task(task_id)?)?);
@@ -597,6 +595,7 @@ pub fn export_lerobot(
             episode_encode += e0.elapsed().as_secs_f64();
             let obs = env.observation();
             let k = frames.len();
+            // In `features()` order.
             let values: [Vec<f64>; 11] = [
                 obs.policy_state().to_vec(),
                 obs.joint_pos.to_vec(),
