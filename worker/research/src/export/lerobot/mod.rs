@@ -90,6 +90,8 @@ pub struct LerobotSummary {
     pub render_s: f64,
     /// Seconds encoding videos.
     pub encode_s: f64,
+    /// The largest difference between a replayed and a traced joint position (rad).
+    pub max_q_error: f64,
 }
 
 fn io(path: &Path) -> impl FnOnce(std::io::Error) -> WorkerError + '_ {
@@ -542,6 +544,7 @@ pub fn export_lerobot(
     let mut file_frames = Frames::new();
     let mut all_frames = Frames::new();
     let (mut bytes, mut index, mut render_s, mut encode_s) = (0u64, 0usize, 0.0, 0.0);
+    let mut max_q_error = 0.0f64;
     let flush = |frames: &mut Frames, file: usize, bytes: &mut u64| -> Result<()> {
         let table = write_parquet(
             &frames.columns(),
@@ -582,7 +585,7 @@ pub fn export_lerobot(
         let stride = opts.stride as usize;
         let t0 = Instant::now();
         let mut episode_encode = 0.0;
-        replay_trace(env, &trace, |i, env| {
+        let replayed = replay_trace(env, &trace, |i, env| {
             if i % stride != 0 {
                 return Ok(());
             }
@@ -622,6 +625,7 @@ pub fn export_lerobot(
                 row.episode, row.cell_id, row.fault
             ))
         })?;
+        max_q_error = max_q_error.max(replayed.max_q_error);
         render_s += t0.elapsed().as_secs_f64() - episode_encode;
         let e0 = Instant::now();
         for (camera, w) in CAMERAS.iter().zip(writers) {
@@ -696,10 +700,12 @@ pub fn export_lerobot(
         bytes,
         render_s,
         encode_s,
+        max_q_error,
     };
     println!(
         "wrote {} (LeRobot {CODEBASE_VERSION}: {} episodes of sweep {} `{name}`, {} frames at {fps} fps; \
-         {} episodes were not recorded; {:.1} MB; rendering {:.1} s, encoding {:.1} s)",
+         {} episodes were not recorded; {:.1} MB; rendering {:.1} s, encoding {:.1} s; replay within \
+         {:.1e} rad of the traces)",
         out.display(),
         summary.episodes,
         source.sweep,
@@ -707,7 +713,8 @@ pub fn export_lerobot(
         summary.not_recorded,
         bytes as f64 / 1e6,
         render_s,
-        encode_s
+        encode_s,
+        max_q_error
     );
     Ok(summary)
 }
