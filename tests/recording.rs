@@ -472,7 +472,7 @@ async fn lerobot_export_loads_in_lerobot(
              \x20   img = f['observation.images.image']\n\
              \x20   out['frames'].append({'episode': int(f['episode_index']), 'frame': int(f['frame_index']), 'action': f['action'].tolist(), 'task': f['task'], 'image': list(img.shape), 'fault_active': bool(f['observation.fault_active'])})\n\
              \x20   if int(f['frame_index']) == 0:\n\
-             \x20       for key, name in [('observation.images.image', 'agentview'), ('observation.images.wrist_image', 'wrist')]:\n\
+             \x20       for key, name in [('observation.images.image', 'agentview'), ('observation.images.image2', 'wrist')]:\n\
              \x20           hwc = (f[key].permute(1, 2, 0).numpy() * 255).round().astype(np.uint8)\n\
              \x20           open(f'{sys.argv[2]}/{int(f[\"episode_index\"])}-{name}.rgb', 'wb').write(hwc.tobytes())\n\
              print(json.dumps(out))",

@@ -21,13 +21,15 @@
 //! data/chunk-CCC/file-FFF.parquet            per frame (EPISODES_PER_DATA_FILE episodes a file)
 //! videos/<camera>/chunk-CCC/file-FFF.mp4     one H.264 MP4 per episode and camera
 //! ```
-//! Per frame: `observation.images.image` (agentview) and `observation.images.wrist_image`
-//! (videos, 256 × 256), `observation.state` (LIBERO's 8-D policy state: grip-site position,
-//! axis-angle, the two finger joints), `observation.joint_pos` and `observation.joint_vel` (arm,
-//! rad and rad/s), `observation.fault_active` (whether the fault acts during this action),
-//! `action` (executed, after the calibrator, as the trace stored it), `base_action` (the
-//! backbone's, before the calibrator), and LeRobot's `timestamp`, `frame_index`,
-//! `episode_index`, `index`, `task_index`. Per episode, every column of the Parquet export
+//! Per frame: `observation.images.image` (agentview) and `observation.images.image2` (the wrist
+//! camera): LeRobot's LIBERO keys (`lerobot.envs.libero`), as the policy sees them (rotated 180°,
+//! what LeRobot's `LiberoProcessorStep` and openpi make of the raw frames, and how LeRobot's
+//! LIBERO datasets store them), videos of 256 × 256; `observation.state` (LIBERO's 8-D policy
+//! state: grip-site position, axis-angle, the two finger joints), `observation.joint_pos` and
+//! `observation.joint_vel` (arm, rad and rad/s), `observation.fault_active` (whether the fault
+//! acts during this action), `action` (executed, after the calibrator, as the trace stored it),
+//! `base_action` (the backbone's, before the calibrator), and LeRobot's `timestamp`,
+//! `frame_index`, `episode_index`, `index`, `task_index`. Per episode, every column of the Parquet export
 //! prefixed `faultgrid/` (fault, fault_kind, joint, level, outcome, success, cell_id, …).
 
 use std::collections::BTreeMap;
@@ -58,8 +60,8 @@ pub const EPISODES_PER_DATA_FILE: usize = 200;
 /// Files per chunk directory (LeRobot's default).
 pub const CHUNKS_SIZE: usize = 1000;
 
-/// The two cameras: LeRobot key and what it shows.
-pub const CAMERAS: [&str; 2] = ["observation.images.image", "observation.images.wrist_image"];
+/// The two cameras, agentview then wrist, under LeRobot's LIBERO keys.
+pub const CAMERAS: [&str; 2] = ["observation.images.image", "observation.images.image2"];
 
 /// Control rate of LIBERO, Hz.
 const CONTROL_HZ: u32 = 1000 / STEP_MS;
