@@ -153,9 +153,9 @@ pub fn run(cmd: EnvCommand) -> anyhow::Result<()> {
         EnvCommand::Tasks(args) => {
             let pack = args.open()?;
             println!(
-                "scene pack {} (hash {})",
+                "scene pack {} (hash {}, what workers on it announce and `serve --scene-pack` takes)",
                 pack.root().display(),
-                &pack.manifest().pack_hash[..16]
+                pack.manifest().pack_hash
             );
             for (name, t) in &pack.manifest().tasks {
                 println!("{name:<18} {}  {}", &t.hash[..12], t.language);
