@@ -85,7 +85,11 @@ python312() {
   done
   die "LeRobot (the dataset-export test) needs Python 3.12: install it (Debian: apt-get install python3.12-venv; or pyenv install 3.12), then rerun make test"
 }
-if [ "$what" = test ]; then side_venv lerobot "lerobot[dataset] 0.6.1 with PyTorch, ~5 GB, once" "make test" "$(python312)"; fi
+if [ "$what" = test ]; then
+  # (the venv's python links to this interpreter, so it is needed even when the venv is cached)
+  py312=$(python312) || exit 1
+  side_venv lerobot "lerobot[dataset] 0.6.1 with PyTorch, ~5 GB, once" "make test" "$py312"
+fi
 [ -e .venv ] && [ ! -L .venv ] && die ".venv exists and is not a link into the cache: move it away and rerun make setup"
 ln -sfn "$VENV" .venv
 
