@@ -57,9 +57,10 @@ pub enum ResultsCommand {
     /// (`metrics` as JSON, and each scalar one as a `metrics.<name>` column):
     /// `pandas.read_parquet(FILE)` or `polars.read_parquet(FILE)`.
     ///
-    /// `lerobot` (OUT is a new directory): the sweep's recorded episodes (spec `record`) as a
-    /// LeRobot dataset, format v3.0 (PyPI lerobot 0.6): per frame both cameras (H.264 MP4 per
-    /// episode, as the policy sees them), the 8-D LIBERO state, joint positions and velocities,
+    /// `lerobot` (OUT is a new or empty directory): the sweep's recorded episodes (spec `record`)
+    /// as a LeRobot dataset, format v3.0 (PyPI lerobot 0.6): per frame both cameras under
+    /// LeRobot's LIBERO keys `observation.images.image` and `.image2` (an H.264 MP4 per episode
+    /// and camera, as the policy sees them), the 8-D LIBERO `observation.state`, joint positions and velocities,
     /// the executed and the backbone's action, whether the fault acts; per episode its task
     /// text, fault, outcome, cell and every axis above. Frames are rendered again by replaying
     /// each stored trace in the scene pack (checked against the trace at every step; no policy
@@ -72,7 +73,7 @@ pub enum ResultsCommand {
         /// `parquet` or `lerobot`.
         #[arg(long, value_parser = ["parquet", "lerobot"], default_value = "parquet")]
         format: String,
-        /// Where to write it: a file (parquet) or a directory that does not exist yet (lerobot).
+        /// Where to write it: a file (parquet) or a new or empty directory (lerobot).
         #[arg(long)]
         out: PathBuf,
         /// lerobot: a frame every N control steps; N divides 20 (1, 2, 4, 5, 10 or 20).
