@@ -205,47 +205,22 @@ async fn a_recorded_episode_plays_in_chromium_beside_its_trace() {
 
     // The export a pandas user reads: one row per episode, the axes, the outcome, the recording.
     let parquet = dir.path().join("episodes.parquet");
-    let exported = std::process::Command::new(support::FAULTGRID)
-        .args([
-            "results",
-            "export",
-            &launched.id.to_string(),
-            "--format",
-            "parquet",
-        ])
-        .args(["--api", &api, "--out"])
-        .arg(&parquet)
-        .output()
-        .unwrap();
+    let exported = results_export(&api, launched.id, &["--format", "parquet"], &parquet);
     assert!(
         exported.status.success(),
         "{}",
         String::from_utf8_lossy(&exported.stderr)
     );
-    let python = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join(".venv-export/bin/python");
-    assert!(
-        python.exists(),
-        "{}: run `make test` (tools/setup.sh test) to make it",
-        python.display()
-    );
-    let read = std::process::Command::new(&python)
-        .arg("-c")
-        .arg(
-            "import sys, json, pandas as pd\n\
+    let read = python_json(
+        ".venv-export",
+        "import sys, json, pandas as pd\n\
              df = pd.read_parquet(sys.argv[1]).sort_values(['fault', 'episode'])\n\
              cols = ['fault', 'fault_kind', 'joint', 'episode', 'outcome', 'success', 'steps',\n\
                      'video_sha256', 'metrics.max_steps']\n\
              print(json.dumps({'columns': list(df.columns), 'rows': json.loads(df[cols].to_json(orient='records'))}))",
-        )
-        .arg(&parquet)
-        .output()
-        .unwrap();
-    assert!(
-        read.status.success(),
-        "{}",
-        String::from_utf8_lossy(&read.stderr)
+        &[parquet.as_os_str()],
+        &[],
     );
-    let read: Value = serde_json::from_slice(&read.stdout).unwrap();
     let mut want: Vec<Value> = page
         .episodes
         .iter()
@@ -412,18 +387,12 @@ async fn lerobot_export_loads_in_lerobot(
     const STRIDE: usize = 10;
     let out = dir.join("lerobot");
     let export = |stride: &str| {
-        std::process::Command::new(support::FAULTGRID)
-            .args([
-                "results",
-                "export",
-                &sweep.to_string(),
-                "--format",
-                "lerobot",
-            ])
-            .args(["--stride", stride, "--api", api, "--out"])
-            .arg(&out)
-            .output()
-            .unwrap()
+        results_export(
+            api,
+            sweep,
+            &["--format", "lerobot", "--stride", stride],
+            &out,
+        )
     };
     // A stride that does not divide the control rate is refused before anything is written.
     let bad = export("3");
@@ -445,21 +414,12 @@ async fn lerobot_export_loads_in_lerobot(
     assert!(!again.status.success());
     assert!(String::from_utf8_lossy(&again.stderr).contains("not empty"));
 
-    let python = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join(".venv-lerobot/bin/python");
-    assert!(
-        python.exists(),
-        "{}: run `make test` (tools/setup.sh test) to make it",
-        python.display()
-    );
     let frames_dir = dir.join("lerobot-frames");
     std::fs::create_dir_all(&frames_dir).unwrap();
-    let read = std::process::Command::new(&python)
-        .env("HF_HUB_OFFLINE", "1")
-        .env("HF_DATASETS_OFFLINE", "1")
-        .env("HF_HOME", dir.join("hf-home"))
-        .arg("-c")
-        .arg(
-            "import sys, json\n\
+    let hf_home = dir.join("hf-home");
+    let read = python_json(
+        ".venv-lerobot",
+        "import sys, json\n\
              import numpy as np\n\
              from lerobot.datasets.lerobot_dataset import LeRobotDataset\n\
              ds = LeRobotDataset('local/record-http', root=sys.argv[1], video_backend='pyav')\n\
@@ -476,17 +436,13 @@ async fn lerobot_export_loads_in_lerobot(
              \x20           hwc = (f[key].permute(1, 2, 0).numpy() * 255).round().astype(np.uint8)\n\
              \x20           open(f'{sys.argv[2]}/{int(f[\"episode_index\"])}-{name}.rgb', 'wb').write(hwc.tobytes())\n\
              print(json.dumps(out))",
-        )
-        .arg(&out)
-        .arg(&frames_dir)
-        .output()
-        .unwrap();
-    assert!(
-        read.status.success(),
-        "{}",
-        String::from_utf8_lossy(&read.stderr)
+        &[out.as_os_str(), frames_dir.as_os_str()],
+        &[
+            ("HF_HUB_OFFLINE", "1".as_ref()),
+            ("HF_DATASETS_OFFLINE", "1".as_ref()),
+            ("HF_HOME", hf_home.as_os_str()),
+        ],
     );
-    let read: Value = serde_json::from_slice(&read.stdout).unwrap();
     assert_eq!(read["fps"], json!(2));
 
     // The dataset's episodes are the recorded ones, ordered by cell then episode.
@@ -567,4 +523,50 @@ async fn lerobot_export_loads_in_lerobot(
         );
     }
     assert_eq!(read["len"], json!(total));
+}
+
+/// Runs `script` (`python -c`) in the cached venv `venv` (what `make test` makes) with `args` and
+/// `envs`, and parses what it prints as JSON.
+fn python_json(
+    venv: &str,
+    script: &str,
+    args: &[&std::ffi::OsStr],
+    envs: &[(&str, &std::ffi::OsStr)],
+) -> Value {
+    let python =
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join(format!("{venv}/bin/python"));
+    assert!(
+        python.exists(),
+        "{}: run `make test` (tools/setup.sh test) to make it",
+        python.display()
+    );
+    let read = std::process::Command::new(&python)
+        .envs(envs.iter().copied())
+        .arg("-c")
+        .arg(script)
+        .args(args)
+        .output()
+        .unwrap();
+    assert!(
+        read.status.success(),
+        "{}",
+        String::from_utf8_lossy(&read.stderr)
+    );
+    serde_json::from_slice(&read.stdout).unwrap()
+}
+
+/// `faultgrid results export SWEEP ARGS --out OUT` against the API at `api`.
+fn results_export(
+    api: &str,
+    sweep: i64,
+    args: &[&str],
+    out: &std::path::Path,
+) -> std::process::Output {
+    std::process::Command::new(support::FAULTGRID)
+        .args(["results", "export", &sweep.to_string()])
+        .args(args)
+        .args(["--api", api, "--out"])
+        .arg(out)
+        .output()
+        .unwrap()
 }

@@ -117,10 +117,7 @@ pub fn record_episode(
     let mut writer = VideoWriter::new(stride)?;
     let mut pending: Option<(Vec<u8>, u32)> = None;
     let t0 = Instant::now();
-    env.reset(spec.init, spec.fault)?;
-    for _ in 0..result.wait_steps {
-        env.step(&WAIT_ACTION)?;
-    }
+    start(env, spec.init, spec.fault, result.wait_steps)?;
     let mut render_s = 0.0;
     let mut encode_s = 0.0;
     let mut frame = |env: &mut LiberoEnv,
@@ -268,10 +265,7 @@ pub fn replay_trace(
             env.task().id
         )));
     }
-    env.reset(trace.init as usize, trace.fault)?;
-    for _ in 0..trace.wait_steps {
-        env.step(&WAIT_ACTION)?;
-    }
+    start(env, trace.init as usize, trace.fault, trace.wait_steps)?;
     let mut max_q_error = 0.0f64;
     for (i, a) in trace.action.iter().enumerate() {
         visit(i, env)?;
@@ -325,6 +319,21 @@ struct Replayed {
     eef: Vec<[f64; 3]>,
 }
 
+/// `env` where an episode's first action is taken: reset to `init` under `fault`, then the
+/// evaluator's `wait_steps`.
+fn start(
+    env: &mut LiberoEnv,
+    init: usize,
+    fault: FaultSpec,
+    wait_steps: u32,
+) -> Result<(), WorkerError> {
+    env.reset(init, fault)?;
+    for _ in 0..wait_steps {
+        env.step(&WAIT_ACTION)?;
+    }
+    Ok(())
+}
+
 /// `actions` applied verbatim from `init` under `fault` after the evaluator's wait steps.
 fn replay(
     env: &mut LiberoEnv,
@@ -333,10 +342,7 @@ fn replay(
     wait_steps: u32,
     actions: &[Action],
 ) -> Result<Replayed, WorkerError> {
-    env.reset(init, fault)?;
-    for _ in 0..wait_steps {
-        env.step(&WAIT_ACTION)?;
-    }
+    start(env, init, fault, wait_steps)?;
     let mut out = Replayed {
         q: Vec::with_capacity(actions.len()),
         qd: Vec::with_capacity(actions.len()),

@@ -83,10 +83,7 @@ impl SweepSource {
 pub fn export_parquet(source: &SweepSource, out: &Path) -> Result<()> {
     let (name, rows) = source.episodes()?;
     let bytes = episodes_parquet(&rows)?;
-    std::fs::write(out, &bytes).map_err(|e| WorkerError::Io {
-        path: out.to_owned(),
-        source: e,
-    })?;
+    crate::options::write_file(out, &bytes)?;
     let recorded = rows.iter().filter(|e| !e.media.is_empty()).count();
     println!(
         "wrote {} ({} episodes of sweep {} `{name}`, {recorded} with a recording; {:.1} kB)",

@@ -32,7 +32,6 @@
 //! `frame_index`, `episode_index`, `index`, `task_index`. Per episode, every column of the Parquet export
 //! prefixed `faultgrid/` (fault, fault_kind, joint, level, outcome, success, cell_id, …).
 
-use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
@@ -42,13 +41,14 @@ use faultgrid_policy::record::video::{STEP_MS, VideoWriter};
 use faultgrid_policy::record::{replay_trace, trace_from_bytes};
 use faultgrid_schemas::TaskId;
 use faultgrid_schemas::api::EpisodeRecord;
-use faultgrid_schemas::record::{MediaKind, StepTrace};
+use faultgrid_schemas::record::{MediaAddress, MediaKind, StepTrace};
 use serde_json::{Value, json};
 
 mod stats;
 
 use super::table::{Column, Leaves, Values, col, write_parquet};
 use super::{SweepSource, episode_columns};
+use crate::options;
 use stats::{PixelHistogram, Stats, vector_stats};
 
 /// The format version written (`codebase_version`).
@@ -103,11 +103,12 @@ fn io(path: &Path) -> impl FnOnce(std::io::Error) -> WorkerError + '_ {
     }
 }
 
+/// [`options::write_file`] into a directory made on the way; the bytes written.
 fn write_file(path: &Path, bytes: &[u8]) -> Result<u64> {
     if let Some(dir) = path.parent() {
         std::fs::create_dir_all(dir).map_err(io(dir))?;
     }
-    std::fs::write(path, bytes).map_err(io(path))?;
+    options::write_file(path, bytes)?;
     Ok(bytes.len() as u64)
 }
 
@@ -126,107 +127,57 @@ fn video_path(camera: &str, episode: usize) -> String {
     format!("videos/{camera}/chunk-{c:03}/file-{f:03}.mp4")
 }
 
-/// A numeric per-frame feature: its LeRobot description and how a frame's value is read.
+/// A numeric per-frame feature: its LeRobot key, dtype, dimension names and size.
 struct Feature {
     key: &'static str,
     dtype: &'static str,
-    names: Option<Vec<String>>,
+    names: Option<&'static [&'static str]>,
     dims: usize,
 }
 
-fn features() -> Vec<Feature> {
-    let joints = || Some((0..7).map(|j| format!("j{j}")).collect());
-    let action = || {
-        Some(
-            ["x", "y", "z", "roll", "pitch", "yaw", "gripper"]
-                .map(String::from)
-                .to_vec(),
-        )
-    };
-    vec![
-        Feature {
-            key: "observation.state",
-            dtype: "float32",
-            names: Some(
-                [
-                    "eef_x",
-                    "eef_y",
-                    "eef_z",
-                    "axis_angle_x",
-                    "axis_angle_y",
-                    "axis_angle_z",
-                    "gripper_q0",
-                    "gripper_q1",
-                ]
-                .map(String::from)
-                .to_vec(),
-            ),
-            dims: 8,
-        },
-        Feature {
-            key: "observation.joint_pos",
-            dtype: "float32",
-            names: joints(),
-            dims: 7,
-        },
-        Feature {
-            key: "observation.joint_vel",
-            dtype: "float32",
-            names: joints(),
-            dims: 7,
-        },
-        Feature {
-            key: "observation.fault_active",
-            dtype: "bool",
-            names: None,
-            dims: 1,
-        },
-        Feature {
-            key: "action",
-            dtype: "float32",
-            names: action(),
-            dims: 7,
-        },
-        Feature {
-            key: "base_action",
-            dtype: "float32",
-            names: action(),
-            dims: 7,
-        },
-        Feature {
-            key: "timestamp",
-            dtype: "float32",
-            names: None,
-            dims: 1,
-        },
-        Feature {
-            key: "frame_index",
-            dtype: "int64",
-            names: None,
-            dims: 1,
-        },
-        Feature {
-            key: "episode_index",
-            dtype: "int64",
-            names: None,
-            dims: 1,
-        },
-        Feature {
-            key: "index",
-            dtype: "int64",
-            names: None,
-            dims: 1,
-        },
-        Feature {
-            key: "task_index",
-            dtype: "int64",
-            names: None,
-            dims: 1,
-        },
-    ]
+const fn feature(
+    key: &'static str,
+    dtype: &'static str,
+    names: Option<&'static [&'static str]>,
+    dims: usize,
+) -> Feature {
+    Feature {
+        key,
+        dtype,
+        names,
+        dims,
+    }
 }
 
-/// One exported episode's frames: per feature (in [`features`] order) one row per frame.
+const JOINTS: &[&str] = &["j0", "j1", "j2", "j3", "j4", "j5", "j6"];
+const ACTION: &[&str] = &["x", "y", "z", "roll", "pitch", "yaw", "gripper"];
+const STATE: &[&str] = &[
+    "eef_x",
+    "eef_y",
+    "eef_z",
+    "axis_angle_x",
+    "axis_angle_y",
+    "axis_angle_z",
+    "gripper_q0",
+    "gripper_q1",
+];
+
+/// The per-frame features, in the order a frame's values are pushed (see [`export_lerobot`]).
+const FEATURES: [Feature; 11] = [
+    feature("observation.state", "float32", Some(STATE), 8),
+    feature("observation.joint_pos", "float32", Some(JOINTS), 7),
+    feature("observation.joint_vel", "float32", Some(JOINTS), 7),
+    feature("observation.fault_active", "bool", None, 1),
+    feature("action", "float32", Some(ACTION), 7),
+    feature("base_action", "float32", Some(ACTION), 7),
+    feature("timestamp", "float32", None, 1),
+    feature("frame_index", "int64", None, 1),
+    feature("episode_index", "int64", None, 1),
+    feature("index", "int64", None, 1),
+    feature("task_index", "int64", None, 1),
+];
+
+/// Frames: per feature (in [`FEATURES`] order) one row per frame.
 #[derive(Debug, Default)]
 struct Frames {
     rows: Vec<Vec<Vec<f64>>>,
@@ -236,7 +187,7 @@ struct Frames {
 impl Frames {
     fn new() -> Frames {
         Frames {
-            rows: vec![Vec::new(); features().len()],
+            rows: vec![Vec::new(); FEATURES.len()],
             images: Default::default(),
         }
     }
@@ -245,9 +196,9 @@ impl Frames {
         self.rows[0].len()
     }
 
-    fn append(&mut self, other: &Frames) {
-        for (mine, theirs) in self.rows.iter_mut().zip(&other.rows) {
-            mine.extend(theirs.iter().cloned());
+    fn append(&mut self, other: Frames) {
+        for (mine, theirs) in self.rows.iter_mut().zip(other.rows) {
+            mine.extend(theirs);
         }
         for (mine, theirs) in self.images.iter_mut().zip(&other.images) {
             mine.merge(theirs);
@@ -261,18 +212,19 @@ impl Frames {
             .zip(&self.images)
             .map(|(k, h)| (*k, h.stats()))
             .collect();
-        for (f, rows) in features().iter().zip(&self.rows) {
+        for (f, rows) in FEATURES.iter().zip(&self.rows) {
             out.push((f.key, vector_stats(rows)));
         }
         out
     }
 
-    /// The data file's columns.
-    fn columns(&self) -> Vec<Column> {
-        features()
+    /// A data file's columns: frames `range`.
+    fn columns(&self, range: std::ops::Range<usize>) -> Vec<Column> {
+        FEATURES
             .iter()
             .zip(&self.rows)
             .map(|(f, rows)| {
+                let rows = &rows[range.clone()];
                 let values = match (f.dtype, f.dims) {
                     ("bool", 1) => Values::Bool(rows.iter().map(|r| Some(r[0] != 0.0)).collect()),
                     ("int64", 1) => Values::I64(rows.iter().map(|r| Some(r[0] as i64)).collect()),
@@ -292,7 +244,7 @@ impl Frames {
 /// vector reads back as a fixed-length sequence.
 fn hf_features() -> Value {
     let mut o = serde_json::Map::new();
-    for f in features() {
+    for f in &FEATURES {
         let value = json!({ "dtype": f.dtype, "_type": "Value" });
         o.insert(
             f.key.into(),
@@ -328,7 +280,7 @@ fn info_json(fps: u32, episodes: usize, frames: usize, tasks: usize) -> Value {
             }),
         );
     }
-    for f in features() {
+    for f in &FEATURES {
         feats.insert(
             f.key.into(),
             json!({ "dtype": f.dtype, "shape": [f.dims], "names": f.names }),
@@ -493,7 +445,7 @@ pub fn export_lerobot(
     }
     let (name, rows) = source.episodes()?;
     let all = rows.len();
-    let mut recorded: Vec<(EpisodeRecord, faultgrid_schemas::record::MediaAddress)> = rows
+    let mut recorded: Vec<(EpisodeRecord, MediaAddress)> = rows
         .into_iter()
         .filter_map(|e| {
             let trace = e
@@ -526,38 +478,29 @@ pub fn export_lerobot(
     }
     // The same sweep exports the same dataset, whatever order its episodes were stored in.
     recorded.sort_by(|(a, _), (b, _)| (&a.cell_id.0, a.episode).cmp(&(&b.cell_id.0, b.episode)));
-    let total_frames: u64 = recorded
+    let (rows, traces): (Vec<EpisodeRecord>, Vec<MediaAddress>) = recorded.into_iter().unzip();
+    let total_frames: usize = rows
         .iter()
-        .map(|(e, _)| u64::from(e.steps.div_ceil(opts.stride)))
+        .map(|e| e.steps.div_ceil(opts.stride) as usize)
         .sum();
-    let bar = indicatif::ProgressBar::new(total_frames).with_style(
-        indicatif::ProgressStyle::with_template(
-            "{msg} [{bar:30}] {pos}/{len} frames, {elapsed} elapsed, ~{eta} left",
-        )
-        .expect("BUG: a valid template")
-        .progress_chars("=> "),
-    );
+    let bar = options::bar(total_frames, "frames");
     bar.set_message(format!("exporting sweep {} to LeRobot", source.sweep));
 
     let mut env: Option<LiberoEnv> = None;
-    let mut tasks: BTreeMap<String, usize> = BTreeMap::new();
+    // Task texts in order of first appearance; a text's position is its task_index.
     let mut task_order: Vec<String> = Vec::new();
     let mut metas: Vec<EpisodeMeta> = Vec::new();
-    let mut file_frames = Frames::new();
+    // Every frame: the data files are ranges of it, the overall stats its whole.
     let mut all_frames = Frames::new();
-    let (mut bytes, mut index, mut render_s, mut encode_s) = (0u64, 0usize, 0.0, 0.0);
+    let (mut bytes, mut render_s, mut encode_s) = (0u64, 0.0, 0.0);
     let mut max_q_error = 0.0f64;
-    let flush = |frames: &mut Frames, file: usize, bytes: &mut u64| -> Result<()> {
-        let table = write_parquet(
-            &frames.columns(),
-            frames.len(),
-            &[("huggingface".into(), hf_features().to_string())],
-        )?;
-        *bytes += write_file(&out.join(data_path(file)), &table)?;
-        *frames = Frames::new();
-        Ok(())
+    // Where the data file being filled starts.
+    let mut file_start = 0;
+    let writer = || {
+        let side = faultgrid_env::env::CAMERA_SIZE;
+        VideoWriter::sized(side, side, STEP_MS * opts.stride, 1)
     };
-    for (ep, (row, address)) in recorded.iter().enumerate() {
+    for (ep, (row, address)) in rows.iter().zip(&traces).enumerate() {
         let trace: StepTrace = trace_from_bytes(&source.call(source.client().media(address))?)?;
         let task_id: TaskId = trace.task;
         if env.as_ref().is_none_or(|e| e.task().id != task_id) {
@@ -565,25 +508,16 @@ pub fn export_lerobot(
         }
         let env = env.as_mut().expect("BUG: set just above");
         let text = env.task().meta.language.clone();
-        let task_index = *tasks.entry(text.clone()).or_insert_with(|| {
-            task_order.push(text.clone());
-            task_order.len() - 1
-        });
+        let task_index = match task_order.iter().position(|t| *t == text) {
+            Some(i) => i,
+            None => {
+                task_order.push(text.clone());
+                task_order.len() - 1
+            }
+        };
+        let index = all_frames.len();
         let mut frames = Frames::new();
-        let mut writers = [
-            VideoWriter::sized(
-                faultgrid_env::env::CAMERA_SIZE,
-                faultgrid_env::env::CAMERA_SIZE,
-                STEP_MS * opts.stride,
-                1,
-            )?,
-            VideoWriter::sized(
-                faultgrid_env::env::CAMERA_SIZE,
-                faultgrid_env::env::CAMERA_SIZE,
-                STEP_MS * opts.stride,
-                1,
-            )?,
-        ];
+        let mut writers = [writer()?, writer()?];
         let stride = opts.stride as usize;
         let t0 = Instant::now();
         let mut episode_encode = 0.0;
@@ -600,8 +534,8 @@ pub fn export_lerobot(
             episode_encode += e0.elapsed().as_secs_f64();
             let obs = env.observation();
             let k = frames.len();
-            // In `features()` order.
-            let values: [Vec<f64>; 11] = [
+            // In `FEATURES` order.
+            let values: [Vec<f64>; FEATURES.len()] = [
                 obs.policy_state().to_vec(),
                 obs.joint_pos.to_vec(),
                 obs.joint_vel.to_vec(),
@@ -642,16 +576,21 @@ pub fn export_lerobot(
             from_index: index,
             stats: frames.stats(),
         });
-        index += frames.len();
-        file_frames.append(&frames);
-        all_frames.append(&frames);
-        if (ep + 1) % EPISODES_PER_DATA_FILE == 0 || ep + 1 == recorded.len() {
-            flush(&mut file_frames, data_file, &mut bytes)?;
+        all_frames.append(frames);
+        if (ep + 1) % EPISODES_PER_DATA_FILE == 0 || ep + 1 == rows.len() {
+            let range = file_start..all_frames.len();
+            let table = write_parquet(
+                &all_frames.columns(range.clone()),
+                range.len(),
+                &[("huggingface".into(), hf_features().to_string())],
+            )?;
+            bytes += write_file(&out.join(data_path(data_file)), &table)?;
+            file_start = range.end;
         }
     }
     bar.finish_and_clear();
+    let index = all_frames.len();
 
-    let rows: Vec<EpisodeRecord> = recorded.iter().map(|(e, _)| e.clone()).collect();
     bytes += write_file(
         &out.join("meta/episodes/chunk-000/file-000.parquet"),
         &episodes_table(&rows, &metas, fps)?,
