@@ -46,20 +46,26 @@ fn env_run_prints_the_outcome_and_writes_the_result() {
 /// task and prints the exact command that exports them; `env run` on one such task says the same.
 #[test]
 fn tasks_missing_from_the_pack_stop_the_command_with_the_export_command() {
-    let pack = faultgrid_schemas::pack::default_dir(None);
-    let text = std::fs::read_to_string(pack.join("manifest.json")).unwrap();
-    let manifest = faultgrid_schemas::PackManifest::from_json(&text).unwrap();
+    // The default pack without libero_goal/2..9, whatever this machine has exported.
+    let dir = tempfile::tempdir().unwrap();
+    let pack = dir.path().join("partial-pack");
+    let manifest = faultgrid_schemas::pack::link_subset(
+        &faultgrid_schemas::pack::default_dir(None),
+        &pack,
+        |t| t.suite != faultgrid_schemas::Suite::LiberoGoal || t.index < 2,
+    )
+    .unwrap();
     let goal: Vec<faultgrid_schemas::TaskId> = (0..10)
         .map(|i| format!("libero_goal/{i}").parse().unwrap())
         .collect();
     let missing = manifest.missing(goal.iter().copied());
     assert!(
         !missing.is_empty() && missing.len() < 10,
-        "this test needs a pack with some libero_goal tasks, not all (the test pack)"
+        "the default pack needs libero_goal/0 or /1 (the test pack has both): {missing:?}"
     );
-    let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("eval.jsonl");
     let o = Command::new(env!("CARGO_BIN_EXE_faultgrid"))
+        .env("FAULTGRID_PACK", &pack)
         .args([
             "backbone",
             "eval",
@@ -74,14 +80,17 @@ fn tasks_missing_from_the_pack_stop_the_command_with_the_export_command() {
         .unwrap();
     assert!(!o.status.success());
     let err = String::from_utf8_lossy(&o.stderr);
+    // The pack was named by FAULTGRID_PACK, which `make pack` reads from the same shell: the
+    // command needs no prefix.
     let command = faultgrid_schemas::export_command(&missing, None);
     assert!(
-        command.starts_with("make pack TASKS=libero_goal/") && err.contains(&command),
+        command.starts_with("make pack TASKS=libero_goal/2,") && err.contains(&command),
         "expected `{command}` in: {err}"
     );
     assert!(!out.exists(), "an episode ran before the check");
 
     let o = Command::new(env!("CARGO_BIN_EXE_faultgrid"))
+        .env("FAULTGRID_PACK", &pack)
         .args(["env", "run", "--init", "0", "--task"])
         .arg(missing[0].to_string())
         .output()

@@ -119,15 +119,20 @@ async fn error_of(r: reqwest::Response) -> (StatusCode, ApiError) {
 /// is addressed under the pack's own hash.
 #[tokio::test]
 async fn launch_checks_tasks_against_the_scene_pack() {
-    let dir = faultgrid_schemas::pack::default_dir(None);
-    let text = std::fs::read_to_string(dir.join("manifest.json"))
-        .unwrap_or_else(|e| panic!("no scene pack at {} ({e}): run `make setup`", dir.display()));
-    let manifest = faultgrid_schemas::PackManifest::from_json(&text).unwrap();
+    // The default pack without libero_goal/3 and libero_10/9, whatever this machine has
+    // exported.
+    let full = faultgrid_schemas::pack::default_dir(None);
     assert!(
-        !manifest.tasks.contains_key("libero_goal/3")
-            && !manifest.tasks.contains_key("libero_10/9"),
-        "this test needs a pack without libero_goal/3 and libero_10/9 (the test pack)"
+        full.join("manifest.json").is_file(),
+        "no scene pack at {}: run `make setup`",
+        full.display()
     );
+    let keep = tempfile::tempdir().unwrap();
+    let dir = keep.path().join("partial-pack");
+    let manifest = faultgrid_schemas::pack::link_subset(&full, &dir, |t| {
+        !["libero_goal/3", "libero_10/9"].contains(&t.to_string().as_str())
+    })
+    .unwrap();
     let config = SchedulerConfig {
         pack: Some(dir.clone()),
         ..SchedulerConfig::default()
@@ -157,7 +162,7 @@ async fn launch_checks_tasks_against_the_scene_pack() {
     .collect();
     let command = faultgrid_schemas::pack::export_command_for(&missing, &dir);
     assert!(
-        command.starts_with("make pack TASKS=libero_goal/3,"),
+        command.contains(" make pack TASKS=libero_goal/3,"),
         "{command}"
     );
     assert!(

@@ -77,6 +77,30 @@ impl PackManifest {
     }
 }
 
+/// Make `to` a pack holding the tasks of the pack at `from` that `keep` accepts: its manifest
+/// without the others, beside links to `from`'s task and asset directories (nothing is copied).
+/// The tests use it to have a pack that lacks some tasks whatever the machine has exported.
+#[cfg(unix)]
+pub fn link_subset(
+    from: &Path,
+    to: &Path,
+    keep: impl Fn(TaskId) -> bool,
+) -> std::io::Result<PackManifest> {
+    let text = std::fs::read_to_string(from.join("manifest.json"))?;
+    let mut manifest = PackManifest::from_json(&text)
+        .map_err(|why| std::io::Error::new(std::io::ErrorKind::InvalidData, why))?;
+    manifest
+        .tasks
+        .retain(|id, _| id.parse().is_ok_and(|t: TaskId| keep(t)));
+    std::fs::create_dir_all(to)?;
+    for sub in ["tasks", "assets"] {
+        std::os::unix::fs::symlink(from.join(sub), to.join(sub))?;
+    }
+    let json = serde_json::to_vec_pretty(&manifest).expect("BUG: a manifest serialises");
+    std::fs::write(to.join("manifest.json"), json)?;
+    Ok(manifest)
+}
+
 /// The shared cache `make setup` fills (venv, libmujoco, packs, default checkpoints):
 /// `$FAULTGRID_CACHE`, else `~/.cache/faultgrid`.
 pub fn cache_dir() -> PathBuf {
