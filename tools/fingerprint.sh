@@ -45,7 +45,12 @@ r = json.load(open("ep.json"))
 # The stall probes (issue 17) only read the state: hashed without them, the line stays comparable
 # with fingerprints recorded before they existed.
 metrics = {k: v for k, v in r["metrics"].items() if k != "stalled_at"}
-h = hashlib.sha256(json.dumps([metrics, r.get("trajectory")], sort_keys=True).encode()).hexdigest()[:16]
+# The trajectory's actions, grip-site and joint positions: the step-trace fields added later
+# (issue 18: base actions, velocities, torques, fault flags) are left out for the same reason.
+t = r.get("trajectory")
+if t is not None:
+    t = {k: t[k] for k in ("actions", "eef_pos", "joint_pos")}
+h = hashlib.sha256(json.dumps([metrics, t], sort_keys=True).encode()).hexdigest()[:16]
 outcome = r["outcome"] if isinstance(r["outcome"], str) else r["outcome"].get("kind", str(r["outcome"]))
 print("\t".join(sys.argv[1:4] + [sys.argv[4].split(":")[0], sys.argv[5].split(":")[0], str(outcome), str(r["steps"]), str(r["replans"]), h]))
 PY

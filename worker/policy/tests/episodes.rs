@@ -224,6 +224,19 @@ fn middle_drawer(env: &LiberoEnv) -> f64 {
     joint_q(env, "wooden_cabinet_1_middle_level")
 }
 
+/// libero_goal/5: the plate pinched at its rim slips when lifted; the next grasp is taken
+/// elsewhere on the rim (scripted-v5). `scripted-v4`, grasping the same place again, failed all
+/// three of these init states at the budget.
+#[test]
+fn scripted_moves_the_plate_after_a_slip_by_grasping_it_elsewhere_and_a_locked_shoulder_stops_it() {
+    let mut env = env("libero_goal/5");
+    for init in [1, 2, 3] {
+        let r = solved(&mut env, init, 1);
+        assert!(r.steps < 200, "init {init}: {} steps", r.steps);
+    }
+    fails_at_budget(&mut env, 1, "lock:j1");
+}
+
 #[test]
 fn scripted_pulls_a_drawer_open_by_its_handle_and_a_locked_elbow_stops_it() {
     let mut env = env("libero_goal/0");

@@ -123,7 +123,7 @@ fn demonstrations_come_from_successful_real_episodes() {
         assert_eq!(s.chunk.len(), 8);
         assert!(s.features.iter().all(|v| v.is_finite()));
     }
-    assert_eq!(t.demos.expert, "scripted@scripted-v4");
+    assert_eq!(t.demos.expert, "scripted@scripted-v5");
 }
 
 #[test]

@@ -474,15 +474,7 @@ impl Drawer {
 mod tests {
     use super::*;
     use crate::scripted::skill::Skill;
-    use faultgrid_env::{LiberoEnv, ScenePack};
-    use faultgrid_schemas::FaultSpec;
-
-    fn env(task: &str) -> LiberoEnv {
-        let pack = ScenePack::open_default(None).unwrap_or_else(|e| panic!("{e}"));
-        let mut env = LiberoEnv::new(pack.load_task(task.parse().unwrap()).unwrap()).unwrap();
-        env.reset(0, FaultSpec::NONE).unwrap();
-        env
-    }
+    use crate::scripted::tests::env;
 
     fn assert_proper_rotation(r: &Matrix3<f64>) {
         assert!((r.transpose() * r - Matrix3::identity()).norm() < 1e-12);

@@ -37,7 +37,7 @@ impl Scripted {
     /// Registry name.
     pub const NAME: &'static str = "scripted";
     /// Bumped whenever a change can change an action.
-    pub const VERSION: &'static str = "4";
+    pub const VERSION: &'static str = "5";
 }
 
 impl Backbone for Scripted {
@@ -312,10 +312,18 @@ fn rollout(
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
     use faultgrid_env::ScenePack;
     use faultgrid_schemas::FaultSpec;
+
+    /// `task` of the default scene pack, reset to init state 0 without a fault.
+    pub(crate) fn env(task: &str) -> LiberoEnv {
+        let pack = ScenePack::open_default(None).unwrap_or_else(|e| panic!("{e}"));
+        let mut env = LiberoEnv::new(pack.load_task(task.parse().unwrap()).unwrap()).unwrap();
+        env.reset(0, FaultSpec::NONE).unwrap();
+        env
+    }
 
     /// The open-loop model a chunk is planned with tracks the real controller in free space:
     /// after 8 steps of one action the real grip site is within 2 cm and 0.1 rad of the
@@ -323,10 +331,7 @@ mod tests {
     /// the ideal unit-mass law), 0.06 rad on a 1.2 rad turn. Re-planning every chunk absorbs it.
     #[test]
     fn site_model_predicts_the_real_arm_in_free_space() {
-        let pack = ScenePack::open_default(None).unwrap_or_else(|e| panic!("{e}"));
-        let mut env =
-            LiberoEnv::new(pack.load_task("libero_spatial/0".parse().unwrap()).unwrap()).unwrap();
-        env.reset(0, FaultSpec::NONE).unwrap();
+        let mut env = env("libero_spatial/0");
         for _ in 0..10 {
             env.step(&crate::episode::WAIT_ACTION).unwrap();
         }

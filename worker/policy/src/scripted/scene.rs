@@ -377,16 +377,11 @@ fn is_descendant(sim: &Sim, mut b: usize, ancestor: usize) -> bool {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use faultgrid_env::ScenePack;
-    use faultgrid_schemas::FaultSpec;
 
     /// libero_goal/0 with its middle drawer pulled out over the table in front of the cabinet.
     #[test]
     fn an_open_drawer_hangs_over_the_table_and_a_low_hand_passes_under_it() {
-        let pack = ScenePack::open_default(None).unwrap_or_else(|e| panic!("{e}"));
-        let mut env =
-            LiberoEnv::new(pack.load_task("libero_goal/0".parse().unwrap()).unwrap()).unwrap();
-        env.reset(0, FaultSpec::NONE).unwrap();
+        let mut env = crate::scripted::tests::env("libero_goal/0");
         let j = env
             .sim()
             .id(mjtObj::mjOBJ_JOINT, "wooden_cabinet_1_middle_level")

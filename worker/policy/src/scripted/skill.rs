@@ -191,6 +191,9 @@ pub(crate) struct PickPlace {
     at: Progress,
     /// Grasp chosen in the last approach.
     grasp: Option<Grasp>,
+    /// Where grasps that let go during the transport held the object, relative to its centre
+    /// then: the next attempts grasp elsewhere.
+    slipped: Vec<Vector2<f64>>,
 }
 
 impl Skill {
@@ -248,6 +251,7 @@ impl Skill {
             target,
             at: Progress::new(),
             grasp: None,
+            slipped: Vec::new(),
         })))
     }
 
@@ -277,6 +281,7 @@ impl Skill {
             target: Target::Twist { turn },
             at: Progress::new(),
             grasp: None,
+            slipped: Vec::new(),
         }))))
     }
 
@@ -429,7 +434,13 @@ impl PickPlace {
             Stage::Close if self.at.count < CLOSE_STEPS / 2 && far_from_grasp => {
                 self.at.reapproach()
             }
-            Stage::Transport if !in_hand => self.at.retry(),
+            Stage::Transport if !in_hand => {
+                if let Some(g) = self.grasp {
+                    let centre = Scene::oriented_box(sim, obj).center.xy();
+                    self.slipped.push(g.point.xy() - centre);
+                }
+                self.at.retry()
+            }
             // Lowered as far as it goes (resting on the support sooner than planned): let go.
             Stage::Transport
                 if self

@@ -31,6 +31,11 @@ const BAR_COST: f64 = 0.5;
 /// Where the fingers' outer faces sit at that opening.
 const PINCH_REACH: f64 = 0.044;
 
+/// What a grasp within [`SLIPPED_RADIUS`] of one that let go of the object costs: more than any
+/// unblocked grasp's cost, less than a blocked one's.
+const SLIPPED_COST: f64 = 1.0;
+const SLIPPED_RADIUS: f64 = 0.015;
+
 /// What pinching a wall on the +f0 side costs over the -f0 side (0.01: 3.3 cm of nearness).
 const SIDE_COST: f64 = 0.01;
 
@@ -217,7 +222,14 @@ impl PickPlace {
                     PINCH_REACH
                 };
                 let b = blocked(&p, &u, reach);
-                let score = cost + 0.2 * yaw.abs() + if b { 10.0 } else { 0.0 };
+                let slipped = self
+                    .slipped
+                    .iter()
+                    .any(|&s| (p.xy() - ob.center.xy() - s).norm() < SLIPPED_RADIUS);
+                let score = cost
+                    + 0.2 * yaw.abs()
+                    + if b { 10.0 } else { 0.0 }
+                    + if slipped { SLIPPED_COST } else { 0.0 };
                 tracing::trace!(p = ?p.as_slice(), yaw, blocked = b, score, "grasp candidate");
                 (p, yaw, score, tol, open)
             })
@@ -310,6 +322,47 @@ impl PickPlace {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::scripted::skill::Skill;
+    use crate::scripted::tests::env;
+
+    /// libero_goal/5's plate, pinched at its rim: once a grasp has let go, the next one is at
+    /// another place on the rim, and a second slip moves it on again.
+    #[test]
+    fn a_grasp_that_let_go_is_not_tried_again_at_the_same_place() {
+        let env = env("libero_goal/5");
+        let scene = Scene::new(env.task(), &env).unwrap();
+        let goal = env.task().meta.goal[0].clone();
+        let Skill::PickPlace(mut skill) = Skill::for_atom(0, &goal, &scene, &env).unwrap() else {
+            panic!("the plate is picked and placed");
+        };
+        let sim = env.sim();
+        let nv = sim.m().nv as usize;
+        let (mut jacp, mut jacr) = (vec![0.0; 3 * nv], vec![0.0; 3 * nv]);
+        let eff = scene.effector(sim, &mut jacp, &mut jacr);
+        let centre = Scene::oriented_box(sim, scene.entity(&skill.object).unwrap())
+            .center
+            .xy();
+        let first = skill.choose_grasp(&scene, sim, &eff);
+        // Deterministic: asked again, the same grasp.
+        assert_eq!(skill.choose_grasp(&scene, sim, &eff).point, first.point);
+        skill.slipped.push(first.point.xy() - centre);
+        let second = skill.choose_grasp(&scene, sim, &eff);
+        let moved = (second.point.xy() - first.point.xy()).norm();
+        assert!(
+            moved >= SLIPPED_RADIUS,
+            "the same place again: {moved} m away"
+        );
+        // Still a rim pinch of this plate, not a blocked candidate.
+        assert!(
+            ((second.point.xy() - centre).norm() - (first.point.xy() - centre).norm()).abs()
+                < 0.005
+        );
+        skill.slipped.push(second.point.xy() - centre);
+        let third = skill.choose_grasp(&scene, sim, &eff);
+        for earlier in [first.point, second.point] {
+            assert!((third.point.xy() - earlier.xy()).norm() >= SLIPPED_RADIUS);
+        }
+    }
 
     #[test]
     fn align_yaw_takes_the_shorter_turn_either_sign() {
