@@ -122,7 +122,7 @@ async fn teacher_rollouts_collected_as_a_sweep_equal_a_local_collection() {
     let spec = SweepSpec::from_toml_str(
         r#"
 name = "teacher"
-suites = ["libero_spatial"]
+suites = ["libero_object"]
 tasks = [0]
 episodes = 2
 joints = [2, 4]
@@ -157,7 +157,7 @@ calibrators = ["jparc-teacher"]
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let remote = Dataset::load(&out).unwrap();
 
-    let mut opts = CollectOptions::study(vec!["libero_spatial/0".parse().unwrap()], vec![0, 1], 2);
+    let mut opts = CollectOptions::study(vec!["libero_object/0".parse().unwrap()], vec![0, 1], 2);
     opts.joints = vec![2, 4];
     let scripted = faultgrid_policy::registry::backbone(
         &faultgrid_schemas::BackboneSpec::Scripted,
@@ -189,7 +189,13 @@ calibrators = ["jparc-teacher"]
             (v["group"].as_str().unwrap().to_owned(), v)
         })
         .collect();
+    // (scripted-v5 with the teacher solves three of the four locked rollouts of libero_object/0
+    // from init states 0 and 1, so there are teacher steps to count.)
     let kept: Vec<_> = remote.kept_teacher().collect();
+    assert!(
+        !kept.is_empty(),
+        "no successful teacher rollout to diagnose"
+    );
     let steps: usize = kept.iter().map(|r| r.rows[1] - r.rows[0]).sum();
     let nonzero = kept
         .iter()
@@ -199,13 +205,11 @@ calibrators = ["jparc-teacher"]
     let all = &groups["all locks"];
     assert_eq!(all["rollouts"], kept.len());
     assert_eq!(all["steps"], steps);
-    if steps > 0 {
-        let share = all["nonzero_share"].as_f64().unwrap();
-        assert!(
-            (share - nonzero as f64 / steps as f64).abs() < 1e-12,
-            "{all}"
-        );
-    }
+    let share = all["nonzero_share"].as_f64().unwrap();
+    assert!(
+        (share - nonzero as f64 / steps as f64).abs() < 1e-12,
+        "{all}"
+    );
     let free = &groups["fault-free"];
     let references = remote
         .meta

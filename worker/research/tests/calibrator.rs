@@ -28,6 +28,9 @@ use faultgrid_schemas::{FaultKind, FaultSpec, TeacherRule};
 use indicatif::ProgressBar;
 
 const TASK: &str = "libero_spatial/0";
+/// The task of the training dataset: `scripted` (v5) with the teacher solves lock:j4 from both
+/// init states 0 and 1 and lock:j2 from init 1 here; on libero_spatial/0 it solves neither.
+const DATA_TASK: &str = "libero_object/0";
 
 fn pack() -> ScenePack {
     ScenePack::open_default(None).unwrap_or_else(|e| panic!("{e}"))
@@ -316,12 +319,12 @@ fn a_synchronised_twin_continues_exactly_as_the_original() {
     }
 }
 
-/// A small dataset (scripted, one task, two inits, two locked joints), collected once.
+/// A small dataset (scripted, [`DATA_TASK`], two inits, two locked joints), collected once.
 fn dataset() -> &'static Dataset {
     static D: OnceLock<Dataset> = OnceLock::new();
     D.get_or_init(|| {
-        let mut opts = CollectOptions::study(vec![TASK.parse().unwrap()], vec![0, 1], 2);
-        opts.joints = vec![2, 4]; // scripted + teacher solves lock:j4 here, not lock:j2
+        let mut opts = CollectOptions::study(vec![DATA_TASK.parse().unwrap()], vec![0, 1], 2);
+        opts.joints = vec![2, 4];
         collect(&pack(), scripted().as_ref(), &opts, &ProgressBar::hidden())
             .unwrap_or_else(|e| panic!("{e}"))
     })
@@ -341,7 +344,7 @@ fn collection_pairs_reference_and_teacher_rollouts_and_round_trips() {
     for r in &refs {
         assert!(
             r.success,
-            "scripted solves {TASK} fault-free from init {}",
+            "scripted solves {DATA_TASK} fault-free from init {}",
             r.init
         );
     }
@@ -395,7 +398,7 @@ fn collection_pairs_reference_and_teacher_rollouts_and_round_trips() {
     for r in two.meta.rollouts.iter_mut().filter(|r| r.init == 0) {
         r.task = "libero_goal/0".into();
     }
-    let part = two.restrict(|t| t == TASK);
+    let part = two.restrict(|t| t == DATA_TASK);
     let init1: Vec<_> = ds.meta.rollouts.iter().filter(|r| r.init == 1).collect();
     assert_eq!(part.meta.rollouts.len(), init1.len());
     assert_eq!(part.meta.rollouts[0].rows[0], 0);
