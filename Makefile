@@ -16,7 +16,7 @@ pack:
 
 ## The default `bc` checkpoint (what `bc` in a spec resolves to), trained when missing, with
 ## progress bars: exports the four suites (as make setup-all does), builds, collects 2,000
-## demonstration episodes and trains (worker/BC.md: about 12 + 18 min on 2 cores). FAULTGRID_BC
+## demonstration episodes and trains (worker/BC.md: 18 min on 2 cores, measured 2026-12-25). FAULTGRID_BC
 ## or FAULTGRID_CACHE move it, as they move `bc`.
 bc:
 	@tools/setup.sh pack libero_spatial,libero_object,libero_goal,libero_10
