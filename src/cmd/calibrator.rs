@@ -161,6 +161,14 @@ pub struct CollectArgs {
     /// `jparc-teacher:RULE`.
     #[arg(long, default_value = "paper", conflicts_with = "from_sweep")]
     teacher: TeacherRule,
+    /// A DAgger round (beyond the study): after each successful teacher rollout, roll out this
+    /// calibrator (e.g. `jparc:ckpt-g`, trained on an earlier collection) from the same init
+    /// state under the same lock, and label every step with what the teacher would have done
+    /// there. `calibrator train` on the result trains on the teacher's rollouts and these
+    /// (`r* = a_teacher − a_base` at the states the calibrator reached); the round is recorded in
+    /// dataset.json and the checkpoint.
+    #[arg(long, conflicts_with = "from_sweep")]
+    drive: Option<CalibratorSpec>,
     #[command(flatten)]
     jobs: JobsArgs,
     /// Dataset directory.
@@ -190,6 +198,7 @@ impl From<CollectArgs> for CollectCmdOptions {
             joints: a.joints,
             tau: a.tau,
             teacher: a.teacher,
+            drive: a.drive,
             jobs: a.jobs.jobs,
             out: a.out,
             from_sweep,

@@ -22,6 +22,8 @@ pub const DATASET_FORMAT: u32 = 1;
 
 /// One `lock:jK` rollout from `init` driven by the teacher toward `reference` (the grip site
 /// before each step of a fault-free rollout, then after its last); its result and logged rows.
+/// With `drive`, that calibrator drives instead (a DAgger round) and the teacher's actions are
+/// the rows' labels.
 #[allow(clippy::too_many_arguments)]
 pub fn teacher_rollout(
     env: &mut LiberoEnv,
@@ -33,6 +35,7 @@ pub fn teacher_rollout(
     reference: &[[f64; 3]],
     tau: f64,
     rule: TeacherRule,
+    drive: Option<Arc<dyn Calibrator>>,
 ) -> Result<(EpisodeResult, Vec<StepRow>)> {
     twin.lock()
         .expect("BUG: no panics while held")
@@ -46,6 +49,7 @@ pub fn teacher_rollout(
             tau,
             rule,
         }),
+        drive,
     };
     let spec = EpisodeSpec {
         init,
@@ -74,6 +78,7 @@ pub fn reference_rollout(
         &Logger {
             sink: Arc::clone(&sink),
             teacher: None,
+            drive: None,
         },
         &EpisodeSpec {
             init,
@@ -199,6 +204,7 @@ impl Calibrator for Teacher {
                 tau: self.tau,
                 rule: self.rule,
             }),
+            drive: None,
         };
         let mut attachment = serde_json::json!({
             "format": DATASET_FORMAT,
@@ -255,7 +261,7 @@ pub fn encode_rows(rows: &[StepRow]) -> serde_json::Value {
     let chunk_at: Vec<usize> = (0..rows.len())
         .filter(|&i| rows[i].chunk.is_some())
         .collect();
-    serde_json::json!({
+    let mut v = serde_json::json!({
         "n": rows.len(),
         "base": b64(rows.iter().flat_map(|r| r.base)),
         "exec": b64(rows.iter().flat_map(|r| r.exec)),
@@ -265,7 +271,13 @@ pub fn encode_rows(rows: &[StepRow]) -> serde_json::Value {
         "chunk_at": chunk_at,
         "chunk_len": chunk_at.first().map_or(0, |&i| rows[i].chunk.as_ref().map_or(0, Vec::len)),
         "chunks": b64(chunk_at.iter().flat_map(|&i| rows[i].chunk.iter().flatten().flatten().copied().collect::<Vec<_>>())),
-    })
+    });
+    // Labels only where they differ from what ran (DAgger rows), so every other attachment is
+    // what it always was.
+    if rows.iter().any(|r| r.label != r.exec) {
+        v["label"] = b64(rows.iter().flat_map(|r| r.label)).into();
+    }
+    v
 }
 
 /// The inverse of [`encode_rows`].
@@ -290,6 +302,11 @@ pub fn decode_rows(v: &serde_json::Value) -> Result<Vec<StepRow>> {
         field("eef", 3)?,
         field("reference", 3)?,
     );
+    let label = if v["label"].is_null() {
+        exec.clone()
+    } else {
+        field("label", 7)?
+    };
     let at: Vec<usize> = v["chunk_at"]
         .as_array()
         .ok_or_else(|| bad("no `chunk_at`"))?
@@ -312,6 +329,7 @@ pub fn decode_rows(v: &serde_json::Value) -> Result<Vec<StepRow>> {
         .map(|i| StepRow {
             base: arr(&base[7 * i..7 * i + 7]),
             exec: arr(&exec[7 * i..7 * i + 7]),
+            label: arr(&label[7 * i..7 * i + 7]),
             state: state[STATE_DIM * i..STATE_DIM * (i + 1)]
                 .try_into()
                 .expect("BUG: sliced"),

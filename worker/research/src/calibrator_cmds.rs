@@ -7,6 +7,7 @@ use std::fmt;
 use std::ops::Range;
 use std::path::PathBuf;
 use std::str::FromStr;
+use std::sync::Arc;
 
 use faultgrid_env::ScenePack;
 use faultgrid_schemas::{BackboneSpec, CalibratorSpec, FaultKind, FaultSpec, Suite, TeacherRule};
@@ -39,6 +40,8 @@ pub struct CollectCmdOptions {
     pub tau: f64,
     /// The teacher's rule (the study's: [`TeacherRule::PAPER`]).
     pub teacher: TeacherRule,
+    /// A DAgger round: the calibrator that drives after each successful teacher rollout.
+    pub drive: Option<CalibratorSpec>,
     /// Threads, each with its own env.
     pub jobs: usize,
     /// Dataset directory.
@@ -343,8 +346,14 @@ pub fn collect_cmd(a: &CollectCmdOptions) -> Result<()> {
             opts.joints = joints_or_default(&a.joints);
             opts.tau = a.tau;
             opts.rule = a.teacher;
+            if let Some(spec) = &a.drive {
+                let c: Arc<dyn Calibrator> = Arc::from(registry::calibrator(spec)?);
+                let id = c.identity();
+                opts.drive = Some((format!("{}@{}", id.name, id.checkpoint), c));
+            }
+            let per_joint = if opts.drive.is_some() { 2 } else { 1 };
             let bar = bar(
-                opts.tasks.len() * opts.inits.len() * (1 + opts.joints.len()),
+                opts.tasks.len() * opts.inits.len() * (1 + per_joint * opts.joints.len()),
                 "rollouts",
             );
             let ds = collect(&pack, backbone.as_ref(), &opts, &bar)?;
@@ -359,7 +368,7 @@ pub fn collect_cmd(a: &CollectCmdOptions) -> Result<()> {
         .meta
         .rollouts
         .iter()
-        .filter(|r| r.joint.is_some())
+        .filter(|r| r.joint.is_some() && !r.driven)
         .collect();
     println!(
         "{} rows; reference rollouts {okref}/{nref} successful; teacher rollouts {}/{} successful (kept); saved {}",
@@ -378,6 +387,15 @@ pub fn collect_cmd(a: &CollectCmdOptions) -> Result<()> {
     }
     for (j, (n, k)) in by_joint {
         println!("  lock:j{j}  teacher {k}/{n}");
+    }
+    let driven: Vec<_> = ds.driven().collect();
+    if !driven.is_empty() {
+        println!(
+            "DAgger rollouts driven by {}: {}/{} successful (all trained on, labelled by the teacher)",
+            ds.meta.drive.as_deref().unwrap_or("?"),
+            driven.iter().filter(|r| r.success).count(),
+            driven.len()
+        );
     }
     Ok(())
 }

@@ -418,6 +418,106 @@ fn collection_pairs_reference_and_teacher_rollouts_and_round_trips() {
     );
 }
 
+/// A DAgger round on the small dataset's tasks (`collect --drive`, CIK driving): the reference
+/// and teacher rollouts are the plain collection's bit for bit, each successful teacher rollout
+/// is followed by one driven rollout from the same init under the same lock (none after a failed
+/// one), the labels survive a save and load (the plain dataset writes no `label` array), and
+/// the residual trains on the driven chunks too, the round recorded in its checkpoint.
+#[test]
+fn a_dagger_round_adds_driven_rollouts_labelled_by_the_teacher() {
+    use std::sync::Arc;
+    let plain = dataset();
+    let mut opts = CollectOptions::study(vec![DATA_TASK.parse().unwrap()], vec![0, 1], 2);
+    opts.joints = vec![2, 4];
+    opts.drive = Some(("cik@none".into(), Arc::new(Cik::default())));
+    let ds = collect(&pack(), scripted().as_ref(), &opts, &ProgressBar::hidden())
+        .unwrap_or_else(|e| panic!("{e}"));
+    assert_eq!(ds.meta.drive.as_deref(), Some("cik@none"));
+    let own: Vec<_> = ds.meta.rollouts.iter().filter(|r| !r.driven).collect();
+    assert_eq!(own.len(), plain.meta.rollouts.len());
+    for (a, b) in own.iter().zip(&plain.meta.rollouts) {
+        assert_eq!((&a.fault, a.init, a.success), (&b.fault, b.init, b.success));
+        assert!(
+            ds.rows[a.rows[0]..a.rows[1]] == plain.rows[b.rows[0]..b.rows[1]],
+            "{} init {}: the teacher's rows are the plain collection's",
+            a.fault,
+            a.init
+        );
+    }
+    let driven: Vec<_> = ds.driven().collect();
+    assert_eq!(driven.len(), plain.kept_teacher().count());
+    assert!(
+        !driven.is_empty(),
+        "the teacher solved something to follow up"
+    );
+    for (i, r) in ds
+        .meta
+        .rollouts
+        .iter()
+        .enumerate()
+        .filter(|(_, r)| r.driven)
+    {
+        let before = &ds.meta.rollouts[i - 1];
+        assert!(
+            !before.driven && before.success && (before.init, before.joint) == (r.init, r.joint),
+            "a driven rollout follows its successful teacher rollout"
+        );
+    }
+    let relabelled = driven
+        .iter()
+        .flat_map(|r| &ds.rows[r.rows[0]..r.rows[1]])
+        .filter(|row| row.label != row.exec)
+        .count();
+    assert!(relabelled > 0, "the teacher disagreed with CIK somewhere");
+
+    let (with, without) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+    ds.save(with.path()).unwrap();
+    plain.save(without.path()).unwrap();
+    let names = |d: &std::path::Path| -> Vec<String> {
+        let t =
+            candle_core::safetensors::load(d.join("rows.safetensors"), &candle_core::Device::Cpu)
+                .unwrap();
+        t.keys().cloned().collect()
+    };
+    assert!(names(with.path()).contains(&"label".to_owned()));
+    assert!(!names(without.path()).contains(&"label".to_owned()));
+    let back = Dataset::load(with.path()).unwrap();
+    assert_eq!(back.meta, ds.meta);
+    assert!(back.rows == ds.rows, "labels and rows round trip");
+
+    let opts = FitOptions {
+        epochs: 1,
+        batch_size: 64,
+        lr: 1e-3,
+        weight_decay: 0.0,
+        seed: 0,
+        stride: 6,
+    };
+    let (enc, enc_tensors, _) =
+        train_encoder(plain, EncoderShape::PAPER, &opts, &ProgressBar::hidden()).unwrap();
+    let train = |d: &Dataset| {
+        train_residual(
+            d,
+            &enc,
+            &enc_tensors,
+            ResidualShape::CPU,
+            false,
+            &opts,
+            &ProgressBar::hidden(),
+        )
+        .unwrap()
+    };
+    let (m0, _, r0) = train(plain);
+    let (m1, _, r1) = train(&ds);
+    let chunks: usize = driven.iter().map(|r| r.chunks[1] - r.chunks[0]).sum();
+    assert_eq!(r1.samples, r0.samples + chunks);
+    assert!(m0.config.training["residual"].get("dagger").is_none());
+    assert_eq!(
+        m1.config.training["residual"]["dagger"]["driven_rollouts"],
+        driven.len()
+    );
+}
+
 #[test]
 fn both_training_stages_lower_their_loss() {
     let ds = dataset();
@@ -627,7 +727,7 @@ fn a_gate_zeroes_the_residual_below_the_encoders_fault_probability_and_changes_n
 /// it, at the ±1 clip, and past the reference's end.
 #[test]
 fn the_teacher_logs_what_it_compared_and_executes_the_clipped_redirect_step_by_step() {
-    let c = replay_teacher(TeacherRule::PAPER);
+    let c = replay_teacher(TeacherRule::PAPER, None);
     for (what, n) in [
         ("inside the tube", c.inside),
         ("outside it", c.outside),
@@ -645,8 +745,8 @@ fn the_teacher_logs_what_it_compared_and_executes_the_clipped_redirect_step_by_s
 #[test]
 fn a_teacher_rule_beyond_the_study_changes_the_waypoint_and_the_redirect_and_nothing_else() {
     let rule: TeacherRule = "speed,window=4".parse().unwrap();
-    let c = replay_teacher(rule);
-    let paper = replay_teacher(TeacherRule::PAPER);
+    let c = replay_teacher(rule, None);
+    let paper = replay_teacher(TeacherRule::PAPER, None);
     assert!(
         c.off_next > 0,
         "the window chose another waypoint somewhere"
@@ -658,6 +758,54 @@ fn a_teacher_rule_beyond_the_study_changes_the_waypoint_and_the_redirect_and_not
     );
 }
 
+/// A DAgger rollout (`calibrator collect --drive`): the driving calibrator (CIK here, which
+/// needs no checkpoint) runs exactly what it runs alone from the same init state under the same
+/// lock, step for step and to the same outcome, while every row's label is the study's teacher
+/// action at the state the driver reached (the replay recomputes it); the labels differ from
+/// what ran, and a teacher-driven rollout's labels are what ran, bit for bit.
+#[test]
+fn a_dagger_rollout_runs_the_driver_and_labels_every_step_with_the_teacher() {
+    use std::sync::Arc;
+    let drive: Arc<dyn Calibrator> = Arc::new(Cik::default());
+    let c = replay_teacher(TeacherRule::PAPER, Some(Arc::clone(&drive)));
+    assert!(c.outside > 0 && c.inside > 0, "{c:?}");
+    assert!(
+        c.label_differs > 0,
+        "the teacher disagrees with CIK somewhere: {c:?}"
+    );
+
+    // The same driver alone, same init and lock: the same actions ran.
+    let (init, joint) = (0, 2);
+    let alone = run(
+        &mut env(),
+        drive.as_ref(),
+        FaultSpec::new(FaultKind::Lock, joint),
+        init,
+    );
+    let traj = alone.trajectory.expect("recorded");
+    assert_eq!(
+        c.executed.0.len(),
+        traj.actions.len(),
+        "{:?}",
+        alone.outcome
+    );
+    assert!(
+        c.executed.0 == traj.actions,
+        "the driver's actions, bit for bit"
+    );
+    assert_eq!(c.success, alone.outcome.is_success());
+}
+
+/// Actions, printed as their count.
+#[derive(Default, PartialEq)]
+struct Executed(Vec<faultgrid_policy::backbone::Action>);
+
+impl std::fmt::Debug for Executed {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{} actions", self.0.len())
+    }
+}
+
 /// What [`replay_teacher`] saw.
 #[derive(Debug, Default)]
 struct TeacherSteps {
@@ -667,6 +815,12 @@ struct TeacherSteps {
     past: usize,
     /// Steps compared with a waypoint other than `i + 1`.
     off_next: usize,
+    /// Steps whose label is not what ran (a DAgger rollout's).
+    label_differs: usize,
+    /// What ran, step by step.
+    executed: Executed,
+    /// The rollout's verdict.
+    success: bool,
 }
 
 /// A real teacher rollout (scripted, libero_spatial/0, init 0, `lock:j2`) under `rule`, replayed
@@ -674,8 +828,12 @@ struct TeacherSteps {
 /// env's bit for bit; the waypoint compared with is the reference's (waypoint `i + 1`, or the
 /// nearest within the rule's window) while there is one, and where a twin synchronised to the
 /// faulted state went under the base action after that; what ran is `clip` of the rule's
-/// redirect (Eq. 4, or at the base's speed), rotation and gripper the base's.
-fn replay_teacher(rule: TeacherRule) -> TeacherSteps {
+/// redirect (Eq. 4, or at the base's speed), rotation and gripper the base's. With `drive`, that
+/// calibrator drives (a DAgger rollout) and the teacher's action is each row's label instead.
+fn replay_teacher(
+    rule: TeacherRule,
+    drive: Option<std::sync::Arc<dyn Calibrator>>,
+) -> TeacherSteps {
     use faultgrid_policy::calibrator::clip;
     use faultgrid_policy::calibrator::jparc::teacher::{EPS, TAU_DEMO, norm, teacher_xyz};
     use faultgrid_policy::collect::{reference_rollout, teacher_rollout, waypoints};
@@ -700,10 +858,11 @@ fn replay_teacher(rule: TeacherRule) -> TeacherSteps {
         &reference,
         TAU_DEMO,
         rule,
+        drive.clone(),
     )
     .unwrap();
     assert!(
-        rows.len() >= reference.len(),
+        drive.is_some() || rows.len() >= reference.len(),
         "the teacher rollout outlasts its reference ({} rows, {} waypoints, {:?})",
         rows.len(),
         reference.len(),
@@ -753,15 +912,19 @@ fn replay_teacher(rule: TeacherRule) -> TeacherSteps {
         let mut want = row.base;
         want[..3].copy_from_slice(&xyz);
         let want = clip(want);
-        assert_eq!(row.exec, want, "step {i}: what ran");
+        assert_eq!(row.label, want, "step {i}: the teacher's action");
+        if drive.is_none() {
+            assert_eq!(row.exec, row.label, "step {i}: what ran is the teacher's");
+        }
+        c.label_differs += usize::from(row.exec != row.label);
         assert_eq!(
-            row.exec[3..],
+            row.label[3..],
             row.base[3..],
             "step {i}: rotation and gripper"
         );
         if d <= TAU_DEMO {
             c.inside += 1;
-            assert_eq!(row.exec[..3], row.base[..3], "step {i}: inside the tube");
+            assert_eq!(row.label[..3], row.base[..3], "step {i}: inside the tube");
         } else {
             c.outside += 1;
             if xyz.iter().any(|v| v.abs() > 1.0) {
@@ -769,7 +932,9 @@ fn replay_teacher(rule: TeacherRule) -> TeacherSteps {
             }
         }
         replay.step(&row.exec).unwrap();
+        c.executed.0.push(row.exec);
     }
+    c.success = t.outcome.is_success();
     eprintln!("{rule}: {} steps, {c:?}", rows.len());
     c
 }

@@ -6,9 +6,15 @@
 //! residual calibrator trains on the successful teacher rollouts; the regime encoder on all of
 //! them, reference rollouts labelled fault-free.
 //!
+//! A DAgger round (beyond the study, [`CollectOptions::drive`]) adds, after each successful
+//! teacher rollout, one from the same init state under the same lock driven by a calibrator
+//! trained earlier, each step labelled with the teacher's action at the state the calibrator
+//! reached; the residual trains on those too ([`Rollout::driven`]).
+//!
 //! A dataset is a directory: `dataset.json` ([`DatasetMeta`]: the rollouts and where their rows
 //! are) and `rows.safetensors` (per-step arrays `base`, `exec`, `state`, `eef`, `reference`
-//! of shape `[N, ·]`, and `chunk_base [C, K, 7]` with `chunk_row [C]`).
+//! of shape `[N, ·]`, `label` only where a row's label is not `exec` (DAgger rows), and
+//! `chunk_base [C, K, 7]` with `chunk_row [C]`).
 
 use std::collections::HashMap;
 use std::path::Path;
@@ -22,6 +28,7 @@ use indicatif::ProgressBar;
 use serde::{Deserialize, Serialize};
 
 use faultgrid_policy::backbone::{Action, Backbone, ChunkConfig};
+use faultgrid_policy::calibrator::Calibrator;
 use faultgrid_policy::calibrator::jparc::teacher::{StepRow, TAU_DEMO};
 use faultgrid_policy::calibrator::jparc::tokens::STATE_DIM;
 use faultgrid_policy::collect::{
@@ -34,7 +41,7 @@ use faultgrid_policy::pool::run_on_envs;
 pub const TRAIN_JOINTS: [u8; 5] = [0, 2, 4, 5, 6];
 
 /// What to collect.
-#[derive(Debug, Clone)]
+#[derive(Clone)]
 pub struct CollectOptions {
     /// Tasks.
     pub tasks: Vec<TaskId>,
@@ -48,6 +55,10 @@ pub struct CollectOptions {
     pub rule: TeacherRule,
     /// Worker threads, one env each.
     pub jobs: usize,
+    /// A DAgger round (issue 15, beyond the study): after each successful teacher rollout, one
+    /// more from the same init state under the same lock driven by this calibrator (its name
+    /// and the calibrator), every step labelled with the teacher's action there.
+    pub drive: Option<(String, Arc<dyn Calibrator>)>,
 }
 
 /// One logged rollout.
@@ -61,6 +72,10 @@ pub struct Rollout {
     pub fault: String,
     /// The locked joint, for teacher rollouts.
     pub joint: Option<u8>,
+    /// Driven by [`DatasetMeta::drive`] and labelled by the teacher (a DAgger rollout) rather
+    /// than driven by the teacher; absent in datasets without DAgger rollouts.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub driven: bool,
     /// Whether the task was solved.
     pub success: bool,
     /// Rows `[start, end)` in the row arrays.
@@ -84,6 +99,9 @@ pub struct DatasetMeta {
     /// `dataset.json` is what it always was.
     #[serde(default, skip_serializing_if = "TeacherRule::is_paper")]
     pub teacher: TeacherRule,
+    /// The calibrator that drove the DAgger rollouts (`jparc@<checkpoint>`), if any.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub drive: Option<String>,
     /// Chunk length `K` of every stored base chunk.
     pub chunk_len: usize,
     /// Every rollout, in collection order.
@@ -109,7 +127,8 @@ struct Job {
     init: usize,
 }
 
-type Logged = (String, Option<u8>, bool, Vec<StepRow>);
+/// One logged rollout: fault, locked joint, driven (DAgger), success, rows.
+type Logged = (String, Option<u8>, bool, bool, Vec<StepRow>);
 
 /// Collect the paired rollouts on `opts.jobs` threads. `bar` advances once per rollout.
 pub fn collect(
@@ -149,6 +168,7 @@ pub fn collect(
             scene_pack: pack.manifest().pack_hash.clone(),
             tau: opts.tau,
             teacher: opts.rule,
+            drive: opts.drive.as_ref().map(|(name, _)| name.clone()),
             chunk_len: chunk.chunk_len,
             rollouts: Vec::new(),
         },
@@ -156,9 +176,9 @@ pub fn collect(
         chunk_row: Vec::new(),
     };
     for (job, logged) in jobs.iter().zip(results) {
-        for (fault, joint, success, rows) in logged {
+        for (fault, joint, driven, success, rows) in logged {
             let task = opts.tasks[job.task].to_string();
-            ds.push_rollout(task, job.init, fault, joint, success, rows);
+            ds.push_rollout(task, job.init, fault, joint, driven, success, rows);
         }
     }
     Ok(ds)
@@ -184,15 +204,16 @@ fn rollouts_for(
         )));
     }
     let reference = waypoints(&rows, r.metrics.final_eef_pos);
-    let mut out = vec![("none".to_owned(), None, r.success, rows)];
+    let mut out = vec![("none".to_owned(), None, false, r.success, rows)];
+    let per_joint = if opts.drive.is_some() { 2 } else { 1 };
     if !r.success {
         // No fault-free trajectory to follow: the teacher has nothing to teach here.
-        bar.inc(opts.joints.len() as u64);
+        bar.inc((per_joint * opts.joints.len()) as u64);
         return Ok(out);
     }
     for &j in &opts.joints {
         let (r, rows) = teacher_rollout(
-            env, twin, backbone, init, chunk, j, &reference, opts.tau, opts.rule,
+            env, twin, backbone, init, chunk, j, &reference, opts.tau, opts.rule, None,
         )?;
         bar.inc(1);
         if r.success {
@@ -202,7 +223,27 @@ fn rollouts_for(
             "{} successful teacher rollouts",
             kept.load(Ordering::Relaxed)
         ));
-        out.push((r.fault.to_string(), Some(j), r.success, rows));
+        let taught = r.success;
+        out.push((r.fault.to_string(), Some(j), false, r.success, rows));
+        if let Some((_, drive)) = &opts.drive {
+            // Only where the teacher solved it: its labels lead somewhere from this init.
+            if taught {
+                let (r, rows) = teacher_rollout(
+                    env,
+                    twin,
+                    backbone,
+                    init,
+                    chunk,
+                    j,
+                    &reference,
+                    opts.tau,
+                    opts.rule,
+                    Some(Arc::clone(drive)),
+                )?;
+                out.push((r.fault.to_string(), Some(j), true, r.success, rows));
+            }
+            bar.inc(1);
+        }
     }
     Ok(out)
 }
@@ -224,6 +265,7 @@ impl Dataset {
                 scene_pack,
                 tau: TAU_DEMO,
                 teacher: TeacherRule::PAPER,
+                drive: None,
                 chunk_len: ChunkConfig::STUDY.chunk_len,
                 rollouts: Vec::new(),
             },
@@ -254,7 +296,7 @@ impl Dataset {
                 |ds: &mut Dataset, part: &serde_json::Value, fault: String, joint| -> Result<()> {
                     let rows = decode_rows(&part["rows"])?;
                     let success = part["success"].as_bool().unwrap_or(false);
-                    ds.push_rollout(task.clone(), init, fault, joint, success, rows);
+                    ds.push_rollout(task.clone(), init, fault, joint, false, success, rows);
                     Ok(())
                 };
             if last_ref.as_ref() != Some(&(task.clone(), init)) {
@@ -274,12 +316,14 @@ impl Dataset {
     }
 
     /// Append one rollout's rows.
+    #[allow(clippy::too_many_arguments)]
     fn push_rollout(
         &mut self,
         task: String,
         init: usize,
         fault: String,
         joint: Option<u8>,
+        driven: bool,
         success: bool,
         rows: Vec<StepRow>,
     ) {
@@ -295,6 +339,7 @@ impl Dataset {
             init,
             fault,
             joint,
+            driven,
             success,
             rows: [r0, self.rows.len()],
             chunks: [c0, self.chunk_row.len()],
@@ -328,6 +373,11 @@ impl Dataset {
         let mut t: HashMap<String, Tensor> = HashMap::new();
         t.insert("base".into(), flat(&|r| r.base.to_vec(), 7)?);
         t.insert("exec".into(), flat(&|r| r.exec.to_vec(), 7)?);
+        // Labels only where some differ from what ran (DAgger rows): every other dataset's
+        // files are what they always were.
+        if self.rows.iter().any(|r| r.label != r.exec) {
+            t.insert("label".into(), flat(&|r| r.label.to_vec(), 7)?);
+        }
         t.insert("state".into(), flat(&|r| r.state.to_vec(), STATE_DIM)?);
         t.insert("eef".into(), flat(&|r| r.eef.to_vec(), 3)?);
         t.insert("reference".into(), flat(&|r| r.reference.to_vec(), 3)?);
@@ -397,6 +447,10 @@ impl Dataset {
             get("eef", 3)?,
             get("reference", 3)?,
         );
+        let label = match t.get("label") {
+            None => exec.clone(),
+            Some(_) => get("label", 7)?,
+        };
         let chunk_row: Vec<usize> = t
             .get("chunk_row")
             .ok_or_else(|| corrupt("tensor `chunk_row` missing".into()))?
@@ -410,9 +464,15 @@ impl Dataset {
             .to_dtype(DType::F64)?
             .to_vec3()?;
         let n = base.len();
-        if [exec.len(), state.len(), eef.len(), reference.len()]
-            .iter()
-            .any(|&m| m != n)
+        if [
+            exec.len(),
+            label.len(),
+            state.len(),
+            eef.len(),
+            reference.len(),
+        ]
+        .iter()
+        .any(|&m| m != n)
             || chunk_base.len() != chunk_row.len()
             || chunk_row.iter().any(|&r| r >= n)
         {
@@ -423,6 +483,7 @@ impl Dataset {
             .map(|i| StepRow {
                 base: arr(&base[i]),
                 exec: arr(&exec[i]),
+                label: arr(&label[i]),
                 state: state[i].as_slice().try_into().expect("BUG: checked width"),
                 eef: eef[i].as_slice().try_into().expect("BUG: checked width"),
                 reference: reference[i]
@@ -460,6 +521,7 @@ impl Dataset {
                 r.init,
                 r.fault.clone(),
                 r.joint,
+                r.driven,
                 r.success,
                 rows,
             );
@@ -467,12 +529,17 @@ impl Dataset {
         out
     }
 
-    /// Successful teacher rollouts.
+    /// Successful teacher rollouts (driven by the teacher, not DAgger ones).
     pub fn kept_teacher(&self) -> impl Iterator<Item = &Rollout> {
         self.meta
             .rollouts
             .iter()
-            .filter(|r| r.joint.is_some() && r.success)
+            .filter(|r| r.joint.is_some() && r.success && !r.driven)
+    }
+
+    /// DAgger rollouts: driven by [`DatasetMeta::drive`], labelled by the teacher.
+    pub fn driven(&self) -> impl Iterator<Item = &Rollout> {
+        self.meta.rollouts.iter().filter(|r| r.driven)
     }
 }
 
@@ -486,6 +553,7 @@ impl CollectOptions {
             tau: TAU_DEMO,
             rule: TeacherRule::PAPER,
             jobs,
+            drive: None,
         }
     }
 }

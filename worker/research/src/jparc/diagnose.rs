@@ -273,6 +273,7 @@ mod tests {
         StepRow {
             base: a(base),
             exec: a(exec),
+            label: a(exec),
             state: [0.0; STATE_DIM],
             eef,
             reference,
@@ -286,6 +287,7 @@ mod tests {
             init: 0,
             fault: fault.into(),
             joint,
+            driven: false,
             success,
             rows,
             chunks: [0, 0],
@@ -301,6 +303,7 @@ mod tests {
                 scene_pack: "p".into(),
                 tau: 0.02,
                 teacher: Default::default(),
+                drive: None,
                 chunk_len: 8,
                 rollouts,
             },

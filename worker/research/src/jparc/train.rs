@@ -3,8 +3,10 @@
 //! 1. [`train_encoder`]: `g_ψ` on the joint-displacement windows of every rollout (reference
 //!    rollouts labelled fault-free, teacher rollouts labelled with their locked joint):
 //!    `BCE(faulted) + CE(joint | faulted)`. It also fits the input normalisation both stages use.
-//! 2. [`train_residual`]: `f_θ` on every chunk of the successful teacher rollouts, the encoder
-//!    frozen: masked MSE between the predicted residuals and `r* = a_exec,xyz − a_base,xyz`.
+//! 2. [`train_residual`]: `f_θ` on every chunk of the successful teacher rollouts (and of the
+//!    DAgger rollouts, if the dataset has them), the encoder frozen: masked MSE between the
+//!    predicted residuals and `r* = a_label,xyz − a_base,xyz` (`a_label = a_exec` where the
+//!    teacher drove: the study's target).
 //!
 //! Both are seeded ([`faultgrid_policy::rng::Rng`] for initialisation and shuffling) and report the
 //! loss per epoch through the progress bar.
@@ -343,7 +345,7 @@ pub fn train_residual(
         .meta
         .rollouts
         .iter()
-        .filter(|r| r.success && (r.joint.is_some() || with_fault_free))
+        .filter(|r| r.driven || (r.success && (r.joint.is_some() || with_fault_free)))
     {
         let [a, b] = ro.rows;
         let [c0, c1] = ro.chunks;
@@ -360,7 +362,7 @@ pub fn train_residual(
             let mut mask = vec![0.0f32; k];
             for (kk, i) in (t..end).enumerate().take(k) {
                 let r = &ds.rows[i];
-                target[kk] = std::array::from_fn(|x| (r.exec[x] - r.base[x]) as f32);
+                target[kk] = std::array::from_fn(|x| (r.label[x] - r.base[x]) as f32);
                 mask[kk] = 1.0;
             }
             samples.push(Sample { ctx, target, mask });
@@ -459,6 +461,14 @@ pub fn train_residual(
     if !ds.meta.teacher.is_paper() {
         // Only beyond the study, so the study's checkpoints keep their bytes and hashes.
         training["residual"]["teacher"] = ds.meta.teacher.to_string().into();
+    }
+    let driven = ds.driven().count();
+    if driven > 0 {
+        // A DAgger round; absent otherwise, for the same reason.
+        training["residual"]["dagger"] = serde_json::json!({
+            "drive": ds.meta.drive,
+            "driven_rollouts": driven,
+        });
     }
     let config = JparcConfig {
         format: CONFIG_FORMAT,

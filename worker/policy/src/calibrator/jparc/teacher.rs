@@ -114,6 +114,10 @@ pub struct StepRow {
     pub base: Action,
     /// What ran.
     pub exec: Action,
+    /// The action the residual is trained toward: `exec` wherever the teacher (or nobody)
+    /// drove; in a DAgger rollout ([`Logger::drive`]), what the teacher would have run where the
+    /// driving calibrator ran `exec`.
+    pub label: Action,
     /// The state token `c_i` before the step.
     pub state: [f64; STATE_DIM],
     /// Grip site before the step (`x_i`).
@@ -135,6 +139,9 @@ pub struct Logger {
     pub sink: Sink,
     /// The teacher, for locked-joint rollouts; `None` logs a plain (reference) rollout.
     pub teacher: Option<TeacherSetup>,
+    /// A calibrator that drives instead of the teacher (a DAgger round, issue 15): its actions
+    /// run, the teacher's are only logged as each row's `label`. `None`: the teacher drives.
+    pub drive: Option<Arc<dyn Calibrator>>,
 }
 
 /// What the teacher needs.
@@ -161,7 +168,12 @@ impl Calibrator for Logger {
         }
     }
 
-    fn start_episode(&self, _: &CalibratorStart<'_>) -> Result<Box<dyn CalibratorEpisode>> {
+    fn start_episode(&self, start: &CalibratorStart<'_>) -> Result<Box<dyn CalibratorEpisode>> {
+        let drive = self
+            .drive
+            .as_ref()
+            .map(|d| d.start_episode(start))
+            .transpose()?;
         let teacher = self.teacher.as_ref().map(|t| TeacherRun {
             reference: t.reference.clone(),
             twin: Arc::clone(&t.twin),
@@ -171,6 +183,7 @@ impl Calibrator for Logger {
         Ok(Box::new(LoggerEpisode {
             sink: Arc::clone(&self.sink),
             teacher,
+            drive,
             step: 0,
             chunk: None,
             pending: None,
@@ -188,21 +201,32 @@ struct TeacherRun {
 struct LoggerEpisode {
     sink: Sink,
     teacher: Option<TeacherRun>,
+    drive: Option<Box<dyn CalibratorEpisode>>,
     step: usize,
     chunk: Option<Vec<Action>>,
-    pending: Option<([f64; STATE_DIM], [f64; 3], [f64; 3])>,
+    /// Before the step: state token, grip site, reference waypoint, the teacher's action.
+    pending: Option<([f64; STATE_DIM], [f64; 3], [f64; 3], Action)>,
 }
 
 impl CalibratorEpisode for LoggerEpisode {
-    fn calibrate(&mut self, _: &LiberoEnv, base: &[Action], execute: usize) -> Result<Vec<Action>> {
+    fn calibrate(
+        &mut self,
+        env: &LiberoEnv,
+        base: &[Action],
+        execute: usize,
+    ) -> Result<Vec<Action>> {
         self.chunk = Some(base.to_vec());
-        Ok(base[..execute].to_vec())
+        match self.drive.as_mut() {
+            Some(d) => d.calibrate(env, base, execute),
+            None => Ok(base[..execute].to_vec()),
+        }
     }
 
     fn before_step(&mut self, env: &LiberoEnv, base: &Action, planned: Action) -> Result<Action> {
         let x = env.eef_pos();
         let state = state_of(env);
-        let mut out = planned;
+        // The teacher works from the base action (what `planned` is unless a calibrator drives).
+        let mut out = *base;
         let mut reference = x;
         if let Some(t) = self.teacher.as_mut() {
             let i = self.step;
@@ -221,18 +245,34 @@ impl CalibratorEpisode for LoggerEpisode {
             out[..3].copy_from_slice(&xyz);
             out = clip(out);
         }
-        self.pending = Some((state, x, reference));
-        Ok(out)
+        let run = match self.drive.as_mut() {
+            Some(d) => d.before_step(env, base, planned)?,
+            None if self.teacher.is_some() => out,
+            None => planned,
+        };
+        self.pending = Some((state, x, reference, out));
+        Ok(run)
     }
 
-    fn after_step(&mut self, _: &LiberoEnv, base: &Action, executed: &Action) {
-        let (state, eef, reference) = self.pending.take().expect("BUG: before_step ran");
+    fn after_step(&mut self, env: &LiberoEnv, base: &Action, executed: &Action) {
+        if let Some(d) = self.drive.as_mut() {
+            d.after_step(env, base, executed);
+        }
+        let (state, eef, reference, teacher) = self.pending.take().expect("BUG: before_step ran");
+        // Without a driver what ran is the teacher's action (or the base's): the label is it,
+        // bit for bit, as in every dataset collected before DAgger rounds.
+        let label = if self.drive.is_some() {
+            teacher
+        } else {
+            *executed
+        };
         self.sink
             .lock()
             .expect("BUG: no panics while held")
             .push(StepRow {
                 base: *base,
                 exec: *executed,
+                label,
                 state,
                 eef,
                 reference,
