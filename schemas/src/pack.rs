@@ -86,18 +86,40 @@ pub fn link_subset(
     to: &Path,
     keep: impl Fn(TaskId) -> bool,
 ) -> std::io::Result<PackManifest> {
-    let text = std::fs::read_to_string(from.join("manifest.json"))?;
-    let mut manifest = PackManifest::from_json(&text)
-        .map_err(|why| std::io::Error::new(std::io::ErrorKind::InvalidData, why))?;
+    // Every error names the path it met and what to do, as the pack's own errors do.
+    let at = |p: &Path, what: &str| {
+        let p = p.display().to_string();
+        let what = what.to_owned();
+        move |e: std::io::Error| std::io::Error::new(e.kind(), format!("{what} {p}: {e}"))
+    };
+    let manifest_path = from.join("manifest.json");
+    let text = std::fs::read_to_string(&manifest_path).map_err(|e| {
+        std::io::Error::new(
+            e.kind(),
+            format!(
+                "reading the scene pack manifest {}: {e} (export the pack with `make setup`, or \
+                 `faultgrid pack export`)",
+                manifest_path.display()
+            ),
+        )
+    })?;
+    let mut manifest = PackManifest::from_json(&text).map_err(|why| {
+        std::io::Error::new(
+            std::io::ErrorKind::InvalidData,
+            format!("{}: {why}", manifest_path.display()),
+        )
+    })?;
     manifest
         .tasks
         .retain(|id, _| id.parse().is_ok_and(|t: TaskId| keep(t)));
-    std::fs::create_dir_all(to)?;
+    std::fs::create_dir_all(to).map_err(at(to, "creating"))?;
     for sub in ["tasks", "assets"] {
-        std::os::unix::fs::symlink(from.join(sub), to.join(sub))?;
+        let link = to.join(sub);
+        std::os::unix::fs::symlink(from.join(sub), &link).map_err(at(&link, "linking"))?;
     }
     let json = serde_json::to_vec_pretty(&manifest).expect("BUG: a manifest serialises");
-    std::fs::write(to.join("manifest.json"), json)?;
+    let out = to.join("manifest.json");
+    std::fs::write(&out, json).map_err(at(&out, "writing"))?;
     Ok(manifest)
 }
 
@@ -291,5 +313,29 @@ mod tests {
         let tasks: Vec<TaskId> = (0..8).map(|i| t(&format!("libero_10/{i}"))).collect();
         assert_eq!(list_tasks(&tasks[..2]), "libero_10/0, libero_10/1");
         assert!(list_tasks(&tasks).ends_with("… (8 in all)"));
+    }
+
+    #[cfg(unix)]
+    #[test]
+    fn link_subset_names_the_path_it_failed_on_and_what_to_do() {
+        let dir =
+            std::env::temp_dir().join(format!("faultgrid-link-subset-{}", std::process::id()));
+        let from = dir.join("no-pack-here");
+        let e = link_subset(&from, &dir.join("sub"), |_| true).unwrap_err();
+        let msg = e.to_string();
+        assert_eq!(e.kind(), std::io::ErrorKind::NotFound);
+        assert!(
+            msg.contains(&from.join("manifest.json").display().to_string()),
+            "{msg}"
+        );
+        assert!(msg.contains("make setup"), "{msg}");
+
+        // A manifest that is not one: its path and why.
+        std::fs::create_dir_all(&from).unwrap();
+        std::fs::write(from.join("manifest.json"), "{").unwrap();
+        let e = link_subset(&from, &dir.join("sub"), |_| true).unwrap_err();
+        assert_eq!(e.kind(), std::io::ErrorKind::InvalidData);
+        assert!(e.to_string().contains("manifest.json"), "{e}");
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 }
