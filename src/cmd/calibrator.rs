@@ -290,9 +290,10 @@ impl From<TrainEncoderArgs> for TrainEncoderCmdOptions {
 /// `calibrator train`.
 #[derive(Args, Debug, Clone)]
 pub struct TrainArgs {
-    /// Dataset directory from `collect`.
-    #[arg(long)]
-    data: PathBuf,
+    /// Dataset directory from `collect`; repeat it to train on several together (a DAgger
+    /// round's beside the collection it followed: rollouts both hold are taken once).
+    #[arg(long, required = true)]
+    data: Vec<PathBuf>,
     /// Encoder checkpoint from `train-encoder` (frozen).
     #[arg(long)]
     encoder: PathBuf,

@@ -189,8 +189,8 @@ pub struct TrainEncoderCmdOptions {
 /// `train`: which dataset and frozen encoder, which ablations, and where the checkpoint goes.
 #[derive(Debug, Clone)]
 pub struct TrainCmdOptions {
-    /// Dataset directory from `collect`.
-    pub data: PathBuf,
+    /// Dataset directories from `collect`, trained on together ([`Dataset::merge`]).
+    pub data: Vec<PathBuf>,
     /// Encoder checkpoint from `train-encoder` (frozen).
     pub encoder: PathBuf,
     /// Also train on the successful fault-free reference rollouts (zero targets).
@@ -495,7 +495,13 @@ pub fn train_encoder_cmd(a: &TrainEncoderCmdOptions) -> Result<()> {
 
 /// `calibrator train`: train `f_θ` with the encoder frozen and write a deployable checkpoint.
 pub fn train_cmd(a: &TrainCmdOptions) -> Result<()> {
-    let mut ds = Dataset::load(&a.data)?;
+    let (first, rest) = a.data.split_first().ok_or_else(|| {
+        WorkerError::CalibratorConfig("calibrator train needs a dataset (--data)".into())
+    })?;
+    let mut ds = Dataset::load(first)?;
+    for d in rest {
+        ds.merge(Dataset::load(d)?)?;
+    }
     if !a.only_suites.is_empty() {
         ds = ds.restrict(|task| {
             task.parse::<faultgrid_schemas::TaskId>()
@@ -504,7 +510,7 @@ pub fn train_cmd(a: &TrainCmdOptions) -> Result<()> {
         if ds.kept_teacher().next().is_none() {
             return Err(WorkerError::CalibratorConfig(format!(
                 "{}: no successful teacher rollouts of {:?} in the dataset",
-                a.data.display(),
+                first.display(),
                 a.only_suites
             )));
         }

@@ -485,6 +485,23 @@ fn a_dagger_round_adds_driven_rollouts_labelled_by_the_teacher() {
     assert_eq!(back.meta, ds.meta);
     assert!(back.rows == ds.rows, "labels and rows round trip");
 
+    // `train --data plain --data round`: the round's repeated teacher rollouts are taken once.
+    let mut merged = plain.clone();
+    merged.merge(back).unwrap();
+    assert_eq!(merged.meta.drive, ds.meta.drive);
+    assert_eq!(
+        merged.meta.rollouts.len(),
+        plain.meta.rollouts.len() + driven.len()
+    );
+    assert_eq!(merged.rows.len(), ds.rows.len());
+    let mut again = plain.clone();
+    again.merge(plain.clone()).unwrap();
+    assert_eq!(again.meta, plain.meta);
+    let mut other = plain.clone();
+    other.meta.backbone = "bc@other".into();
+    let e = again.merge(other).unwrap_err().to_string();
+    assert!(e.contains("backbones") && e.contains("bc@other"), "{e}");
+
     let opts = FitOptions {
         epochs: 1,
         batch_size: 64,

@@ -529,6 +529,62 @@ impl Dataset {
         out
     }
 
+    /// Add `other`'s rollouts (`calibrator train --data A --data B`): both must come from the same
+    /// backbone, scene pack, chunk length, tube and teacher rule, and from one driving
+    /// calibrator at most. A rollout already here (same task, init, fault, driven or not) is
+    /// skipped: collections are deterministic, so it is the same rollout collected again (the
+    /// teacher rollouts a DAgger round repeats).
+    pub fn merge(&mut self, other: Dataset) -> Result<()> {
+        let (a, b) = (&self.meta, &other.meta);
+        let differ = |what: &str, x: String, y: String| {
+            WorkerError::CalibratorConfig(format!(
+                "cannot train on both datasets: their {what} differ ({x} and {y}); collect them \
+                 with the same backbone, scene pack and teacher"
+            ))
+        };
+        if a.backbone != b.backbone {
+            return Err(differ("backbones", a.backbone.clone(), b.backbone.clone()));
+        }
+        if a.scene_pack != b.scene_pack {
+            return Err(differ(
+                "scene packs",
+                a.scene_pack.clone(),
+                b.scene_pack.clone(),
+            ));
+        }
+        if a.chunk_len != b.chunk_len || a.tau != b.tau || a.teacher != b.teacher {
+            return Err(differ(
+                "chunk length, tube or teacher rule",
+                format!("{}, {}, {}", a.chunk_len, a.tau, a.teacher),
+                format!("{}, {}, {}", b.chunk_len, b.tau, b.teacher),
+            ));
+        }
+        match (&a.drive, &b.drive) {
+            (Some(x), Some(y)) if x != y => {
+                return Err(differ("driving calibrators", x.clone(), y.clone()));
+            }
+            (None, Some(y)) => self.meta.drive = Some(y.clone()),
+            _ => {}
+        }
+        let key = |r: &Rollout| (r.task.clone(), r.init, r.fault.clone(), r.driven);
+        let mut have: std::collections::HashSet<_> = self.meta.rollouts.iter().map(key).collect();
+        for r in &other.meta.rollouts {
+            if have.insert(key(r)) {
+                let rows = other.rows[r.rows[0]..r.rows[1]].to_vec();
+                self.push_rollout(
+                    r.task.clone(),
+                    r.init,
+                    r.fault.clone(),
+                    r.joint,
+                    r.driven,
+                    r.success,
+                    rows,
+                );
+            }
+        }
+        Ok(())
+    }
+
     /// Successful teacher rollouts (driven by the teacher, not DAgger ones).
     pub fn kept_teacher(&self) -> impl Iterator<Item = &Rollout> {
         self.meta
