@@ -194,12 +194,30 @@ impl Stage<'_> {
                 opt.backward_step(&batch_loss(&idx)?)?;
             }
             let l = full_loss()?;
+            if !l.is_finite() {
+                return Err(WorkerError::CalibratorConfig(format!(
+                    "training diverged in epoch {} of {}: the loss is {l} (it started at {:.4}); \
+                     nothing was saved. Lower --lr, or check the dataset for non-finite values",
+                    epoch + 1,
+                    opts.epochs,
+                    report.initial_loss
+                )));
+            }
             report.epoch_loss.push(l);
             bar.set_message(format!("loss {l:.d$} (start {:.d$})", report.initial_loss));
             bar.inc(1);
         }
         Ok(report)
     }
+}
+
+/// Binary cross-entropy of logits `z` against targets `y` in {0, 1}, mean over elements, in the
+/// stable form `max(z, 0) − z·y + ln(1 + e^−|z|)`. candle's `binary_cross_entropy_with_logit`
+/// takes the log of `sigmoid(z)`, which is exactly 1 in f32 from `z ≈ 17`: a confident encoder
+/// then gets `0 · ln 0 = NaN` (seen on the 25-init four-suite collection, issue 15).
+pub(crate) fn bce_with_logits(z: &Tensor, y: &Tensor) -> Result<Tensor> {
+    let soft = z.abs()?.neg()?.exp()?.affine(1.0, 1.0)?.log()?;
+    Ok(((z.relu()? - (z * y)?)? + soft)?.mean_all()?)
 }
 
 fn cosine_lr(base: f64, epoch: usize, epochs: usize) -> f64 {
@@ -240,7 +258,7 @@ pub fn train_encoder(
     let loss_of = |x: &Tensor, yf: &Tensor, yj: &Tensor| -> Result<Tensor> {
         let u = enc.encode(x)?;
         let (fl, jl) = enc.heads(&u)?;
-        let bce = candle_nn::loss::binary_cross_entropy_with_logit(&fl, yf)?;
+        let bce = bce_with_logits(&fl, yf)?;
         // CE on the faulted samples only.
         let logp = candle_nn::ops::log_softmax(&jl, D::Minus1)?;
         let picked = logp.gather(&yj.unsqueeze(1)?, 1)?.squeeze(1)?;
@@ -487,4 +505,34 @@ pub fn train_residual(
         tensors: tensors.clone(),
     };
     Ok((model, tensors, report))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_stable_bce_is_the_textbook_one_where_that_is_finite_and_finite_where_it_is_not() {
+        let cpu = &Device::Cpu;
+        let z = Tensor::new(&[-3.0f32, -0.5, 0.0, 0.7, 4.0], cpu).unwrap();
+        let y = Tensor::new(&[0.0f32, 1.0, 1.0, 0.0, 1.0], cpu).unwrap();
+        let ours = bce_with_logits(&z, &y).unwrap().to_scalar::<f32>().unwrap();
+        let textbook = candle_nn::loss::binary_cross_entropy_with_logit(&z, &y)
+            .unwrap()
+            .to_scalar::<f32>()
+            .unwrap();
+        assert!((ours - textbook).abs() < 1e-6, "{ours} vs {textbook}");
+        // Confident and right: loss ≈ 0; confident and wrong: loss ≈ |z|. candle's is NaN here.
+        let z = Tensor::new(&[40.0f32, -40.0], cpu).unwrap();
+        let right = Tensor::new(&[1.0f32, 0.0], cpu).unwrap();
+        let wrong = Tensor::new(&[0.0f32, 1.0], cpu).unwrap();
+        let l = |y: &Tensor| bce_with_logits(&z, y).unwrap().to_scalar::<f32>().unwrap();
+        assert!(l(&right).abs() < 1e-6, "{}", l(&right));
+        assert!((l(&wrong) - 40.0).abs() < 1e-4, "{}", l(&wrong));
+        let naive = candle_nn::loss::binary_cross_entropy_with_logit(&z, &right)
+            .unwrap()
+            .to_scalar::<f32>()
+            .unwrap();
+        assert!(!naive.is_finite(), "candle's form is {naive} here");
+    }
 }
