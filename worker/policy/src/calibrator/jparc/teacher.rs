@@ -204,8 +204,16 @@ struct LoggerEpisode {
     drive: Option<Box<dyn CalibratorEpisode>>,
     step: usize,
     chunk: Option<Vec<Action>>,
-    /// Before the step: state token, grip site, reference waypoint, the teacher's action.
-    pending: Option<([f64; STATE_DIM], [f64; 3], [f64; 3], Action)>,
+    pending: Option<Pending>,
+}
+
+/// What `before_step` saw, for `after_step`'s row.
+struct Pending {
+    state: [f64; STATE_DIM],
+    eef: [f64; 3],
+    reference: [f64; 3],
+    /// The teacher's action (the base action where no teacher runs).
+    teacher: Action,
 }
 
 impl CalibratorEpisode for LoggerEpisode {
@@ -250,7 +258,12 @@ impl CalibratorEpisode for LoggerEpisode {
             None if self.teacher.is_some() => out,
             None => planned,
         };
-        self.pending = Some((state, x, reference, out));
+        self.pending = Some(Pending {
+            state,
+            eef: x,
+            reference,
+            teacher: out,
+        });
         Ok(run)
     }
 
@@ -258,7 +271,12 @@ impl CalibratorEpisode for LoggerEpisode {
         if let Some(d) = self.drive.as_mut() {
             d.after_step(env, base, executed);
         }
-        let (state, eef, reference, teacher) = self.pending.take().expect("BUG: before_step ran");
+        let Pending {
+            state,
+            eef,
+            reference,
+            teacher,
+        } = self.pending.take().expect("BUG: before_step ran");
         // Without a driver what ran is the teacher's action (or the base's): the label is it,
         // bit for bit, as in every dataset collected before DAgger rounds.
         let label = if self.drive.is_some() {
