@@ -314,6 +314,12 @@ pub struct TrainArgs {
     /// teachers on one suite of a larger collection.
     #[arg(long, value_delimiter = ',')]
     only_suites: Vec<faultgrid_schemas::Suite>,
+    /// Of a DAgger round's driven rollouts (`collect --drive`), train only on the steps whose grip
+    /// site is within this distance (m) of the teacher's waypoint: farther off, the teacher's
+    /// label is a saturated pull toward a waypoint the calibrator has left behind (worker/JPARC.md,
+    /// "A DAgger round"). Recorded in the checkpoint. Default: every driven step.
+    #[arg(long)]
+    driven_within: Option<f64>,
     #[command(flatten)]
     fit: FitArgs,
 }
@@ -328,6 +334,7 @@ impl From<TrainArgs> for TrainCmdOptions {
             no_history: a.no_history,
             out: a.out,
             only_suites: a.only_suites,
+            driven_within: a.driven_within,
             fit: a.fit.into(),
         }
     }

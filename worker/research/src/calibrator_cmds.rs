@@ -15,7 +15,7 @@ use faultgrid_schemas::{BackboneSpec, CalibratorSpec, FaultKind, FaultSpec, Suit
 use crate::compare::{Outcome, comparison_markdown};
 use crate::jparc::data::{CollectOptions, Dataset, TRAIN_JOINTS, collect};
 use crate::jparc::embed::{EmbedOptions, embed};
-use crate::jparc::train::{FitOptions, train_encoder, train_residual};
+use crate::jparc::train::{FitOptions, ResidualData, train_encoder, train_residual};
 use crate::options::{TaskSelection, bar, write_jsonl};
 use faultgrid_policy::backbone::ChunkConfig;
 use faultgrid_policy::calibrator::Calibrator;
@@ -203,6 +203,8 @@ pub struct TrainCmdOptions {
     pub out: Option<PathBuf>,
     /// Train on these suites' rollouts of the dataset only; empty: all of it.
     pub only_suites: Vec<Suite>,
+    /// DAgger rollouts: only their steps within this distance (m) of the teacher's waypoint.
+    pub driven_within: Option<f64>,
     /// How to fit.
     pub fit: FitCmdOptions,
 }
@@ -534,7 +536,10 @@ pub fn train_cmd(a: &TrainCmdOptions) -> Result<()> {
         &encoder,
         &tensors,
         shape,
-        a.with_fault_free,
+        &ResidualData {
+            with_fault_free: a.with_fault_free,
+            driven_within: a.driven_within,
+        },
         &opts,
         &bar,
     )?;

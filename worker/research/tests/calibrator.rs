@@ -23,7 +23,7 @@ use faultgrid_policy::episode::{EpisodeResult, EpisodeSpec, run_episode_with};
 use faultgrid_policy::registry::{self, BackboneOptions};
 use faultgrid_policy::{ChunkConfig, WorkerError};
 use faultgrid_research::jparc::data::{CollectOptions, Dataset, collect};
-use faultgrid_research::jparc::train::{FitOptions, train_encoder, train_residual};
+use faultgrid_research::jparc::train::{FitOptions, ResidualData, train_encoder, train_residual};
 use faultgrid_schemas::{FaultKind, FaultSpec, TeacherRule};
 use indicatif::ProgressBar;
 
@@ -512,20 +512,23 @@ fn a_dagger_round_adds_driven_rollouts_labelled_by_the_teacher() {
     };
     let (enc, enc_tensors, _) =
         train_encoder(plain, EncoderShape::PAPER, &opts, &ProgressBar::hidden()).unwrap();
-    let train = |d: &Dataset| {
+    let train = |d: &Dataset, driven_within: Option<f64>| {
         train_residual(
             d,
             &enc,
             &enc_tensors,
             ResidualShape::CPU,
-            false,
+            &ResidualData {
+                with_fault_free: false,
+                driven_within,
+            },
             &opts,
             &ProgressBar::hidden(),
         )
         .unwrap()
     };
-    let (m0, _, r0) = train(plain);
-    let (m1, _, r1) = train(&ds);
+    let (m0, _, r0) = train(plain, None);
+    let (m1, _, r1) = train(&ds, None);
     let chunks: usize = driven.iter().map(|r| r.chunks[1] - r.chunks[0]).sum();
     assert_eq!(r1.samples, r0.samples + chunks);
     assert!(m0.config.training["residual"].get("dagger").is_none());
@@ -533,6 +536,46 @@ fn a_dagger_round_adds_driven_rollouts_labelled_by_the_teacher() {
         m1.config.training["residual"]["dagger"]["driven_rollouts"],
         driven.len()
     );
+    assert!(
+        m1.config.training["residual"]["dagger"]
+            .get("driven_within")
+            .is_none()
+    );
+    // `--driven-within`: a driven chunk counts while one of its steps is that close to the
+    // teacher's waypoint (counted here from the rows), and the teacher's own chunks always.
+    let near = |d: f64| -> usize {
+        let mut n = 0;
+        for r in &driven {
+            for c in r.chunks[0]..r.chunks[1] {
+                let t = ds.chunk_row[c];
+                let next = if c + 1 < r.chunks[1] {
+                    ds.chunk_row[c + 1]
+                } else {
+                    r.rows[1]
+                };
+                let close = ds.rows[t..next.min(t + 8)].iter().any(|row| {
+                    let off: f64 = (0..3)
+                        .map(|x| (row.eef[x] - row.reference[x]).powi(2))
+                        .sum();
+                    off.sqrt() <= d
+                });
+                n += usize::from(close);
+            }
+        }
+        n
+    };
+    let (mw, _, rw) = train(&ds, Some(0.03));
+    assert_eq!(rw.samples, r0.samples + near(0.03));
+    assert!(
+        near(0.03) < chunks,
+        "some driven chunks are far off the reference"
+    );
+    assert_eq!(
+        mw.config.training["residual"]["dagger"]["driven_within"],
+        0.03
+    );
+    let (_, _, rz) = train(&ds, Some(0.0));
+    assert_eq!(rz.samples, r0.samples + near(0.0));
 }
 
 #[test]
@@ -559,7 +602,7 @@ fn both_training_stages_lower_their_loss() {
         &enc,
         &enc_tensors,
         ResidualShape::CPU,
-        false,
+        &ResidualData::default(),
         &FitOptions {
             epochs: 6,
             batch_size: 16,

@@ -343,18 +343,30 @@ struct Sample {
     mask: Vec<f32>,
 }
 
-/// Stage 2: the residual calibrator on the successful teacher rollouts (plus, with
-/// `with_fault_free`, the successful reference rollouts, whose targets are zero), `encoder`'s
-/// tensors frozen. Returns the deployable model and all its tensors.
+/// Which rows of a dataset the residual trains on, beyond the successful teacher rollouts.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct ResidualData {
+    /// Also the successful fault-free reference rollouts (zero targets).
+    pub with_fault_free: bool,
+    /// Of the DAgger rollouts, only the steps whose grip site is within this distance (m) of the
+    /// teacher's waypoint; `None`: every step. Farther off, the label is a saturated pull toward
+    /// a waypoint the driver has left behind (worker/JPARC.md).
+    pub driven_within: Option<f64>,
+}
+
+/// Stage 2: the residual calibrator on the successful teacher rollouts (plus, as `data` says,
+/// the successful reference rollouts, whose targets are zero, and the DAgger rollouts' steps),
+/// `encoder`'s tensors frozen. Returns the deployable model and all its tensors.
 pub fn train_residual(
     ds: &Dataset,
     encoder: &JparcModel,
     encoder_tensors: &HashMap<String, Tensor>,
     shape: ResidualShape,
-    with_fault_free: bool,
+    data: &ResidualData,
     opts: &FitOptions,
     bar: &ProgressBar,
 ) -> Result<(JparcModel, HashMap<String, Tensor>, FitReport)> {
+    let with_fault_free = data.with_fault_free;
     let norm = encoder.config.norm.clone();
     let window = encoder.config.encoder.window;
     let (h, k) = (shape.history, shape.chunk);
@@ -380,8 +392,17 @@ pub fn train_residual(
             let mut mask = vec![0.0f32; k];
             for (kk, i) in (t..end).enumerate().take(k) {
                 let r = &ds.rows[i];
+                if let (true, Some(d)) = (ro.driven, data.driven_within) {
+                    let off: f64 = (0..3).map(|x| (r.eef[x] - r.reference[x]).powi(2)).sum();
+                    if off.sqrt() > d {
+                        continue;
+                    }
+                }
                 target[kk] = std::array::from_fn(|x| (r.label[x] - r.base[x]) as f32);
                 mask[kk] = 1.0;
+            }
+            if mask.iter().all(|&m| m == 0.0) {
+                continue;
             }
             samples.push(Sample { ctx, target, mask });
         }
@@ -487,6 +508,9 @@ pub fn train_residual(
             "drive": ds.meta.drive,
             "driven_rollouts": driven,
         });
+        if let Some(d) = data.driven_within {
+            training["residual"]["dagger"]["driven_within"] = d.into();
+        }
     }
     let config = JparcConfig {
         format: CONFIG_FORMAT,
