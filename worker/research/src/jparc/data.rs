@@ -346,6 +346,20 @@ impl Dataset {
         });
     }
 
+    /// Append a copy of `from`'s rollout `r` (its rows, renumbered here).
+    fn copy_rollout(&mut self, from: &Dataset, r: &Rollout) {
+        let rows = from.rows[r.rows[0]..r.rows[1]].to_vec();
+        self.push_rollout(
+            r.task.clone(),
+            r.init,
+            r.fault.clone(),
+            r.joint,
+            r.driven,
+            r.success,
+            rows,
+        );
+    }
+
     /// Write `dataset.json` and `rows.safetensors` into `dir`.
     pub fn save(&self, dir: &Path) -> Result<()> {
         let io = |p: &Path| {
@@ -515,16 +529,7 @@ impl Dataset {
             chunk_row: Vec::new(),
         };
         for r in self.meta.rollouts.iter().filter(|r| keep(&r.task)) {
-            let rows = self.rows[r.rows[0]..r.rows[1]].to_vec();
-            out.push_rollout(
-                r.task.clone(),
-                r.init,
-                r.fault.clone(),
-                r.joint,
-                r.driven,
-                r.success,
-                rows,
-            );
+            out.copy_rollout(self, r);
         }
         out
     }
@@ -570,16 +575,7 @@ impl Dataset {
         let mut have: std::collections::HashSet<_> = self.meta.rollouts.iter().map(key).collect();
         for r in &other.meta.rollouts {
             if have.insert(key(r)) {
-                let rows = other.rows[r.rows[0]..r.rows[1]].to_vec();
-                self.push_rollout(
-                    r.task.clone(),
-                    r.init,
-                    r.fault.clone(),
-                    r.joint,
-                    r.driven,
-                    r.success,
-                    rows,
-                );
+                self.copy_rollout(&other, r);
             }
         }
         Ok(())
