@@ -353,11 +353,7 @@ pub fn collect_cmd(a: &CollectCmdOptions) -> Result<()> {
                 let id = c.identity();
                 opts.drive = Some((format!("{}@{}", id.name, id.checkpoint), c));
             }
-            let per_joint = if opts.drive.is_some() { 2 } else { 1 };
-            let bar = bar(
-                opts.tasks.len() * opts.inits.len() * (1 + per_joint * opts.joints.len()),
-                "rollouts",
-            );
+            let bar = bar(opts.rollouts(), "rollouts");
             let ds = collect(&pack, backbone.as_ref(), &opts, &bar)?;
             bar.finish_and_clear();
             ds

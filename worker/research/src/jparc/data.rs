@@ -205,7 +205,7 @@ fn rollouts_for(
     }
     let reference = waypoints(&rows, r.metrics.final_eef_pos);
     let mut out = vec![("none".to_owned(), None, false, r.success, rows)];
-    let per_joint = if opts.drive.is_some() { 2 } else { 1 };
+    let per_joint = opts.rollouts_per_joint();
     if !r.success {
         // No fault-free trajectory to follow: the teacher has nothing to teach here.
         bar.inc((per_joint * opts.joints.len()) as u64);
@@ -596,6 +596,18 @@ impl Dataset {
 }
 
 impl CollectOptions {
+    /// Locked-joint rollouts per (task, init, joint) at most: the teacher's, and with a driver
+    /// the DAgger one after it.
+    pub fn rollouts_per_joint(&self) -> usize {
+        if self.drive.is_some() { 2 } else { 1 }
+    }
+
+    /// Every rollout a collection may run (the progress bar's length): per task and init a
+    /// reference, then [`Self::rollouts_per_joint`] per joint.
+    pub fn rollouts(&self) -> usize {
+        self.tasks.len() * self.inits.len() * (1 + self.rollouts_per_joint() * self.joints.len())
+    }
+
     /// The study's defaults on `tasks` and `inits`.
     pub fn study(tasks: Vec<TaskId>, inits: Vec<usize>, jobs: usize) -> CollectOptions {
         CollectOptions {

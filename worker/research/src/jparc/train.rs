@@ -20,7 +20,6 @@ use serde::Serialize;
 
 use super::data::Dataset;
 use crate::bc::moments;
-use faultgrid_policy::calibrator::jparc::inputs_of;
 use faultgrid_policy::calibrator::jparc::model::{
     CONFIG_FORMAT, EncoderShape, JparcConfig, JparcModel, Normalisation, RegimeEncoder,
     ResidualInputs, ResidualNet, ResidualShape, masked_mse, seed_vars,
@@ -28,6 +27,7 @@ use faultgrid_policy::calibrator::jparc::model::{
 use faultgrid_policy::calibrator::jparc::tokens::{
     Batch, Context, HistoryStep, JOINTS, STATE_DIM, q_of,
 };
+use faultgrid_policy::calibrator::jparc::{inputs_of, teacher};
 use faultgrid_policy::error::{Result, WorkerError};
 use faultgrid_policy::rng::Rng;
 
@@ -386,24 +386,23 @@ pub fn train_residual(
                 .chunk
                 .as_ref()
                 .expect("BUG: chunk rows hold a chunk");
-            let past = history_of(ds, a, t);
-            let ctx = Context::build(&past, ds.rows[t].state, base, h, window, k);
             let mut target = vec![[0.0f32; 3]; k];
             let mut mask = vec![0.0f32; k];
             for (kk, i) in (t..end).enumerate().take(k) {
                 let r = &ds.rows[i];
-                if let (true, Some(d)) = (ro.driven, data.driven_within) {
-                    let off: f64 = (0..3).map(|x| (r.eef[x] - r.reference[x]).powi(2)).sum();
-                    if off.sqrt() > d {
-                        continue;
-                    }
+                if let (true, Some(d)) = (ro.driven, data.driven_within)
+                    && teacher::norm(std::array::from_fn(|x| r.eef[x] - r.reference[x])) > d
+                {
+                    continue;
                 }
                 target[kk] = std::array::from_fn(|x| (r.label[x] - r.base[x]) as f32);
                 mask[kk] = 1.0;
             }
             if mask.iter().all(|&m| m == 0.0) {
-                continue;
+                continue; // before the context is built: nothing of this chunk is trained on
             }
+            let past = history_of(ds, a, t);
+            let ctx = Context::build(&past, ds.rows[t].state, base, h, window, k);
             samples.push(Sample { ctx, target, mask });
         }
     }
