@@ -123,6 +123,13 @@ pub struct TrainBcArgs {
     /// Train on demonstrations written by --save-demos instead of collecting.
     #[arg(long)]
     demos: Option<PathBuf>,
+    /// DAgger rounds after the first training (beyond plain cloning): each runs the
+    /// demonstration episodes again, driven by the `bc` trained so far, labels every step with
+    /// what the expert would do from there, keeps them all and retrains on everything. Each
+    /// round's driver is saved beside the checkpoint as OUT-round0, OUT-round1, ...; with
+    /// --save-demos, the rounds are saved with the demonstrations once they are done.
+    #[arg(long, default_value_t = 0)]
+    dagger_rounds: usize,
     #[command(flatten)]
     pack: PackArgs,
 }
@@ -144,6 +151,7 @@ impl From<TrainBcArgs> for TrainBcOptions {
             out: a.out,
             save_demos: a.save_demos,
             demos: a.demos,
+            dagger_rounds: a.dagger_rounds,
             pack: a.pack.pack,
         }
     }

@@ -68,11 +68,12 @@ pub enum CalibratorCommand {
     ///
     /// Example: faultgrid calibrator diagnose --data data/spatial --encoder ckpt/spatial
     Diagnose(DiagnoseArgs),
-    /// Copy a trained checkpoint with a deployment switch beyond the paper set, leaving the
+    /// Copy a trained checkpoint with deployment switches beyond the paper set, leaving the
     /// weights byte for byte: `--gate P` adds the residual only at chunks where the encoder's
     /// fault probability (its BCE head) is at least P, so the healthy robot runs the base
-    /// policy untouched. The copy is a new checkpoint (its own hash, so its cells are its own);
-    /// the paper's J-PARC is the ungated original.
+    /// policy untouched; `--scale S` multiplies the residual by S. A switch not given keeps the
+    /// source checkpoint's. The copy is a new checkpoint (its own hash, so its cells are its
+    /// own); the paper's J-PARC is the ungated, unscaled original.
     ///
     /// Example: faultgrid calibrator configure --checkpoint ckpt/spatial --gate 0.9 --out ckpt/spatial-gated
     Configure(ConfigureArgs),
@@ -84,9 +85,14 @@ pub struct ConfigureArgs {
     /// The trained J-PARC checkpoint (from `calibrator train`).
     #[arg(long)]
     checkpoint: PathBuf,
-    /// Fault-probability threshold in [0, 1], or `none` for the paper's always-on residual.
-    #[arg(long, value_parser = parse_gate)]
-    gate: Gate,
+    /// Fault-probability threshold in [0, 1], or `none` for the paper's always-on residual
+    /// [default: the source checkpoint's].
+    #[arg(long, value_parser = parse_gate, required_unless_present = "scale")]
+    gate: Option<Gate>,
+    /// Multiply the residual by this (after the gate, before the ±1 clip); 1 is the paper's
+    /// [default: the source checkpoint's].
+    #[arg(long)]
+    scale: Option<f64>,
     /// Where the configured copy goes (created).
     #[arg(long)]
     out: PathBuf,
@@ -465,16 +471,21 @@ pub fn run(cmd: CalibratorCommand) -> anyhow::Result<()> {
         CalibratorCommand::Embed(a) => embed(&a)?,
         CalibratorCommand::Diagnose(a) => diagnose(&a)?,
         CalibratorCommand::Configure(a) => {
-            let hash = faultgrid_policy::calibrator::jparc::model::JparcModel::configure(
-                &a.checkpoint,
-                &a.out,
-                a.gate.0,
-            )?;
+            use faultgrid_policy::calibrator::jparc::model::JparcModel;
+            let mut set = JparcModel::load(&a.checkpoint)?.config.deployment();
+            if let Some(g) = a.gate {
+                set.gate = g.0;
+            }
+            if let Some(s) = a.scale {
+                set.scale = Some(s);
+            }
+            let hash = JparcModel::configure(&a.checkpoint, &a.out, set)?;
             println!(
-                "{}: jparc checkpoint {} (gate {})",
+                "{}: jparc checkpoint {} (gate {}, residual scale {})",
                 a.out.display(),
                 &hash[..16],
-                a.gate.0.map_or("none".to_owned(), |g| g.to_string())
+                set.gate.map_or("none".to_owned(), |g| g.to_string()),
+                set.scale.unwrap_or(1.0)
             );
         }
     }

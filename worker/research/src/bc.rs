@@ -9,6 +9,13 @@
 //! re-plans from where the arm really went, so the data shows how to recover from small
 //! deviations (DART-style noise injection; the robot is still healthy).
 //!
+//! **DAgger rounds** (beyond plain cloning): [`collect_demos`] with a `driver` runs the episodes
+//! with the driver (a `bc` trained on the demonstrations so far) executing its own chunks, and
+//! records at every query the chunk the expert plans from the state the driver reached. Every
+//! driven episode is kept, successful or not (the expert's label is what to do from there), so
+//! the data covers the states the clone really visits: where the expert's choice is two-valued
+//! (which wall of a bowl to pinch), the label follows the side the clone's hand is already on.
+//!
 //! **Training** minimises the MSE between the network's output and the expert's normalised
 //! chunk with AdamW on shuffled minibatches, the learning rate cosine-decayed to 5% of its peak.
 //! Everything random (initialisation, minibatch order, noise) comes from one seed, so the same
@@ -20,7 +27,7 @@ use std::sync::{Arc, Mutex};
 use candle_core::{DType, Device, Tensor, Var};
 use candle_nn::{AdamW, Linear, Optimizer, ParamsAdamW};
 use faultgrid_env::ScenePack;
-use faultgrid_schemas::{FaultSpec, TaskId};
+use faultgrid_schemas::{EpisodeOutcome, FaultSpec, TaskId};
 use indicatif::ProgressBar;
 use serde::{Deserialize, Serialize};
 
@@ -29,7 +36,7 @@ use faultgrid_policy::backbone::{
 };
 use faultgrid_policy::bc::features::{FeatureExtractor, OBS_LAYOUT, ObsLayout};
 use faultgrid_policy::bc::policy::{
-    ACTION_DIM, BcConfig, BcPolicy, CONFIG_FORMAT, Normalisation, ObservationConfig,
+    ACTION_DIM, BcConfig, BcPolicy, CONFIG_FORMAT, DaggerRecord, Normalisation, ObservationConfig,
     TrainingRecord, forward,
 };
 use faultgrid_policy::episode::{EpisodeSpec, run_episode};
@@ -84,8 +91,23 @@ pub struct Demos {
     pub seed: u64,
     /// Per task: episodes run and successful episodes kept.
     pub per_task: Vec<(TaskId, usize, usize)>,
-    /// Samples of the kept episodes, in (task, episode) order.
+    /// Samples of the kept episodes, in (task, episode) order; the rounds' after them.
     pub samples: Vec<Sample>,
+    /// DAgger rounds added ([`Demos::add_round`]), in order. Left out when empty, so a plain
+    /// demonstration set keeps its bytes.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub rounds: Vec<DaggerRound>,
+}
+
+/// One DAgger round of a demonstration set: episodes driven by a `bc`, labelled by the expert.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct DaggerRound {
+    /// The driver's identity (`bc@bc-v1-…`).
+    pub driver: String,
+    /// Per task: driven episodes run (all kept) and how many the driver solved.
+    pub per_task: Vec<(TaskId, usize, usize)>,
+    /// Samples the round added.
+    pub samples: usize,
 }
 
 impl Demos {
@@ -98,14 +120,58 @@ impl Demos {
     pub fn kept(&self) -> usize {
         self.per_task.iter().map(|t| t.2).sum()
     }
+
+    /// Appends a driven collection (from [`collect_demos`] with a driver) as the next DAgger
+    /// round: all its samples, their episodes numbered after this set's (the validation split
+    /// stays by episode). Refuses a collection of other tasks, layout or expert.
+    pub fn add_round(&mut self, driven: Demos) -> Result<()> {
+        let Some(round) = driven.rounds.first() else {
+            return Err(WorkerError::Unsupported {
+                backbone: "bc".into(),
+                task: "training".into(),
+                why: "a DAgger round needs a driven collection".into(),
+            });
+        };
+        if driven.tasks != self.tasks
+            || driven.layout != self.layout
+            || driven.expert != self.expert
+        {
+            return Err(WorkerError::Unsupported {
+                backbone: "bc".into(),
+                task: "training".into(),
+                why: format!(
+                    "a DAgger round of other tasks, layout or expert ({}) than the demonstrations ({})",
+                    driven.expert, self.expert
+                ),
+            });
+        }
+        let offset = self
+            .samples
+            .iter()
+            .map(|s| s.episode + 1)
+            .max()
+            .unwrap_or(0);
+        self.rounds.push(DaggerRound {
+            samples: driven.samples.len(),
+            ..round.clone()
+        });
+        self.samples
+            .extend(driven.samples.into_iter().map(|s| Sample {
+                episode: s.episode + offset,
+                ..s
+            }));
+        Ok(())
+    }
 }
 
 type Sink = Arc<Mutex<Vec<(Vec<f64>, Vec<Action>)>>>;
 
 /// Wraps the expert for one episode: records (features, expert chunk) at every query and
-/// returns the chunk with the executed-action noise added.
+/// returns the chunk with the executed-action noise added; with a driver, the driver's chunk is
+/// what runs (noise added) and the expert's is only recorded.
 struct Recorder<'a> {
     expert: &'a dyn Backbone,
+    driver: Option<&'a dyn Backbone>,
     layout: &'a ObsLayout,
     sink: Sink,
     noise: f64,
@@ -127,6 +193,7 @@ impl Backbone for Recorder<'_> {
             .ok_or_else(|| WorkerError::NeedsPrivilegedState("recorder".into()))?;
         Ok(Box::new(RecorderEpisode {
             inner: self.expert.start_episode(start)?,
+            driver: self.driver.map(|d| d.start_episode(start)).transpose()?,
             features: FeatureExtractor::new(self.layout, env)?,
             sink: Arc::clone(&self.sink),
             noise: self.noise,
@@ -137,6 +204,7 @@ impl Backbone for Recorder<'_> {
 
 struct RecorderEpisode {
     inner: Box<dyn BackboneEpisode>,
+    driver: Option<Box<dyn BackboneEpisode>>,
     features: FeatureExtractor,
     sink: Sink,
     noise: f64,
@@ -147,11 +215,15 @@ impl BackboneEpisode for RecorderEpisode {
     fn next_chunk(&mut self, query: &Query<'_>) -> Result<Vec<Action>> {
         let env = query.privileged("recorder")?;
         let f = self.features.features(query.observation, env);
-        let chunk = self.inner.next_chunk(query)?;
+        let label = self.inner.next_chunk(query)?;
+        let chunk = match &mut self.driver {
+            Some(d) => d.next_chunk(query)?,
+            None => label.clone(),
+        };
         self.sink
             .lock()
             .expect("BUG: no panics while held")
-            .push((f, chunk.clone()));
+            .push((f, label));
         if self.noise == 0.0 {
             return Ok(chunk);
         }
@@ -168,10 +240,13 @@ impl BackboneEpisode for RecorderEpisode {
 }
 
 /// Run the demonstration episodes (`opts.jobs` threads, one env each) and keep the successful
-/// ones' samples. `bar` advances once per episode.
+/// ones' samples. With a `driver`, the driver runs every episode and the expert labels it
+/// (a DAgger round, [`Demos::rounds`]): every episode without an infrastructure error is kept.
+/// `bar` advances once per episode.
 pub fn collect_demos(
     pack: &ScenePack,
     expert: &dyn Backbone,
+    driver: Option<&dyn Backbone>,
     opts: &DemoOptions,
     bar: &ProgressBar,
 ) -> Result<Demos> {
@@ -199,6 +274,7 @@ pub fn collect_demos(
             let sink: Sink = Arc::default();
             let recorder = Recorder {
                 expert,
+                driver,
                 layout: &layout,
                 sink: Arc::clone(&sink),
                 noise: if pass == 0 { 0.0 } else { opts.noise },
@@ -228,10 +304,19 @@ pub fn collect_demos(
             }
             bar.inc(1);
             bar.set_message(format!(
-                "{} successful demonstrations kept",
-                kept.load(Ordering::Relaxed)
+                "{} successful {}",
+                kept.load(Ordering::Relaxed),
+                if driver.is_some() {
+                    "driven episodes"
+                } else {
+                    "demonstrations kept"
+                }
             ));
-            Ok((r.success, samples))
+            let keep = match driver {
+                Some(_) => !matches!(r.outcome, EpisodeOutcome::InfraError { .. }),
+                None => r.success,
+            };
+            Ok((keep, r.success, samples))
         },
     )?;
     let id = expert.identity();
@@ -245,10 +330,14 @@ pub fn collect_demos(
         seed: opts.seed,
         per_task: opts.tasks.iter().map(|t| (*t, 0, 0)).collect(),
         samples: Vec::new(),
+        rounds: Vec::new(),
     };
-    for (i, (&(t, _), (success, samples))) in jobs.iter().zip(results).enumerate() {
+    let mut solved: Vec<(TaskId, usize, usize)> = opts.tasks.iter().map(|t| (*t, 0, 0)).collect();
+    for (i, (&(t, _), (keep, success, samples))) in jobs.iter().zip(results).enumerate() {
         demos.per_task[t].1 += 1;
-        if success {
+        solved[t].1 += usize::from(keep);
+        solved[t].2 += usize::from(keep && success);
+        if keep {
             demos.per_task[t].2 += 1;
             demos
                 .samples
@@ -258,6 +347,14 @@ pub fn collect_demos(
                     chunk,
                 }));
         }
+    }
+    if let Some(d) = driver {
+        let id = d.identity();
+        demos.rounds.push(DaggerRound {
+            driver: format!("{}@{}", id.name, id.version),
+            per_task: solved,
+            samples: demos.samples.len(),
+        });
     }
     Ok(demos)
 }
@@ -549,6 +646,16 @@ pub fn train(
                 .copied()
                 .unwrap_or(report.initial_loss),
             val_loss: report.val_loss.last().copied(),
+            dagger: demos
+                .rounds
+                .iter()
+                .map(|r| DaggerRecord {
+                    driver: r.driver.clone(),
+                    episodes: r.per_task.iter().map(|t| t.1).sum(),
+                    solved: r.per_task.iter().map(|t| t.2).sum(),
+                    samples: r.samples,
+                })
+                .collect(),
         },
     };
     Ok((BcPolicy::trained(config, layout, layers), report))

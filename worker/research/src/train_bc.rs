@@ -47,8 +47,20 @@ pub struct TrainBcOptions {
     pub save_demos: Option<PathBuf>,
     /// Train on demonstrations written by `save_demos` instead of collecting.
     pub demos: Option<PathBuf>,
+    /// DAgger rounds after the first training: each runs the episodes of the demonstrations
+    /// (tasks, init states, noise) driven by the `bc` trained so far, labels them with the
+    /// expert, adds them all and trains again from scratch. Round `k`'s driver is saved beside
+    /// the checkpoint as `OUT-round{k}`.
+    pub dagger_rounds: usize,
     /// Scene pack directory; `None`: the default one.
     pub pack: Option<PathBuf>,
+}
+
+/// Where round `k`'s driver is saved: `OUT-round{k}` beside `out`.
+pub fn round_dir(out: &std::path::Path, k: usize) -> PathBuf {
+    let mut name = out.file_name().unwrap_or_default().to_os_string();
+    name.push(format!("-round{k}"));
+    out.with_file_name(name)
 }
 
 /// Collect (or read) demonstrations, train, save; returns the saved backbone.
@@ -78,7 +90,7 @@ pub fn train_bc(opts: &TrainBcOptions) -> Result<Bc> {
             };
             let expert = registry::backbone(&BackboneSpec::Scripted, &BackboneOptions::default())?;
             let bar = bar(demo.tasks.len() * demo.episodes_per_task, "demo episodes");
-            let demos = collect_demos(&pack, expert.as_ref(), &demo, &bar)?;
+            let demos = collect_demos(&pack, expert.as_ref(), None, &demo, &bar)?;
             bar.finish_and_clear();
             demos
         }
@@ -112,9 +124,56 @@ pub fn train_bc(opts: &TrainBcOptions) -> Result<Bc> {
         .map(|t| t.suite.as_str().to_owned())
         .collect();
     suites.dedup();
-    let bar = bar(fit.epochs, "epochs");
-    let (mut policy, report) = train(&demos, &fit, suites, &bar)?;
-    bar.finish_and_clear();
+    let fit_bar = || bar(fit.epochs, "epochs");
+    let mut demos = demos;
+    let b = fit_bar();
+    let (mut policy, mut report) = train(&demos, &fit, suites.clone(), &b)?;
+    b.finish_and_clear();
+    if opts.dagger_rounds > 0 {
+        let pack = ScenePack::open_default(opts.pack.as_deref())?;
+        let expert = registry::backbone(&BackboneSpec::Scripted, &BackboneOptions::default())?;
+        let demo = DemoOptions {
+            tasks: demos.tasks.clone(),
+            inits: demos.inits.clone(),
+            episodes_per_task: demos.episodes_per_task,
+            noise: demos.noise,
+            jobs: opts.jobs,
+            seed: demos.seed,
+        };
+        for k in 0..opts.dagger_rounds {
+            let dir = round_dir(&out, k);
+            policy.save(&dir)?;
+            let driver = Bc::new(policy);
+            let b = bar(
+                demo.tasks.len() * demo.episodes_per_task,
+                &format!("DAgger round {}: driven episodes", k + 1),
+            );
+            let driven = collect_demos(&pack, expert.as_ref(), Some(&driver), &demo, &b)?;
+            b.finish_and_clear();
+            let r = &driven.rounds[0];
+            println!(
+                "DAgger round {}: {} driven by {} (saved at {}): {} of {} episodes solved, {} samples",
+                k + 1,
+                demos.tasks.len(),
+                r.driver,
+                dir.display(),
+                r.per_task.iter().map(|t| t.2).sum::<usize>(),
+                r.per_task.iter().map(|t| t.1).sum::<usize>(),
+                r.samples
+            );
+            for (t, run, solved) in &r.per_task {
+                println!("  {:<18} {solved}/{run}", t.to_string());
+            }
+            demos.add_round(driven)?;
+            let b = fit_bar();
+            (policy, report) = train(&demos, &fit, suites.clone(), &b)?;
+            b.finish_and_clear();
+        }
+        if let Some(path) = &opts.save_demos {
+            let text = serde_json::to_vec(&demos).expect("BUG: demonstrations serialise");
+            crate::options::write_file(path, text)?;
+        }
+    }
     policy.save(&out)?;
     let bc = Bc::new(policy);
     println!(

@@ -62,8 +62,14 @@ fn trained() -> &'static Trained {
             jobs: 2,
             seed: 7,
         };
-        let demos = collect_demos(&pack(), expert.as_ref(), &opts, &ProgressBar::hidden())
-            .unwrap_or_else(|e| panic!("{e}"));
+        let demos = collect_demos(
+            &pack(),
+            expert.as_ref(),
+            None,
+            &opts,
+            &ProgressBar::hidden(),
+        )
+        .unwrap_or_else(|e| panic!("{e}"));
         let train_opts = TrainOptions {
             hidden: vec![64, 64],
             epochs: 30,
@@ -412,4 +418,97 @@ fn features_follow_the_active_goal_atom_on_every_suite() {
     let f = fx.features(&env.observation(), &env);
     close(&f, in_base(&env, "moka_pot_1_main"), "libero_10/2, knob on");
     assert_eq!(f[done], 0.5);
+}
+
+/// A DAgger round (`train-bc --dagger-rounds`): the driver runs every episode and the expert
+/// only labels it. The driven states are the driver's own trajectory (the same features as a
+/// collection where the driver labels itself), the labels are the expert's (at the first query,
+/// where both start from the init state, the chunk the expert's own demonstration planned), every
+/// episode is kept whatever its outcome, and training on the round records it in the checkpoint
+/// while a checkpoint without one names no round.
+#[test]
+fn a_dagger_round_runs_the_driver_and_labels_its_states_with_the_expert() {
+    let t = trained();
+    let expert = registry::backbone(&BackboneSpec::Scripted, &BackboneOptions::default()).unwrap();
+    let opts = DemoOptions {
+        tasks: TASKS.iter().map(|t| t.parse().unwrap()).collect(),
+        inits: vec![0, 1],
+        episodes_per_task: 2,
+        noise: 0.1,
+        jobs: 2,
+        seed: 7,
+    };
+    let bar = ProgressBar::hidden();
+    let driver: &dyn Backbone = &t.policy;
+    let driven = collect_demos(&pack(), expert.as_ref(), Some(driver), &opts, &bar).unwrap();
+    let itself = collect_demos(&pack(), driver, Some(driver), &opts, &bar).unwrap();
+    let round = &driven.rounds[0];
+    assert_eq!(round.driver, format!("bc@{}", t.policy.identity().version));
+    assert_eq!(driven.expert, "scripted@scripted-v5");
+    assert_eq!(
+        driven.kept(),
+        4,
+        "every driven episode is kept: {:?}",
+        driven.per_task
+    );
+    assert_eq!(round.samples, driven.samples.len());
+    let solved: usize = round.per_task.iter().map(|r| r.2).sum();
+    assert!(solved <= 4);
+
+    // The same states, step for step: the driver's trajectory.
+    assert_eq!(driven.samples.len(), itself.samples.len());
+    let mut differ = 0;
+    for (d, s) in driven.samples.iter().zip(&itself.samples) {
+        assert_eq!(d.episode, s.episode);
+        assert_eq!(
+            d.features, s.features,
+            "the driven states are the driver's own"
+        );
+        assert_eq!(s.chunk, t.policy.policy().act(&s.features).unwrap());
+        differ += usize::from(d.chunk != s.chunk);
+    }
+    assert!(
+        differ > 0,
+        "the expert's labels are not the driver's chunks"
+    );
+    // At the first query of (task 0, init 0) the expert's label is its own demonstration's.
+    let first = |d: &Demos| d.samples.iter().find(|s| s.episode == 0).unwrap().clone();
+    assert_eq!(first(&driven).features, first(&t.demos).features);
+    assert_eq!(first(&driven).chunk, first(&t.demos).chunk);
+
+    // As a round of the demonstrations: numbered after them, recorded in the checkpoint.
+    let mut all = t.demos.clone();
+    let before = all.samples.len();
+    let last = all.samples.iter().map(|s| s.episode).max().unwrap();
+    all.add_round(driven.clone()).unwrap();
+    assert_eq!(all.samples.len(), before + driven.samples.len());
+    assert!(all.samples[before..].iter().all(|s| s.episode > last));
+    assert_eq!(
+        all.episodes(),
+        t.demos.episodes(),
+        "the expert's episodes stay the expert's"
+    );
+    let fit = TrainOptions {
+        hidden: vec![16],
+        epochs: 2,
+        batch_size: 32,
+        val_every: 0,
+        ..TrainOptions::default()
+    };
+    let (p, _) = train(&all, &fit, vec!["test".into()], &bar).unwrap();
+    let rec = &p.config().training.dagger;
+    assert_eq!(rec.len(), 1);
+    assert_eq!(rec[0].driver, round.driver);
+    assert_eq!((rec[0].episodes, rec[0].solved), (4, solved));
+    assert_eq!(rec[0].samples, driven.samples.len());
+    let plain = std::fs::read_to_string(t.dir.join(CONFIG_FILE)).unwrap();
+    assert!(
+        !plain.contains("dagger"),
+        "a checkpoint without a round names none"
+    );
+
+    // A round of other tasks is refused.
+    let mut other = driven;
+    other.tasks.reverse();
+    assert!(all.add_round(other).is_err());
 }

@@ -12,7 +12,7 @@ use faultgrid_policy::backbone::Backbone;
 use faultgrid_policy::calibrator::cik::Cik;
 use faultgrid_policy::calibrator::jparc::infer::FastJparc;
 use faultgrid_policy::calibrator::jparc::model::{
-    CONFIG_FILE, EncoderShape, JparcConfig, JparcModel, ResidualShape, WEIGHTS_FILE,
+    CONFIG_FILE, Deployment, EncoderShape, JparcConfig, JparcModel, ResidualShape, WEIGHTS_FILE,
 };
 use faultgrid_policy::calibrator::jparc::tokens::{
     Batch, Context, HIST_DIM, HistoryStep, STATE_DIM,
@@ -683,7 +683,7 @@ fn a_gate_zeroes_the_residual_below_the_encoders_fault_probability_and_changes_n
     assert!(!config.contains("gate"), "an ungated config names no gate");
 
     let same = tempfile::tempdir().unwrap();
-    let hash = JparcModel::configure(dir.path(), same.path(), None).unwrap();
+    let hash = JparcModel::configure(dir.path(), same.path(), Deployment::default()).unwrap();
     assert_eq!(
         hash, model.hash,
         "configuring no gate changed the checkpoint"
@@ -710,8 +710,8 @@ fn a_gate_zeroes_the_residual_below_the_encoders_fault_probability_and_changes_n
     assert!(ungated.iter().flatten().any(|v| *v != 0.0));
 
     let (below, above) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
-    let h_below = JparcModel::configure(dir.path(), below.path(), Some(p - 0.02)).unwrap();
-    let h_above = JparcModel::configure(dir.path(), above.path(), Some(p + 0.02)).unwrap();
+    let h_below = JparcModel::configure(dir.path(), below.path(), gate(Some(p - 0.02))).unwrap();
+    let h_above = JparcModel::configure(dir.path(), above.path(), gate(Some(p + 0.02))).unwrap();
     assert!(h_below != model.hash && h_above != model.hash && h_below != h_above);
     for d in [below.path(), above.path()] {
         assert_eq!(read(d, WEIGHTS_FILE), read(dir.path(), WEIGHTS_FILE));
@@ -748,7 +748,7 @@ fn a_gate_zeroes_the_residual_below_the_encoders_fault_probability_and_changes_n
 
     // A real rollout: a gate of 1 is never reached, so J-PARC runs the base policy bit for bit.
     let never = tempfile::tempdir().unwrap();
-    JparcModel::configure(dir.path(), never.path(), Some(1.0)).unwrap();
+    JparcModel::configure(dir.path(), never.path(), gate(Some(1.0))).unwrap();
     let mut e = env();
     let lock = FaultSpec::new(FaultKind::Lock, 2);
     let base = run(&mut e, &NoCalibrator, lock, 0);
@@ -775,8 +775,103 @@ fn a_gate_zeroes_the_residual_below_the_encoders_fault_probability_and_changes_n
     let p = o["mean_fault_probability"].as_f64().unwrap();
     assert!(p > 0.0 && p < 1.0, "{o}");
 
-    let err = JparcModel::configure(dir.path(), never.path(), Some(1.5)).unwrap_err();
+    let err = JparcModel::configure(dir.path(), never.path(), gate(Some(1.5))).unwrap_err();
     assert!(err.to_string().contains("[0, 1]"), "{err}");
+}
+
+fn gate(g: Option<f64>) -> Deployment {
+    Deployment {
+        gate: g,
+        scale: None,
+    }
+}
+
+/// `calibrator configure --scale`: the residual times the scale after the gate and nothing else.
+/// A scale of 1 writes the source's bytes; another one changes only the config's
+/// `residual_scale`; the fast path's residual is the unscaled one times it (gated chunks stay
+/// zero), and on a real rollout it moves the arm otherwise, with a larger residual.
+#[test]
+fn a_residual_scale_multiplies_the_residual_after_the_gate_and_changes_nothing_else() {
+    let read = |d: &std::path::Path, f: &str| std::fs::read(d.join(f)).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let (mut model, tensors) = model_with(|_| {});
+    model.save(&tensors, dir.path()).unwrap();
+    let one = tempfile::tempdir().unwrap();
+    let set = |scale| Deployment { gate: None, scale };
+    let h = JparcModel::configure(dir.path(), one.path(), set(Some(1.0))).unwrap();
+    assert_eq!(h, model.hash, "a scale of 1 is the paper's: same bytes");
+    assert!(
+        !String::from_utf8(read(one.path(), CONFIG_FILE))
+            .unwrap()
+            .contains("scale")
+    );
+
+    let two = tempfile::tempdir().unwrap();
+    let h2 = JparcModel::configure(dir.path(), two.path(), set(Some(2.0))).unwrap();
+    assert_ne!(h2, model.hash);
+    assert_eq!(
+        read(two.path(), WEIGHTS_FILE),
+        read(dir.path(), WEIGHTS_FILE)
+    );
+    let mut cfg: serde_json::Value =
+        serde_json::from_slice(&read(two.path(), CONFIG_FILE)).unwrap();
+    let mut orig: serde_json::Value =
+        serde_json::from_slice(&read(dir.path(), CONFIG_FILE)).unwrap();
+    assert_eq!(cfg["residual_scale"], 2.0);
+    cfg.as_object_mut().unwrap().remove("residual_scale");
+    orig.as_object_mut().unwrap().remove("residual_scale");
+    assert_eq!(cfg, orig, "configure changed more than the scale");
+    let scaled = JparcModel::load(two.path()).unwrap();
+    assert_eq!(scaled.config.deployment(), set(Some(2.0)));
+
+    let ctx = context(3);
+    let mut b = Batch::default();
+    b.push(&ctx, &model.config.norm);
+    let plain = FastJparc::new(&model).unwrap().forward_gated(&b);
+    let twice = FastJparc::new(&scaled).unwrap().forward_gated(&b);
+    assert!(plain.residuals.iter().flatten().any(|v| *v != 0.0));
+    for (p, t) in plain
+        .residuals
+        .iter()
+        .flatten()
+        .zip(twice.residuals.iter().flatten())
+    {
+        assert_eq!(*t, 2.0 * p, "the scaled residual is twice the paper's");
+    }
+    assert_eq!(plain.fault_probability, twice.fault_probability);
+    // Behind a gate no window reaches, the scaled residual is still zero.
+    let shut = tempfile::tempdir().unwrap();
+    let both = Deployment {
+        gate: Some(1.0),
+        scale: Some(2.0),
+    };
+    JparcModel::configure(dir.path(), shut.path(), both).unwrap();
+    let g = FastJparc::new(&JparcModel::load(shut.path()).unwrap())
+        .unwrap()
+        .forward_gated(&b);
+    assert!(g.gated && g.residuals.iter().flatten().all(|v| *v == 0.0));
+
+    // A real rollout: the scaled calibrator departs from the unscaled one and adds a larger
+    // residual (the attachment's mean norm; the clip keeps it from being exactly twice).
+    let mut e = env();
+    let lock = FaultSpec::new(FaultKind::Lock, 2);
+    let once = run(&mut e, &JParc::load(dir.path()).unwrap(), lock, 0);
+    let doubled = run(&mut e, &JParc::load(two.path()).unwrap(), lock, 0);
+    assert_ne!(
+        once.trajectory.unwrap().actions,
+        doubled.trajectory.unwrap().actions
+    );
+    let (u1, u2) = (&once.attachments["jparc"], &doubled.attachments["jparc"]);
+    assert!(
+        u2["mean_residual_norm"].as_f64().unwrap()
+            > u1["mean_residual_norm"].as_f64().unwrap() * 1.2,
+        "{u1} {u2}"
+    );
+
+    for bad in [0.0, -1.0, f64::NAN] {
+        let err = JparcModel::configure(dir.path(), shut.path(), set(Some(bad))).unwrap_err();
+        assert!(err.to_string().contains("positive"), "{err}");
+    }
 }
 
 /// The teacher step by step, against an independent replay of its own rollout: before step `i`

@@ -110,6 +110,23 @@ pub struct TrainingRecord {
     pub final_loss: f64,
     /// Mean normalised MSE on the held-out split after the last epoch.
     pub val_loss: Option<f64>,
+    /// DAgger rounds trained on besides the demonstrations (`train-bc --dagger-rounds`), in
+    /// order. Left out when empty, so a checkpoint without them keeps its bytes and hash.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub dagger: Vec<DaggerRecord>,
+}
+
+/// One DAgger round a checkpoint was trained on: episodes a `bc` drove, the expert labelled.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct DaggerRecord {
+    /// The driver (`bc@bc-v1-…`).
+    pub driver: String,
+    /// Driven episodes kept (all but infrastructure errors).
+    pub episodes: usize,
+    /// Of those, the ones the driver solved.
+    pub solved: usize,
+    /// Samples they added.
+    pub samples: usize,
 }
 
 /// A loaded (or freshly trained) policy.

@@ -319,6 +319,7 @@ pub fn train_encoder(
         residual: None,
         norm,
         gate: None,
+        residual_scale: None,
         training: serde_json::json!({
             "dataset_backbone": ds.meta.backbone,
             "scene_pack": ds.meta.scene_pack,
@@ -519,6 +520,7 @@ pub fn train_residual(
         norm,
         training,
         gate: None,
+        residual_scale: None,
     };
     let model = JparcModel {
         config,

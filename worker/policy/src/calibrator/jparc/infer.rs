@@ -153,6 +153,8 @@ pub struct FastJparc {
     use_regime: bool,
     /// The checkpoint's gate ([`super::model::JparcConfig::gate`]).
     gate: Option<f64>,
+    /// The checkpoint's residual scale ([`super::model::JparcConfig::residual_scale`]).
+    scale: Option<f32>,
     /// The encoder's fault head (BCE), which the gate and the episode diagnostics read; every
     /// checkpoint of this format has it.
     fault_head: Option<Dense>,
@@ -228,6 +230,7 @@ impl FastJparc {
             use_history: shape.use_history,
             use_regime: shape.use_regime,
             gate: model.config.gate,
+            scale: model.config.residual_scale.map(|s| s as f32),
             fault_head: match model.config.gate {
                 // A gate cannot work without the head: a missing one is an error here.
                 Some(_) => Some(d("encoder.fault_head")?),
@@ -236,10 +239,20 @@ impl FastJparc {
         })
     }
 
-    /// [`FastJparc::forward`] behind the checkpoint's gate ([`super::model::JparcConfig::gate`]):
-    /// zero residuals where the encoder's fault probability is below it. The window is encoded
-    /// once, for the probability and the regime token alike.
+    /// [`FastJparc::forward`] behind the checkpoint's deployment switches: zero residuals where
+    /// the encoder's fault probability is below its gate
+    /// ([`super::model::JparcConfig::gate`]), the others times its scale
+    /// ([`super::model::JparcConfig::residual_scale`]). The window is encoded once, for the
+    /// probability and the regime token alike.
     pub fn forward_gated(&self, batch: &Batch) -> Gated {
+        let mut g = self.forward_behind_gate(batch);
+        if let Some(s) = self.scale {
+            g.residuals.iter_mut().flatten().for_each(|v| *v *= s);
+        }
+        g
+    }
+
+    fn forward_behind_gate(&self, batch: &Batch) -> Gated {
         let Some(head) = &self.fault_head else {
             return Gated {
                 residuals: self.forward(batch),

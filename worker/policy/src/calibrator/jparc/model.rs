@@ -153,6 +153,34 @@ pub struct JparcConfig {
     /// out of `config.json` when `None`, so a checkpoint without it keeps its bytes and hash.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub gate: Option<f64>,
+    /// A deployment switch beyond the paper (`calibrator configure --scale S`): the residual is
+    /// multiplied by `S` before it is added (after the gate; the ±1 clip still applies). A
+    /// residual fitted by MSE to the teacher's sparse, saturated corrections averages them
+    /// down; `S > 1` asks how much of the gap that explains. `None` (the paper's, and what
+    /// `--scale 1` writes) is left out of `config.json`, so a checkpoint without it keeps its
+    /// bytes and hash.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub residual_scale: Option<f64>,
+}
+
+/// The deployment switches of a checkpoint ([`JparcConfig::gate`],
+/// [`JparcConfig::residual_scale`]), as `calibrator configure` sets them.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Deployment {
+    /// The gate, `None` for the paper's always-on residual.
+    pub gate: Option<f64>,
+    /// The residual's scale, `None` for the paper's 1.
+    pub scale: Option<f64>,
+}
+
+impl JparcConfig {
+    /// Its deployment switches.
+    pub fn deployment(&self) -> Deployment {
+        Deployment {
+            gate: self.gate,
+            scale: self.residual_scale,
+        }
+    }
 }
 
 impl JparcConfig {
@@ -167,6 +195,7 @@ impl JparcConfig {
             norm: Normalisation::identity(),
             training: serde_json::Value::Null,
             gate: None,
+            residual_scale: None,
         }
     }
 }
@@ -526,22 +555,30 @@ impl JparcModel {
         Ok(())
     }
 
-    /// Copies the deployable checkpoint in `from` to `to` with its deployment gate
-    /// ([`JparcConfig::gate`]) set to `gate` (`None` removes it): the weights byte for byte, the
-    /// config with nothing else changed. Returns the new checkpoint's hash (the source's own
-    /// when `gate` is what it already had).
-    pub fn configure(from: &Path, to: &Path, gate: Option<f64>) -> Result<String> {
-        if let Some(g) = gate
+    /// Copies the deployable checkpoint in `from` to `to` with its deployment switches
+    /// ([`JparcConfig::gate`], [`JparcConfig::residual_scale`]) set to `set` (a scale of 1 is
+    /// written as none): the weights byte for byte, the config with nothing else changed.
+    /// Returns the new checkpoint's hash (the source's own when `set` is what it already had).
+    pub fn configure(from: &Path, to: &Path, set: Deployment) -> Result<String> {
+        if let Some(g) = set.gate
             && !(0.0..=1.0).contains(&g)
         {
             return Err(WorkerError::CalibratorConfig(format!(
                 "gate {g}: a fault probability threshold is in [0, 1] (the study's probe used 0.9)"
             )));
         }
+        if let Some(s) = set.scale
+            && !(s.is_finite() && s > 0.0)
+        {
+            return Err(WorkerError::CalibratorConfig(format!(
+                "scale {s}: the residual's scale is a positive number (1 is the paper's)"
+            )));
+        }
         let (config_bytes, weight_bytes) = Self::read(from)?;
         let mut model = Self::from_bytes(from, &config_bytes, &weight_bytes)?;
         model.residual(&from.join(CONFIG_FILE))?;
-        model.config.gate = gate;
+        model.config.gate = set.gate;
+        model.config.residual_scale = set.scale.filter(|s| *s != 1.0);
         let config_bytes =
             serde_json::to_vec_pretty(&model.config).expect("BUG: the config serialises");
         checkpoint::write_bytes(to, &config_bytes, &weight_bytes)
