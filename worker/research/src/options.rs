@@ -2,11 +2,13 @@
 //! ([`RunOptions`]), on which tasks ([`TaskSelection`]), and their progress bars and JSON-lines
 //! result files.
 
-use std::io::Write;
+use std::io::{IsTerminal, Write};
+use std::sync::Mutex;
+use std::time::{Duration, Instant};
 
 use faultgrid_env::ScenePack;
 use faultgrid_schemas::{BackboneSpec, CalibratorSpec, Suite, TaskId};
-use indicatif::{ProgressBar, ProgressStyle};
+use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle, TermLike};
 
 use faultgrid_policy::backbone::{Backbone, ChunkConfig};
 use faultgrid_policy::calibrator::Calibrator;
@@ -81,7 +83,9 @@ impl TaskSelection {
     }
 }
 
-/// A progress bar over `len` units of `what` on stderr.
+/// A progress bar over `len` units of `what` on stderr. When stderr is not a terminal (a run
+/// under `nohup`, a CI log), where indicatif would draw nothing, the bar's line is printed to
+/// stderr at most once every [`LOG_EVERY`] instead ([`LogLines`]).
 pub(crate) fn bar(len: usize, what: &str) -> ProgressBar {
     let bar = ProgressBar::new(len as u64);
     bar.set_style(
@@ -90,7 +94,82 @@ pub(crate) fn bar(len: usize, what: &str) -> ProgressBar {
         ))
         .expect("BUG: the template is valid"),
     );
+    if !std::io::stderr().is_terminal() {
+        bar.set_draw_target(ProgressDrawTarget::term_like_with_hz(
+            Box::new(LogLines::default()),
+            1,
+        ));
+    }
     bar
+}
+
+/// How often a progress line goes to a log.
+pub(crate) const LOG_EVERY: Duration = Duration::from_secs(30);
+
+/// A line-oriented "terminal" for progress bars in logs: of what indicatif draws, it prints each
+/// non-blank line as a line of its own on stderr, the first at once and then at most one every
+/// [`LOG_EVERY`]; cursor moves and clears are dropped.
+#[derive(Debug, Default)]
+struct LogLines {
+    last: Mutex<Option<Instant>>,
+}
+
+impl LogLines {
+    /// The line to print for what indicatif wrote at `now`: none for blank writes (cursor
+    /// returns, padding) and within [`LOG_EVERY`] of the last one printed.
+    fn due<'a>(&self, s: &'a str, now: Instant) -> Option<&'a str> {
+        let line = s.trim();
+        if line.is_empty() {
+            return None;
+        }
+        let mut last = self.last.lock().expect("BUG: no panics while held");
+        if last.is_some_and(|t| now.duration_since(t) < LOG_EVERY) {
+            return None;
+        }
+        *last = Some(now);
+        Some(line)
+    }
+}
+
+impl TermLike for LogLines {
+    fn width(&self) -> u16 {
+        160
+    }
+
+    fn move_cursor_up(&self, _: usize) -> std::io::Result<()> {
+        Ok(())
+    }
+
+    fn move_cursor_down(&self, _: usize) -> std::io::Result<()> {
+        Ok(())
+    }
+
+    fn move_cursor_right(&self, _: usize) -> std::io::Result<()> {
+        Ok(())
+    }
+
+    fn move_cursor_left(&self, _: usize) -> std::io::Result<()> {
+        Ok(())
+    }
+
+    fn write_line(&self, s: &str) -> std::io::Result<()> {
+        self.write_str(s)
+    }
+
+    fn write_str(&self, s: &str) -> std::io::Result<()> {
+        if let Some(line) = self.due(s, Instant::now()) {
+            eprintln!("{line}");
+        }
+        Ok(())
+    }
+
+    fn clear_line(&self) -> std::io::Result<()> {
+        Ok(())
+    }
+
+    fn flush(&self) -> std::io::Result<()> {
+        Ok(())
+    }
 }
 
 /// Write `bytes` to `path`; the error names the path.
@@ -115,4 +194,27 @@ pub(crate) fn write_jsonl(
         writeln!(f, "{v}").map_err(io)?;
     }
     f.flush().map_err(io)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_log_gets_the_first_progress_line_and_then_one_per_interval() {
+        let log = LogLines::default();
+        let t0 = Instant::now();
+        assert_eq!(log.due("\r", t0), None, "a cursor return is no line");
+        assert_eq!(log.due("   ", t0), None, "padding is no line");
+        assert_eq!(log.due("## 1/10 episodes ", t0), Some("## 1/10 episodes"));
+        assert_eq!(log.due("## 2/10 episodes", t0 + LOG_EVERY / 2), None);
+        assert_eq!(
+            log.due("## 3/10 episodes", t0 + LOG_EVERY),
+            Some("## 3/10 episodes")
+        );
+        assert_eq!(
+            log.due("## 4/10 episodes", t0 + LOG_EVERY + LOG_EVERY / 3),
+            None
+        );
+    }
 }
