@@ -6,7 +6,7 @@ use std::path::PathBuf;
 use clap::{Args, Subcommand};
 use faultgrid_research::eval::{EvalOptions, eval};
 use faultgrid_research::train_bc::{TrainBcOptions, train_bc};
-use faultgrid_schemas::FaultSpec;
+use faultgrid_schemas::{FaultSpec, Suite};
 
 use super::{JobsArgs, PackArgs, RunArgs, TaskArgs, parse_range};
 
@@ -130,6 +130,12 @@ pub struct TrainBcArgs {
     /// --save-demos, the rounds are saved with the demonstrations once they are done.
     #[arg(long, default_value_t = 0)]
     dagger_rounds: usize,
+    /// Drive only these suites' tasks in the DAgger rounds (comma-separated) [default: every
+    /// task of the demonstrations]: where the expert labels states it would not reach itself
+    /// worse than the clone already does (libero_goal/3 and /5, where `bc` beats `scripted`),
+    /// a round there costs more than it teaches (worker/BC.md).
+    #[arg(long, value_delimiter = ',', requires = "dagger_rounds")]
+    dagger_suites: Option<Vec<Suite>>,
     #[command(flatten)]
     pack: PackArgs,
 }
@@ -152,6 +158,7 @@ impl From<TrainBcArgs> for TrainBcOptions {
             save_demos: a.save_demos,
             demos: a.demos,
             dagger_rounds: a.dagger_rounds,
+            dagger_suites: a.dagger_suites,
             pack: a.pack.pack,
         }
     }

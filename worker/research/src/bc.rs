@@ -59,6 +59,9 @@ pub struct DemoOptions {
     pub jobs: usize,
     /// Seed of the noise.
     pub seed: u64,
+    /// Run only these tasks' episodes (`None`: all of `tasks`); the policy's one-hot stays
+    /// `tasks`'. A DAgger round restricted to the suites where the clone trails the expert.
+    pub only: Option<Vec<TaskId>>,
 }
 
 /// One training sample: what the policy saw and what the expert planned.
@@ -261,6 +264,11 @@ pub fn collect_demos(
         tasks: opts.tasks.clone(),
     };
     let jobs: Vec<(usize, usize)> = (0..opts.tasks.len())
+        .filter(|&t| {
+            opts.only
+                .as_ref()
+                .is_none_or(|only| only.contains(&opts.tasks[t]))
+        })
         .flat_map(|t| (0..opts.episodes_per_task).map(move |k| (t, k)))
         .collect();
     let kept = AtomicUsize::new(0);
@@ -333,7 +341,9 @@ pub fn collect_demos(
         rounds: Vec::new(),
     };
     let mut solved: Vec<(TaskId, usize, usize)> = opts.tasks.iter().map(|t| (*t, 0, 0)).collect();
-    for (i, (&(t, _), (keep, success, samples))) in jobs.iter().zip(results).enumerate() {
+    for (&(t, k), (keep, success, samples)) in jobs.iter().zip(results) {
+        // Numbered as in a collection of every task, whatever `only` left out.
+        let i = t * opts.episodes_per_task + k;
         demos.per_task[t].1 += 1;
         solved[t].1 += usize::from(keep);
         solved[t].2 += usize::from(keep && success);
@@ -352,7 +362,10 @@ pub fn collect_demos(
         let id = d.identity();
         demos.rounds.push(DaggerRound {
             driver: format!("{}@{}", id.name, id.version),
-            per_task: solved,
+            per_task: solved
+                .into_iter()
+                .filter(|t| opts.only.as_ref().is_none_or(|o| o.contains(&t.0)))
+                .collect(),
             samples: demos.samples.len(),
         });
     }

@@ -5,7 +5,7 @@ use std::ops::Range;
 use std::path::PathBuf;
 
 use faultgrid_env::ScenePack;
-use faultgrid_schemas::BackboneSpec;
+use faultgrid_schemas::{BackboneSpec, Suite};
 
 use crate::bc::{DemoOptions, Demos, TrainOptions, collect_demos, train};
 use crate::options::{TaskSelection, bar};
@@ -52,6 +52,8 @@ pub struct TrainBcOptions {
     /// expert, adds them all and trains again from scratch. Round `k`'s driver is saved beside
     /// the checkpoint as `OUT-round{k}`.
     pub dagger_rounds: usize,
+    /// Drive only these suites' tasks in the rounds (`None`: every task of the demonstrations).
+    pub dagger_suites: Option<Vec<Suite>>,
     /// Scene pack directory; `None`: the default one.
     pub pack: Option<PathBuf>,
 }
@@ -87,6 +89,7 @@ pub fn train_bc(opts: &TrainBcOptions) -> Result<Bc> {
                 noise: opts.noise,
                 jobs: opts.jobs,
                 seed: opts.seed,
+                only: None,
             };
             let expert = registry::backbone(&BackboneSpec::Scripted, &BackboneOptions::default())?;
             let bar = bar(demo.tasks.len() * demo.episodes_per_task, "demo episodes");
@@ -139,22 +142,31 @@ pub fn train_bc(opts: &TrainBcOptions) -> Result<Bc> {
             noise: demos.noise,
             jobs: opts.jobs,
             seed: demos.seed,
+            only: opts.dagger_suites.as_ref().map(|suites| {
+                demos
+                    .tasks
+                    .iter()
+                    .filter(|t| suites.contains(&t.suite))
+                    .copied()
+                    .collect()
+            }),
         };
         for k in 0..opts.dagger_rounds {
             let dir = round_dir(&out, k);
             policy.save(&dir)?;
             let driver = Bc::new(policy);
+            let driven_tasks = demo.only.as_ref().map_or(demo.tasks.len(), Vec::len);
             let b = bar(
-                demo.tasks.len() * demo.episodes_per_task,
+                driven_tasks * demo.episodes_per_task,
                 &format!("DAgger round {}: driven episodes", k + 1),
             );
             let driven = collect_demos(&pack, expert.as_ref(), Some(&driver), &demo, &b)?;
             b.finish_and_clear();
             let r = &driven.rounds[0];
             println!(
-                "DAgger round {}: {} driven by {} (saved at {}): {} of {} episodes solved, {} samples",
+                "DAgger round {}: {} tasks driven by {} (saved at {}): {} of {} episodes solved, {} samples",
                 k + 1,
-                demos.tasks.len(),
+                driven_tasks,
                 r.driver,
                 dir.display(),
                 r.per_task.iter().map(|t| t.2).sum::<usize>(),

@@ -61,6 +61,7 @@ fn trained() -> &'static Trained {
             noise: 0.1,
             jobs: 2,
             seed: 7,
+            only: None,
         };
         let demos = collect_demos(
             &pack(),
@@ -437,6 +438,7 @@ fn a_dagger_round_runs_the_driver_and_labels_its_states_with_the_expert() {
         noise: 0.1,
         jobs: 2,
         seed: 7,
+        only: None,
     };
     let bar = ProgressBar::hidden();
     let driver: &dyn Backbone = &t.policy;
@@ -506,6 +508,19 @@ fn a_dagger_round_runs_the_driver_and_labels_its_states_with_the_expert() {
         !plain.contains("dagger"),
         "a checkpoint without a round names none"
     );
+
+    // A round restricted to one task runs only its episodes, numbered as in the full round, and
+    // the same states: the other task's one-hot stays in the layout.
+    let one = DemoOptions {
+        only: Some(vec![opts.tasks[1]]),
+        ..opts.clone()
+    };
+    let part = collect_demos(&pack(), expert.as_ref(), Some(driver), &one, &bar).unwrap();
+    assert_eq!(part.tasks, opts.tasks);
+    assert_eq!(part.rounds[0].per_task.len(), 1);
+    assert_eq!(part.rounds[0].per_task[0].0, opts.tasks[1]);
+    let second: Vec<_> = driven.samples.iter().filter(|s| s.episode >= 2).collect();
+    assert_eq!(part.samples.iter().collect::<Vec<_>>(), second);
 
     // A round of other tasks is refused.
     let mut other = driven;
