@@ -113,6 +113,18 @@ pub struct DaggerRound {
     pub samples: usize,
 }
 
+impl DaggerRound {
+    /// Driven episodes kept.
+    pub fn episodes(&self) -> usize {
+        self.per_task.iter().map(|t| t.1).sum()
+    }
+
+    /// Of those, the ones the driver solved.
+    pub fn solved(&self) -> usize {
+        self.per_task.iter().map(|t| t.2).sum()
+    }
+}
+
 impl Demos {
     /// Episodes run.
     pub fn episodes(&self) -> usize {
@@ -664,8 +676,8 @@ pub fn train(
                 .iter()
                 .map(|r| DaggerRecord {
                     driver: r.driver.clone(),
-                    episodes: r.per_task.iter().map(|t| t.1).sum(),
-                    solved: r.per_task.iter().map(|t| t.2).sum(),
+                    episodes: r.episodes(),
+                    solved: r.solved(),
                     samples: r.samples,
                 })
                 .collect(),

@@ -169,8 +169,8 @@ pub fn train_bc(opts: &TrainBcOptions) -> Result<Bc> {
                 driven_tasks,
                 r.driver,
                 dir.display(),
-                r.per_task.iter().map(|t| t.2).sum::<usize>(),
-                r.per_task.iter().map(|t| t.1).sum::<usize>(),
+                r.solved(),
+                r.episodes(),
                 r.samples
             );
             for (t, run, solved) in &r.per_task {
